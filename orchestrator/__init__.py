@@ -1,0 +1,1 @@
+"""fmpy-based co-simulation orchestrator and the ``tedhr`` command line."""

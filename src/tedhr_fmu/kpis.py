@@ -1,0 +1,88 @@
+"""Performance indexes of the paper (VALIDATION) as fixed by DESIGN.md section 7.
+
+Per run, averaged over the 100 Hz samples:
+    e_p = mean ||p - p_r||                               [m]   (true state)
+    e_a = mean 2 arccos(|q . q_r|)                       [deg]
+    u_n = mean ||u_applied||                             [Hz^2] (the paper's table says Hz)
+    u_e = mean max(0, max_i sqrt(u_i,unbounded) - 83.5)  [Hz]
+A run diverges when ||p - p_r|| > 5 m or a state is not finite; it is then reported as
+diverged with the time, like the paper's "--", and kept out of campaign means.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .rotations import quat_angle
+
+
+@dataclass
+class RunKpis:
+    e_p: float
+    e_a: float
+    u_n: float
+    u_e: float
+    diverged: bool
+    diverged_at: float | None
+    samples: int
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        if not self.diverged:
+            d.pop("diverged_at")
+        return d
+
+
+def input_excess(u_unbounded: np.ndarray, spin_max: float = 83.5) -> float:
+    """max(0, max_i sqrt(u_i) - spin_max) [Hz]; negative u_i count as spin rate 0."""
+    return max(0.0, math.sqrt(max(float(np.max(u_unbounded)), 0.0)) - spin_max)
+
+
+class KpiAccumulator:
+    """Running sums of the four indexes; ``add`` returns True once the run has diverged."""
+
+    def __init__(self, spin_max: float = 83.5, diverge_distance: float = 5.0) -> None:
+        self.spin_max = spin_max
+        self.diverge_distance = diverge_distance
+        self.reset()
+
+    def reset(self) -> None:
+        self._sums = [0.0, 0.0, 0.0, 0.0]
+        self.n = 0
+        self.diverged_at: float | None = None
+
+    def add(self, t: float, p, p_r, q, q_r, u_unbounded, u_applied) -> bool:
+        if self.diverged_at is not None:
+            return True
+        p, u_unbounded = np.asarray(p, dtype=float), np.asarray(u_unbounded, dtype=float)
+        e_p = float(np.linalg.norm(p - np.asarray(p_r, dtype=float)))
+        if (not math.isfinite(e_p) or e_p > self.diverge_distance or not np.all(np.isfinite(q))
+                or not np.all(np.isfinite(u_unbounded))):
+            self.diverged_at = float(t)
+            return True
+        s = self._sums
+        s[0] += e_p
+        s[1] += math.degrees(quat_angle(np.asarray(q, dtype=float), np.asarray(q_r, dtype=float)))
+        s[2] += float(np.linalg.norm(u_applied))
+        s[3] += input_excess(u_unbounded, self.spin_max)
+        self.n += 1
+        return False
+
+    def result(self) -> RunKpis:
+        n = max(self.n, 1)
+        nan = float("nan")
+        vals = [x / n for x in self._sums] if self.n else [nan] * 4
+        return RunKpis(*vals, diverged=self.diverged_at is not None, diverged_at=self.diverged_at, samples=self.n)
+
+
+def kpis_from_series(t, p, p_r, q, q_r, u_unbounded, u_applied, spin_max: float = 83.5,
+                     diverge_distance: float = 5.0) -> RunKpis:
+    """KPIs of a recorded run (arrays with one row per 100 Hz sample)."""
+    acc = KpiAccumulator(spin_max, diverge_distance)
+    for k in range(len(t)):
+        if acc.add(t[k], p[k], p_r[k], q[k], q_r[k], u_unbounded[k], u_applied[k]):
+            break
+    return acc.result()

@@ -35,6 +35,7 @@ from .params import VehicleParams
 from .rotations import quat_to_euler, quat_to_rotm
 
 NX = 13
+_NO_FORCE = np.zeros(3)
 P, V, Q, W = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13)
 
 # Layout of the packed constants passed to the kernels.
@@ -139,8 +140,8 @@ def rhs(x: np.ndarray, us: np.ndarray, fw: np.ndarray, c: np.ndarray) -> np.ndar
 
 @jit
 def rk4_advance(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, dt: float,
-                max_step: float, c: np.ndarray) -> np.ndarray:
-    """Advance ``x`` by ``dt`` with u, wind, rho held; returns the new state."""
+                max_step: float, c: np.ndarray, f_ext: np.ndarray) -> np.ndarray:
+    """Advance ``x`` by ``dt`` with u, wind, rho and an external world force f_ext held."""
     if dt <= 0.0:
         return x.copy()
     n = int(math.ceil(dt / max_step - 1e-9))
@@ -150,13 +151,13 @@ def rk4_advance(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, dt: 
     us = saturate(u, c)
     y = x.copy()
     for _ in range(n):
-        k1 = rhs(y, us, aero_force(y, wind, rho, c), c)
+        k1 = rhs(y, us, aero_force(y, wind, rho, c) + f_ext, c)
         y2 = y + 0.5 * h * k1
-        k2 = rhs(y2, us, aero_force(y2, wind, rho, c), c)
+        k2 = rhs(y2, us, aero_force(y2, wind, rho, c) + f_ext, c)
         y3 = y + 0.5 * h * k2
-        k3 = rhs(y3, us, aero_force(y3, wind, rho, c), c)
+        k3 = rhs(y3, us, aero_force(y3, wind, rho, c) + f_ext, c)
         y4 = y + h * k3
-        k4 = rhs(y4, us, aero_force(y4, wind, rho, c), c)
+        k4 = rhs(y4, us, aero_force(y4, wind, rho, c) + f_ext, c)
         y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         nq = math.sqrt(y[6] ** 2 + y[7] ** 2 + y[8] ** 2 + y[9] ** 2)
         for i in range(6, 10):
@@ -206,8 +207,10 @@ class Plant:
             self._x0 = initial_state(x0[P], x0[V], x0[Q], x0[W])
         self.x = self._x0.copy()
 
-    def advance(self, dt: float, u: np.ndarray, wind: np.ndarray | None = None, rho: float = 1.225) -> np.ndarray:
-        """Advance by ``dt`` [s] with u [Hz^2] (unbounded; saturated here), wind [m/s], rho [kg/m^3]."""
+    def advance(self, dt: float, u: np.ndarray, wind: np.ndarray | None = None, rho: float = 1.225,
+                f_ext: np.ndarray | None = None) -> np.ndarray:
+        """Advance by ``dt`` [s] with u [Hz^2] (unbounded; saturated here), wind [m/s], rho [kg/m^3]
+        and an optional external disturbance force f_ext [N, world] (tests, fault injection)."""
         u = np.asarray(u, dtype=float)
         wind = np.zeros(3) if wind is None else np.asarray(wind, dtype=float)
         if u.shape != (6,) or not np.all(np.isfinite(u)):
@@ -218,7 +221,10 @@ class Plant:
             raise ValueError(f"rho = {rho!r}; allowed a finite density >= 0 [kg/m^3]")
         if not (dt >= 0 and math.isfinite(dt)):
             raise ValueError(f"dt = {dt!r}; allowed a finite interval >= 0 [s]")
-        self.x = rk4_advance(self.x, u, wind, float(rho), float(dt), self.max_step, self.consts)
+        f_ext = _NO_FORCE if f_ext is None else np.asarray(f_ext, dtype=float)
+        if f_ext.shape != (3,) or not np.all(np.isfinite(f_ext)):
+            raise ValueError(f"f_ext must be 3 finite components [N], got {f_ext.tolist()}")
+        self.x = rk4_advance(self.x, u, wind, float(rho), float(dt), self.max_step, self.consts, f_ext)
         return self.x
 
     # -- outputs (DESIGN.md section 8 names) --

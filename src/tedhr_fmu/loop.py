@@ -11,6 +11,7 @@ with the current position and velocity and held over it. KPIs use the true state
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -68,8 +69,12 @@ class FlightResult:
 def simulate(controller: Controller, reference: Reference, vehicle: VehicleParams | None = None,
              wind: WindParams | None = None, sensors: SensorParams | None = None,
              timing: TimingParams | None = None, kpi: KpiParams | None = None,
-             x0: np.ndarray | None = None, record: bool = True) -> FlightResult:
-    """Fly one run; stops early when the run diverges (DESIGN.md section 7)."""
+             x0: np.ndarray | None = None, record: bool = True,
+             disturbance: Callable[[float], np.ndarray] | None = None) -> FlightResult:
+    """Fly one run; stops early when the run diverges (DESIGN.md section 7).
+
+    ``disturbance(t)`` is an optional external world force [N], held over each plant interval.
+    """
     vehicle = vehicle or VehicleParams()
     timing = timing or TimingParams()
     kpi = kpi or KpiParams()
@@ -90,7 +95,8 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
     for te, kind, k in events:
         if te > t_cur + _EPS:
             w_cur, rho_cur = wind_field.sample(t_cur, plant.p, plant.v)
-            plant.advance(te - t_cur, u, w_cur, rho_cur)
+            f_ext = None if disturbance is None else disturbance(t_cur)
+            plant.advance(te - t_cur, u, w_cur, rho_cur, f_ext)
             t_cur = te
         if kind == SAMPLE:
             buffer[k] = plant.x.copy()
@@ -117,8 +123,9 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
         end = n / timing.rate
         if end > t_cur + _EPS:
             w_cur, rho_cur = wind_field.sample(t_cur, plant.p, plant.v)
-            plant.advance(end - t_cur, u, w_cur, rho_cur)
-    series = {k: v[: last + 1] for k, v in rec.items()} if rec is not None else {}
+            plant.advance(end - t_cur, u, w_cur, rho_cur, None if disturbance is None else disturbance(t_cur))
+    series = ({k: v[: last + 1, 0] if v.shape[1] == 1 else v[: last + 1] for k, v in rec.items()}
+              if rec is not None else {})
     return FlightResult(acc.result(), series)
 
 

@@ -236,8 +236,8 @@ class FCGains(_Params):
 
     q_p: float = 400.0
     q_v: float = 20.0
-    q_att: float = 400.0
-    q_omega: float = 4.0
+    q_att: float = 60.0
+    q_omega: float = 10.0
     r_f: float = 0.05
     r_tau: float = 1.0
 

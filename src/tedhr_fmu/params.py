@@ -26,8 +26,11 @@ class ParameterError(ValueError):
 
 def _check_range(name: str, value: float, lo: float = -math.inf, hi: float = math.inf,
                  lo_open: bool = False, hi_open: bool = False) -> None:
-    v = float(value)
-    ok = math.isfinite(v) or (v == hi == math.inf)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} = {value!r} is not a number") from None
+    ok = math.isfinite(v)
     ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
     if not ok:
         lb = "(" if lo_open else "["
@@ -36,7 +39,10 @@ def _check_range(name: str, value: float, lo: float = -math.inf, hi: float = mat
 
 
 def _as_vec(name: str, value: Any, n: int) -> tuple[float, ...]:
-    arr = np.asarray(value, dtype=float).reshape(-1)
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} = {value!r} is not a vector of {n} numbers") from None
     if arr.size != n:
         raise ParameterError(f"{name} must have {n} components, got {arr.size}")
     if not np.all(np.isfinite(arr)):
@@ -163,7 +169,11 @@ class WindParams(_Params):
 
 
 def _check_seed(name: str, seed: Any) -> None:
-    if isinstance(seed, bool) or not float(seed).is_integer() or not 0 <= int(seed) < 2 ** 63:
+    try:
+        ok = not isinstance(seed, bool) and float(seed).is_integer() and 0 <= int(seed) < 2 ** 63
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
         raise ParameterError(f"{name} = {seed!r}; allowed an integer in [0, 2^63)")
 
 

@@ -1,7 +1,7 @@
 """Optional JIT compilation of the per-step kernels.
 
 The kernels are written in scalar-loop style so that the same source runs under
-numba (about 100x faster for the 13-state rigid body) and, when numba is missing or
+numba (the 60 s flight integrates 19x faster than in plain Python, benchmarks/bench_core.py) and, when numba is missing or
 ``TEDHR_JIT=0`` is set, as plain Python. Measured choice: see benchmarks/bench_core.py.
 """
 

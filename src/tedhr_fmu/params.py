@@ -150,7 +150,7 @@ class WindParams(_Params):
     gust_start: float = 25.0                 # T_w [s]
     gust_length: float = 2.0                 # rise time of the 1 - cos gust [s]
     gust_amplitude: tuple[float, ...] = (0.0, 0.0, 0.0)  # world ENU [m/s]; scenario B: (2, 2, 1)
-    altitude_home: float = 0.0               # geopotential altitude of z = 0 [m] for the density
+    altitude_home: float = 0.0               # geometric altitude of z = 0 above sea level [m], for the density
     seed: int = 0                            # turbulence seed
 
     def __post_init__(self) -> None:

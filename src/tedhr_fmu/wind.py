@@ -92,10 +92,11 @@ def dryden_step(state: np.ndarray, L_u: float, L_w: float, sigma_u: float, sigma
         e2 = e * e
         x = 2.0 * a * dt
         i0 = -math.expm1(-x) / (2.0 * a)
-        i1 = (1.0 - e2 * (1.0 + x)) / (4.0 * a * a)
-        if x < 1e-3:  # series of 2 - e^{-x}(2 + 2x + x^2), avoiding cancellation
+        if x < 1e-3:  # series of 1 - e^{-x}(1 + x) and 2 - e^{-x}(2 + 2x + x^2): no cancellation
+            i1 = (x * x / 2.0 - x ** 3 / 3.0 + x ** 4 / 8.0 - x ** 5 / 30.0) / (4.0 * a * a)
             i2 = (x ** 3 / 3.0 - x ** 4 / 4.0 + x ** 5 / 10.0) / (8.0 * a ** 3)
         else:
+            i1 = (1.0 - e2 * (1.0 + x)) / (4.0 * a * a)
             i2 = (2.0 - e2 * (2.0 + 2.0 * x + x * x)) / (8.0 * a ** 3)
         q11, q12, q22 = math.pi * i2, math.pi * i1, math.pi * i0
         l11 = math.sqrt(max(q11, 0.0))

@@ -70,10 +70,12 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
              wind: WindParams | None = None, sensors: SensorParams | None = None,
              timing: TimingParams | None = None, kpi: KpiParams | None = None,
              x0: np.ndarray | None = None, record: bool = True,
-             disturbance: Callable[[float], np.ndarray] | None = None) -> FlightResult:
+             disturbance: Callable[[float], np.ndarray] | None = None,
+             progress: Callable[[float], None] | None = None) -> FlightResult:
     """Fly one run; stops early when the run diverges (DESIGN.md section 7).
 
-    ``disturbance(t)`` is an optional external world force [N], held over each plant interval.
+    ``disturbance(t)`` is an optional external world force [N], held over each plant interval;
+    ``progress(fraction)`` is called once per simulated second.
     """
     vehicle = vehicle or VehicleParams()
     timing = timing or TimingParams()
@@ -108,6 +110,8 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
         u = np.asarray(controller.step(t_k, meas, ref), dtype=float)
         u_app = plant.applied_input(u) if np.all(np.isfinite(u)) else u
         last = k
+        if progress is not None and k % int(timing.rate) == 0:
+            progress(k / n)
         if rec is not None:
             row = {"t": t_k, "p": plant.p, "v": plant.v, "q": plant.q, "euler": plant.euler,
                    "omega": plant.omega, "p_r": ref.p, "euler_r": ref.euler, "q_r": ref.q, "u": u,

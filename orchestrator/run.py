@@ -1,0 +1,146 @@
+"""``tedhr run``: fly configurations, print the KPI table, write the results folder.
+
+Results folder layout (``--out``, default ``results/<timestamp>``):
+    kpis.json                 {configuration: {e_p, e_a, u_n, u_e, diverged[, diverged_at], samples}}
+    <configuration>.csv       time series, one header row of names with units
+    pose.png, mismatch.png    figures like the paper's, configurations side by side
+    run.json                  the settings of the run
+Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from tedhr_fmu.controllers import make_controller
+from tedhr_fmu.loop import FlightResult, simulate
+from tedhr_fmu.params import ParameterError
+from tedhr_fmu.scenarios import Scenario
+
+from .configs import DEFAULT_RUN, PAPER_TABLE, Config, parse_config
+from .progress import Progress
+from .results import kpi_table, write_json, write_series_csv
+from .scenarios import ScenarioError, builtin_names, load_scenario
+
+BACKENDS = ("fmu", "core")
+
+
+class RunError(RuntimeError):
+    """A run cannot proceed; the message says what to do."""
+
+
+def apply_overrides(sc: Scenario, seed: int | None = None, delay: float | None = None,
+                    duration: float | None = None, no_noise: bool = False, no_wind: bool = False) -> Scenario:
+    if seed is not None:
+        sc = sc.with_seed(seed)
+    timing = sc.timing
+    if delay is not None:
+        timing = timing.replace(delay=delay)
+    if duration is not None:
+        timing = timing.replace(duration=duration)
+    sc = replace(sc, timing=timing)
+    if no_noise:
+        sc = replace(sc, sensors=sc.sensors.replace(enabled=False))
+    if no_wind:
+        sc = replace(sc, wind=sc.wind.replace(w20=0.0, gust_amplitude=(0.0, 0.0, 0.0)))
+    return sc
+
+
+def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu_dir: Path | None = None) -> FlightResult:
+    """One flight of a controller in a scenario, through the FMUs or in process."""
+    if backend == "core":
+        return simulate(make_controller(controller, sc.vehicle, rate=sc.timing.rate), sc.reference.build(),
+                        vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
+                        progress=progress)
+    if backend == "fmu":
+        from .master import fly_fmus
+        return fly_fmus(controller, sc, fmu_dir=fmu_dir, progress=progress)
+    raise RunError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+
+
+def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, backend: str = "core",
+        quiet: bool = False, as_json: bool = False, plots: bool = True, fmu_dir: Path | None = None) -> dict:
+    scenarios = {c.name: apply_overrides(load_scenario(c.scenario), **overrides) for c in configs}
+    results: dict[str, FlightResult] = {}
+    for c in configs:
+        bar = Progress(c.name, quiet=quiet or as_json)
+        results[c.name] = fly(c.controller, scenarios[c.name], backend, bar, fmu_dir)
+        bar.done()
+    kpis = {name: r.kpis.to_dict() for name, r in results.items()}
+    if out is not None:
+        out = Path(out)
+        for name, r in results.items():
+            if len(r.series.get("t", [])):
+                write_series_csv(out / f"{name}.csv", r.column_names(), r.table())
+        if plots:
+            from .plots import plot_flights
+            plot_flights({n: r.series for n, r in results.items() if len(r.series.get("t", []))}, out,
+                         title=", ".join(results))
+        write_json(out / "run.json", {"configs": [c.name for c in configs], "backend": backend,
+                                       "overrides": overrides,
+                                       "scenarios": {n: _scenario_dict(s) for n, s in scenarios.items()}})
+        write_json(out / "kpis.json", kpis)
+    return kpis
+
+
+def _scenario_dict(sc: Scenario) -> dict:
+    return {"name": sc.name, "reference": sc.reference.__dict__, "wind": sc.wind.to_dict(),
+            "sensors": sc.sensors.to_dict(), "timing": sc.timing.to_dict(), "kpi": sc.kpi.to_dict()}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default=None,
+                   help=f"built-in scenario ({', '.join(builtin_names())}) or a TOML file; "
+                        "default: the paper's scenario A comparison fc-ideal, fc-A, hc-A")
+    p.add_argument("--controller", default=None, choices=("fc", "hc", "hcplus"),
+                   help="controller (default: fc and hc; with --scenario A and no --controller the default set)")
+    p.add_argument("--config", action="append", default=None, metavar="NAME",
+                   help="configuration <controller>-<scenario> (repeatable), e.g. hcplus-C")
+    p.add_argument("--seed", type=int, default=1, help="seed of noise and turbulence (default 1)")
+    p.add_argument("--delay", type=float, default=None, help="feedback delay t_f [s] (default 0.012)")
+    p.add_argument("--duration", type=float, default=None, help="flight duration [s] (default 60)")
+    p.add_argument("--no-noise", action="store_true", help="no sensor noise")
+    p.add_argument("--no-wind", action="store_true", help="no shear, turbulence or gust")
+    p.add_argument("--out", default=None, help="results folder (default results/<timestamp>)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--backend", default="core", choices=BACKENDS,
+                   help="'fmu': through the built FMUs with fmpy; 'core': the same loop in process (default)")
+    p.add_argument("--fmu-dir", default=None, help="folder of built FMUs (default fmus/build, built if missing)")
+    p.add_argument("--json", action="store_true", help="print one JSON object keyed by configuration")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+
+
+def select_configs(args: argparse.Namespace) -> list[Config]:
+    if args.config:
+        return [parse_config(c) for c in args.config]
+    if args.scenario is None and args.controller is None:
+        return [parse_config(c) for c in DEFAULT_RUN]
+    scenario = args.scenario or "A"
+    controllers = [args.controller] if args.controller else ["fc", "hc"]
+    return [Config(f"{c}-{Path(scenario).stem}", c, scenario) for c in controllers]
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        configs = select_configs(args)
+        overrides = {"seed": args.seed, "delay": args.delay, "duration": args.duration,
+                     "no_noise": args.no_noise, "no_wind": args.no_wind}
+        out = Path(args.out) if args.out else Path("results") / time.strftime("%Y%m%d-%H%M%S")
+        t0 = time.perf_counter()
+        kpis = run(configs, overrides, out, backend=args.backend, quiet=args.quiet, as_json=args.json,
+                   plots=not args.no_plots, fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
+    except (ScenarioError, ParameterError, RunError, ValueError) as exc:
+        print(f"tedhr run: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(kpis))
+    elif not args.quiet:
+        print(kpi_table(kpis, PAPER_TABLE))
+        print(f"\n{len(configs)} flight(s) in {time.perf_counter() - t0:.1f} s; results in {out}/")
+    return 0

@@ -14,7 +14,25 @@ def build_parser() -> argparse.ArgumentParser:
         description="TedHR co-simulation suite: FMUs of a tilted hexarotor, its flatness-based and "
                     "hierarchical controllers, an fmpy orchestrator and a MAVLink bridge.")
     parser.add_argument("--version", action="version", version=f"tedhr-fmu {__version__}")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    from . import run as run_cmd
+    run_cmd.add_arguments(sub.add_parser(
+        "run", help="fly configurations and print the KPI table (default: fc-ideal, fc-A, hc-A)",
+        description="Fly the paper's configurations (default: scenario A with FC-ideal, FC and HC, one "
+                    "seeded run each), print e_p, e_a, u_n, u_e and divergence, write time series, "
+                    "KPIs and figures to a results folder."))
+    from . import campaign
+    campaign.add_arguments(sub.add_parser(
+        "campaign", help="Monte-Carlo flights on Dask, resumable (default: the paper's table, 500 runs each)",
+        description="Run N seeded flights per configuration on a Dask cluster (embedded LocalCluster or "
+                    "--scheduler), store each as it finishes, resume on rerun, and write the paper's table."))
+    p = sub.add_parser("build-fmus", help="build the FMUs (pythonfmu, FMI 2.0 co-simulation) into a folder",
+                       description="Build TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC and "
+                                   "TedhrHC with pythonfmu, each carrying the tedhr_fmu package, with SI units "
+                                   "declared in the model description.")
+    p.add_argument("--out", default=None, help="output folder (default fmus/build/)")
+    p.add_argument("--only", nargs="*", default=None, metavar="MODEL",
+                   help="build only these models (e.g. TedhrPlant TedhrHC)")
     return parser
 
 
@@ -24,6 +42,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    if args.command == "run":
+        from . import run as run_cmd
+        return run_cmd.main(args)
+    if args.command == "campaign":
+        from . import campaign
+        return campaign.main(args)
+    if args.command == "build-fmus":
+        from fmus.build import run  # lazy: pythonfmu is needed only here
+        return run(args)
     return 0
 
 

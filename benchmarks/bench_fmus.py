@@ -1,0 +1,138 @@
+"""Per-call cost of one co-simulation round trip per FMU through fmpy, and the adapter's share.
+
+A round trip is fmi2SetReal(all inputs) + fmi2DoStep(h = 0.01 s) + fmi2GetReal(all outputs).
+The physics share is the same core call timed alone in-process (Plant.advance,
+WindField.sample, Reference.sample, Sensors.measure, controller.step); the rest is the
+adapter: the FMI C wrapper, ctypes in fmpy and the slave's Python bookkeeping.
+
+    python benchmarks/bench_fmus.py [--n 2000] [--fmus DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from tedhr_fmu.controllers import make_controller
+from tedhr_fmu.dynamics import Plant
+from tedhr_fmu.geometry import hover_input
+from tedhr_fmu.params import SensorParams, VehicleParams, WindParams
+from tedhr_fmu.references import make_reference
+from tedhr_fmu.sensors import Sensors, exact_measurement
+from tedhr_fmu.wind import WindField
+
+H = 0.01
+
+
+def _best(fn, n: int, repeat: int = 3) -> float:
+    for _ in range(min(200, n)):
+        fn()
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
+def _fmu_round_trip(path: Path, params: dict, n: int) -> float:
+    md = read_model_description(str(path))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+    fmu.instantiate()
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    ins = [v for v in md.modelVariables if v.causality == "input"]
+    outs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+    vin = [v.valueReference for v in ins]
+    xin = [float(v.start) for v in ins]
+    if md.modelName == "TedhrPlant":  # hover input, in the air
+        u = hover_input(VehicleParams())
+        xin = [u[int(v.name[2]) - 1] if v.name.startswith("u[") else float(v.start) for v in ins]
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    for name, value in params.items():
+        if isinstance(value, bool):
+            fmu.setBoolean([vr[name]], [value])
+        elif isinstance(value, int):
+            fmu.setInteger([vr[name]], [value])
+        else:
+            fmu.setReal([vr[name]], [value])
+    fmu.exitInitializationMode()
+    t = [0.0]
+
+    def once():
+        fmu.setReal(vin, xin)
+        fmu.doStep(t[0], H)
+        t[0] += H
+        fmu.getReal(outs)
+
+    cost = _best(once, n)
+    fmu.terminate()
+    fmu.freeInstance()
+    return cost
+
+
+def _core_calls() -> dict[str, callable]:
+    vp = VehicleParams()
+    plant = Plant(vp, 0.005, np.array([0, 0, 1.0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0]))
+    u = hover_input(vp)
+    wind = WindField(WindParams(w20=10.0, seed=1))
+    sens = Sensors(SensorParams(seed=1))
+    ref = make_reference("steps")
+    s = ref.sample(12.0)
+    m = exact_measurement(s.p, s.v, s.q, s.omega)
+    ctrls = {k: make_controller(k) for k in ("fc", "hc")}
+    tw, tr = [0.0], [0.0]
+    p, v, q, w = np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3)
+
+    def wind_call():
+        tw[0] += H
+        wind.sample(tw[0], np.array([0, 0, 1.0]), v)
+
+    def ref_call():
+        tr[0] += H
+        ref.sample(tr[0])
+
+    return {
+        "TedhrPlant": lambda: plant.advance(H, u, np.zeros(3), 1.225),
+        "TedhrWind": wind_call,
+        "TedhrReference": ref_call,
+        "TedhrSensors": lambda: sens.measure(p, v, q, w),
+        "TedhrFC": lambda: ctrls["fc"].step(12.0, m, s),
+        "TedhrHC": lambda: ctrls["hc"].step(12.0, m, s),
+    }
+
+
+PARAMS = {"TedhrPlant": {"p_start[3]": 1.0}, "TedhrWind": {"w20": 10.0, "seed": 1},
+          "TedhrReference": {}, "TedhrSensors": {"seed": 1}, "TedhrFC": {}, "TedhrHC": {}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2000)
+    ap.add_argument("--fmus", default=None, help="folder with built FMUs (default: build into a temp folder)")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(args.fmus) if args.fmus else Path(tmp)
+        if not args.fmus:
+            from fmus.build import build_all
+            build_all(folder)
+        core = _core_calls()
+        print(f"round trip = setReal(inputs) + doStep({H}) + getReal(outputs), best of 3 x {args.n} calls")
+        print(f"{'FMU':<16}{'round trip [us]':>16}{'core [us]':>12}{'adapter [us]':>14}{'adapter share':>15}")
+        for name in PARAMS:
+            total = _fmu_round_trip(folder / f"{name}.fmu", PARAMS[name], args.n)
+            phys = _best(core[name], args.n)
+            print(f"{name:<16}{total * 1e6:>16.1f}{phys * 1e6:>12.1f}{(total - phys) * 1e6:>14.1f}"
+                  f"{(total - phys) / total:>14.0%}")
+
+
+if __name__ == "__main__":
+    main()

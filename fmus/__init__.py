@@ -1,0 +1,11 @@
+"""FMI 2.0 co-simulation FMUs of the TedHR suite (pythonfmu slaves), DESIGN.md section 8.
+
+Thin adapters over :mod:`tedhr_fmu`: each slave builds core objects from its parameters
+at exitInitializationMode and calls them in doStep; no equation lives here.
+
+- :mod:`fmus.units`   variable names, units and UnitDefinitions (shared by slaves and build)
+- :mod:`fmus.stamp`   content hash of the carried packages (version-mismatch detection)
+- :mod:`fmus._base`   the common slave base: registration, error handling, FMU state
+- :mod:`fmus.slaves`  TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC, TedhrHC
+- :mod:`fmus.build`   ``tedhr build-fmus``: pythonfmu build + modelDescription post-processing
+"""

@@ -1,0 +1,280 @@
+"""The six TedHR FMU slaves (DESIGN.md section 8). Thin adapters: core objects do all the work.
+
+Timing conventions (co-simulation, doStep(t, h) with any h >= 0):
+
+- TedhrPlant: advances the core :class:`~tedhr_fmu.dynamics.Plant` from t to t + h with
+  u, wind and rho held at the values set before the call; outputs are the state at t + h.
+- TedhrWind: after doStep(t, h) the outputs are the wind and density at time t + h for the
+  vehicle at the input position/velocity (the Dryden filters advance over [t, t + h]); at
+  initialisation, the values at the start time. A Gauss-Seidel master that steps the plant
+  first feeds the plant, over [t + h, t + 2h), the wind sampled at the start of that
+  interval with the current state, as :mod:`tedhr_fmu.loop` does.
+- TedhrReference: outputs are the core reference sampled at the communication time
+  (the start time after initialisation, t + h after doStep(t, h)).
+- TedhrSensors: doStep(t, h) measures the true state set as input (the state at t) with one
+  noise draw; the outputs hold that measurement. At initialisation the outputs are the
+  noiseless measurement of the start inputs (no draw).
+- TedhrFC / TedhrHC: doStep(t, h) calls the core controller's ``step(t, meas, ref)`` once
+  with the inputs at t; u is held until the next doStep. The controller's internal states
+  advance by 1/rate per call, so the communication step should be 1/rate (a warning is
+  logged once otherwise). Step the controller before the plant to reproduce the loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tedhr_fmu.atmosphere import density
+from tedhr_fmu.controllers import make_controller
+from tedhr_fmu.dynamics import P, Q, V, W, Plant, initial_state
+from tedhr_fmu.params import FCGains, HCGains, SensorParams, TimingParams, VehicleParams, WindParams
+from tedhr_fmu.references import SCHEDULES, CircleWithTakeoff, RefSample, make_reference
+from tedhr_fmu.sensors import Measurement, Sensors, exact_measurement
+from tedhr_fmu.wind import WindField
+
+from ._base import FmuError, TedhrSlave, field_defaults
+
+Q_IDENTITY = (1.0, 0.0, 0.0, 0.0)
+SCENARIOS = ("steps", "ramps", "level")
+"""TedhrReference ``scenario`` numbers: 0 steps (scenarios A, B), 1 ramps (C), 2 level."""
+assert set(SCENARIOS) == set(SCHEDULES)
+
+_TIMING = field_defaults(TimingParams)
+_X0 = initial_state()  # the core's default start: parked at the origin, level, at rest
+_SLICES = {"p_start": P, "v_start": V, "q_start": Q, "omega_start": W}
+
+
+def _vector(v) -> tuple[float, ...]:
+    return tuple(float(x) for x in v)
+
+
+class TedhrPlant(TedhrSlave):
+    """Rigid-body TedHR with rotor saturation, aerodynamic force and ground contact."""
+
+    description = ("TedHR star-shaped tilted hexarotor plant (eq:dyn): inputs squared spin rates u [Hz2], "
+                   "wind [m/s] and air density; outputs the state, Euler angles, aerodynamic force and "
+                   "the saturated input. World ENU, body FLU, q = [eta, eps1, eps2, eps3].")
+
+    def _define(self) -> None:
+        self.add_parameters_from(VehicleParams)
+        self.add_parameter("max_step", float(_TIMING["max_step"]),
+                           "TimingParams.max_step: largest RK4 step of the plant [s]")
+        for name, n, desc in (("p_start", 3, "initial position, world ENU [m]"),
+                              ("v_start", 3, "initial velocity, world ENU [m/s]"),
+                              ("q_start", 4, "initial attitude quaternion (normalised)"),
+                              ("omega_start", 3, "initial body angular velocity [rad/s]")):
+            self.add_parameter(name, tuple(float(x) for x in _X0[_SLICES[name]]), desc)
+        self.add_input("u", 6, "squared rotor spin rates (unbounded; saturated here)")
+        self.add_input("wind", 3, "wind velocity, world ENU")
+        self.add_input("rho", 1, "air density", start=(density(0.0),))
+        self.add_output("p", 3, "position, world ENU")
+        self.add_output("v", 3, "velocity, world ENU")
+        self.add_output("q", 4, "attitude quaternion body->world [eta, eps1, eps2, eps3]")
+        self.add_output("omega", 3, "angular velocity, body FLU")
+        self.add_output("euler", 3, "ZYX Euler angles [phi, theta, psi]")
+        self.add_output("f_aero", 3, "aerodynamic force at the current state and wind, world ENU")
+        self.add_output("u_applied", 6, "saturated input acting on the vehicle")
+
+    def _build(self) -> None:
+        try:
+            x0 = initial_state(*(self.param(n) for n in ("p_start", "v_start", "q_start", "omega_start")))
+        except ValueError as e:
+            raise FmuError(f"parameters p_start, v_start, q_start, omega_start: {e}") from None
+        self._core["plant"] = Plant(VehicleParams(**self.params_for(VehicleParams)), self.param("max_step"), x0)
+
+    def _step(self, t: float, h: float) -> None:
+        self._core["plant"].advance(h, self._in["u"], self._in["wind"], float(self._in["rho"][0]))
+
+    def _update_outputs(self) -> None:
+        pl, o, i = self._core["plant"], self._out, self._in
+        o["p"][:], o["v"][:], o["q"][:], o["omega"][:] = pl.p, pl.v, pl.q, pl.omega
+        o["euler"][:] = pl.euler
+        o["f_aero"][:] = pl.aero_force(i["wind"], float(i["rho"][0]))
+        o["u_applied"][:] = pl.applied_input(i["u"])
+
+    def _set_input(self, name, index, vname, value):
+        super()._set_input(name, index, vname, value)
+        if name == "rho" and value < 0.0:
+            raise FmuError(f"input rho = {value!r}; allowed a density >= 0 [kg/m3]")
+
+
+class TedhrWind(TedhrSlave):
+    """MIL-F-8785C shear, Dryden turbulence, 1 - cos gust and the 1976 density."""
+
+    description = ("TedHR wind environment: MIL-F-8785C log-law shear, seeded Dryden turbulence, 1-cos gust "
+                   "(world ENU) and the U.S. Standard Atmosphere 1976 density at the vehicle position. "
+                   "Outputs after doStep(t, h) are the values at t + h for the input position/velocity.")
+
+    def _define(self) -> None:
+        self.add_parameters_from(WindParams)
+        self.add_input("p", 3, "vehicle position, world ENU")
+        self.add_input("v", 3, "vehicle velocity, world ENU")
+        self.add_output("wind", 3, "wind velocity, world ENU")
+        self.add_output("rho", 1, "air density")
+
+    def _build(self) -> None:
+        self._core["wind"] = WindField(WindParams(**self.params_for(WindParams)))
+        self._sample(self.time)
+
+    def _sample(self, t: float) -> None:
+        w, rho = self._core["wind"].sample(t, self._in["p"], self._in["v"])
+        self._core["last"] = (np.array(w, dtype=float), float(rho))
+
+    def _step(self, t: float, h: float) -> None:
+        self._sample(t + h)
+
+    def _update_outputs(self) -> None:
+        w, rho = self._core["last"]
+        self._out["wind"][:] = w
+        self._out["rho"][0] = rho
+
+
+class TedhrReference(TedhrSlave):
+    """Take-off + circle position reference and the scenario's attitude schedule, all derivatives."""
+
+    description = ("TedHR scenario reference: C3 take-off then circle (position and its derivatives up to "
+                   "jerk) and the attitude schedule (scenario 0 steps: A/B, 1 ramps: C, 2 level), with the "
+                   "Euler-angle derivatives, q_r and the body-rate reference, at the communication time.")
+
+    def _define(self) -> None:
+        self.add_parameter("scenario", 0, "attitude schedule: 0 steps (scenarios A, B), 1 ramps (C), 2 level")
+        self.add_parameters_from(CircleWithTakeoff)
+        for name, desc in (("p_r", "reference position"), ("v_r", "reference velocity"),
+                           ("a_r", "reference acceleration"), ("j_r", "reference jerk"),
+                           ("euler_r", "reference ZYX Euler angles"),
+                           ("euler_r_dot", "reference Euler-angle rates"),
+                           ("euler_r_ddot", "reference Euler-angle accelerations")):
+            self.add_output(name, 3, desc)
+        self.add_output("q_r", 4, "reference quaternion")
+        self.add_output("omega_r", 3, "reference body rate W(euler_r) euler_r_dot")
+        self.add_output("omega_r_dot", 3, "reference body angular acceleration")
+
+    def _build(self) -> None:
+        k = self.param("scenario")
+        if not 0 <= k < len(SCENARIOS):
+            raise FmuError(f"parameter scenario = {k}; allowed 0 (steps), 1 (ramps) or 2 (level)")
+        self._core["ref"] = make_reference(SCENARIOS[k], **self.params_for(CircleWithTakeoff))
+
+    def _update_outputs(self) -> None:
+        s = self._core["ref"].sample(self.time)
+        o = self._out
+        o["p_r"][:], o["v_r"][:], o["a_r"][:], o["j_r"][:] = s.p, s.v, s.a, s.j
+        o["euler_r"][:], o["euler_r_dot"][:], o["euler_r_ddot"][:] = s.euler, s.euler_dot, s.euler_ddot
+        o["q_r"][:], o["omega_r"][:], o["omega_r_dot"][:] = s.q, s.omega, s.omega_dot
+
+    def _step(self, t: float, h: float) -> None:
+        pass  # stateless: outputs are sampled at self.time = t + h
+
+
+class TedhrSensors(TedhrSlave):
+    """Additive seeded Gaussian noise on the true state (paper, Table sim_params)."""
+
+    description = ("TedHR feedback sensors: adds seeded zero-mean Gaussian noise (paper's variances) to the "
+                   "true position, Euler angles, velocity and body rate; q_m is the quaternion of euler_m. "
+                   "One draw per doStep; enabled = false passes the state through.")
+
+    def _define(self) -> None:
+        self.add_parameters_from(SensorParams)
+        self.add_input("p", 3, "true position, world ENU")
+        self.add_input("v", 3, "true velocity, world ENU")
+        self.add_input("q", 4, "true attitude quaternion", start=Q_IDENTITY)
+        self.add_input("omega", 3, "true body angular velocity")
+        self.add_output("p_m", 3, "measured position")
+        self.add_output("v_m", 3, "measured velocity")
+        self.add_output("euler_m", 3, "measured ZYX Euler angles")
+        self.add_output("q_m", 4, "measured quaternion (of euler_m)")
+        self.add_output("omega_m", 3, "measured body angular velocity")
+
+    def _build(self) -> None:
+        self._core["sensors"] = Sensors(SensorParams(**self.params_for(SensorParams)))
+        i = self._in
+        self._core["meas"] = exact_measurement(i["p"].copy(), i["v"].copy(), i["q"].copy(), i["omega"].copy())
+
+    def _step(self, t: float, h: float) -> None:
+        i = self._in
+        self._core["meas"] = self._core["sensors"].measure(i["p"].copy(), i["v"].copy(), i["q"].copy(),
+                                                           i["omega"].copy())
+
+    def _update_outputs(self) -> None:
+        m, o = self._core["meas"], self._out
+        o["p_m"][:], o["v_m"][:], o["euler_m"][:], o["q_m"][:], o["omega_m"][:] = m.p, m.v, m.euler, m.q, m.omega
+
+
+class _ControllerSlave(TedhrSlave):
+    """Common part of TedhrFC and TedhrHC: measured state and reference in, u out."""
+
+    GAINS: type = FCGains
+
+    def _define(self) -> None:
+        self.add_parameters_from(VehicleParams)
+        self.add_parameters_from(self.GAINS)
+        self.add_parameter("rate", float(_TIMING["rate"]),
+                           "TimingParams.rate: controller rate [Hz]; the communication step should be 1/rate")
+        self.add_input("p", 3, "measured position, world ENU")
+        self.add_input("v", 3, "measured velocity, world ENU")
+        self.add_input("q", 4, "measured attitude quaternion", start=Q_IDENTITY)
+        self.add_input("euler", 3, "measured ZYX Euler angles")
+        self.add_input("omega", 3, "measured body angular velocity")
+        for name, desc in (("p_r", "reference position"), ("v_r", "reference velocity"),
+                           ("a_r", "reference acceleration"), ("j_r", "reference jerk"),
+                           ("euler_r", "reference ZYX Euler angles"),
+                           ("euler_r_dot", "reference Euler-angle rates"),
+                           ("euler_r_ddot", "reference Euler-angle accelerations")):
+            self.add_input(name, 3, desc)
+        self.add_input("q_r", 4, "reference quaternion", start=Q_IDENTITY)
+        self.add_input("omega_r", 3, "reference body rate")
+        self.add_input("omega_r_dot", 3, "reference body angular acceleration")
+        self.add_output("u", 6, "squared rotor spin rates, unbounded (the plant saturates)")
+
+    def _controller_name(self) -> str:
+        raise NotImplementedError
+
+    def _build(self) -> None:
+        vehicle = VehicleParams(**self.params_for(VehicleParams))
+        gains = self.GAINS(**self.params_for(self.GAINS))
+        self._core["ctrl"] = make_controller(self._controller_name(), vehicle, gains, self.param("rate"))
+        self._core["u"] = np.zeros(6)
+
+    def _step(self, t: float, h: float) -> None:
+        ctrl, i = self._core["ctrl"], self._in
+        if h > 0 and abs(h * ctrl.rate - 1.0) > 1e-6:
+            self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / ctrl.rate} s: the "
+                                   "controller's internal states advance by 1/rate per doStep")
+        meas = Measurement(i["p"].copy(), i["v"].copy(), i["q"].copy(), i["euler"].copy(), i["omega"].copy())
+        ref = RefSample(i["p_r"].copy(), i["v_r"].copy(), i["a_r"].copy(), i["j_r"].copy(), i["euler_r"].copy(),
+                        i["euler_r_dot"].copy(), i["euler_r_ddot"].copy(), i["q_r"].copy(), i["omega_r"].copy(),
+                        i["omega_r_dot"].copy())
+        u = np.asarray(ctrl.step(t, meas, ref), dtype=float)
+        if not np.all(np.isfinite(u)):
+            raise FmuError(f"output u = {u.tolist()} is not finite at t = {t}")
+        self._core["u"] = u
+
+    def _update_outputs(self) -> None:
+        self._out["u"][:] = self._core["u"]
+
+
+class TedhrFC(_ControllerSlave):
+    """Flatness-based controller FC (differential flatness + LQR)."""
+
+    description = ("TedHR flatness-based controller FC: flatness feed-forward plus LQR feedback, inverted to "
+                   "squared spin rates. Inputs: measured state (plant names) and reference (reference names).")
+    GAINS = FCGains
+
+    def _controller_name(self) -> str:
+        return "fc"
+
+
+class TedhrHC(_ControllerSlave):
+    """Hierarchical controller HC; HC+ with ``rate_feedforward = true``."""
+
+    description = ("TedHR hierarchical controller HC (rate_feedforward = false) or HC+ (true: reference body "
+                   "rate feed-forward). Inputs: measured state (plant names) and reference (reference names).")
+    GAINS = HCGains
+
+    def _controller_name(self) -> str:
+        return "hcplus" if self.param("rate_feedforward") else "hc"
+
+
+SLAVES = (TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC, TedhrHC)
+
+__all__ = ["SLAVES", "SCENARIOS", "FmuError"] + [c.__name__ for c in SLAVES]

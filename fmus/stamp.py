@@ -1,0 +1,75 @@
+"""Content stamp of the Python packages an FMU carries (stdlib only).
+
+All pythonfmu FMUs loaded into one process share one ``sys.modules``: the first copy of
+``tedhr_fmu`` (or of this ``fmus`` package) that gets imported serves every FMU. The build
+writes :data:`MANIFEST` into each FMU's resources with the version and the hash of the
+copies it carries; at load time the slave script recomputes the hash of the copies that
+are actually imported and refuses to run on a mismatch (see ``fmus/build.py``).
+
+This module is loaded by file path from the FMU's resources, so it must not import
+anything outside the standard library.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+MANIFEST = "tedhr_manifest.json"
+PACKAGES = ("tedhr_fmu", "fmus")
+_EXCLUDE_DIRS = {"__pycache__", "build"}
+_cache: dict[str, str] = {}
+
+
+def package_files(root: str | os.PathLike) -> list[Path]:
+    """The ``*.py`` files of a package directory, sorted, without caches and build output."""
+    root = Path(root)
+    out = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if d not in _EXCLUDE_DIRS)
+        for name in sorted(filenames):
+            if name.endswith(".py"):
+                out.append(Path(dirpath) / name)
+    return out
+
+
+def package_hash(root: str | os.PathLike) -> str:
+    """SHA-256 over the relative paths and contents of :func:`package_files` (cached per path)."""
+    key = str(Path(root).resolve())
+    if key not in _cache:
+        h = hashlib.sha256()
+        for f in package_files(root):
+            h.update(f.relative_to(root).as_posix().encode() + b"\0")
+            h.update(f.read_bytes().replace(b"\r\n", b"\n") + b"\0")
+        _cache[key] = h.hexdigest()
+    return _cache[key]
+
+
+def read_manifest(resources: str | os.PathLike) -> dict:
+    return json.loads((Path(resources) / MANIFEST).read_text())
+
+
+def check_loaded(manifest: dict) -> str | None:
+    """None when the imported ``tedhr_fmu`` and ``fmus`` match the manifest, else a message."""
+    import importlib
+    problems = []
+    for name in PACKAGES:
+        want = manifest["packages"][name]
+        try:
+            mod = importlib.import_module(name)
+        except Exception as e:  # noqa: BLE001 - reported, not raised here
+            problems.append(f"cannot import {name}: {e!r}")
+            continue
+        version = getattr(mod, "__version__", None) if name == "tedhr_fmu" else want.get("version")
+        got = package_hash(Path(mod.__file__).parent)
+        if version != want.get("version") or got != want["hash"]:
+            problems.append(f"{name}: this FMU carries version {want.get('version')} (hash {want['hash'][:12]}), "
+                            f"but the process already imported version {version} (hash {got[:12]}) "
+                            f"from {Path(mod.__file__).parent}")
+    if not problems:
+        return None
+    return ("tedhr_fmu version mismatch: all pythonfmu FMUs in one process share sys.modules, so this FMU "
+            "would run on other code than it was built with; load FMUs of one build only (and/or the same "
+            "tedhr_fmu as the host). " + "; ".join(problems))

@@ -1,0 +1,221 @@
+"""``tedhr campaign``: Monte-Carlo flights on Dask, resumable, reproducible.
+
+Each flight's seeds come from (campaign seed, configuration name, flight index) through
+numpy's SeedSequence, so the table depends neither on the number of workers nor on the
+order in which flights finish. The embedded cluster is a dask.distributed LocalCluster
+with one single-threaded worker process per core (``--workers``); ``--scheduler ADDRESS``
+uses an existing cluster instead. Results go to ``store.sqlite`` (see :mod:`.store`) as they
+finish; the table (``table.md``, ``table.csv``) and box plots (``boxplots.png``) are made
+from the store at the end, so a resumed campaign gives the same table as an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from tedhr_fmu import __version__
+
+from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
+from .results import atomic_write, write_json
+from .run import BACKENDS, _scenario_dict, apply_overrides, fly
+from .scenarios import ScenarioError, load_scenario
+from .store import KPI_NAMES, Store, StoreError
+
+
+class CampaignError(RuntimeError):
+    pass
+
+
+def flight_seed(campaign_seed: int, config: str, index: int) -> int:
+    """Deterministic 63-bit seed of one flight."""
+    ss = np.random.SeedSequence([campaign_seed, zlib.crc32(config.encode()), index])
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def fly_one(controller: str, scenario, seed: int, backend: str, fmu_dir: str | None) -> tuple[dict, float]:
+    """Task run on a worker: one seeded flight, its KPIs and its wall time."""
+    t0 = time.perf_counter()
+    result = fly(controller, scenario.with_seed(seed), backend, None, Path(fmu_dir) if fmu_dir else None)
+    return result.kpis.to_dict(), time.perf_counter() - t0
+
+
+def summarise(rows: list[dict]) -> dict:
+    ok = [r for r in rows if not r["diverged"]]
+    out: dict = {"runs": len(rows), "diverged": len(rows) - len(ok)}
+    for k in KPI_NAMES:
+        vals = np.array([r[k] for r in ok], dtype=float)
+        out[k] = {"mean": float(vals.mean()) if len(vals) else None,
+                  "std": float(vals.std(ddof=1)) if len(vals) > 1 else (0.0 if len(vals) else None)}
+    times = [r["diverged_at"] for r in rows if r["diverged"]]
+    if times:
+        out["diverged_at"] = {"mean": float(np.mean(times)), "min": float(np.min(times)), "max": float(np.max(times))}
+    return out
+
+
+def table_markdown(table: dict) -> str:
+    names = list(table)
+    lines = ["| KPI | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    units = {"e_p": "m", "e_a": "deg", "u_n": "Hz^2", "u_e": "Hz"}
+    for k in KPI_NAMES:
+        cells = []
+        for n in names:
+            m = table[n][k]
+            cells.append("--" if m["mean"] is None else f"{m['mean']:.4g} ± {m['std']:.2g}")
+        lines.append(f"| {k} [{units[k]}] | " + " | ".join(cells) + " |")
+        paper = []
+        for n in names:
+            p = PAPER_TABLE.get(n, "n/a")
+            paper.append("n/a" if p == "n/a" else ("--" if p is None else f"{p[k]:.4g}"))
+        lines.append(f"| {k} paper | " + " | ".join(paper) + " |")
+    lines.append("| runs | " + " | ".join(str(table[n]["runs"]) for n in names) + " |")
+    lines.append("| diverged | " + " | ".join(
+        f"{table[n]['diverged']}" + (f" (at {table[n]['diverged_at']['mean']:.1f} s)" if table[n]["diverged"] else "")
+        for n in names) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table_csv(table: dict) -> str:
+    rows = ["configuration,runs,diverged,diverged_at_mean," + ",".join(f"{k}_mean,{k}_std,{k}_paper" for k in KPI_NAMES)]
+    for n, t in table.items():
+        p = PAPER_TABLE.get(n)
+        cells = [n, str(t["runs"]), str(t["diverged"]), str(t.get("diverged_at", {}).get("mean", ""))]
+        for k in KPI_NAMES:
+            cells += ["" if t[k]["mean"] is None else repr(t[k]["mean"]),
+                      "" if t[k]["std"] is None else repr(t[k]["std"]), "" if not p else repr(p[k])]
+        rows.append(",".join(cells))
+    return "\n".join(rows) + "\n"
+
+
+def boxplots(store: Store, names: list[str], runs: int, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4))
+    units = {"e_p": "m", "e_a": "deg", "u_n": "Hz^2", "u_e": "Hz"}
+    for ax, k in zip(axes, KPI_NAMES):
+        data = [[r[k] for r in store.rows(n, runs) if not r["diverged"]] or [np.nan] for n in names]
+        ax.boxplot(data, showfliers=True)
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=30)
+        ax.set_title(f"{k} [{units[k]}]")
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=100), mode="wb")
+    plt.close(fig)
+
+
+def _client(workers: int | None, scheduler: str | None):
+    from dask.distributed import Client, LocalCluster
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as exc:
+            raise CampaignError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    n = workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers: int | None = None,
+                 scheduler: str | None = None, backend: str = "core", overrides: dict | None = None,
+                 fmu_dir: str | None = None, quiet: bool = False) -> dict:
+    if runs < 1:
+        raise CampaignError(f"--runs {runs}: a campaign needs at least one flight per configuration")
+    if workers is not None and workers < 1:
+        raise CampaignError(f"--workers {workers}: need at least one worker")
+    overrides = overrides or {}
+    scenarios = {c.name: apply_overrides(load_scenario(c.scenario), **overrides) for c in configs}
+    store = Store(Path(out) / "store.sqlite")
+    try:
+        for c in configs:
+            store.register(c.name, {"controller": c.controller, "backend": backend, "version": __version__,
+                                    "campaign_seed": seed, "scenario": _scenario_dict(scenarios[c.name])})
+        todo = [(c, i) for c in configs for i in sorted(set(range(runs)) - store.done(c.name))]
+        if todo:
+            _execute(store, todo, scenarios, seed, backend, fmu_dir, workers, scheduler, quiet)
+        table = {c.name: summarise(store.rows(c.name, runs)) for c in configs}
+        out = Path(out)
+        atomic_write(out / "table.md", lambda f: f.write(table_markdown(table)))
+        atomic_write(out / "table.csv", lambda f: f.write(table_csv(table)))
+        write_json(out / "table.json", table)
+        boxplots(store, [c.name for c in configs], runs, out / "boxplots.png")
+        return table
+    finally:
+        store.close()
+
+
+def _execute(store, todo, scenarios, seed, backend, fmu_dir, workers, scheduler, quiet) -> None:
+    from dask.distributed import as_completed
+    client, cluster = _client(workers, scheduler)
+    t0 = time.perf_counter()
+    n_done = 0
+    try:
+        futures = {}
+        for c, i in todo:
+            s = flight_seed(seed, c.name, i)
+            f = client.submit(fly_one, c.controller, scenarios[c.name], s, backend, fmu_dir,
+                              key=f"flight-{c.name}-{i}-{s}", pure=False)
+            futures[f] = (c.name, i, s)
+        for f in as_completed(futures):
+            name, i, s = futures[f]
+            kpis, wall = f.result()
+            store.add(name, i, s, kpis, wall)
+            n_done += 1
+            if not quiet:
+                el = time.perf_counter() - t0
+                rate = n_done / el
+                sys.stderr.write(f"\rcampaign [{n_done}/{len(todo)}] {60 * rate:6.1f} flights/min, "
+                                 f"eta {(len(todo) - n_done) / rate:6.0f} s")
+                sys.stderr.flush()
+        if not quiet:
+            sys.stderr.write("\n")
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--runs", type=int, default=500, help="flights per configuration (default 500)")
+    p.add_argument("--configs", default=",".join(PAPER_CONFIGS),
+                   help=f"comma-separated <controller>-<scenario> (default {','.join(PAPER_CONFIGS)})")
+    p.add_argument("--seed", type=int, default=1, help="campaign seed (default 1)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: every core)")
+    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--out", default="campaign", help="campaign folder (default ./campaign); rerun to resume")
+    p.add_argument("--backend", default="core", choices=BACKENDS, help="flight backend (default core)")
+    p.add_argument("--fmu-dir", default=None, help="folder of built FMUs for --backend fmu")
+    p.add_argument("--duration", type=float, default=None, help="flight duration [s] (default: the scenario's)")
+    p.add_argument("--json", action="store_true", help="print the final table as one JSON object")
+    p.add_argument("--quiet", action="store_true")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        configs = [parse_config(c.strip()) for c in args.configs.split(",") if c.strip()]
+        if not configs:
+            raise CampaignError("--configs is empty")
+        if len({c.name for c in configs}) != len(configs):
+            raise CampaignError("--configs names a configuration twice")
+        table = run_campaign(configs, args.runs, args.seed, Path(args.out), args.workers, args.scheduler,
+                             args.backend, {"duration": args.duration}, args.fmu_dir, args.quiet or args.json)
+    except (CampaignError, StoreError, ScenarioError, ValueError) as exc:
+        print(f"tedhr campaign: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(table))
+    elif not args.quiet:
+        print(table_markdown(table))
+        print(f"results in {args.out}/ (table.md, table.csv, boxplots.png, store.sqlite)")
+    return 0
+
+
+__all__ = ["run_campaign", "flight_seed", "summarise", "main", "add_arguments"]

@@ -1,0 +1,307 @@
+"""The fmpy co-simulation master: reference, sensors, controller, plant and wind FMUs in a loop.
+
+It runs the same timeline as the in-process loop (:func:`tedhr_fmu.loop.event_schedule`):
+control steps at t_k = k / rate with u held, plant (and wind) communication points at every
+control instant and at every delayed sampling instant t_k - t_f, so the controller's sample
+at t_k is the plant output at exactly t_k - t_f. Per plant interval [t, t'] (Gauss-Seidel):
+
+    wind.doStep(t_w, t - t_w)   with the plant's p, v at t   -> wind, rho at t
+    plant.doStep(t, t' - t)     with u, wind, rho held       -> state at t'
+
+and per control instant t_k: sensors (delayed state in, one noise draw), reference (outputs
+at t_k), controller (u at t_k). FMI adds no physics: with the same seeds the trajectories
+equal the in-process loop's (tests/test_master.py).
+
+An :class:`FmuSystem` instantiates each FMU once and serves many flights through fmi2Reset.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from tedhr_fmu.kpis import KpiAccumulator
+from tedhr_fmu.loop import CONTROL, SAMPLE, SERIES_COLUMNS, FlightResult, event_schedule
+from tedhr_fmu.references import SCHEDULES
+from tedhr_fmu.scenarios import Scenario
+
+MODELS = ("TedhrPlant", "TedhrWind", "TedhrReference", "TedhrSensors", "TedhrFC", "TedhrHC")
+_EPS = 1e-12
+
+
+class FmuMissing(RuntimeError):
+    pass
+
+
+def default_fmu_dir() -> Path:
+    import fmus
+    return Path(fmus.__file__).resolve().parent / "build"
+
+
+def ensure_fmus(fmu_dir: Path | None) -> Path:
+    """The folder of built FMUs; the default folder is built on first use."""
+    explicit = fmu_dir is not None
+    d = Path(fmu_dir) if explicit else default_fmu_dir()
+    missing = [m for m in MODELS if not (d / f"{m}.fmu").is_file()]
+    if missing and not explicit:
+        from fmus.build import build_all
+        build_all(d)
+        missing = [m for m in MODELS if not (d / f"{m}.fmu").is_file()]
+    if missing:
+        raise FmuMissing(f"missing FMU(s) {', '.join(m + '.fmu' for m in missing)} in {d}; "
+                         f"build them with `tedhr build-fmus --out {d}`")
+    return d
+
+
+def indexed(name: str, n: int) -> list[str]:
+    return [name] if n == 1 else [f"{name}[{i + 1}]" for i in range(n)]
+
+
+class Fmu:
+    """One FMU instance through fmpy, with preallocated ctypes buffers for fast get/set."""
+
+    def __init__(self, path: Path, instance: str) -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+        self.path = path
+        self.md = read_model_description(str(path))
+        self.unzip = extract(str(path))
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.messages: list[str] = []
+
+        def logger(component, instance_name, status, category, message):
+            self.messages.append(message.decode(errors="replace") if isinstance(message, bytes) else str(message))
+
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
+        self.fmu.instantiate(loggingOn=True, callbacks=None)
+        self._fresh = True
+
+    def vr(self, names: list[str]) -> "ctypes.Array":
+        from fmpy.fmi2 import fmi2ValueReference
+        try:
+            refs = [self.vars[n].valueReference for n in names]
+        except KeyError as e:
+            raise FmuMissing(f"{self.path.name} has no variable {e.args[0]!r}: rebuild the FMUs") from None
+        return (fmi2ValueReference * len(refs))(*refs)
+
+    def getter(self, names: list[str]) -> Callable[[], np.ndarray]:
+        from fmpy.fmi2 import fmi2Real
+        vr = self.vr(names)
+        buf = (fmi2Real * len(names))()
+        arr = np.ctypeslib.as_array(buf)
+        call, comp, n = self.fmu.fmi2GetReal, self.fmu.component, len(names)
+
+        def get() -> np.ndarray:
+            call(comp, vr, n, buf)
+            return arr.copy()
+        return get
+
+    def setter(self, names: list[str]) -> Callable[[np.ndarray], None]:
+        from fmpy.fmi2 import fmi2Real
+        vr = self.vr(names)
+        buf = (fmi2Real * len(names))()
+        arr = np.ctypeslib.as_array(buf)
+        call, comp, n = self.fmu.fmi2SetReal, self.fmu.component, len(names)
+
+        def put(values: np.ndarray) -> None:
+            arr[:] = values
+            call(comp, vr, n, buf)
+        return put
+
+    def start(self, params: dict) -> None:
+        """fmi2Reset (except the first time), set parameters, initialise at t = 0."""
+        if not self._fresh:
+            self.fmu.reset()
+        self._fresh = False
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        for name, value in params.items():
+            self.set_param(name, value)
+        self.fmu.exitInitializationMode()
+
+    def set_param(self, name: str, value) -> None:
+        if isinstance(value, (tuple, list)):
+            for i, x in enumerate(value):
+                self.set_param(f"{name}[{i + 1}]", x)
+            return
+        v = self.vars.get(name)
+        if v is None:
+            raise FmuMissing(f"{self.path.name} has no parameter {name!r}: rebuild the FMUs")
+        ref = [v.valueReference]
+        if v.type == "Real":
+            self.fmu.setReal(ref, [float(value)])
+        elif v.type == "Integer":
+            self.fmu.setInteger(ref, [int(value)])
+        elif v.type == "Boolean":
+            self.fmu.setBoolean(ref, [bool(value)])
+        elif v.type == "String":
+            self.fmu.setString(ref, [str(value)])
+
+    def step(self, t: float, h: float) -> None:
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+    def close(self) -> None:
+        try:
+            self.fmu.terminate()
+        finally:
+            self.fmu.freeInstance()
+
+
+_REF_OUT = ["p_r", "v_r", "a_r", "j_r", "euler_r", "euler_r_dot", "euler_r_ddot", "q_r", "omega_r", "omega_r_dot"]
+_REF_N = [3, 3, 3, 3, 3, 3, 3, 4, 3, 3]
+
+
+def _names(pairs) -> list[str]:
+    out: list[str] = []
+    for name, n in pairs:
+        out += indexed(name, n)
+    return out
+
+
+class FmuSystem:
+    """The closed loop of FMUs for one controller; ``fly`` may be called many times."""
+
+    def __init__(self, controller: str, fmu_dir: Path | None = None) -> None:
+        d = ensure_fmus(fmu_dir)
+        self.controller = controller
+        ctrl_model = "TedhrFC" if controller == "fc" else "TedhrHC"
+        self.plant = Fmu(d / "TedhrPlant.fmu", "plant")
+        self.wind = Fmu(d / "TedhrWind.fmu", "wind")
+        self.ref = Fmu(d / "TedhrReference.fmu", "reference")
+        self.sens = Fmu(d / "TedhrSensors.fmu", "sensors")
+        self.ctrl = Fmu(d / f"{ctrl_model}.fmu", "controller")
+        state = [("p", 3), ("v", 3), ("q", 4), ("omega", 3)]
+        self.get_state = self.plant.getter(_names(state))
+        self.get_plant_extra = self.plant.getter(_names([("euler", 3), ("f_aero", 3), ("u_applied", 6)]))
+        self.set_plant_in = self.plant.setter(_names([("u", 6), ("wind", 3), ("rho", 1)]))
+        self.set_wind_in = self.wind.setter(_names([("p", 3), ("v", 3)]))
+        self.get_wind = self.wind.getter(_names([("wind", 3), ("rho", 1)]))
+        self.set_sens_in = self.sens.setter(_names(state))
+        self.get_meas = self.sens.getter(_names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3), ("omega_m", 3)]))
+        self.get_ref = self.ref.getter(_names(zip(_REF_OUT, _REF_N)))
+        self.set_ctrl_in = self.ctrl.setter(_names([("p", 3), ("v", 3), ("q", 4), ("euler", 3), ("omega", 3)]
+                                                   + list(zip(_REF_OUT, _REF_N))))
+        self.get_u = self.ctrl.getter(indexed("u", 6))
+
+    def close(self) -> None:
+        for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl):
+            f.close()
+
+    def _start(self, sc: Scenario) -> None:
+        ref = sc.reference
+        self.plant.start({**sc.vehicle.to_dict(), "max_step": sc.timing.max_step})
+        self.wind.start(sc.wind.to_dict())
+        self.ref.start({"scenario": list(SCHEDULES).index(ref.attitude), "radius": ref.radius,
+                        "height": ref.height, "period": ref.period, "t_takeoff": ref.t_takeoff})
+        self.sens.start(sc.sensors.to_dict())
+        self.ctrl.start({**sc.vehicle.to_dict(), "rate": sc.timing.rate,
+                         **({"rate_feedforward": self.controller == "hcplus"} if self.controller != "fc" else {})})
+
+    def fly(self, sc: Scenario, progress: Callable[[float], None] | None = None, record: bool = True) -> FlightResult:
+        from fmpy.fmi1 import FMICallException
+        for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl):
+            f.messages.clear()
+        try:
+            return self._fly(sc, progress, record)
+        except FMICallException as exc:
+            log = "; ".join(m for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl) for m in f.messages)
+            raise RuntimeError(f"an FMU reported an error ({exc}): {log}") from None
+
+    def _fly(self, sc: Scenario, progress, record: bool) -> FlightResult:
+        timing = sc.timing
+        rate, dt = timing.rate, 1.0 / timing.rate
+        self._start(sc)
+        acc = KpiAccumulator(sc.vehicle.spin_max, sc.kpi.diverge_distance)
+        n = int(round(timing.duration * rate))
+        rec = {k: np.full((n, w), np.nan) for k, (_, w) in SERIES_COLUMNS.items()} if record else None
+        x = self.get_state()
+        x_init = x.copy()
+        buffer: dict[int, np.ndarray] = {}
+        u = np.zeros(6)
+        wind_rho = self.get_wind()
+        t_wind = 0.0
+        t_cur = 0.0
+        pending = None  # (k, p, p_r, q, q_r, u) waiting for u_applied from the next plant step
+        last = -1
+        diverged = False
+
+        def advance(t_to: float) -> None:
+            nonlocal t_cur, t_wind, wind_rho, x, pending, diverged
+            if t_cur > t_wind + _EPS:
+                self.set_wind_in(x[0:6])
+                self.wind.step(t_wind, t_cur - t_wind)
+                t_wind = t_cur
+                wind_rho = self.get_wind()
+            self.set_plant_in(np.concatenate([u, wind_rho]))
+            self.plant.step(t_cur, t_to - t_cur)
+            t_cur = t_to
+            x = self.get_state()
+            if pending is not None:
+                u_app = self.get_plant_extra()[6:12]
+                k, row = pending
+                if rec is not None:
+                    rec["u_applied"][k] = u_app
+                diverged = acc.add(row["t"], row["p"], row["p_r"], row["q"], row["q_r"], row["u"], u_app)
+                pending = None
+
+        t_prev_ctrl = None
+        for te, kind, k in event_schedule(rate, timing.delay, timing.duration):
+            if te > t_cur + _EPS:
+                advance(te)
+                if diverged:
+                    break
+            if kind == SAMPLE:
+                buffer[k] = x.copy()
+                continue
+            t_k = k / rate  # the same float as the in-process loop
+            xs = buffer.pop(k, x_init)
+            self.set_sens_in(xs)
+            self.sens.step(t_k, dt)
+            meas = self.get_meas()
+            if t_prev_ctrl is not None:
+                self.ref.step(t_prev_ctrl, t_k - t_prev_ctrl)
+            r = self.get_ref()
+            self.set_ctrl_in(np.concatenate([meas, r]))
+            self.ctrl.step(t_k, dt)
+            t_prev_ctrl = t_k
+            u = self.get_u()
+            last = k
+            if progress is not None and k % int(rate) == 0:
+                progress(k / n)
+            extra = self.get_plant_extra()
+            row = {"t": t_k, "p": x[0:3], "v": x[3:6], "q": x[6:10], "euler": extra[0:3], "omega": x[10:13],
+                   "p_r": r[0:3], "euler_r": r[12:15], "q_r": r[21:25], "u": u, "wind": wind_rho[0:3],
+                   "rho": wind_rho[3], "f_aero": extra[3:6]}
+            if rec is not None:
+                for key, val in row.items():
+                    rec[key][k] = val
+            pending = (k, row)
+            if not np.all(np.isfinite(u)):
+                break
+        else:
+            end = n * dt
+            if end > t_cur + _EPS:
+                advance(end)
+        if pending is not None:  # run cut short before the plant applied the last u
+            k, row = pending
+            acc.add(row["t"], row["p"], row["p_r"], row["q"], row["q_r"], row["u"], row["u"])
+        series = ({k: v[: last + 1, 0] if v.shape[1] == 1 else v[: last + 1] for k, v in rec.items()}
+                  if rec is not None else {})
+        return FlightResult(acc.result(), series)
+
+
+_SYSTEMS: dict[tuple[str, str], FmuSystem] = {}
+
+
+def fly_fmus(controller: str, sc: Scenario, fmu_dir: Path | None = None,
+             progress: Callable[[float], None] | None = None, record: bool = True) -> FlightResult:
+    """One flight through the FMUs; the instances are kept and reset for the next flight."""
+    key = (controller, str(fmu_dir))
+    system = _SYSTEMS.get(key)
+    if system is None:
+        system = _SYSTEMS[key] = FmuSystem(controller, fmu_dir)
+    return system.fly(sc, progress, record)

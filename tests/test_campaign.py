@@ -1,0 +1,152 @@
+"""Monte-Carlo campaigns on real Dask clusters: LocalCluster, scheduler + worker processes,
+resume after SIGKILL, determinism across worker counts, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from orchestrator.campaign import flight_seed, run_campaign
+from orchestrator.configs import parse_config
+
+BIN = Path(sys.executable).parent
+CONFIGS = [parse_config("fc-A"), parse_config("hc-B")]
+SHORT = {"duration": 2.0}
+
+
+def tedhr(*args, timeout=180):
+    return subprocess.run([str(BIN / "tedhr"), *args], capture_output=True, text=True, timeout=timeout)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def rows(path: Path) -> list[tuple]:
+    with sqlite3.connect(path / "store.sqlite") as db:
+        return db.execute("SELECT config, idx, seed, e_p, e_a, u_n, u_e, diverged FROM flights "
+                          "ORDER BY config, idx").fetchall()
+
+
+@pytest.fixture(scope="module")
+def reference_table(tmp_path_factory):
+    """4 flights x 2 configurations on an embedded LocalCluster with 2 worker processes."""
+    out = tmp_path_factory.mktemp("local2")
+    table = run_campaign(CONFIGS, 4, 7, out, workers=2, overrides=SHORT, quiet=True)
+    return table, out
+
+
+def test_local_cluster_campaign(reference_table):
+    table, out = reference_table
+    assert set(table) == {"fc-A", "hc-B"}
+    for t in table.values():
+        assert t["runs"] == 4 and t["diverged"] == 0
+        assert 0 < t["e_p"]["mean"] < 0.5 and t["e_p"]["std"] > 0  # seeds differ between flights
+    for name in ("table.md", "table.csv", "table.json", "boxplots.png"):
+        assert (out / name).stat().st_size > 0
+    assert len(rows(out)) == 8
+    assert "0.042" in (out / "table.md").read_text()  # the paper's FC-A e_p beside ours
+
+
+def test_determinism_one_worker(reference_table, tmp_path):
+    table, _ = reference_table
+    assert run_campaign(CONFIGS, 4, 7, tmp_path, workers=1, overrides=SHORT, quiet=True) == table
+
+
+def test_scheduler_and_worker_processes(reference_table, tmp_path):
+    """A `dask scheduler` and a `dask worker` process on loopback give the identical table."""
+    table, _ = reference_table
+    port = free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    sched = subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                              "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = subprocess.Popen([str(BIN / "dask"), "worker", addr, "--nworkers", "2", "--nthreads", "1",
+                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        r = tedhr("campaign", "--runs", "4", "--configs", "fc-A,hc-B", "--seed", "7", "--duration", "2",
+                  "--scheduler", addr, "--out", str(tmp_path), "--json")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout) == json.loads(json.dumps(table))
+    finally:
+        for p in (worker, sched):
+            p.terminate()
+        for p in (worker, sched):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_resume_after_sigkill(tmp_path):
+    """Kill the campaign with SIGKILL mid-way, rerun: same table as uninterrupted, each flight once."""
+    args = ["campaign", "--runs", "10", "--configs", "fc-A,hc-B", "--seed", "3", "--duration", "2",
+            "--workers", "2", "--quiet"]
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([str(BIN / "tedhr"), *args, "--out", str(killed)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        n = 0
+        while time.time() < deadline:
+            if (killed / "store.sqlite").exists():
+                try:
+                    n = len(rows(killed))
+                except sqlite3.OperationalError:
+                    n = 0
+                if 3 <= n:
+                    break
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    partial = rows(killed)
+    assert 3 <= len(partial) < 20, len(partial)
+    r = tedhr(*args, "--out", str(killed))
+    assert r.returncode == 0, r.stderr
+    full = tedhr(*args, "--out", str(tmp_path / "full"))
+    assert full.returncode == 0, full.stderr
+    resumed = rows(killed)
+    assert len(resumed) == 20 and len({(c, i) for c, i, *_ in resumed}) == 20
+    assert resumed == rows(tmp_path / "full")
+    assert set(partial) <= set(resumed)  # nothing stored before the kill was changed
+    assert json.loads((killed / "table.json").read_text()) == json.loads((tmp_path / "full" / "table.json").read_text())
+
+
+def test_seeds_are_deterministic_and_distinct():
+    assert flight_seed(1, "fc-A", 0) == flight_seed(1, "fc-A", 0)
+    seeds = {flight_seed(1, c, i) for c in ("fc-A", "hc-A") for i in range(100)}
+    assert len(seeds) == 200
+    assert flight_seed(2, "fc-A", 0) != flight_seed(1, "fc-A", 0)
+
+
+def test_bad_input_is_refused_and_store_survives(tmp_path):
+    r = tedhr("campaign", "--configs", "pid-A", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "bad configuration 'pid-A'" in r.stderr
+    r = tedhr("campaign", "--runs", "0", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "at least one flight" in r.stderr
+    r = tedhr("campaign", "--configs", "fc-nosuch", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "unknown scenario 'nosuch'" in r.stderr
+    port = free_port()
+    r = tedhr("campaign", "--runs", "1", "--configs", "fc-A", "--scheduler", f"tcp://127.0.0.1:{port}",
+              "--out", str(tmp_path / "y"), timeout=120)
+    assert r.returncode == 2 and "cannot reach the Dask scheduler" in r.stderr
+    # a changed configuration under the same name is refused; stored flights stay as they were
+    ok = tedhr("campaign", "--runs", "2", "--configs", "fc-A", "--duration", "1", "--workers", "1",
+               "--out", str(tmp_path / "z"), "--quiet")
+    assert ok.returncode == 0, ok.stderr
+    before = rows(tmp_path / "z")
+    r = tedhr("campaign", "--runs", "2", "--configs", "fc-A", "--duration", "2", "--workers", "1",
+              "--out", str(tmp_path / "z"), "--quiet")
+    assert r.returncode == 2 and "different settings" in r.stderr
+    assert rows(tmp_path / "z") == before

@@ -1,0 +1,430 @@
+"""The FMUs as an importer sees them: built once with pythonfmu, loaded alone through fmpy.
+
+Truth is independent of the slaves: the core objects called directly, the MIL-F-8785C
+log law and the 1976 density table, the hover equilibrium, and a test-side list of the
+dimensionless variables (every other Real must declare a unit).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import textwrap
+import zipfile
+from ctypes import byref
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+fmpy = pytest.importorskip("fmpy")
+from fmpy import extract, read_model_description  # noqa: E402
+from fmpy.fmi1 import FMICallException  # noqa: E402
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,  # noqa: E402
+                       fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2Error)
+from fmpy.validation import validate_fmu  # noqa: E402
+
+from tedhr_fmu.controllers import make_controller  # noqa: E402
+from tedhr_fmu.geometry import hover_input  # noqa: E402
+from tedhr_fmu.params import SensorParams, VehicleParams  # noqa: E402
+from tedhr_fmu.references import make_reference  # noqa: E402
+from tedhr_fmu.rotations import euler_to_quat  # noqa: E402
+from tedhr_fmu.sensors import Sensors, exact_measurement  # noqa: E402
+
+MODELS = ("TedhrPlant", "TedhrWind", "TedhrReference", "TedhrSensors", "TedhrFC", "TedhrHC")
+FT = 0.3048
+# Real variables that are dimensionless by nature (test-side list, not the slaves' table)
+DIMENSIONLESS = {"q", "q_r", "q_m", "q_start", "drag_coefficient", "f_min_ratio",
+                 "q_p", "q_v", "q_att", "q_omega", "r_f", "r_tau"}
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory) -> dict[str, Path]:
+    from fmus.build import build_all
+    out = tmp_path_factory.mktemp("fmus")
+    paths = build_all(out)
+    return {p.stem: p for p in paths}
+
+
+class Loaded:
+    """One FMU instance through fmpy, with its log messages captured."""
+
+    def __init__(self, path: Path, name: str = "inst"):
+        self.md = read_model_description(str(path))
+        self.dir = extract(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.types = {v.name: v.type for v in self.md.modelVariables}
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self.logs: list[tuple[int, str]] = []
+
+        def logger(env, inst, status, category, message):
+            self.logs.append((status, message.decode("utf-8", "replace")))
+
+        from fmpy.fmi1 import calloc, free
+        self._cb = fmi2CallbackFunctions()
+        self._cb.logger = fmi2CallbackLoggerTYPE(logger)
+        self._cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.fmu.instantiate(callbacks=self._cb, loggingOn=True)
+        self.t = 0.0
+
+    def init(self, **params):
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.set(**params)
+        self.fmu.exitInitializationMode()
+        self.t = 0.0
+
+    def set(self, **values):
+        for name, value in values.items():
+            if np.ndim(value) == 0:
+                self._set1(name, value)
+            else:
+                for i, x in enumerate(np.asarray(value).reshape(-1)):
+                    self._set1(f"{name}[{i + 1}]", x)
+
+    def _set1(self, name, value):
+        vr, kind = [self.vr[name]], self.types[name]
+        if kind == "Real":
+            self.fmu.setReal(vr, [float(value)])
+        elif kind == "Integer":
+            self.fmu.setInteger(vr, [int(value)])
+        elif kind == "Boolean":
+            self.fmu.setBoolean(vr, [bool(value)])
+        else:
+            self.fmu.setString(vr, [str(value)])
+
+    def get(self, name: str, n: int | None = None) -> np.ndarray:
+        names = [name] if n is None else [f"{name}[{i + 1}]" for i in range(n)]
+        return np.array(self.fmu.getReal([self.vr[x] for x in names]))
+
+    def step(self, h: float):
+        self.fmu.doStep(self.t, h)
+        self.t += h
+
+    def close(self):
+        try:
+            self.fmu.terminate()
+        finally:
+            self.fmu.freeInstance()
+
+
+# ------------------------------------------------------------------ model descriptions
+@pytest.mark.parametrize("model", MODELS)
+def test_validates_and_declares_units(built, model):
+    path = built[model]
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path))
+    defined = {u.name for u in md.unitDefinitions}
+    missing = []
+    for v in md.modelVariables:
+        base = v.name.split("[")[0]
+        if v.type == "Real" and base not in DIMENSIONLESS:
+            if v.unit is None:
+                missing.append(v.name)
+            else:
+                assert v.unit in defined
+    assert missing == []
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canHandleVariableCommunicationStepSize
+    names = {v.name for v in md.modelVariables}
+    # DESIGN.md section 8 names
+    expect = {"TedhrPlant": ["u[6]", "wind[3]", "rho", "p[3]", "v[3]", "q[4]", "omega[3]", "euler[3]",
+                             "f_aero[3]", "u_applied[6]", "mass", "tilt_alpha", "c_f", "inertia[9]"],
+              "TedhrWind": ["p[3]", "v[3]", "wind[3]", "rho", "seed", "w20"],
+              "TedhrReference": ["p_r[3]", "v_r[3]", "a_r[3]", "j_r[3]", "euler_r[3]", "euler_r_dot[3]",
+                                 "euler_r_ddot[3]", "q_r[4]", "scenario", "radius"],
+              "TedhrSensors": ["p[3]", "v[3]", "q[4]", "omega[3]", "p_m[3]", "v_m[3]", "euler_m[3]",
+                               "q_m[4]", "omega_m[3]", "seed", "enabled"],
+              "TedhrFC": ["p[3]", "v[3]", "q[4]", "euler[3]", "omega[3]", "p_r[3]", "q_r[4]", "u[6]", "q_p"],
+              "TedhrHC": ["p[3]", "q[4]", "euler[3]", "j_r[3]", "u[6]", "k_pp", "rate_feedforward"]}[model]
+    assert set(expect) <= names
+    with zipfile.ZipFile(path) as z:
+        files = set(z.namelist())
+        manifest = json.loads(z.read("resources/tedhr_manifest.json"))
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    assert "resources/tedhr_fmu/dynamics.py" in files and "resources/fmus/slaves.py" in files
+    assert set(manifest["packages"]) == {"tedhr_fmu", "fmus"}
+    mass = [sv for sv in root.iter("ScalarVariable") if sv.get("name") == "mass"]
+    if mass:
+        assert float(mass[0].find("Real").get("start")) == VehicleParams().mass
+        assert mass[0].find("Real").get("unit") == "kg"
+
+
+# ------------------------------------------------------------------ plant
+def test_plant_hover_stays_put_with_variable_steps(built):
+    from tedhr_fmu.dynamics import Plant
+    f = Loaded(built["TedhrPlant"])
+    try:
+        f.init(p_start=[0.5, -0.2, 1.0])
+        u = hover_input(VehicleParams())
+        f.set(u=u)
+        core = Plant(VehicleParams(), 0.005, np.array([0.5, -0.2, 1.0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0]))
+        for h in [0.01, 0.003, 0.017, 0.0, 0.25, 0.01] * 5:
+            f.step(h)
+            core.advance(h, u)
+        p, v, q = f.get("p", 3), f.get("v", 3), f.get("q", 4)
+        assert f.t > 1.4
+        np.testing.assert_allclose(p, [0.5, -0.2, 1.0], atol=1e-9)
+        np.testing.assert_allclose(v, 0.0, atol=1e-9)
+        np.testing.assert_allclose(q, [1, 0, 0, 0], atol=1e-12)
+        np.testing.assert_array_equal(p, core.p)  # the adapter adds nothing
+        np.testing.assert_allclose(f.get("u_applied", 6), u, rtol=1e-15)
+        f.set(u=np.full(6, 1e5))  # saturated by the plant (outputs change at doStep)
+        f.step(0.001)
+        np.testing.assert_array_equal(f.get("u_applied", 6), np.full(6, 83.5 ** 2))
+    finally:
+        f.close()
+
+
+# ------------------------------------------------------------------ wind
+def test_wind_shear_and_density(built):
+    f = Loaded(built["TedhrWind"])
+    try:
+        f.init(w20=10.0, turbulence=False, p=[0.0, 0.0, 20 * FT])
+        np.testing.assert_allclose(f.get("wind", 3), [10.0, 0.0, 0.0], rtol=1e-12, atol=1e-12)
+        f.set(p=[0.0, 0.0, 6.0])
+        f.step(0.01)
+        expect = 10.0 * math.log(6.0 / FT / 0.15) / math.log(20.0 / 0.15)
+        np.testing.assert_allclose(f.get("wind", 3), [expect, 0.0, 0.0], rtol=1e-12, atol=1e-12)
+        assert 9.9 < expect < 10.0
+        f.set(p=[0.0, 0.0, 0.0])
+        f.step(0.01)
+        assert f.get("rho")[0] == pytest.approx(1.2250, abs=5e-5)
+        np.testing.assert_array_equal(f.get("wind", 3), 0.0)  # below z0: no shear
+        f.set(p=[0.0, 0.0, 1000.0])
+        f.step(0.01)
+        assert f.get("rho")[0] == pytest.approx(1.1117, abs=2e-4)  # 1976 table (geometric ~ geopotential)
+    finally:
+        f.close()
+
+
+# ------------------------------------------------------------------ reference
+@pytest.mark.parametrize("scenario,name", [(0, "steps"), (1, "ramps"), (2, "level")])
+def test_reference_reproduces_core(built, scenario, name):
+    f = Loaded(built["TedhrReference"])
+    try:
+        f.init(scenario=scenario, radius=1.5, period=8.0)
+        ref = make_reference(name, radius=1.5, period=8.0)
+        for h in [0.0, 0.37, 1.1, 2.9, 5.2, 7.0, 13.3, 0.01]:
+            if h:
+                f.step(h)
+            s = ref.sample(f.t)
+            for out, val in (("p_r", s.p), ("v_r", s.v), ("a_r", s.a), ("j_r", s.j), ("euler_r", s.euler),
+                             ("euler_r_dot", s.euler_dot), ("euler_r_ddot", s.euler_ddot), ("q_r", s.q),
+                             ("omega_r", s.omega), ("omega_r_dot", s.omega_dot)):
+                np.testing.assert_array_equal(f.get(out, len(val)), val, err_msg=f"{out} at {f.t}")
+    finally:
+        f.close()
+
+
+# ------------------------------------------------------------------ sensors
+def test_sensors_reproduce_core_noise(built):
+    f = Loaded(built["TedhrSensors"])
+    try:
+        f.init(seed=1234)
+        core = Sensors(SensorParams(seed=1234))
+        rng = np.random.default_rng(5)
+        for _ in range(20):
+            p, v, w = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+            q = euler_to_quat(rng.uniform(-0.5, 0.5, 3))
+            f.set(p=p, v=v, q=q, omega=w)
+            f.step(0.01)
+            m = core.measure(p, v, q, w)
+            for out, val in (("p_m", m.p), ("v_m", m.v), ("euler_m", m.euler), ("q_m", m.q), ("omega_m", m.omega)):
+                np.testing.assert_array_equal(f.get(out, len(val)), val)
+        assert not np.array_equal(f.get("p_m", 3), p)  # noise is on
+    finally:
+        f.close()
+
+
+# ------------------------------------------------------------------ controllers
+def _controller_inputs(k: int, ref):
+    s = ref.sample(3.0 + 0.01 * k)
+    e = s.euler + 0.02 * np.sin([k, k + 1, k + 2])
+    meas = exact_measurement(s.p + 0.05 * np.cos([k, 2 * k, 3 * k]), s.v + 0.01, euler_to_quat(e), s.omega + 0.01)
+    return s, meas
+
+
+@pytest.mark.parametrize("model,name,extra", [("TedhrFC", "fc", {}), ("TedhrHC", "hc", {}),
+                                               ("TedhrHC", "hcplus", {"rate_feedforward": True})])
+def test_controller_matches_core(built, model, name, extra):
+    f = Loaded(built[model])
+    try:
+        f.init(**extra)
+        ctrl = make_controller(name)
+        ref = make_reference("ramps")
+        for k in range(30):
+            s, m = _controller_inputs(k, ref)
+            f.set(p=m.p, v=m.v, q=m.q, euler=m.euler, omega=m.omega, p_r=s.p, v_r=s.v, a_r=s.a, j_r=s.j,
+                  euler_r=s.euler, euler_r_dot=s.euler_dot, euler_r_ddot=s.euler_ddot, q_r=s.q,
+                  omega_r=s.omega, omega_r_dot=s.omega_dot)
+            t = f.t
+            f.step(0.01)
+            np.testing.assert_array_equal(f.get("u", 6), ctrl.step(t, m, s))
+    finally:
+        f.close()
+
+
+# ------------------------------------------------------------------ reset and FMU state
+def _run_wind(f: Loaded, n: int) -> np.ndarray:
+    out = []
+    for k in range(n):
+        f.set(p=[0.1 * k, 0.0, 1.0 + 0.01 * k], v=[0.5, 0.0, 0.0])
+        f.step(0.01 if k % 3 else 0.023)
+        out.append(f.get("wind", 3))
+    return np.array(out)
+
+
+def _run_hc(f: Loaded, n: int, k0: int = 0) -> np.ndarray:
+    ref = make_reference("steps")
+    out = []
+    for k in range(k0, k0 + n):
+        s, m = _controller_inputs(k, ref)
+        f.set(p=m.p, v=m.v, q=m.q, euler=m.euler, omega=m.omega, p_r=s.p, v_r=s.v, a_r=s.a, j_r=s.j, q_r=s.q)
+        f.step(0.01)
+        out.append(f.get("u", 6))
+    return np.array(out)
+
+
+def test_reset_gives_identical_runs(built):
+    f = Loaded(built["TedhrWind"])
+    try:
+        f.init(w20=10.0, seed=42, gust_amplitude=[2.0, 2.0, 1.0], gust_start=0.1)
+        a = _run_wind(f, 40)
+        assert np.std(a[:, 1]) > 0  # turbulence is on
+        f.fmu.reset()
+        f.init(w20=10.0, seed=42, gust_amplitude=[2.0, 2.0, 1.0], gust_start=0.1)
+        np.testing.assert_array_equal(_run_wind(f, 40), a)
+        f.fmu.reset()  # back to the start values: the defaults (no wind)
+        f.init()
+        np.testing.assert_array_equal(_run_wind(f, 5), 0.0)
+    finally:
+        f.close()
+
+
+@pytest.mark.parametrize("model", ["TedhrWind", "TedhrHC", "TedhrSensors", "TedhrPlant"])
+def test_fmu_state_round_trip_is_bit_identical(built, model):
+    f = Loaded(built[model])
+    try:
+        run = {"TedhrWind": lambda n: _run_wind(f, n), "TedhrHC": lambda n: _run_hc(f, n)}.get(model)
+        if model == "TedhrWind":
+            f.init(w20=10.0, seed=3)
+        elif model == "TedhrSensors":
+            f.init(seed=9)
+
+            def run(n):
+                out = []
+                for _ in range(n):
+                    f.set(p=[1.0, 2.0, 3.0])
+                    f.step(0.01)
+                    out.append(f.get("p_m", 3))
+                return np.array(out)
+        elif model == "TedhrPlant":
+            f.init(p_start=[0.0, 0.0, 1.0])
+            f.set(u=hover_input(VehicleParams()) * np.array([1.05, 1, 1, 1, 1, 0.97]), wind=[3.0, 1.0, 0.0])
+
+            def run(n):
+                out = []
+                for k in range(n):
+                    f.step(0.01 + 0.001 * (k % 4))
+                    out.append(np.concatenate([f.get("p", 3), f.get("q", 4), f.get("f_aero", 3)]))
+                return np.array(out)
+        else:
+            f.init()
+        run(15)
+        t_saved = f.t
+        state = f.fmu.getFMUstate()
+        a = run(25)
+        f.fmu.setFMUstate(state)
+        f.t = t_saved
+        np.testing.assert_array_equal(run(25), a)
+        # serialised round trip
+        blob = f.fmu.serializeFMUstate(state)
+        f.fmu.freeFMUstate(state)
+        state2 = f.fmu.deSerializeFMUstate(blob)
+        f.fmu.setFMUstate(state2)
+        f.t = t_saved
+        np.testing.assert_array_equal(run(25), a)
+        f.fmu.freeFMUstate(state2)
+    finally:
+        f.close()
+
+
+# ------------------------------------------------------------------ errors and version mismatch
+_BAD_SCRIPT = r'''
+import json, sys
+sys.path.insert(0, {tests!r})
+from test_fmus import Loaded
+from fmpy.fmi1 import FMICallException
+import math
+res = {{}}
+
+def attempt(key, path, action):
+    f = Loaded(path)
+    try:
+        action(f)
+        res[key] = {{"status": 0}}
+    except FMICallException as e:
+        res[key] = {{"status": e.status, "logs": [m for s, m in f.logs if s >= 3]}}
+    f.fmu.freeInstance()
+
+paths = json.loads({paths!r})
+attempt("mass", paths["TedhrPlant"], lambda f: f.init(mass=-1.0))
+attempt("nan", paths["TedhrPlant"], lambda f: (f.init(), f.set(u=[0, 0, math.nan, 0, 0, 0])))
+attempt("scenario", paths["TedhrReference"], lambda f: f.init(scenario=7))
+attempt("seed", paths["TedhrSensors"], lambda f: f.init(seed=-3))
+attempt("drag_law", paths["TedhrFC"], lambda f: f.init(drag_law="100%s"))
+# the host still works: a fresh instance of the same FMU runs
+g = Loaded(paths["TedhrPlant"]); g.init(); g.step(0.01); res["after"] = g.get("p", 3).tolist(); g.close()
+for k in range(25):  # many instances of one FMU in one process, some alive at once
+    gs = [Loaded(paths["TedhrReference"], name=f"r{{k}}_{{j}}") for j in range(2)]
+    for g in gs:
+        g.init(); g.step(0.5); g.close()
+res["instances"] = 50
+print("RESULT" + json.dumps(res))
+'''
+
+
+def test_bad_values_fail_with_named_message_and_host_survives(built):
+    """pythonfmu 0.7.0's C wrapper reports every Python exception as fmi2Fatal (it has no path
+    from Python to fmi2Error), so the status is >= fmi2Error; the slave logs fmi2Error first."""
+    script = _BAD_SCRIPT.format(tests=str(Path(__file__).parent),
+                                paths=json.dumps({k: str(v) for k, v in built.items()}))
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.split("RESULT", 1)[1])
+    for key, word in (("mass", "mass"), ("nan", "u[3]"), ("scenario", "scenario"), ("seed", "seed"),
+                      ("drag_law", "drag_law")):
+        assert res[key]["status"] >= fmi2Error, key
+        assert any(word in m for m in res[key]["logs"]), (key, res[key]["logs"])
+    assert res["after"] == [0.0, 0.0, 0.0]
+
+
+def test_version_mismatch_is_reported(built, tmp_path):
+    fake = tmp_path / "tedhr_fmu"
+    fake.mkdir()
+    (fake / "__init__.py").write_text('__version__ = "0.0.0-other"\n')
+    script = textwrap.dedent(f'''
+        import sys
+        sys.path.insert(0, {str(tmp_path)!r})
+        import tedhr_fmu
+        assert tedhr_fmu.__version__ == "0.0.0-other"
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+        path = {str(built["TedhrWind"])!r}
+        md = read_model_description(path)
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier="TedhrWind")
+        try:
+            fmu.instantiate(loggingOn=True)
+            print("LOADED")
+        except Exception as e:
+            print("REFUSED", e)
+    ''')
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "REFUSED" in proc.stdout
+    assert "version mismatch" in proc.stdout + proc.stderr

@@ -18,6 +18,8 @@ An :class:`FmuSystem` instantiates each FMU once and serves many flights through
 from __future__ import annotations
 
 import ctypes
+import json
+import zipfile
 from pathlib import Path
 from typing import Callable
 
@@ -41,17 +43,32 @@ def default_fmu_dir() -> Path:
     return Path(fmus.__file__).resolve().parent / "build"
 
 
+def is_current(fmu: Path) -> bool:
+    """True when the FMU carries the same tedhr_fmu and fmus code as this process imports."""
+    import fmus
+    import tedhr_fmu
+    from fmus.stamp import MANIFEST, package_hash
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            manifest = json.loads(z.read(f"resources/{MANIFEST}"))
+        return all(manifest["packages"][m.__name__]["hash"] == package_hash(Path(m.__file__).parent)
+                   for m in (tedhr_fmu, fmus))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return False
+
+
 def ensure_fmus(fmu_dir: Path | None) -> Path:
-    """The folder of built FMUs; the default folder is built on first use."""
+    """The folder of built FMUs. The default folder is (re)built when missing or stale."""
     explicit = fmu_dir is not None
     d = Path(fmu_dir) if explicit else default_fmu_dir()
-    missing = [m for m in MODELS if not (d / f"{m}.fmu").is_file()]
-    if missing and not explicit:
+    stale = [m for m in MODELS if not (d / f"{m}.fmu").is_file() or not is_current(d / f"{m}.fmu")]
+    if stale and not explicit:
         from fmus.build import build_all
         build_all(d)
-        missing = [m for m in MODELS if not (d / f"{m}.fmu").is_file()]
-    if missing:
-        raise FmuMissing(f"missing FMU(s) {', '.join(m + '.fmu' for m in missing)} in {d}; "
+        stale = [m for m in MODELS if not is_current(d / f"{m}.fmu")]
+    if stale:
+        what = [m + ".fmu" for m in stale]
+        raise FmuMissing(f"missing, unreadable or out-of-date FMU(s) {', '.join(what)} in {d}; "
                          f"build them with `tedhr build-fmus --out {d}`")
     return d
 
@@ -193,8 +210,10 @@ class FmuSystem:
 
     def _start(self, sc: Scenario) -> None:
         ref = sc.reference
-        self.plant.start({**sc.vehicle.to_dict(), "max_step": sc.timing.max_step})
-        self.wind.start(sc.wind.to_dict())
+        ini = sc.initial
+        self.plant.start({**sc.vehicle.to_dict(), "max_step": sc.timing.max_step, "p_start": ini.p,
+                          "v_start": ini.v, "q_start": ini.q, "omega_start": ini.omega})
+        self.wind.start({**sc.wind.to_dict(), "p": ini.p, "v": ini.v})  # first sample at the start state
         self.ref.start({"scenario": list(SCHEDULES).index(ref.attitude), "radius": ref.radius,
                         "height": ref.height, "period": ref.period, "t_takeoff": ref.t_takeoff})
         self.sens.start(sc.sensors.to_dict())
@@ -275,7 +294,8 @@ class FmuSystem:
             extra = self.get_plant_extra()
             row = {"t": t_k, "p": x[0:3], "v": x[3:6], "q": x[6:10], "euler": extra[0:3], "omega": x[10:13],
                    "p_r": r[0:3], "euler_r": r[12:15], "q_r": r[21:25], "u": u, "wind": wind_rho[0:3],
-                   "rho": wind_rho[3], "f_aero": extra[3:6]}
+                   "rho": wind_rho[3], "f_aero": extra[3:6],
+                   "p_m": meas[0:3], "v_m": meas[3:6], "euler_m": meas[10:13], "omega_m": meas[13:16]}
             if rec is not None:
                 for key, val in row.items():
                     rec[key][k] = val

@@ -57,7 +57,7 @@ def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu
     if backend == "core":
         return simulate(make_controller(controller, sc.vehicle, rate=sc.timing.rate), sc.reference.build(),
                         vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
-                        progress=progress)
+                        x0=sc.initial.state(), progress=progress)
     if backend == "fmu":
         from .master import fly_fmus
         return fly_fmus(controller, sc, fmu_dir=fmu_dir, progress=progress)
@@ -90,7 +90,8 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
 
 
 def _scenario_dict(sc: Scenario) -> dict:
-    return {"name": sc.name, "reference": sc.reference.__dict__, "wind": sc.wind.to_dict(),
+    return {"name": sc.name, "reference": sc.reference.__dict__, "initial": sc.initial.__dict__,
+            "wind": sc.wind.to_dict(),
             "sensors": sc.sensors.to_dict(), "timing": sc.timing.to_dict(), "kpi": sc.kpi.to_dict()}
 
 
@@ -109,8 +110,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-wind", action="store_true", help="no shear, turbulence or gust")
     p.add_argument("--out", default=None, help="results folder (default results/<timestamp>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    p.add_argument("--backend", default="core", choices=BACKENDS,
-                   help="'fmu': through the built FMUs with fmpy; 'core': the same loop in process (default)")
+    p.add_argument("--backend", default="fmu", choices=BACKENDS,
+                   help="'fmu': through the built FMUs with fmpy (default); 'core': the same loop in process")
     p.add_argument("--fmu-dir", default=None, help="folder of built FMUs (default fmus/build, built if missing)")
     p.add_argument("--json", action="store_true", help="print one JSON object keyed by configuration")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
@@ -135,7 +136,8 @@ def main(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         kpis = run(configs, overrides, out, backend=args.backend, quiet=args.quiet, as_json=args.json,
                    plots=not args.no_plots, fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
-    except (ScenarioError, ParameterError, RunError, ValueError) as exc:
+    except (ScenarioError, ParameterError, RunError, ValueError, RuntimeError, OSError) as exc:
+        # FmuMissing and FMU errors are RuntimeErrors with a message naming the FMU and what to do
         print(f"tedhr run: error: {exc}", file=sys.stderr)
         return 2
     if args.json:

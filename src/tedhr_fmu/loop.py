@@ -45,7 +45,9 @@ SERIES_COLUMNS = {
     "omega": ("rad/s", 3), "p_r": ("m", 3), "euler_r": ("rad", 3), "q_r": ("1", 4),
     "u": ("Hz2", 6), "u_applied": ("Hz2", 6), "wind": ("m/s", 3), "rho": ("kg/m3", 1),
     "f_aero": ("N", 3),
+    "p_m": ("m", 3), "v_m": ("m/s", 3), "euler_m": ("rad", 3), "omega_m": ("rad/s", 3),
 }
+"""Recorded columns: true state, reference, inputs, wind, and the measurement the controller saw."""
 
 
 @dataclass
@@ -116,7 +118,8 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
             row = {"t": t_k, "p": plant.p, "v": plant.v, "q": plant.q, "euler": plant.euler,
                    "omega": plant.omega, "p_r": ref.p, "euler_r": ref.euler, "q_r": ref.q, "u": u,
                    "u_applied": u_app, "wind": w_cur, "rho": rho_cur,
-                   "f_aero": plant.aero_force(w_cur, rho_cur)}
+                   "f_aero": plant.aero_force(w_cur, rho_cur),
+                   "p_m": meas.p, "v_m": meas.v, "euler_m": meas.euler, "omega_m": meas.omega}
             for key, val in row.items():
                 rec[key][k] = val
         if acc.add(t_k, plant.p, ref.p, plant.q, ref.q, u, u_app):

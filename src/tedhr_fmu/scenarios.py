@@ -8,6 +8,7 @@ message that names them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -33,7 +34,37 @@ class ReferenceSpec:
         return make_reference(self.attitude, self.radius, self.height, self.period, self.t_takeoff)
 
 
-_SECTIONS = {"reference": ReferenceSpec, "wind": WindParams, "sensors": SensorParams,
+@dataclass(frozen=True)
+class InitialState:
+    """Start state (DESIGN.md section 6: parked at the origin, level, at rest)."""
+
+    p: tuple[float, ...] = (0.0, 0.0, 0.0)            # [m], world ENU
+    v: tuple[float, ...] = (0.0, 0.0, 0.0)            # [m/s]
+    q: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0)       # [eta, eps1, eps2, eps3]
+    omega: tuple[float, ...] = (0.0, 0.0, 0.0)        # [rad/s], body
+
+    def __post_init__(self) -> None:
+        for name, n in (("p", 3), ("v", 3), ("q", 4), ("omega", 3)):
+            object.__setattr__(self, name, _vector(f"initial.{name}", getattr(self, name), n))
+
+    def state(self):
+        from .dynamics import initial_state
+        return initial_state(self.p, self.v, self.q, self.omega)
+
+
+def _vector(name: str, value: Any, n: int) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} = {value!r}; allowed {n} numbers") from None
+    if len(vals) != n or not all(math.isfinite(x) for x in vals):
+        raise ParameterError(f"{name} = {list(vals)}; allowed {n} finite numbers")
+    if n == 4 and sum(x * x for x in vals) == 0:
+        raise ParameterError(f"{name} is the zero quaternion; give a unit quaternion [eta, eps1, eps2, eps3]")
+    return vals
+
+
+_SECTIONS = {"reference": ReferenceSpec, "initial": InitialState, "wind": WindParams, "sensors": SensorParams,
              "timing": TimingParams, "vehicle": VehicleParams, "kpi": KpiParams}
 
 
@@ -42,6 +73,7 @@ class Scenario:
     name: str = "custom"
     description: str = ""
     reference: ReferenceSpec = field(default_factory=ReferenceSpec)
+    initial: InitialState = field(default_factory=InitialState)
     wind: WindParams = field(default_factory=WindParams)
     sensors: SensorParams = field(default_factory=SensorParams)
     timing: TimingParams = field(default_factory=TimingParams)
@@ -75,10 +107,10 @@ class Scenario:
 
 
 def _from_section(kind, section: dict[str, Any]):
-    if kind is ReferenceSpec:
-        names = set(ReferenceSpec.__dataclass_fields__)
+    if kind in (ReferenceSpec, InitialState):
+        names = set(kind.__dataclass_fields__)
         unknown = sorted(set(section) - names)
         if unknown:
-            raise ParameterError(f"unknown reference parameter(s) {unknown}; known: {sorted(names)}")
-        return ReferenceSpec(**section)
+            raise ParameterError(f"unknown parameter(s) {unknown}; known: {sorted(names)}")
+        return kind(**section)
     return kind.from_dict(section)

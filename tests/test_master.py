@@ -1,0 +1,85 @@
+"""The fmpy master against the in-process loop, exact delay through the FMUs, paper scenarios."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from orchestrator.master import FmuSystem
+from orchestrator.run import apply_overrides, fly
+from orchestrator.scenarios import load_scenario
+from tedhr_fmu.params import KpiParams, VehicleParams
+from tedhr_fmu.scenarios import InitialState
+
+G = 9.81
+
+
+@pytest.mark.parametrize("controller,scenario", [("hc", "B"), ("fc", "A"), ("hcplus", "C")])
+def test_fmu_cosimulation_equals_core_loop(controller, scenario):
+    """Same seeds and settings: FMU co-simulation and the in-process loop agree within 1e-9
+    (in fact bit for bit) on every recorded column, wind, noise and delay included."""
+    sc = apply_overrides(load_scenario(scenario), seed=5, duration=15.0)
+    a, b = fly(controller, sc, "core"), fly(controller, sc, "fmu")
+    assert set(a.series) == set(b.series)
+    for key in a.series:
+        np.testing.assert_allclose(b.series[key], a.series[key], rtol=0, atol=1e-9, err_msg=key)
+    assert a.kpis == b.kpis
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.007, 0.012, 0.025])
+def test_delay_is_exact_through_fmus(delay):
+    """Free fall from 100 m through the FMUs (thrust coefficient ~0, no drag, no noise): the
+    controller's measurement at t_k is z(t_k - t_f) = 100 - g (t_k - t_f)^2 / 2 exactly."""
+    sc = apply_overrides(load_scenario("ideal"), delay=delay, duration=0.5)
+    sc = dataclasses.replace(sc, vehicle=VehicleParams(c_f=1e-12, area_lateral=0.0, area_upper=0.0),
+                             initial=InitialState(p=(0.0, 0.0, 100.0)), kpi=KpiParams(diverge_distance=1e6))
+    r = fly("fc", sc, "fmu")
+    t, z_m, vz_m = r.series["t"], r.series["p_m"][:, 2], r.series["v_m"][:, 2]
+    ts = np.maximum(t - delay, 0.0)
+    np.testing.assert_allclose(z_m, 100.0 - 0.5 * G * ts ** 2, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(vz_m, -G * ts, rtol=0, atol=1e-7)
+    # the true state at t_k is not what the controller saw (unless t_f = 0)
+    if delay > 0:
+        assert np.abs(r.series["p"][10:, 2] - z_m[10:]).min() > 1e-4
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    out = {}
+    for name, sc in (("fc-A", "A"), ("hc-A", "A"), ("hc-B", "B"), ("fc-B", "B")):
+        out[name] = fly(name.split("-")[0], apply_overrides(load_scenario(sc), seed=1), "fmu", None)
+    return out
+
+
+def test_scenario_a_with_delay_and_noise(paper_runs):
+    """Paper: FC-A 0.042 m, HC-A 0.041 m. Ours are lower (about 0.016 and 0.010 m, seed 1):
+    the 12 ms delay and the tiny noise barely disturb our gains; both stay below 0.05 m."""
+    for name in ("fc-A", "hc-A"):
+        k = paper_runs[name].kpis
+        assert not k.diverged, name
+        assert k.e_p < 0.05, (name, k.e_p)
+
+
+def test_scenario_b_hc_stable_through_gust(paper_runs):
+    """HC in wind: no divergence, position error bounded through and after the gust at 25 s."""
+    r = paper_runs["hc-B"]
+    assert not r.kpis.diverged
+    t = r.series["t"]
+    e = np.linalg.norm(r.series["p"] - r.series["p_r"], axis=1)
+    assert e[(t >= 25) & (t < 35)].max() < 0.5
+    assert e[t >= 45].mean() < 0.2
+    assert np.abs(r.series["wind"][t >= 28]).max() > 2.0  # the gust and the shear really blow
+
+
+def test_fmu_system_serves_many_flights():
+    """One instance set, reset between flights: the second flight equals the first."""
+    system = FmuSystem("hc")
+    try:
+        sc = apply_overrides(load_scenario("B"), seed=2, duration=3.0)
+        a, b = system.fly(sc), system.fly(sc)
+        for key in a.series:
+            np.testing.assert_array_equal(a.series[key], b.series[key])
+    finally:
+        system.close()

@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 
+from ._checks import all_finite
 from ._jit import jit
 from .geometry import allocation
 from .params import VehicleParams
@@ -212,17 +213,17 @@ class Plant:
         """Advance by ``dt`` [s] with u [Hz^2] (unbounded; saturated here), wind [m/s], rho [kg/m^3]
         and an optional external disturbance force f_ext [N, world] (tests, fault injection)."""
         u = np.asarray(u, dtype=float)
-        wind = np.zeros(3) if wind is None else np.asarray(wind, dtype=float)
-        if u.shape != (6,) or not np.all(np.isfinite(u)):
+        wind = _NO_FORCE if wind is None else np.asarray(wind, dtype=float)
+        if u.shape != (6,) or not all_finite(u):
             raise ValueError(f"u must be 6 finite squared spin rates [Hz^2], got {u.tolist()}")
-        if wind.shape != (3,) or not np.all(np.isfinite(wind)):
+        if wind.shape != (3,) or not all_finite(wind):
             raise ValueError(f"wind must be 3 finite components [m/s], got {wind.tolist()}")
         if not (rho >= 0 and math.isfinite(rho)):
             raise ValueError(f"rho = {rho!r}; allowed a finite density >= 0 [kg/m^3]")
         if not (dt >= 0 and math.isfinite(dt)):
             raise ValueError(f"dt = {dt!r}; allowed a finite interval >= 0 [s]")
         f_ext = _NO_FORCE if f_ext is None else np.asarray(f_ext, dtype=float)
-        if f_ext.shape != (3,) or not np.all(np.isfinite(f_ext)):
+        if f_ext.shape != (3,) or not all_finite(f_ext):
             raise ValueError(f"f_ext must be 3 finite components [N], got {f_ext.tolist()}")
         self.x = rk4_advance(self.x, u, wind, float(rho), float(dt), self.max_step, self.consts, f_ext)
         return self.x

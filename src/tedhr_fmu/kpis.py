@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ._jit import jit
 from .rotations import quat_angle
 
 
@@ -41,6 +42,32 @@ def input_excess(u_unbounded: np.ndarray, spin_max: float = 83.5) -> float:
     return max(0.0, math.sqrt(max(float(np.max(u_unbounded)), 0.0)) - spin_max)
 
 
+@jit
+def _sample(p, p_r, q, q_r, u, u_app, spin_max):
+    """(e_p, e_a [deg], |u_applied|, u_e) of one sample; e_p is NaN when anything is not finite."""
+    out = np.zeros(4)
+    e = 0.0
+    for i in range(3):
+        e += (p[i] - p_r[i]) ** 2
+    ok = math.isfinite(e)
+    for x in q:
+        ok = ok and math.isfinite(x)
+    umax = -math.inf
+    n2 = 0.0
+    for i in range(6):
+        ok = ok and math.isfinite(u[i])
+        umax = max(umax, u[i])
+        n2 += u_app[i] * u_app[i]
+    if not ok:
+        out[0] = math.nan
+        return out
+    out[0] = math.sqrt(e)
+    out[1] = math.degrees(quat_angle(q, q_r))
+    out[2] = math.sqrt(n2)
+    out[3] = max(0.0, math.sqrt(max(umax, 0.0)) - spin_max)
+    return out
+
+
 class KpiAccumulator:
     """Running sums of the four indexes; ``add`` returns True once the run has diverged."""
 
@@ -57,17 +84,15 @@ class KpiAccumulator:
     def add(self, t: float, p, p_r, q, q_r, u_unbounded, u_applied) -> bool:
         if self.diverged_at is not None:
             return True
-        p, u_unbounded = np.asarray(p, dtype=float), np.asarray(u_unbounded, dtype=float)
-        e_p = float(np.linalg.norm(p - np.asarray(p_r, dtype=float)))
-        if (not math.isfinite(e_p) or e_p > self.diverge_distance or not np.all(np.isfinite(q))
-                or not np.all(np.isfinite(u_unbounded))):
+        f = np.asarray
+        v = _sample(f(p, dtype=float), f(p_r, dtype=float), f(q, dtype=float), f(q_r, dtype=float),
+                    f(u_unbounded, dtype=float), f(u_applied, dtype=float), self.spin_max)
+        if not math.isfinite(v[0]) or v[0] > self.diverge_distance:
             self.diverged_at = float(t)
             return True
         s = self._sums
-        s[0] += e_p
-        s[1] += math.degrees(quat_angle(np.asarray(q, dtype=float), np.asarray(q_r, dtype=float)))
-        s[2] += float(np.linalg.norm(u_applied))
-        s[3] += input_excess(u_unbounded, self.spin_max)
+        for i in range(4):
+            s[i] += v[i]
         self.n += 1
         return False
 

@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 
+from ._checks import all_finite
 from .controllers.base import Controller
 from .dynamics import Plant
 from .kpis import KpiAccumulator, RunKpis
@@ -110,7 +111,8 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
         t_k = k / timing.rate
         ref = reference.sample(t_k)
         u = np.asarray(controller.step(t_k, meas, ref), dtype=float)
-        u_app = plant.applied_input(u) if np.all(np.isfinite(u)) else u
+        finite = all_finite(u)
+        u_app = plant.applied_input(u) if finite else u
         last = k
         if progress is not None and k % int(timing.rate) == 0:
             progress(k / n)
@@ -122,9 +124,7 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
                    "p_m": meas.p, "v_m": meas.v, "euler_m": meas.euler, "omega_m": meas.omega}
             for key, val in row.items():
                 rec[key][k] = val
-        if acc.add(t_k, plant.p, ref.p, plant.q, ref.q, u, u_app):
-            break
-        if not np.all(np.isfinite(u)):
+        if acc.add(t_k, plant.p, ref.p, plant.q, ref.q, u, u_app) or not finite:
             break
     else:
         end = n / timing.rate

@@ -36,11 +36,14 @@ Guards: f_c is kept >= f_min = f_min_ratio m g and 1/f_c uses it; when ||d|| -> 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..geometry import allocation
 from ..params import HCGains, VehicleParams
 from ..references import RefSample
+from .._jit import jit
 from ..rotations import cross, quat_conj, quat_exp, quat_mul, quat_normalize, quat_to_rotm
 from ..sensors import Measurement
 
@@ -61,6 +64,70 @@ def quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+@jit
+def hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, state, gains, consts, u_out, f_delta_out):
+    """One HC step (equations of the module docstring); ``state`` = [f_c, q_d (4), d* (3)] advanced in place.
+
+    gains = [k_pp, k_pd, k_delta, k_q, k_att, k_rate, rate_feedforward]; consts = [m, g, f_min, dt, J (9), G^-1 (36)].
+    """
+    k_pp, k_pd, k_delta, k_q, k_att, k_rate, ff = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6]
+    m, g, f_min, dt = consts[0], consts[1], consts[2], consts[3]
+    J = consts[4:13].reshape(3, 3)
+    G_inv = consts[13:49].reshape(6, 6)
+    # eq:pref_direction, keeping the last d* when |d| -> 0
+    acc = np.empty(3)
+    for i in range(3):
+        acc[i] = m * a_r[i]
+    acc[2] += m * g
+    d = quat_to_rotm(q_r).T @ acc
+    nd = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    if nd > 1e-6 * m * g:
+        for i in range(3):
+            state[5 + i] = d[i] / nd
+    d_star = state[5:8].copy()
+    e_p = p - p_r
+    e_v = v - v_r
+    f_r = acc - k_pp * e_p - k_pd * e_v                                   # eq:HC:f_r
+    f_c = state[0]
+    q_d = state[1:5].copy()
+    R_d = quat_to_rotm(q_d)
+    f_world = R_d @ d_star
+    f_delta = f_world * f_c - f_r
+    nu = (k_pd * k_pp / m) * e_p + (k_pd * k_pd / m - k_pp) * e_v - (k_pd / m + k_delta) * f_delta + m * j_r
+    w_d = cross(d_star, R_d.T @ nu) / max(f_c, f_min)                     # eq:HC:omega_d_dot_f
+    q_dr = quat_mul(quat_conj(q_r), q_d)
+    s_r = 1.0 if q_dr[0] >= 0.0 else -1.0
+    w_d -= k_q * s_r * (d_star[0] * q_dr[1] + d_star[1] * q_dr[2] + d_star[2] * q_dr[3]) * d_star
+    w_d_dot = np.zeros(3)
+    if ff != 0.0:  # HC+: reference rate in the desired frame, projected on d*
+        R_dr_T = quat_to_rotm(q_dr).T
+        wr = R_dr_T @ omega_r
+        wrd = R_dr_T @ omega_r_dot
+        w_d += (d_star[0] * wr[0] + d_star[1] * wr[1] + d_star[2] * wr[2]) * d_star
+        w_d_dot = (d_star[0] * wrd[0] + d_star[1] * wrd[1] + d_star[2] * wrd[2]) * d_star
+    f_c_dot = f_world[0] * nu[0] + f_world[1] * nu[1] + f_world[2] * nu[2]
+    # inner attitude loop
+    q_e = quat_mul(quat_conj(q_d), q)
+    s = 1.0 if q_e[0] >= 0.0 else -1.0
+    R_e_T = quat_to_rotm(q_e).T
+    w_e = omega - R_e_T @ w_d
+    tau = cross(omega, J @ omega) + J @ (-k_att * s * q_e[1:4] - k_rate * w_e + R_e_T @ w_d_dot)
+    wrench = np.empty(6)
+    for i in range(3):
+        wrench[i] = d_star[i] * f_c
+        wrench[3 + i] = tau[i]
+    u = G_inv @ wrench                                                    # eq:HC:input
+    for i in range(6):
+        u_out[i] = u[i]
+    for i in range(3):
+        f_delta_out[i] = f_delta[i]
+    # advance the controller states by one period
+    state[0] = max(f_c + dt * f_c_dot, f_min)
+    qn = quat_normalize(quat_mul(q_d, quat_exp(w_d * dt)))
+    for i in range(4):
+        state[1 + i] = qn[i]
+
+
 class HierarchicalController:
     """HC (``gains.rate_feedforward = False``) or HC+ (True)."""
 
@@ -70,85 +137,63 @@ class HierarchicalController:
         self.gains = gains or HCGains()
         self.rate = float(rate)
         self.dt = 1.0 / self.rate
-        self._G_inv = allocation(self.vehicle).G_inv
-        self._J = self.vehicle.J
         self._m, self._g = self.vehicle.mass, self.vehicle.gravity
         self.f_min = self.gains.f_min_ratio * self._m * self._g
+        g = self.gains
+        self._gains = np.array([g.k_pp, g.k_pd, g.k_delta, g.k_q, g.k_att, g.k_rate, float(g.rate_feedforward)])
+        self._consts = np.concatenate([[self._m, self._g, self.f_min, self.dt], self.vehicle.J.reshape(-1),
+                                       allocation(self.vehicle).G_inv.reshape(-1)])
+        self.last_f_delta = np.zeros(3)
         self.reset()
 
     def reset(self) -> None:
         """Back to the start: the states are initialised from the first step's inputs."""
-        self.f_c: float | None = None
-        self.q_d: np.ndarray | None = None
-        self.d_star = E3.copy()
+        self._state = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])  # [f_c, q_d, d*]
+        self._started = False
+
+    # controller states, as attributes for inspection and tests
+    @property
+    def f_c(self) -> float | None:
+        return float(self._state[0]) if self._started else None
+
+    @f_c.setter
+    def f_c(self, value: float) -> None:
+        self._state[0] = value
+
+    @property
+    def q_d(self) -> np.ndarray | None:
+        return self._state[1:5].copy() if self._started else None
+
+    @property
+    def d_star(self) -> np.ndarray:
+        return self._state[5:8].copy()
 
     def get_state(self) -> tuple:
-        return (self.f_c, None if self.q_d is None else self.q_d.copy(), self.d_star.copy())
+        return (self._state.copy(), self._started, self.last_f_delta.copy())
 
     def set_state(self, state: tuple) -> None:
-        self.f_c = state[0]
-        self.q_d = None if state[1] is None else np.array(state[1])
-        self.d_star = np.array(state[2])
+        self._state, self._started, self.last_f_delta = state[0].copy(), state[1], state[2].copy()
 
-    def preferred_direction(self, ref: RefSample) -> np.ndarray:
-        """d* of eq:pref_direction (body frame), keeping the last one when ||d|| -> 0."""
-        d = quat_to_rotm(ref.q).T @ (self._m * (self._g * E3 + ref.a))
-        n = np.linalg.norm(d)
-        if n > 1e-6 * self._m * self._g:
-            self.d_star = d / n
-        return self.d_star
-
-    def force_reference(self, e_p: np.ndarray, e_v: np.ndarray, ref: RefSample) -> np.ndarray:
-        """f_r of eq:HC:f_r [N, world]."""
-        g = self.gains
-        return self._m * (self._g * E3 + ref.a) - g.k_pp * e_p - g.k_pd * e_v
-
-    def _initialise(self, f_r: np.ndarray, d_star: np.ndarray, q_r: np.ndarray) -> None:
+    def _initialise(self, meas: Measurement, ref: RefSample) -> None:
         # f_D = 0 at start: f_c = |f_r| and q_d the rotation nearest q_r with R(q_d) d* = f_r/|f_r|.
+        g, m = self.gains, self._m
+        acc = m * (self._g * E3 + ref.a)
+        d = quat_to_rotm(ref.q).T @ acc
+        d_star = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 * m * self._g else E3
+        f_r = acc - g.k_pp * (meas.p - ref.p) - g.k_pd * (meas.v - ref.v)
         n = float(np.linalg.norm(f_r))
-        self.f_c = max(n, self.f_min)
-        a = quat_to_rotm(q_r) @ d_star
-        self.q_d = quat_normalize(quat_mul(quat_between(a, f_r / n), q_r)) if n > 0 else q_r.copy()
+        a = quat_to_rotm(ref.q) @ d_star
+        q_d = quat_normalize(quat_mul(quat_between(a, f_r / n), ref.q)) if n > 0 else np.array(ref.q, float)
+        self._state = np.concatenate([[max(n, self.f_min)], q_d, d_star])
+        self._started = True
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
-        g, m = self.gains, self._m
-        e_p = meas.p - ref.p
-        e_v = meas.v - ref.v
-        d_star = self.preferred_direction(ref)
-        f_r = self.force_reference(e_p, e_v, ref)
-        if self.f_c is None:
-            self._initialise(f_r, d_star, ref.q)
-        f_c, q_d = self.f_c, self.q_d
-        R_d = quat_to_rotm(q_d)
-        f_world = R_d @ d_star
-        f_delta = f_world * f_c - f_r
-        nu = ((g.k_pd * g.k_pp / m) * e_p + (g.k_pd ** 2 / m - g.k_pp) * e_v
-              - (g.k_pd / m + g.k_delta) * f_delta + m * ref.j)
-        # eq:HC:omega_d_dot_f
-        w_d = cross(d_star, R_d.T @ nu) / max(f_c, self.f_min)
-        q_dr = quat_mul(quat_conj(ref.q), q_d)
-        s_r = 1.0 if q_dr[0] >= 0.0 else -1.0
-        w_d -= g.k_q * s_r * float(d_star @ q_dr[1:]) * d_star
-        w_d_dot = np.zeros(3)
-        if g.rate_feedforward:  # HC+
-            R_dr_T = quat_to_rotm(q_dr).T
-            w_d += float(d_star @ (R_dr_T @ ref.omega)) * d_star
-            w_d_dot = float(d_star @ (R_dr_T @ ref.omega_dot)) * d_star
-        f_c_dot = float(f_world @ nu)
-        # inner attitude loop
-        q_e = quat_mul(quat_conj(q_d), meas.q)
-        s = 1.0 if q_e[0] >= 0.0 else -1.0
-        R_e_T = quat_to_rotm(q_e).T
-        w = meas.omega
-        w_e = w - R_e_T @ w_d
-        J = self._J
-        tau = cross(w, J @ w) + J @ (-g.k_att * s * q_e[1:] - g.k_rate * w_e + R_e_T @ w_d_dot)
-        u = self._G_inv @ np.concatenate([d_star * f_c, tau])
-        # advance the controller states by one period
-        self.f_c = max(f_c + self.dt * f_c_dot, self.f_min)
-        self.q_d = quat_normalize(quat_mul(q_d, quat_exp(w_d * self.dt)))
-        self.last_f_delta = f_delta
+        if not self._started:
+            self._initialise(meas, ref)
+        u = np.empty(6)
+        hc_kernel(meas.p, meas.v, meas.q, meas.omega, ref.p, ref.v, ref.a, ref.j, ref.q, ref.omega,
+                  ref.omega_dot, self._state, self._gains, self._consts, u, self.last_f_delta)
         return u
 
 
-__all__ = ["HierarchicalController", "quat_between"]
+__all__ = ["HierarchicalController", "hc_kernel", "quat_between"]

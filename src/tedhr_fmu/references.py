@@ -16,6 +16,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from ._jit import jit
 from .rotations import euler_rate_matrix, euler_rate_matrix_dot, euler_to_quat
 
 
@@ -32,6 +33,38 @@ class RefSample(NamedTuple):
     q: np.ndarray
     omega: np.ndarray
     omega_dot: np.ndarray
+
+
+@jit
+def _circle(t: float, r: float, h: float, period: float, t0: float) -> np.ndarray:
+    """Rows p, v, a, j of [r sin(w (t - t0)), r cos(w (t - t0)), h], w = 2 pi / period."""
+    w = 2.0 * math.pi / period
+    s, c = math.sin(w * (t - t0)), math.cos(w * (t - t0))
+    out = np.zeros((4, 3))
+    out[0, 0], out[0, 1], out[0, 2] = r * s, r * c, h
+    out[1, 0], out[1, 1] = r * w * c, -r * w * s
+    out[2, 0], out[2, 1] = -r * w * w * s, -r * w * w * c
+    out[3, 0], out[3, 1] = -r * w ** 3 * c, r * w ** 3 * s
+    return out
+
+
+@jit
+def _position(t: float, r: float, h: float, period: float, t0: float, coef: np.ndarray) -> np.ndarray:
+    """Rows p, v, a, j: rest before 0, the take-off polynomial sum_n coef[n] t^n on (0, t0), then the circle."""
+    if t >= t0:
+        return _circle(t, r, h, period, t0)
+    out = np.zeros((4, 3))
+    if t <= 0.0:
+        return out
+    for k in range(4):
+        for n in range(k, 8):
+            f = 1.0
+            for m in range(n - k + 1, n + 1):
+                f *= m  # n! / (n - k)!
+            tp = f * t ** (n - k)
+            for i in range(3):
+                out[k, i] += tp * coef[n, i]
+    return out
 
 
 @dataclass(frozen=True)
@@ -62,27 +95,48 @@ class CircleWithTakeoff:
         object.__setattr__(self, "_coef", np.linalg.solve(A, b))  # (8, 3)
 
     def _circle(self, t: float):
-        r, w = self.radius, 2.0 * math.pi / self.period
-        s, c = math.sin(w * (t - self.t_takeoff)), math.cos(w * (t - self.t_takeoff))
-        p = np.array([r * s, r * c, self.height])
-        v = np.array([r * w * c, -r * w * s, 0.0])
-        a = np.array([-r * w * w * s, -r * w * w * c, 0.0])
-        j = np.array([-r * w ** 3 * c, r * w ** 3 * s, 0.0])
-        return p, v, a, j
+        out = _circle(t, self.radius, self.height, self.period, self.t_takeoff)
+        return out[0], out[1], out[2], out[3]
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(p, v, a, j) at t."""
-        if t >= self.t_takeoff:
-            return self._circle(t)
-        if t <= 0.0:
-            z = np.zeros(3)
-            return z, z.copy(), z.copy(), z.copy()
-        out = []
-        for k in range(4):
-            powers = np.array([math.factorial(n) / math.factorial(n - k) * t ** (n - k) if n >= k else 0.0
-                               for n in range(8)])
-            out.append(powers @ self._coef)
+        out = _position(float(t), self.radius, self.height, self.period, self.t_takeoff, self._coef)
         return out[0], out[1], out[2], out[3]
+
+
+@jit
+def _euler(t: float, times: np.ndarray, angles: np.ndarray, rates: np.ndarray) -> np.ndarray:
+    """Rows delta, delta', delta'' of the piecewise-linear schedule (first segment held before it)."""
+    out = np.zeros((3, 3))
+    i = -1
+    for k in range(len(times)):
+        if times[k] <= t:
+            i = k
+    if i < 0:
+        out[0] = angles[0]
+        return out
+    for c in range(3):
+        out[0, c] = angles[i, c] + rates[i, c] * (t - times[i])
+        out[1, c] = rates[i, c]
+    return out
+
+
+@jit
+def _sample(t, r, h, period, t0, coef, times, angles, rates) -> np.ndarray:
+    """[p, v, a, j, delta, delta', delta'', q, omega, omega'] (31,) at t."""
+    pos = _position(t, r, h, period, t0, coef)
+    att = _euler(t, times, angles, rates)
+    e, ed, edd = att[0], att[1], att[2]
+    W = euler_rate_matrix(e)
+    omega = W @ ed
+    omega_dot = euler_rate_matrix_dot(e, ed) @ ed + W @ edd
+    out = np.empty(31)
+    out[0:12] = pos.reshape(12)
+    out[12:21] = att.reshape(9)
+    out[21:25] = euler_to_quat(e)
+    out[25:28] = omega
+    out[28:31] = omega_dot
+    return out
 
 
 @dataclass(frozen=True)
@@ -104,6 +158,8 @@ class EulerSchedule:
         arr = np.array(self.angles + self.rates, dtype=float)
         if arr.shape != (2 * len(self.times), 3) or not np.all(np.isfinite(arr)):
             raise ValueError("EulerSchedule angles and rates must be finite triples [phi, theta, psi]")
+        n = len(self.times)
+        object.__setattr__(self, "_arrays", (np.array(self.times, float), arr[:n].copy(), arr[n:].copy()))
 
     @classmethod
     def steps_deg(cls, times: Sequence[float], angles_deg: Sequence[Sequence[float]]) -> "EulerSchedule":
@@ -113,11 +169,8 @@ class EulerSchedule:
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(delta, delta', delta'') at t."""
-        i = int(np.searchsorted(self.times, t, side="right")) - 1
-        if i < 0:
-            return np.array(self.angles[0]), np.zeros(3), np.zeros(3)
-        rate = np.array(self.rates[i])
-        return np.array(self.angles[i]) + rate * (t - self.times[i]), rate, np.zeros(3)
+        out = _euler(float(t), *self._arrays)
+        return out[0], out[1], out[2]
 
 
 def steps_schedule() -> EulerSchedule:
@@ -152,12 +205,10 @@ class Reference:
     attitude: EulerSchedule
 
     def sample(self, t: float) -> RefSample:
-        p, v, a, j = self.position(t)
-        e, ed, edd = self.attitude(t)
-        W = euler_rate_matrix(e)
-        omega = W @ ed
-        omega_dot = euler_rate_matrix_dot(e, ed) @ ed + W @ edd
-        return RefSample(p, v, a, j, e, ed, edd, euler_to_quat(e), omega, omega_dot)
+        pos, att = self.position, self.attitude
+        o = _sample(float(t), pos.radius, pos.height, pos.period, pos.t_takeoff, pos._coef, *att._arrays)
+        return RefSample(o[0:3], o[3:6], o[6:9], o[9:12], o[12:15], o[15:18], o[18:21], o[21:25],
+                         o[25:28], o[28:31])
 
 
 SCHEDULES = {"steps": steps_schedule, "ramps": ramps_schedule, "level": level_schedule}

@@ -81,18 +81,9 @@ class CircleWithTakeoff:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= lo):
                 raise ValueError(f"{name} = {v!r}; allowed a finite value >= {lo:g}")
-        # 7th-order polynomial coefficients (3 axes x 8) matching rest at 0 and the circle at T.
-        T = self.t_takeoff
-        end = np.array(self._circle(T))  # (4, 3): p, v, a, j
-        A = np.zeros((8, 8))
-        b = np.zeros((8, 3))
-        for k in range(4):  # derivative order k at 0 and at T
-            for n in range(k, 8):
-                c = math.factorial(n) / math.factorial(n - k)
-                A[k, n] = c * (0.0 ** (n - k) if n > k else 1.0)
-                A[4 + k, n] = c * T ** (n - k)
-            b[4 + k] = end[k]
-        object.__setattr__(self, "_coef", np.linalg.solve(A, b))  # (8, 3)
+        # 7th-order polynomial per axis from rest at 0 to the circle's p, v, a, j at t_takeoff
+        end = _circle(self.t_takeoff, self.radius, self.height, self.period, self.t_takeoff)
+        object.__setattr__(self, "_coef", poly7_coefficients(np.zeros((4, 3)), end, self.t_takeoff))
 
     def _circle(self, t: float):
         out = _circle(t, self.radius, self.height, self.period, self.t_takeoff)
@@ -122,21 +113,48 @@ def _euler(t: float, times: np.ndarray, angles: np.ndarray, rates: np.ndarray) -
 
 
 @jit
-def _sample(t, r, h, period, t0, coef, times, angles, rates) -> np.ndarray:
-    """[p, v, a, j, delta, delta', delta'', q, omega, omega'] (31,) at t."""
-    pos = _position(t, r, h, period, t0, coef)
-    att = _euler(t, times, angles, rates)
+def _compose(pos: np.ndarray, att: np.ndarray) -> np.ndarray:
+    """[p, v, a, j, delta, delta', delta'', q, omega, omega'] (31,) from rows p..j and delta..delta'':
+    q = q(delta), omega = W(delta) delta', omega' = W'(delta) delta' + W(delta) delta''."""
     e, ed, edd = att[0], att[1], att[2]
     W = euler_rate_matrix(e)
-    omega = W @ ed
-    omega_dot = euler_rate_matrix_dot(e, ed) @ ed + W @ edd
     out = np.empty(31)
     out[0:12] = pos.reshape(12)
     out[12:21] = att.reshape(9)
     out[21:25] = euler_to_quat(e)
-    out[25:28] = omega
-    out[28:31] = omega_dot
+    out[25:28] = W @ ed
+    out[28:31] = euler_rate_matrix_dot(e, ed) @ ed + W @ edd
     return out
+
+
+@jit
+def _sample(t, r, h, period, t0, coef, times, angles, rates) -> np.ndarray:
+    return _compose(_position(t, r, h, period, t0, coef), _euler(t, times, angles, rates))
+
+
+def _split(o: np.ndarray) -> RefSample:
+    return RefSample(o[0:3], o[3:6], o[6:9], o[9:12], o[12:15], o[15:18], o[18:21], o[21:25], o[25:28], o[28:31])
+
+
+def reference_sample(p, v, a, j, euler, euler_dot, euler_ddot) -> RefSample:
+    """A RefSample from position derivatives and ZYX Euler angles with two derivatives
+    (q_r and the body-rate reference follow as in :class:`Reference`)."""
+    pos = np.array([p, v, a, j], dtype=float)
+    att = np.array([euler, euler_dot, euler_ddot], dtype=float)
+    return _split(_compose(pos, att))
+
+
+def poly7_coefficients(start: np.ndarray, end: np.ndarray, T: float) -> np.ndarray:
+    """Coefficients c (8, n) of x(tau) = sum_k c_k tau^k with x and its first three derivatives = ``start`` (4, n)
+    at tau = 0 and ``end`` (4, n) at tau = T: the C^3 join of the take-off and of set-points."""
+    start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+    A = np.zeros((8, 8))
+    for k in range(4):
+        for n in range(k, 8):
+            c = math.factorial(n) / math.factorial(n - k)
+            A[k, n] = c if n == k else 0.0
+            A[4 + k, n] = c * T ** (n - k)
+    return np.linalg.solve(A, np.vstack([start, end]))
 
 
 @dataclass(frozen=True)
@@ -206,9 +224,8 @@ class Reference:
 
     def sample(self, t: float) -> RefSample:
         pos, att = self.position, self.attitude
-        o = _sample(float(t), pos.radius, pos.height, pos.period, pos.t_takeoff, pos._coef, *att._arrays)
-        return RefSample(o[0:3], o[3:6], o[6:9], o[9:12], o[12:15], o[15:18], o[18:21], o[21:25],
-                         o[25:28], o[28:31])
+        return _split(_sample(float(t), pos.radius, pos.height, pos.period, pos.t_takeoff, pos._coef,
+                              *att._arrays))
 
 
 SCHEDULES = {"steps": steps_schedule, "ramps": ramps_schedule, "level": level_schedule}

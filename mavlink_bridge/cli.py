@@ -1,0 +1,107 @@
+"""``tedhr bridge``: options and entry point (wired into the ``tedhr`` CLI by ``orchestrator/cli.py``).
+
+    tedhr bridge [--controller {fc,hc,hcplus}] [--mode {sitl,hil}] [--endpoint URL]...
+                 [--speed X] [--signing-key FILE] [--params FILE] [--home LAT,LON,ALT]
+                 [--failsafe-timeout S] [--sysid N] [--noise] [--duration S] [--set NAME=VALUE]...
+
+Also ``python -m mavlink_bridge ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from tedhr_fmu.params import ParameterError
+
+from .parameters import CONTROLLERS
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--controller", choices=CONTROLLERS, default=None,
+                        help="flight controller (default: the TEDHR_CTRL parameter, hc)")
+    parser.add_argument("--mode", choices=("sitl", "hil"), default="sitl",
+                        help="sitl: simulate the world here; hil: lockstep controller for an external simulator")
+    parser.add_argument("--endpoint", action="append", metavar="URL", default=None,
+                        help="pymavlink connection string, repeatable (default udpout:127.0.0.1:14550 "
+                             "and udpout:127.0.0.1:14540)")
+    parser.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second (sitl; default 1)")
+    parser.add_argument("--signing-key", metavar="FILE", default=None,
+                        help="MAVLink 2 signing key file (64 hex digits, 32 raw bytes, or a passphrase)")
+    parser.add_argument("--params", metavar="FILE", default=None,
+                        help="parameter file (.json or .toml), loaded at start and rewritten on PARAM_SET")
+    parser.add_argument("--home", metavar="LAT,LON,ALT", default=None,
+                        help="home position [deg, deg, m AMSL] (default 47.397742,8.545594,488)")
+    parser.add_argument("--failsafe-timeout", type=float, default=None, metavar="S",
+                        help="GCS link loss time-out [wall s] (parameter COM_DL_LOSS_T, default 10)")
+    parser.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    parser.add_argument("--noise", action="store_true", help="sitl: add the paper's sensor noise to the feedback")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S sim seconds (sitl) or S * rate lockstep steps (hil); default: run")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="set a parameter at start (not persisted), repeatable")
+
+
+def build_config(args: argparse.Namespace):
+    from .bridge import DEFAULT_ENDPOINTS, BridgeConfig
+    from .frames import Home
+    from .link import load_key
+
+    overrides = {}
+    for item in args.set or []:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set {item!r}: expected NAME=VALUE")
+        overrides[name.strip()] = float(value)
+    return BridgeConfig(
+        mode=args.mode, controller=args.controller,
+        endpoints=tuple(args.endpoint) if args.endpoint else DEFAULT_ENDPOINTS,
+        speed=args.speed, signing_key=load_key(args.signing_key) if args.signing_key else None,
+        params_file=args.params, home=Home.parse(args.home) if args.home else Home(),
+        sysid=args.sysid, failsafe_timeout=args.failsafe_timeout, noise=args.noise,
+        param_overrides=overrides)
+
+
+def main(args: argparse.Namespace) -> int:
+    from .bridge import Bridge
+
+    try:
+        cfg = build_config(args)
+        bridge = Bridge(cfg)
+    except (ValueError, ParameterError, OSError) as e:
+        print(f"tedhr bridge: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def _stop(signum, frame):
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, _stop)
+        except ValueError:  # not the main thread
+            pass
+    print(f"tedhr bridge: {cfg.mode} mode, controller {bridge.params.controller()}, sysid {cfg.sysid}, "
+          f"speed {cfg.speed:g}, endpoints {', '.join(cfg.endpoints)}"
+          + (", signed" if cfg.signing_key else ""), flush=True)
+    try:
+        stats = bridge.run(duration=args.duration, stop=stop)
+    finally:
+        bridge.close()
+    s = stats.summary()
+    print(f"tedhr bridge: {s['steps']} steps, {s['hil_steps']} lockstep steps, lateness median "
+          f"{s['median_ms']:.3f} ms p99 {s['p99_ms']:.3f} ms max {s['max_ms']:.3f} ms, missed {s['missed']}, "
+          f"bad frames {s['bad_frames']}", flush=True)
+    return 0
+
+
+def _standalone(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m mavlink_bridge",
+                                     description="TedHR MAVLink 2 bridge (PX4-like hexarotor over UDP)")
+    add_arguments(parser)
+    return main(parser.parse_args(argv))
+
+
+__all__ = ["add_arguments", "main", "build_config"]

@@ -1,0 +1,429 @@
+"""Flight logic of the bridge: arming, PX4 modes, take-off, landing, offboard, missions, failsafe.
+
+Everything here is in the project's frames (ENU world, FLU body, SI, rad); the MAVLink side
+(:mod:`mavlink_bridge.bridge`) converts before calling. The references the controllers fly
+come from :class:`tedhr_fmu.shaping.ShapedReference` (core): this module only decides
+which target to join and when.
+
+Behaviour (PX4-like, with no RC):
+
+- Arming only on the ground; disarming only on the ground unless forced (param2 = 21196).
+  Auto-disarm ``COM_DISARM_LAND`` s after a landing.
+- Modes: AUTO.LOITER (hold: stop, then hold position, level, keep yaw), AUTO.TAKEOFF,
+  AUTO.LAND, AUTO.RTL (home at the current altitude, then land), AUTO.MISSION, OFFBOARD.
+  POSCTL and ALTCTL behave as hold (no sticks). MANUAL, STABILIZED and ACRO need sticks and
+  are accepted only while disarmed (arming then holds on the ground).
+- OFFBOARD needs a set-point received in the last ``COM_OF_LOSS_T`` s (as PX4).
+  Position/velocity/acceleration/yaw set-points join the position reference; attitude
+  set-points join the attitude reference independently (the vehicle is fully actuated).
+- Failsafe: armed in the air with no GCS message for ``COM_DL_LOSS_T`` s (after one was
+  heard), or in OFFBOARD with no set-point for ``COM_OF_LOSS_T`` s: hold for
+  ``TEDHR_FS_HOLD`` s (sim time), then land. Time-outs are wall-clock seconds (the GCS
+  lives in wall time whatever ``--speed`` is); flight phases are sim time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tedhr_fmu.rotations import quat_to_euler
+from tedhr_fmu.shaping import ShapedReference, ShapingLimits, nearest_angle
+
+from .parameters import ParamStore
+
+# PX4 custom modes (px4_custom_mode.h): main mode in byte 2, sub mode in byte 3.
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
+SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
+HOLD = (MAIN_AUTO, SUB_LOITER)
+MODE_NAMES = {(MAIN_MANUAL, 0): "MANUAL", (MAIN_ALTCTL, 0): "ALTCTL", (MAIN_POSCTL, 0): "POSCTL",
+              (MAIN_ACRO, 0): "ACRO", (MAIN_OFFBOARD, 0): "OFFBOARD", (MAIN_STABILIZED, 0): "STABILIZED",
+              (MAIN_AUTO, SUB_READY): "AUTO.READY", (MAIN_AUTO, SUB_TAKEOFF): "AUTO.TAKEOFF",
+              (MAIN_AUTO, SUB_LOITER): "AUTO.LOITER", (MAIN_AUTO, SUB_MISSION): "AUTO.MISSION",
+              (MAIN_AUTO, SUB_RTL): "AUTO.RTL", (MAIN_AUTO, SUB_LAND): "AUTO.LAND"}
+
+# MAV_LANDED_STATE
+LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKING_OFF, LANDING = 0, 1, 2, 3, 4
+FORCE_DISARM_MAGIC = 21196
+
+
+def custom_mode(main: int, sub: int = 0) -> int:
+    return ((main & 0xFF) << 16) | ((sub & 0xFF) << 24)
+
+
+def decode_custom_mode(cm: int) -> tuple[int, int]:
+    return (int(cm) >> 16) & 0xFF, (int(cm) >> 24) & 0xFF
+
+
+def mode_name(mode: tuple[int, int]) -> str:
+    return MODE_NAMES.get(mode, MODE_NAMES.get((mode[0], 0), f"{mode}"))
+
+
+@dataclass
+class MissionItem:
+    """One mission step in ENU: kind 'waypoint' | 'takeoff' | 'land' | 'rtl' | 'loiter'."""
+
+    kind: str
+    p: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # NaN: keep that component
+    yaw: float = math.nan        # ENU yaw [rad], NaN keep
+    hold: float = 0.0            # s at the waypoint
+    radius: float = 0.3          # acceptance radius [m]
+
+
+class FlightLogic:
+    """The vehicle's behaviour; call :meth:`update` once per control step."""
+
+    def __init__(self, params: ParamStore, t: float = 0.0, x: np.ndarray | None = None) -> None:
+        self.params = params
+        self.armed = False
+        self.mode = HOLD
+        self.ref = ShapedReference()
+        self.messages: list[tuple[int, str]] = []   # (MAV_SEVERITY, text) for STATUSTEXT
+        self.reached: list[int] = []                # mission items reached (MISSION_ITEM_REACHED)
+        self.need_controller_reset = True
+        self.mission: list[MissionItem] = []
+        self.mission_seq = 0
+        self.failsafe: str | None = None
+        self._fs_land_at = math.inf
+        self.last_gcs_wall: float | None = None
+        self.last_setpoint_wall: float | None = None
+        self._sp_pos: tuple | None = None
+        self._sp_att: np.ndarray | None = None
+        self._phase = ""
+        self._phase_t = 0.0
+        self._landed_since: float | None = None
+        self._x = np.zeros(13) if x is None else np.asarray(x, dtype=float)
+        self._x[6] = 1.0 if x is None else self._x[6]
+        self.apply_limits()
+        self._rest(t, self._x)
+
+    # ------------------------------------------------------------------ helpers
+    def say(self, severity: int, text: str) -> None:
+        self.messages.append((severity, text))
+
+    def apply_limits(self) -> None:
+        p = self.params
+        vxy, vz, a = p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX"], p["MPC_ACC_HOR"]
+        self.ref.position.set_limits(ShapingLimits((vxy, vxy, vz), (a, a, a), (5 * a,) * 3))
+
+    def _rest(self, t: float, x: np.ndarray) -> None:
+        psi = quat_to_euler(x[6:10])[2]
+        self.ref.reset(t, x[0:3], (0.0, 0.0, psi))
+
+    def on_ground(self, x: np.ndarray) -> bool:
+        return bool(x[2] < 0.05 and np.linalg.norm(x[3:6]) < 0.2)
+
+    @property
+    def landed_state(self) -> int:
+        if self._phase == "takeoff":
+            return TAKING_OFF
+        if self._phase in ("land", "land_approach"):
+            return LANDING
+        return ON_GROUND if self.on_ground(self._x) else IN_AIR
+
+    def _level_attitude(self, t: float, yaw: float = math.nan) -> None:
+        e_now = self.ref.attitude(t)[0]
+        psi = e_now[2] if not math.isfinite(yaw) else nearest_angle(yaw, e_now[2])
+        self.ref.attitude.set_target(t, (0.0, 0.0, psi), (0.0, 0.0, 0.0))
+
+    def _goto(self, t: float, p: np.ndarray, yaw: float = math.nan) -> None:
+        cur = self.ref.position(t)[0]
+        target = np.where(np.isfinite(p), p, cur)
+        self.ref.position.set_target(t, target, np.zeros(3), np.zeros(3))
+        if math.isfinite(yaw):
+            e_now = self.ref.attitude(t)[0]
+            self.ref.attitude.set_target(t, (np.nan, np.nan, nearest_angle(yaw, e_now[2])), (np.nan, np.nan, 0.0))
+
+    def _set_phase(self, t: float, phase: str) -> None:
+        self._phase, self._phase_t = phase, t
+
+    # ------------------------------------------------------------------ commands
+    def heard_gcs(self, wall: float) -> None:
+        self.last_gcs_wall = wall
+
+    def arm(self, t: float) -> tuple[bool, str]:
+        if self.armed:
+            return True, ""
+        if not self.on_ground(self._x):
+            return False, "Arming denied: not on the ground"
+        self.armed = True
+        self.need_controller_reset = True
+        self.failsafe = None
+        self._landed_since = None
+        self._rest(t, self._x)
+        if self.mode not in (HOLD, (MAIN_OFFBOARD, 0), (MAIN_AUTO, SUB_TAKEOFF), (MAIN_AUTO, SUB_MISSION)):
+            self.mode = HOLD
+        self._set_phase(t, "")
+        self.say(6, "Armed")
+        if self.mode == (MAIN_AUTO, SUB_TAKEOFF):
+            return self.takeoff(t, self.params["MIS_TAKEOFF_ALT"])
+        if self.mode == (MAIN_AUTO, SUB_MISSION):
+            return self.start_mission(t, self.mission_seq)
+        return True, ""
+
+    def disarm(self, t: float, force: bool = False) -> tuple[bool, str]:
+        if not self.armed:
+            return True, ""
+        if not force and not self.on_ground(self._x):
+            return False, "Disarming denied: in the air (force with param2 = 21196)"
+        self.armed = False
+        self._set_phase(t, "")
+        self.say(6, "Disarmed" + (" (forced)" if force else ""))
+        return True, ""
+
+    def takeoff(self, t: float, alt: float, yaw: float = math.nan) -> tuple[bool, str]:
+        if not self.armed:
+            return False, "Takeoff denied: disarmed (arm first)"
+        if not (math.isfinite(alt) and 0.2 <= alt <= self.params["GF_MAX_VER_DIST"]):
+            return False, f"Takeoff denied: altitude {alt:.2f} m above home outside [0.2, {self.params['GF_MAX_VER_DIST']:g}]"
+        cur = self.ref.position(t)[0]
+        self._goto(t, np.array([cur[0], cur[1], alt]), yaw)
+        self._level_attitude(t, yaw)
+        self.mode = (MAIN_AUTO, SUB_TAKEOFF)
+        self.failsafe = None
+        self._takeoff_alt = alt
+        self._set_phase(t, "takeoff")
+        self.say(6, f"Takeoff to {alt:.2f} m")
+        return True, ""
+
+    def land(self, t: float, p_xy: np.ndarray | None = None) -> tuple[bool, str]:
+        if not self.armed:
+            return False, "Land denied: disarmed"
+        self.mode = (MAIN_AUTO, SUB_LAND)
+        self._level_attitude(t)
+        if p_xy is not None and np.all(np.isfinite(p_xy)):
+            cur = self.ref.position(t)[0]
+            self._goto(t, np.array([p_xy[0], p_xy[1], cur[2]]))
+            self._set_phase(t, "land_approach")
+        else:
+            self._descend(t)
+        self.say(6, "Landing")
+        return True, ""
+
+    def _descend(self, t: float) -> None:
+        cur = self.ref.position(t)[0]
+        p = self.params
+        vxy, a = p["MPC_XY_VEL_MAX"], p["MPC_ACC_HOR"]
+        self.ref.position.set_limits(ShapingLimits((vxy, vxy, p["MPC_LAND_SPEED"]), (a, a, a), (5 * a,) * 3))
+        self.ref.position.set_target(t, np.array([cur[0], cur[1], -0.05]), np.zeros(3), np.zeros(3))
+        self.apply_limits()  # the join is planned; later joins use the normal bounds
+        self._set_phase(t, "land")
+
+    def rtl(self, t: float) -> tuple[bool, str]:
+        if not self.armed:
+            return False, "RTL denied: disarmed"
+        cur = self.ref.position(t)[0]
+        self.mode = (MAIN_AUTO, SUB_RTL)
+        self._level_attitude(t)
+        self._goto(t, np.array([0.0, 0.0, max(cur[2], 1.0)]))
+        self._set_phase(t, "rtl")
+        self.say(6, "Returning to launch")
+        return True, ""
+
+    def hold(self, t: float, mode: tuple[int, int] = HOLD) -> None:
+        self.mode = mode
+        self._set_phase(t, "")
+        if self.armed:
+            self.ref.position.hold(t)
+            self._level_attitude(t)
+
+    def goto(self, t: float, p: np.ndarray, yaw: float = math.nan) -> tuple[bool, str]:
+        if not self.armed or self.on_ground(self._x):
+            return False, "Reposition denied: not flying"
+        self.mode = HOLD
+        self._set_phase(t, "")
+        self._goto(t, p, yaw)
+        return True, ""
+
+    def set_mode(self, t: float, wall: float, mode: tuple[int, int]) -> tuple[bool, str]:
+        main, sub = mode
+        if main == MAIN_AUTO:
+            if sub in (SUB_LOITER, SUB_READY):
+                self.hold(t, (MAIN_AUTO, sub))
+            elif sub == SUB_TAKEOFF:
+                if not self.armed:
+                    self.mode = (MAIN_AUTO, SUB_TAKEOFF)
+                    return True, ""
+                return self.takeoff(t, self.params["MIS_TAKEOFF_ALT"])
+            elif sub == SUB_LAND:
+                if not self.armed:
+                    self.mode = (MAIN_AUTO, SUB_LAND)
+                    return True, ""
+                return self.land(t)
+            elif sub == SUB_RTL:
+                return self.rtl(t)
+            elif sub == SUB_MISSION:
+                if not self.mission:
+                    return False, "Mission mode denied: no mission uploaded"
+                if not self.armed:
+                    self.mode = (MAIN_AUTO, SUB_MISSION)
+                    return True, ""
+                return self.start_mission(t, self.mission_seq)
+            else:
+                return False, f"Mode denied: unknown AUTO sub mode {sub}"
+        elif main == MAIN_OFFBOARD:
+            if self.last_setpoint_wall is None or wall - self.last_setpoint_wall > self.params["COM_OF_LOSS_T"]:
+                return False, "Offboard denied: stream set-points first"
+            self.mode = (MAIN_OFFBOARD, 0)
+            self._set_phase(t, "")
+            self.failsafe = None
+            self._apply_offboard(t)
+        elif main in (MAIN_POSCTL, MAIN_ALTCTL):
+            self.hold(t, (main, 0))
+        elif main in (MAIN_MANUAL, MAIN_STABILIZED, MAIN_ACRO):
+            if self.armed:
+                return False, f"Mode denied: {mode_name((main, 0))} needs RC sticks; none on this vehicle"
+            self.mode = (main, 0)
+        else:
+            return False, f"Mode denied: unknown main mode {main}"
+        self.failsafe = None
+        return True, ""
+
+    def offboard_setpoint(self, t: float, wall: float, p: np.ndarray, v: np.ndarray, a: np.ndarray,
+                          yaw: float, yaw_rate: float) -> None:
+        """ENU components, NaN = not given (type_mask)."""
+        self.last_setpoint_wall = wall
+        self._sp_pos = (p, v, a, yaw, yaw_rate)
+        if self.mode == (MAIN_OFFBOARD, 0):
+            self._apply_offboard(t, attitude=False)
+
+    def attitude_setpoint(self, t: float, wall: float, euler: np.ndarray) -> None:
+        self.last_setpoint_wall = wall
+        self._sp_att = np.asarray(euler, dtype=float)
+        if self.mode == (MAIN_OFFBOARD, 0):
+            self._apply_offboard(t, position=False)
+
+    def _apply_offboard(self, t: float, position: bool = True, attitude: bool = True) -> None:
+        if not self.armed:
+            return
+        if position and self._sp_pos is not None:
+            p, v, a, yaw, yaw_rate = self._sp_pos
+            if np.any(np.isfinite(p)) or np.any(np.isfinite(v)) or np.any(np.isfinite(a)):
+                self.ref.position.set_target(t, p, v, a)
+            if math.isfinite(yaw) or math.isfinite(yaw_rate):
+                e_now = self.ref.attitude(t)[0]
+                psi = nearest_angle(yaw, e_now[2]) if math.isfinite(yaw) else np.nan
+                rate = yaw_rate if math.isfinite(yaw_rate) else (0.0 if math.isfinite(yaw) else np.nan)
+                self.ref.attitude.set_target(t, (np.nan, np.nan, psi), (np.nan, np.nan, rate))
+        if attitude and self._sp_att is not None:
+            e_now = self.ref.attitude(t)[0]
+            e = self._sp_att.copy()
+            e[2] = nearest_angle(e[2], e_now[2])
+            self.ref.attitude.set_target(t, e, np.zeros(3))
+
+    # ------------------------------------------------------------------ missions
+    def set_mission(self, items: list[MissionItem]) -> None:
+        self.mission = list(items)
+        self.mission_seq = 0
+        if self.mode == (MAIN_AUTO, SUB_MISSION) and self.armed:
+            self.hold(t=self._phase_t)
+
+    def start_mission(self, t: float, seq: int = 0) -> tuple[bool, str]:
+        if not self.mission:
+            return False, "Mission denied: no mission uploaded"
+        if not self.armed:
+            return False, "Mission denied: disarmed (arm first)"
+        self.mission_seq = max(0, min(int(seq), len(self.mission) - 1))
+        self.mode = (MAIN_AUTO, SUB_MISSION)
+        self.failsafe = None
+        self._start_item(t)
+        return True, ""
+
+    def _start_item(self, t: float) -> None:
+        it = self.mission[self.mission_seq]
+        cur = self.ref.position(t)[0]
+        if it.kind == "takeoff":
+            alt = it.p[2] if math.isfinite(it.p[2]) else self.params["MIS_TAKEOFF_ALT"]
+            self._goto(t, np.array([cur[0], cur[1], alt]), it.yaw)
+            self._level_attitude(t, it.yaw)
+            self._set_phase(t, "m_takeoff")
+        elif it.kind in ("waypoint", "loiter"):
+            self._goto(t, it.p, it.yaw)
+            self._set_phase(t, "m_wp")
+        elif it.kind == "land":
+            self._level_attitude(t)
+            if np.all(np.isfinite(it.p[:2])):
+                self._goto(t, np.array([it.p[0], it.p[1], cur[2]]))
+                self._set_phase(t, "land_approach")
+            else:
+                self._descend(t)
+        elif it.kind == "rtl":
+            self._level_attitude(t)
+            self._goto(t, np.array([0.0, 0.0, max(cur[2], 1.0)]))
+            self._set_phase(t, "rtl")
+        self._item_reached_t: float | None = None
+
+    def _mission_target(self) -> np.ndarray:
+        return self.ref.position.target()[0]
+
+    # ------------------------------------------------------------------ per step
+    def update(self, t: float, wall: float, x: np.ndarray) -> None:
+        """Advance phases (take-off done, landed, mission), failsafes; x the state the vehicle knows."""
+        self._x = np.asarray(x, dtype=float)
+        if not self.armed:
+            self._rest(t, self._x)
+            return
+        p = self._x[0:3]
+        # failsafes
+        if self.failsafe is None:
+            reason = None
+            if (self.last_gcs_wall is not None and wall - self.last_gcs_wall > self.params["COM_DL_LOSS_T"]):
+                reason = "GCS link lost"
+            elif (self.mode == (MAIN_OFFBOARD, 0) and self.last_setpoint_wall is not None
+                  and wall - self.last_setpoint_wall > self.params["COM_OF_LOSS_T"]):
+                reason = "offboard set-points lost"
+            if reason is not None and self._phase not in ("land",) and self.mode != (MAIN_AUTO, SUB_LAND):
+                self.failsafe = reason
+                if self.on_ground(self._x) and self._phase != "takeoff":
+                    self.say(2, f"Failsafe: {reason}, disarming on the ground")
+                    self.disarm(t)
+                    return
+                self.say(2, f"Failsafe: {reason}; holding {self.params['TEDHR_FS_HOLD']:g} s, then landing")
+                self.hold(t)
+                self._fs_land_at = t + self.params["TEDHR_FS_HOLD"]
+        if self.failsafe is not None and self.mode == HOLD and t >= self._fs_land_at:
+            self._fs_land_at = math.inf
+            self.land(t)
+        settled = self.ref.position.settled(t)
+        if self._phase == "takeoff" and settled and abs(p[2] - self._takeoff_alt) < 0.1:
+            self.say(6, "Takeoff complete")
+            self.hold(t)
+        elif self._phase in ("land_approach", "rtl") and settled and np.linalg.norm(
+                p[:2] - self._mission_target()[:2]) < 0.3:
+            self._descend(t)
+        elif self._phase == "land":
+            if self.on_ground(self._x) and settled:
+                if self._landed_since is None:
+                    self._landed_since = t
+                    self.say(6, "Landing detected")
+                if t - self._landed_since >= self.params["COM_DISARM_LAND"]:
+                    self.disarm(t)
+                    if self.mode == (MAIN_AUTO, SUB_MISSION):
+                        self.reached.append(self.mission_seq)
+                    self._landed_since = None
+            else:
+                self._landed_since = None
+        elif self._phase in ("m_takeoff", "m_wp"):
+            it = self.mission[self.mission_seq]
+            if settled and np.linalg.norm(p - self._mission_target()) < it.radius:
+                if self._item_reached_t is None:
+                    self._item_reached_t = t
+                if t - self._item_reached_t >= it.hold:
+                    self.reached.append(self.mission_seq)
+                    if self.mission_seq + 1 < len(self.mission):
+                        self.mission_seq += 1
+                        self._start_item(t)
+                    else:
+                        self.say(6, "Mission finished, holding")
+                        self.hold(t)
+
+    def reference(self, t: float):
+        return self.ref.sample(t)
+
+
+__all__ = ["FlightLogic", "MissionItem", "custom_mode", "decode_custom_mode", "mode_name", "HOLD",
+           "MAIN_AUTO", "MAIN_OFFBOARD", "MAIN_POSCTL", "MAIN_ALTCTL", "MAIN_MANUAL", "MAIN_STABILIZED",
+           "MAIN_ACRO", "SUB_READY", "SUB_TAKEOFF", "SUB_LOITER", "SUB_MISSION", "SUB_RTL", "SUB_LAND",
+           "ON_GROUND", "IN_AIR", "TAKING_OFF", "LANDING", "FORCE_DISARM_MAGIC"]

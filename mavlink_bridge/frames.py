@@ -1,0 +1,122 @@
+"""Frame conversions at the MAVLink boundary (DESIGN.md section 1, the mavros convention).
+
+Inside the project: world ENU (x East, y North, z Up), body FLU (x forward, y left, z up).
+On the wire: world NED (x North, y East, z Down), body FRD (x forward, y right, z down).
+
+- world vectors: ENU <-> NED swaps x and y and negates z (the map is its own inverse);
+- body vectors: FLU <-> FRD negates y and z (a rotation of pi about x, its own inverse);
+- attitude: R_NED^FRD = T R_ENU^FLU B with T = [[0,1,0],[1,0,0],[0,0,-1]] (pi about
+  (e_x + e_y)/sqrt 2) and B = diag(1, -1, -1); as quaternions (scalar first, Hamilton)
+  q_ned = q_T o q_enu o q_B with q_T = [0, 1/sqrt2, 1/sqrt2, 0], q_B = [0, 1, 0, 0];
+- yaw: psi_NED = pi/2 - psi_ENU (heading from North, clockwise).
+
+Geodetic positions (GLOBAL_POSITION_INT, HOME_POSITION, mission items) use a local
+equirectangular projection about home on a sphere of radius 6378137 m:
+lat = lat0 + north / R, lon = lon0 + east / (R cos lat0), alt = alt0 + up. Over the few
+hundred metres a bridge flight covers the error against WGS-84 is far below a centimetre
+of the GLOBAL_POSITION_INT resolution (1e-7 deg ~ 1.1 cm).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tedhr_fmu.rotations import quat_conj, quat_mul, quat_to_euler
+
+_S = math.sqrt(0.5)
+Q_ENU_TO_NED = np.array([0.0, _S, _S, 0.0])
+Q_FLU_TO_FRD = np.array([0.0, 1.0, 0.0, 0.0])
+EARTH_RADIUS = 6378137.0
+
+
+def enu_to_ned(v) -> np.ndarray:
+    """World vector ENU -> NED (and NED -> ENU: the map is an involution)."""
+    v = np.asarray(v, dtype=float)
+    return np.array([v[1], v[0], -v[2]])
+
+
+ned_to_enu = enu_to_ned
+
+
+def flu_to_frd(v) -> np.ndarray:
+    """Body vector FLU -> FRD (and back)."""
+    v = np.asarray(v, dtype=float)
+    return np.array([v[0], -v[1], -v[2]])
+
+
+frd_to_flu = flu_to_frd
+
+
+def quat_enu_to_ned(q) -> np.ndarray:
+    """Attitude q (FLU body -> ENU world) to q (FRD body -> NED world), scalar first."""
+    q = quat_mul(quat_mul(Q_ENU_TO_NED, np.asarray(q, dtype=float)), Q_FLU_TO_FRD)
+    return q if q[0] >= 0.0 else -q
+
+
+def quat_ned_to_enu(q) -> np.ndarray:
+    """Attitude q (FRD -> NED) to q (FLU -> ENU), scalar first, eta >= 0."""
+    q = quat_mul(quat_mul(quat_conj(Q_ENU_TO_NED), np.asarray(q, dtype=float)), quat_conj(Q_FLU_TO_FRD))
+    return q if q[0] >= 0.0 else -q
+
+
+def euler_ned(q_enu) -> np.ndarray:
+    """ZYX Euler angles [roll, pitch, yaw] of the NED/FRD attitude (what ATTITUDE carries)."""
+    return quat_to_euler(quat_enu_to_ned(q_enu))
+
+
+def yaw_enu_to_ned(psi: float) -> float:
+    """ENU yaw (from East, counter-clockwise) -> NED yaw (from North, clockwise), in (-pi, pi]."""
+    return wrap_pi(math.pi / 2.0 - psi)
+
+
+yaw_ned_to_enu = yaw_enu_to_ned
+
+
+def wrap_pi(a: float) -> float:
+    w = math.remainder(a, 2.0 * math.pi)
+    return math.pi if w == -math.pi else w
+
+
+@dataclass(frozen=True)
+class Home:
+    """Geodetic origin of the local frames: latitude, longitude [deg], altitude AMSL [m]."""
+
+    lat: float = 47.397742
+    lon: float = 8.545594
+    alt: float = 488.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lat) and -89.0 <= self.lat <= 89.0):
+            raise ValueError(f"home latitude {self.lat!r}; allowed [-89, 89] deg")
+        if not (math.isfinite(self.lon) and -180.0 <= self.lon <= 180.0):
+            raise ValueError(f"home longitude {self.lon!r}; allowed [-180, 180] deg")
+        if not (math.isfinite(self.alt) and -500.0 <= self.alt <= 9000.0):
+            raise ValueError(f"home altitude {self.alt!r}; allowed [-500, 9000] m AMSL")
+
+    @classmethod
+    def parse(cls, text: str) -> "Home":
+        """'LAT,LON,ALT' (deg, deg, m AMSL)."""
+        parts = [p.strip() for p in text.split(",")]
+        if len(parts) != 3:
+            raise ValueError(f"--home {text!r}: expected LAT,LON,ALT")
+        return cls(*(float(p) for p in parts))
+
+    def enu_to_geodetic(self, p_enu) -> tuple[float, float, float]:
+        """(lat [deg], lon [deg], alt AMSL [m]) of a local ENU position."""
+        e, n, u = (float(x) for x in p_enu)
+        lat = self.lat + math.degrees(n / EARTH_RADIUS)
+        lon = self.lon + math.degrees(e / (EARTH_RADIUS * math.cos(math.radians(self.lat))))
+        return lat, lon, self.alt + u
+
+    def geodetic_to_enu(self, lat: float, lon: float, alt_amsl: float) -> np.ndarray:
+        """Local ENU position of a geodetic point (inverse of :meth:`enu_to_geodetic`)."""
+        n = math.radians(lat - self.lat) * EARTH_RADIUS
+        e = math.radians(lon - self.lon) * EARTH_RADIUS * math.cos(math.radians(self.lat))
+        return np.array([e, n, alt_amsl - self.alt])
+
+
+__all__ = ["enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu", "quat_enu_to_ned", "quat_ned_to_enu",
+           "euler_ned", "yaw_enu_to_ned", "yaw_ned_to_enu", "wrap_pi", "Home"]

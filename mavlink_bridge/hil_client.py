@@ -1,0 +1,177 @@
+"""Drive a ``--mode hil`` bridge as if it were an in-process controller.
+
+:class:`HilController` has the core controller interface (``rate``, ``reset()``,
+``step(t, meas, ref) -> u``, ``get_state``/``set_state``), so
+``tedhr_fmu.loop.simulate(HilController(...), reference, ...)`` or an orchestrator flies the
+plant with the bridge's controller over MAVLink, in lockstep: each ``step`` sends the
+measured state (LOCAL_POSITION_NED for float32 position/velocity, then
+HIL_STATE_QUATERNION, both NED/FRD) and blocks until the bridge's HIL_ACTUATOR_CONTROLS with
+the same time_usec comes back (decoding u = (controls[i] + controls[6 + i]) u_max).
+
+Consistency: the bridge flies the reference of its own scenario (parameter TEDHR_SCENARIO)
+with its own controller (TEDHR_CTRL); on connecting, the client sets both to what it was
+given and checks the echo, and ``step`` checks that the reference it is handed equals
+``make_reference(scenario).sample(t)`` (``check_reference``), so the two sides cannot drift
+apart silently. Time must be non-decreasing within a run; ``reset()`` makes the next
+state start a new run on the bridge (its controller is reset when time_usec does not
+increase; the client also remembers to restart the clock).
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import time
+
+import numpy as np
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from tedhr_fmu.params import VehicleParams  # noqa: E402
+from tedhr_fmu.references import RefSample, make_reference  # noqa: E402
+from tedhr_fmu.sensors import Measurement  # noqa: E402
+
+from .frames import Home, enu_to_ned, flu_to_frd, quat_enu_to_ned  # noqa: E402
+from .parameters import CONTROLLERS, SCENARIOS  # noqa: E402
+
+M = mavutil.mavlink
+
+
+class _Collector:
+    def __init__(self) -> None:
+        self.buf = bytearray()
+
+    def write(self, b) -> None:
+        self.buf += b
+
+
+class HilTimeout(RuntimeError):
+    pass
+
+
+class HilController:
+    """A controller whose steps run on a hil bridge at ``url`` (e.g. ``udpout:127.0.0.1:14560``)."""
+
+    def __init__(self, url: str, controller: str = "hc", scenario: str = "steps", rate: float = 100.0,
+                 vehicle: VehicleParams | None = None, home: Home | None = None, timeout: float = 2.0,
+                 sysid: int = 255, compid: int = 190, target_system: int = 1, check_reference: bool = True,
+                 signing_key: bytes | None = None) -> None:
+        if controller not in CONTROLLERS or scenario not in SCENARIOS:
+            raise ValueError(f"controller in {CONTROLLERS}, scenario in {SCENARIOS}")
+        self.rate = float(rate)
+        self.u_max = (vehicle or VehicleParams()).u_max
+        self.home = home or Home()
+        self.timeout = float(timeout)
+        self.target = target_system
+        self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid)
+        self.conn.mav.robust_parsing = True
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        self.mav = self.conn.mav
+        self.scenario = scenario
+        self._ref = make_reference(scenario) if check_reference else None
+        self.round_trips = 0
+        self._pending: list = []
+        self._connect(controller, scenario)
+        self.reset()
+
+    # -- set-up --
+    def _recv(self, types, deadline: float, cond=None):
+        while time.monotonic() < deadline:
+            m = self.conn.recv_match(type=types, blocking=True, timeout=min(0.05, max(deadline - time.monotonic(), 0)))
+            if m is not None and m.get_srcSystem() == self.target and (cond is None or cond(m)):
+                return m
+        return None
+
+    def _connect(self, controller: str, scenario: str) -> None:
+        deadline = time.monotonic() + 10 * self.timeout
+        hb = None
+        while hb is None and time.monotonic() < deadline:
+            self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            hb = self._recv("HEARTBEAT", time.monotonic() + 0.5)
+        if hb is None:
+            raise HilTimeout("no heartbeat from the hil bridge")
+        for name, value in (("TEDHR_CTRL", CONTROLLERS.index(controller)), ("TEDHR_SCENARIO", SCENARIOS.index(scenario))):
+            for _ in range(5):
+                self.mav.param_set_send(self.target, 1, name.encode(), float(value), M.MAV_PARAM_TYPE_REAL32)
+                pv = self._recv("PARAM_VALUE", time.monotonic() + self.timeout,
+                                lambda m: m.param_id.rstrip("\x00") == name)
+                if pv is not None and pv.param_value == value:
+                    break
+            else:
+                raise HilTimeout(f"the hil bridge did not confirm {name} = {value}")
+
+    # -- the controller interface --
+    def reset(self) -> None:
+        self._last_us: int | None = None
+
+    def get_state(self) -> tuple:
+        return ()
+
+    def set_state(self, state: tuple) -> None:
+        raise NotImplementedError("the controller state lives in the bridge")
+
+    def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
+        if self._ref is not None:
+            mine = self._ref.sample(t)
+            if float(np.max(np.abs(mine.p - ref.p))) > 1e-9 or float(np.max(np.abs(mine.euler - ref.euler))) > 1e-9:
+                raise ValueError(f"reference mismatch at t = {t}: the hil bridge flies scenario {self.scenario!r}")
+        t_us = int(round(t * 1e6))
+        if self._last_us is not None and t_us <= self._last_us:
+            raise ValueError("HilController.step: time must increase within a run (call reset())")
+        self._last_us = t_us
+        p, v = enu_to_ned(meas.p), enu_to_ned(meas.v)
+        q = quat_enu_to_ned(meas.q)
+        w = flu_to_frd(meas.omega)
+        lat, lon, alt = self.home.enu_to_geodetic(meas.p)
+        # both messages in one datagram (one wake-up of the bridge per step)
+        lpos = M.MAVLink_local_position_ned_message((t_us // 1000) & 0xFFFFFFFF, *p, *v)
+        state = M.MAVLink_hil_state_quaternion_message(
+            t_us, list(q), w[0], w[1], w[2], int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
+            *(int(max(-32768, min(32767, round(c * 100)))) for c in v), 0, 0, 0, 0, 0)
+        real_file, self.mav.file = self.mav.file, _Collector()
+        try:
+            self.mav.send(lpos)
+            self.mav.send(state)
+            data = bytes(self.mav.file.buf)
+        finally:
+            self.mav.file = real_file
+        self.conn.write(data)
+        m = self._await_controls(t_us, time.monotonic() + self.timeout)
+        if m is None:
+            raise HilTimeout(f"no HIL_ACTUATOR_CONTROLS for t = {t} s within {self.timeout} s")
+        self.round_trips += 1
+        c = np.asarray(m.controls, dtype=float)
+        return (c[0:6] + c[6:12]) * self.u_max
+
+    def _await_controls(self, t_us: int, deadline: float):
+        """Lean receive path (no recv_match bookkeeping): the answer for ``t_us`` or None."""
+        sock = self.conn.port
+        while True:
+            for m in self._pending:
+                if m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_us \
+                        and m.get_srcSystem() == self.target:
+                    self._pending = []
+                    return m
+            self._pending = []
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            r, _, _ = select.select([sock], [], [], remaining)
+            if not r:
+                continue
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                continue
+            if self.conn.udp_server:
+                self.conn.clients.add(addr)
+                self.conn.clients_last_alive[addr] = time.time()
+            self._pending = self.mav.parse_buffer(data) or []
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+__all__ = ["HilController", "HilTimeout"]

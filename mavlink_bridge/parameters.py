@@ -1,0 +1,225 @@
+"""The MAVLink parameter table: names, defaults, validation, persistence.
+
+Every controller gain and wind setting is a field of a core dataclass
+(:class:`~tedhr_fmu.params.FCGains`, :class:`~tedhr_fmu.params.HCGains`,
+:class:`~tedhr_fmu.params.WindParams`); the table maps a MAVLink name (at most 16
+characters) to that field, and a new value is validated by building the core dataclass
+with it -- so the core's :class:`~tedhr_fmu.params.ParameterError` decides, with the core's
+ranges. Bridge-only parameters (PX4 names where PX4 has one) are checked against the
+ranges below, also raising ParameterError.
+
+All parameters travel as MAV_PARAM_TYPE_REAL32 (choices and seeds as whole numbers),
+so the C-cast and byte-wise encodings coincide and every GCS shows the same value.
+Seeds above 2^24 are not representable in float32 and are refused.
+
+Persistence: ``--params FILE`` (``.json`` or ``.toml``) holds ``{NAME: value}`` of the
+values that differ from the defaults; it is read at start-up (unknown names or bad values
+are an error) and rewritten atomically after every accepted PARAM_SET.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Callable
+
+from tedhr_fmu.params import FCGains, HCGains, ParameterError, WindParams
+
+CONTROLLERS = ("fc", "hc", "hcplus")
+SCENARIOS = ("steps", "ramps", "level")
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    name: str
+    group: str          # 'fc', 'hc', 'wind', 'ctrl', 'bridge'
+    field: str          # field of the core dataclass (fc/hc/wind) or bridge key
+    default: float
+    lo: float = -math.inf
+    hi: float = math.inf
+    integer: bool = False
+    doc: str = ""
+
+
+def _core_defs() -> list[ParamDef]:
+    defs = []
+    for f in fields(FCGains):
+        defs.append(ParamDef(f"FC_{f.name.upper()}", "fc", f.name, float(getattr(FCGains(), f.name)),
+                             doc=f"FC LQR weight {f.name}"))
+    for f in fields(HCGains):
+        if f.name == "rate_feedforward":  # chosen by TEDHR_CTRL (hc / hcplus)
+            continue
+        defs.append(ParamDef(f"HC_{f.name.upper()}", "hc", f.name, float(getattr(HCGains(), f.name)),
+                             doc=f"HC gain {f.name}"))
+    w = WindParams()
+    for name, fld, doc in (("WIND_W20", "w20", "wind speed at 20 ft [m/s]"),
+                           ("WIND_Z0_FT", "z0_ft", "surface roughness [ft]"),
+                           ("WIND_DIR_DEG", "direction_deg", "mean wind heading from ENU x, ccw [deg]"),
+                           ("WIND_TURB", "turbulence", "Dryden turbulence on (1) / off (0)"),
+                           ("WIND_HMIN_FT", "h_min_ft", "Dryden altitude floor [ft]"),
+                           ("WIND_VMIN", "airspeed_min", "Dryden airspeed floor [m/s]"),
+                           ("WIND_GUST_T0", "gust_start", "gust start [s]"),
+                           ("WIND_GUST_LEN", "gust_length", "gust rise time [s]"),
+                           ("WIND_SEED", "seed", "turbulence seed")):
+        integer = fld in ("turbulence", "seed")
+        hi = 1.0 if fld == "turbulence" else (2.0 ** 24 if fld == "seed" else math.inf)
+        defs.append(ParamDef(name, "wind", fld, float(getattr(w, fld)), 0.0 if integer else -math.inf, hi,
+                             integer, doc))
+    for i, axis in enumerate("ENU"):
+        defs.append(ParamDef(f"WIND_GUST_{axis}", "wind", f"gust_amplitude[{i}]", float(w.gust_amplitude[i]),
+                             doc=f"gust amplitude, ENU {axis} [m/s]"))
+    return defs
+
+
+BRIDGE_DEFS = [
+    ParamDef("TEDHR_CTRL", "ctrl", "controller", 1.0, 0, 2, True, "controller: 0 fc, 1 hc, 2 hcplus"),
+    ParamDef("TEDHR_SCENARIO", "bridge", "scenario", 0.0, 0, 2, True,
+             "hil reference scenario: 0 steps, 1 ramps, 2 level"),
+    ParamDef("MIS_TAKEOFF_ALT", "bridge", "takeoff_alt", 1.0, 0.2, 50.0, doc="default take-off altitude [m]"),
+    ParamDef("MPC_XY_VEL_MAX", "bridge", "v_xy", 2.0, 0.1, 10.0, doc="horizontal speed bound [m/s]"),
+    ParamDef("MPC_Z_VEL_MAX", "bridge", "v_z", 1.0, 0.1, 5.0, doc="vertical speed bound [m/s]"),
+    ParamDef("MPC_ACC_HOR", "bridge", "a_max", 2.0, 0.1, 10.0, doc="acceleration bound [m/s^2]"),
+    ParamDef("MPC_LAND_SPEED", "bridge", "land_speed", 0.7, 0.1, 3.0, doc="landing descent speed [m/s]"),
+    ParamDef("TEDHR_TILT_MAX", "bridge", "tilt_max_deg", 20.0, 0.0, 30.0, doc="attitude set-point roll/pitch bound [deg]"),
+    ParamDef("GF_MAX_HOR_DIST", "bridge", "max_hor", 100.0, 1.0, 10000.0, doc="set-point radius from home [m]"),
+    ParamDef("GF_MAX_VER_DIST", "bridge", "max_ver", 50.0, 1.0, 1000.0, doc="set-point altitude above home [m]"),
+    ParamDef("COM_DL_LOSS_T", "bridge", "link_timeout", 10.0, 0.1, 300.0,
+             doc="GCS link loss timeout [s, wall clock]"),
+    ParamDef("COM_OF_LOSS_T", "bridge", "offboard_timeout", 1.0, 0.1, 60.0,
+             doc="offboard set-point loss timeout [s, wall clock]"),
+    ParamDef("TEDHR_FS_HOLD", "bridge", "failsafe_hold", 5.0, 0.0, 600.0,
+             doc="failsafe: hold this long [s, sim time] before landing"),
+    ParamDef("COM_DISARM_LAND", "bridge", "disarm_land", 1.0, 0.0, 20.0, doc="auto-disarm after landing [s]"),
+]
+
+
+class ParamStore:
+    """Values by name, with core-backed validation and optional persistence.
+
+    ``on_change(changed_groups)`` is called after an accepted set (and after loading the file).
+    """
+
+    def __init__(self, path: str | os.PathLike | None = None, overrides: dict[str, float] | None = None,
+                 on_change: Callable[[set[str]], None] | None = None) -> None:
+        self.defs = _core_defs() + BRIDGE_DEFS
+        self.by_name = {d.name: d for d in self.defs}
+        for d in self.defs:
+            assert len(d.name) <= 16, d.name
+        self.index = {d.name: i for i, d in enumerate(self.defs)}
+        self.values: dict[str, float] = {d.name: d.default for d in self.defs}
+        self.path = Path(path) if path else None
+        self.on_change = on_change
+        if self.path is not None and self.path.exists():
+            self._load()
+        for name, value in (overrides or {}).items():
+            self.set(name, value, persist=False)
+
+    # -- core objects built from the table --
+    def fc_gains(self, values: dict[str, float] | None = None) -> FCGains:
+        v = values or self.values
+        return FCGains(**{d.field: v[d.name] for d in self.defs if d.group == "fc"})
+
+    def hc_gains(self, values: dict[str, float] | None = None) -> HCGains:
+        v = values or self.values
+        return HCGains(**{d.field: v[d.name] for d in self.defs if d.group == "hc"})
+
+    def wind(self, values: dict[str, float] | None = None, altitude_home: float = 0.0) -> WindParams:
+        v = values or self.values
+        kw: dict[str, Any] = {}
+        gust = [0.0, 0.0, 0.0]
+        for d in self.defs:
+            if d.group != "wind":
+                continue
+            if d.field.startswith("gust_amplitude["):
+                gust[int(d.field[-2])] = v[d.name]
+            elif d.field == "turbulence":
+                kw[d.field] = bool(v[d.name])
+            elif d.field == "seed":
+                kw[d.field] = int(v[d.name])
+            else:
+                kw[d.field] = v[d.name]
+        return WindParams(gust_amplitude=tuple(gust), altitude_home=altitude_home, **kw)
+
+    def controller(self) -> str:
+        return CONTROLLERS[int(self.values["TEDHR_CTRL"])]
+
+    def scenario(self) -> str:
+        return SCENARIOS[int(self.values["TEDHR_SCENARIO"])]
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    # -- validation and set --
+    def validate(self, name: str, value: Any) -> float:
+        """The accepted float value, or ParameterError naming the parameter and the range."""
+        d = self.by_name.get(name)
+        if d is None:
+            raise ParameterError(f"unknown parameter {name!r}")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{name} = {value!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ParameterError(f"{name} = {v!r} is not finite")
+        if d.integer and not v.is_integer():
+            raise ParameterError(f"{name} = {v!r}; allowed a whole number in [{d.lo:g}, {d.hi:g}]")
+        if not (d.lo <= v <= d.hi):
+            raise ParameterError(f"{name} = {v!r} is out of range; allowed [{d.lo:g}, {d.hi:g}]")
+        trial = dict(self.values)
+        trial[name] = v
+        try:  # the core decides for its own fields
+            if d.group == "fc":
+                self.fc_gains(trial)
+            elif d.group == "hc":
+                self.hc_gains(trial)
+            elif d.group == "wind":
+                self.wind(trial)
+        except ParameterError as e:
+            raise ParameterError(f"{name}: {e}") from None
+        return v
+
+    def set(self, name: str, value: Any, persist: bool = True) -> float:
+        v = self.validate(name, value)
+        changed = self.values[name] != v
+        self.values[name] = v
+        if persist and self.path is not None:
+            self.save()
+        if changed and self.on_change is not None:
+            self.on_change({self.by_name[name].group})
+        return v
+
+    # -- persistence --
+    def _load(self) -> None:
+        text = self.path.read_text()
+        if self.path.suffix.lower() == ".toml":
+            import tomllib
+            data = tomllib.loads(text)
+        else:
+            data = json.loads(text) if text.strip() else {}
+        if not isinstance(data, dict):
+            raise ParameterError(f"{self.path}: expected a table of NAME = value")
+        for name, value in data.items():
+            if name not in self.by_name:
+                raise ParameterError(f"{self.path}: unknown parameter {name!r}")
+            if isinstance(value, bool):
+                value = float(value)
+            self.values[name] = self.validate(name, value)
+
+    def save(self) -> None:
+        data = {d.name: self.values[d.name] for d in self.defs if self.values[d.name] != d.default}
+        if self.path.suffix.lower() == ".toml":
+            text = "".join(f"{k} = {v!r}\n" for k, v in data.items())
+        else:
+            text = json.dumps(data, indent=1, sort_keys=True) + "\n"
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=self.path.name, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, self.path)
+
+
+__all__ = ["ParamStore", "ParamDef", "CONTROLLERS", "SCENARIOS", "BRIDGE_DEFS"]

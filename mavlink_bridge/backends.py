@@ -136,8 +136,11 @@ BACKENDS: dict[str, tuple[Callable[..., WorldBackend], Callable[..., ControllerB
 
 
 def make_backends(kind: str = "inprocess", **kw) -> tuple[WorldBackend, ControllerBackend]:
+    if kind == "fmu" and kind not in BACKENDS:
+        from .fmu_backends import FmuController, FmuWorld  # fmpy and the built FMUs, only when asked
+        BACKENDS["fmu"] = (FmuWorld, FmuController)
     if kind not in BACKENDS:
-        raise ValueError(f"unknown backend {kind!r}; available: {sorted(BACKENDS)}")
+        raise ValueError(f"unknown backend {kind!r}; available: {sorted(BACKENDS) + ['fmu']}")
     world_f, ctrl_f = BACKENDS[kind]
     world = world_f(vehicle=kw.get("vehicle"), wind=kw.get("wind"), sensors=kw.get("sensors"))
     ctrl = ctrl_f(kw.get("controller", "hc"), kw.get("vehicle"), kw.get("fc_gains"), kw.get("hc_gains"),

@@ -245,6 +245,10 @@ class Bridge:
     def close(self) -> None:
         for link in self.links:
             link.close()
+        for backend in (self.world, self.controller):
+            close = getattr(backend, "close", None)
+            if close is not None:  # FMU backends: terminate and free the instances now, not at exit
+                close()
 
     def _sitl_loop(self, duration: float | None, stop: threading.Event, wall_end: float) -> None:
         period = self.dt / self.cfg.speed

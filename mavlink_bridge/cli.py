@@ -40,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise", action="store_true", help="sitl: add the paper's sensor noise to the feedback")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S sim seconds (sitl) or S * rate lockstep steps (hil); default: run")
+    parser.add_argument("--backend", choices=("fmu", "inprocess"), default="fmu",
+                        help="fmu: the plant, wind, sensors and controller FMUs through fmpy (default); "
+                             "inprocess: the same core objects without FMI")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="set a parameter at start (not persisted), repeatable")
 
@@ -60,7 +63,7 @@ def build_config(args: argparse.Namespace):
         endpoints=tuple(args.endpoint) if args.endpoint else DEFAULT_ENDPOINTS,
         speed=args.speed, signing_key=load_key(args.signing_key) if args.signing_key else None,
         params_file=args.params, home=Home.parse(args.home) if args.home else Home(),
-        sysid=args.sysid, failsafe_timeout=args.failsafe_timeout, noise=args.noise,
+        sysid=args.sysid, failsafe_timeout=args.failsafe_timeout, noise=args.noise, backend=args.backend,
         param_overrides=overrides)
 
 

@@ -420,3 +420,21 @@ def test_cli_parses_and_runs(tmp_path):
     assert cli.main(args) == 0
     args = p.parse_args(["--home", "bad"])
     assert cli.main(args) == 2
+
+
+def test_sitl_through_fmus(bridge_gcs):
+    """The default world of `tedhr bridge`: plant, wind and sensors FMUs plus the controller FMU,
+    through fmpy. Take off to 1 m, move 1 m North in offboard, land and disarm."""
+    bt, g = bridge_gcs(speed=5.0, backend="fmu")
+    g.wait_heartbeat()
+    from mavlink_bridge.fmu_backends import FmuController, FmuWorld
+    assert isinstance(bt.bridge.world, FmuWorld) and isinstance(bt.bridge.controller, FmuController)
+    _takeoff(g)
+    g.stream = lambda: g.position_target(1.0, 0.0, -1.0)
+    g.pump(0.3)
+    assert g.set_mode(fl.MAIN_OFFBOARD) == M.MAV_RESULT_ACCEPTED
+    m = g.wait_position(lambda m: abs(m.x - 1.0) < 0.02 and abs(m.y) < 0.02 and abs(m.z + 1) < 0.02, 15)
+    assert m is not None and bt.bridge.x[1] == pytest.approx(1.0, abs=0.03)
+    g.stream = None
+    assert g.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
+    assert g.wait_armed(False, 20) is not None

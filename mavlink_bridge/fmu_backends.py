@@ -1,0 +1,149 @@
+"""The FMU backend: the plant, wind and sensors FMUs as the world, the controller FMU as flight software.
+
+Same interface as the in-process backend (:mod:`.backends`), driven through fmpy with the
+orchestrator's FMU wrapper (:class:`orchestrator.master.Fmu`). Timing as in the orchestrator:
+the wind FMU is stepped to the start of each world step with the current p, v, then the plant
+over the step with u, wind and rho held. Changing the wind or the controller restarts that
+FMU (fmi2Reset, new parameters, start time = now): an FMU's parameters are fixed once
+initialised, and the HC re-initialises its states from the current inputs (no force jump).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from orchestrator.master import Fmu, ensure_fmus, indexed
+from tedhr_fmu.controllers import NAMES
+from tedhr_fmu.dynamics import pack_constants, saturate
+from tedhr_fmu.params import FCGains, HCGains, SensorParams, VehicleParams, WindParams
+from tedhr_fmu.references import RefSample
+from tedhr_fmu.sensors import Measurement
+
+_STATE = indexed("p", 3) + indexed("v", 3) + indexed("q", 4) + indexed("omega", 3)
+_REF = [("p_r", 3), ("v_r", 3), ("a_r", 3), ("j_r", 3), ("euler_r", 3), ("euler_r_dot", 3),
+        ("euler_r_ddot", 3), ("q_r", 4), ("omega_r", 3), ("omega_r_dot", 3)]
+
+
+def _names(pairs) -> list[str]:
+    out: list[str] = []
+    for name, n in pairs:
+        out += indexed(name, n)
+    return out
+
+
+def _restart(fmu: Fmu, params: dict, t: float) -> None:
+    """fmi2Reset, parameters, initialisation at start time t."""
+    f = fmu.fmu
+    if not fmu._fresh:
+        f.reset()
+    fmu._fresh = False
+    f.setupExperiment(startTime=t)
+    f.enterInitializationMode()
+    for name, value in params.items():
+        fmu.set_param(name, value)
+    f.exitInitializationMode()
+
+
+class FmuWorld:
+    def __init__(self, vehicle: VehicleParams | None = None, wind: WindParams | None = None,
+                 sensors: SensorParams | None = None, max_step: float = 0.005, fmu_dir: Path | None = None) -> None:
+        d = ensure_fmus(fmu_dir)
+        self.vehicle = vehicle or VehicleParams()
+        self.wind_params = wind or WindParams()
+        self.sensor_params = sensors or SensorParams(enabled=False)
+        self.max_step = max_step
+        self._consts = pack_constants(self.vehicle)
+        self.plant = Fmu(d / "TedhrPlant.fmu", "bridge-plant")
+        self.wind = Fmu(d / "TedhrWind.fmu", "bridge-wind")
+        self.sens = Fmu(d / "TedhrSensors.fmu", "bridge-sensors")
+        self._get_x = self.plant.getter(_STATE)
+        self._set_plant = self.plant.setter(indexed("u", 6) + indexed("wind", 3) + ["rho"])
+        self._set_wind = self.wind.setter(indexed("p", 3) + indexed("v", 3))
+        self._get_wind = self.wind.getter(indexed("wind", 3) + ["rho"])
+        self._set_sens = self.sens.setter(_STATE)
+        self._get_meas = self.sens.getter(_names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3),
+                                                  ("omega_m", 3)]))
+        self.reset()
+
+    def reset(self) -> None:
+        _restart(self.plant, {**self.vehicle.to_dict(), "max_step": self.max_step}, 0.0)
+        _restart(self.wind, self.wind_params.to_dict(), 0.0)
+        _restart(self.sens, self.sensor_params.to_dict(), 0.0)
+        self.x = self._get_x()
+        self.t = self.t_wind = self.t_sens = 0.0
+        self.wind_rho = self._get_wind()
+
+    def advance(self, t: float, dt: float, u: np.ndarray) -> None:
+        if dt <= 0.0:
+            return
+        if t > self.t_wind:
+            self._set_wind(self.x[0:6])
+            self.wind.step(self.t_wind, t - self.t_wind)
+            self.t_wind = t
+            self.wind_rho = self._get_wind()
+        self._set_plant(np.concatenate([np.asarray(u, float), self.wind_rho]))
+        self.plant.step(t, dt)
+        self.t = t + dt
+        self.x = self._get_x()
+
+    def measure(self) -> Measurement:
+        self._set_sens(self.x)
+        h = max(self.t - self.t_sens, 0.0)
+        self.sens.step(self.t_sens, h)
+        self.t_sens += h
+        m = self._get_meas()
+        return Measurement(m[0:3], m[3:6], m[6:10], m[10:13], m[13:16])
+
+    def set_wind(self, wind: WindParams) -> None:
+        self.wind_params = wind
+        _restart(self.wind, wind.to_dict(), self.t_wind)
+        self.wind_rho = self._get_wind()
+
+    def applied(self, u: np.ndarray) -> np.ndarray:
+        return saturate(np.asarray(u, float), self._consts)
+
+    def close(self) -> None:
+        for f in (self.plant, self.wind, self.sens):
+            f.close()
+
+
+class FmuController:
+    def __init__(self, name: str = "hc", vehicle: VehicleParams | None = None, fc_gains: FCGains | None = None,
+                 hc_gains: HCGains | None = None, rate: float = 100.0, fmu_dir: Path | None = None) -> None:
+        d = ensure_fmus(fmu_dir)
+        self.vehicle = vehicle or VehicleParams()
+        self.rate = float(rate)
+        self._fmus = {"fc": Fmu(d / "TedhrFC.fmu", "bridge-fc"), "hc": Fmu(d / "TedhrHC.fmu", "bridge-hc")}
+        ins = _names([("p", 3), ("v", 3), ("q", 4), ("euler", 3), ("omega", 3)] + _REF)
+        self._io = {k: (f.setter(ins), f.getter(indexed("u", 6))) for k, f in self._fmus.items()}
+        self.name = ""
+        self.configure(name, fc_gains or FCGains(), hc_gains or HCGains())
+
+    def configure(self, name: str, fc_gains: FCGains, hc_gains: HCGains) -> None:
+        if name not in NAMES:
+            raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(NAMES)}")
+        self.name = name
+        self.gains = fc_gains if name == "fc" else hc_gains.replace(rate_feedforward=(name == "hcplus"))
+        self._t = getattr(self, "_t", 0.0)
+        self._start(self._t)
+
+    def _start(self, t: float) -> None:
+        self._kind = "fc" if self.name == "fc" else "hc"
+        _restart(self._fmus[self._kind], {**self.vehicle.to_dict(), **self.gains.to_dict(), "rate": self.rate}, t)
+
+    def reset(self) -> None:
+        self._t = 0.0
+        self._start(0.0)
+
+    def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
+        put, get = self._io[self._kind]
+        put(np.concatenate([meas.p, meas.v, meas.q, meas.euler, meas.omega, *ref]))
+        self._fmus[self._kind].step(t, 1.0 / self.rate)
+        self._t = t + 1.0 / self.rate
+        return get()
+
+    def close(self) -> None:
+        for f in self._fmus.values():
+            f.close()

@@ -396,9 +396,13 @@ def test_signing(bridge_gcs, tmp_path):
     # signed: accepted
     g.conn.setup_signing(key, sign_outgoing=True, link_id=7)
     assert g.wait_heartbeat() is not None
-    arm_frame = g.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(g.mav)
-    g.conn.write(arm_frame)
-    ack = g.recv("COMMAND_ACK", 3, lambda m: m.command == M.MAV_CMD_COMPONENT_ARM_DISARM)
+    for _ in range(3):  # UDP may drop a datagram on a loaded machine: a fresh signed frame each try
+        arm_frame = g.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0,
+                                              0).pack(g.mav)
+        g.conn.write(arm_frame)
+        ack = g.recv("COMMAND_ACK", 3, lambda m: m.command == M.MAV_CMD_COMPONENT_ARM_DISARM)
+        if ack is not None:
+            break
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED and bt.bridge.flight.armed
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED
     assert not bt.bridge.flight.armed

@@ -21,6 +21,14 @@ reference to each of the three before every exception it lets escape; the wrappe
 release consumes exactly that reference, so the instance stays usable (it can still be
 terminated, reset or freed) and nothing is freed twice.
 
+Value access. The Real inputs and outputs live in one flat float buffer (``self._in[name]`` and
+``self._out[name]`` are views of it). ``get_real``/``set_real`` cache, per list of value
+references, the positions in that buffer and move the whole list with one numpy fancy
+index; a set takes that path only when every value is finite and within its input's
+minimum (``_INPUT_MINIMA``), so every other call (a bad value, a parameter, an unknown
+reference) runs pythonfmu's per-variable path with its checks, order and messages.
+``tests/test_fmu_fast_paths.py`` holds the two paths to the same results.
+
 FMU state. ``fmi2GetFMUstate`` returns a deep copy of everything that evolves (parameter
 values, inputs, outputs, the core objects with their random generators and integrator
 states, the time); ``fmi2SetFMUstate`` restores it, so a continuation from a restored
@@ -115,7 +123,9 @@ class TedhrSlave(Fmi2Slave):
         self._in: dict[str, np.ndarray] = {}
         self._out: dict[str, np.ndarray] = {}
         self._core: dict[str, Any] = {}
+        self._real_slots: list[tuple[int, str, str, int | None, str]] = []
         self._define()
+        self._index_reals()
         self._build()
         self._update_outputs()
 
@@ -141,6 +151,7 @@ class TedhrSlave(Fmi2Slave):
             self._params[name] = [float(x) for x in value]
             self._param_kind[name] = tuple
             for i, vname in enumerate(indexed(name, len(value))):
+                self._real_slots.append((len(self.vars), "param", name, i, vname))
                 self.register_variable(Real(
                     vname, getter=lambda n=name, i=i: self._params[n][i],
                     setter=lambda v, n=name, i=i: self._set_param(n, v, i), **kw))
@@ -158,6 +169,8 @@ class TedhrSlave(Fmi2Slave):
             raise TypeError(f"parameter {name}: unsupported type {type(value).__name__}")
         self._params[name] = kind(value)
         self._param_kind[name] = kind
+        if cls is Real:
+            self._real_slots.append((len(self.vars), "param", name, None, name))
         self.register_variable(cls(name, getter=lambda n=name: self._params[n],
                                    setter=lambda v, n=name: self._set_param(n, v), **kw))
 
@@ -178,6 +191,7 @@ class TedhrSlave(Fmi2Slave):
         self._in[name] = np.array(start, dtype=float)
         names = [name] if n == 1 else indexed(name, n)
         for i, vname in enumerate(names):
+            self._real_slots.append((len(self.vars), "input", name, i, vname))
             self.register_variable(Real(
                 vname, causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
                 description=description if n == 1 else f"{description}, component {i + 1}",
@@ -188,6 +202,7 @@ class TedhrSlave(Fmi2Slave):
         self._out[name] = np.zeros(n)
         names = [name] if n == 1 else indexed(name, n)
         for i, vname in enumerate(names):
+            self._real_slots.append((len(self.vars), "output", name, i, vname))
             self.register_variable(Real(
                 vname, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
                 initial=Fmi2Initial.exact,
@@ -195,6 +210,74 @@ class TedhrSlave(Fmi2Slave):
                 getter=lambda n_=name, i=i: self._out[n_][i]))
 
     # ---------------------------------------------------------------- value access
+    _INPUT_MINIMA: dict[str, tuple[float, str]] = {}
+    """Lower bounds of inputs beyond finiteness, ``{input: (minimum, what is allowed)}``."""
+    _PLAN_CACHE = 256
+    """At most this many distinct value-reference lists get a cached fast-path plan."""
+
+    def _index_reals(self) -> None:
+        """Pack the Real inputs and outputs into one flat buffer and index it for the fast paths.
+
+        Every ``self._in[name]`` / ``self._out[name]`` becomes a view of ``self._rbuf`` (values
+        kept), so :meth:`get_real` / :meth:`set_real` move a whole list of values with one
+        numpy fancy index. ``_real_get[vr] = (container, key)`` reads exactly what the
+        variable's getter reads (``float(container[key])``), parameters included. Called after
+        ``_define`` and whenever the containers are replaced (fmi2SetFMUstate restores copies).
+        """
+        arrays = [(self._in, n) for n in self._in] + [(self._out, n) for n in self._out]
+        buf = np.empty(sum(len(d[n]) for d, n in arrays))
+        offset: dict[tuple[int, str], int] = {}
+        pos = 0
+        for d, n in arrays:
+            k = len(d[n])
+            buf[pos:pos + k] = d[n]
+            d[n] = buf[pos:pos + k]
+            offset[(id(d), n)] = pos
+            pos += k
+        self._rbuf = buf
+        self._real_get: dict[int, tuple[Any, Any]] = {}
+        self._real_pos: dict[int, int] = {}    # vr -> position in _rbuf (Real inputs and outputs)
+        self._real_in: dict[int, tuple[int, float | None]] = {}  # vr -> (position, minimum) of Real inputs
+        for vr, kind, name, i, vname in self._real_slots:
+            if kind == "param":
+                self._real_get[vr] = (self._params, name) if i is None else (self._params[name], i)
+                continue
+            d = self._in if kind == "input" else self._out
+            j = offset[(id(d), name)] + i
+            self._real_get[vr] = (buf, j)
+            self._real_pos[vr] = j
+            if kind == "input":
+                lo = self._INPUT_MINIMA.get(name)
+                self._real_in[vr] = (j, None if lo is None else lo[0])
+        # a subclass with its own _set_input checks gets the general path for every input
+        self._fast_set = type(self)._set_input is TedhrSlave._set_input
+        self._get_plans: dict[tuple, Any] = {}
+        self._set_plans: dict[tuple, Any] = {}
+
+    def _get_plan(self, key: tuple):
+        """Positions in _rbuf of the references ``key``, or None when one is not a Real input/output."""
+        try:
+            plan = np.fromiter(map(self._real_pos.__getitem__, key), dtype=np.intp, count=len(key))
+        except Exception:  # noqa: BLE001 - parameters, non-Real or unknown references
+            plan = None
+        if len(self._get_plans) < self._PLAN_CACHE:
+            self._get_plans[key] = plan
+        return plan
+
+    def _set_plan(self, key: tuple):
+        """(positions, [(k, minimum)]) of the Real inputs ``key``, or None for the general path."""
+        plan = None
+        try:
+            slots = [self._real_in[vr] for vr in key]
+            if self._fast_set and len(set(key)) == len(key):  # duplicates: the last value must win
+                plan = (np.array([j for j, _ in slots], dtype=np.intp),
+                        [(k, lo) for k, (_, lo) in enumerate(slots) if lo is not None])
+        except Exception:  # noqa: BLE001 - parameters, non-Real or unknown references
+            pass
+        if len(self._set_plans) < self._PLAN_CACHE:
+            self._set_plans[key] = plan
+        return plan
+
     def _set_param(self, name: str, value: Any, index: int | None = None) -> None:
         if self._initialized:
             vname = name if index is None else f"{name}[{index + 1}]"
@@ -210,6 +293,9 @@ class TedhrSlave(Fmi2Slave):
         if not math.isfinite(value):
             raise FmuError(f"input {vname} = {value!r} is not finite")
         self._in[name][index] = value
+        lo = self._INPUT_MINIMA.get(name)
+        if lo is not None and value < lo[0]:
+            raise FmuError(f"input {vname} = {value!r}; {lo[1]}")
 
     def param(self, name: str) -> Any:
         """A parameter value as the core wants it (tuples for vectors)."""
@@ -262,7 +348,7 @@ class TedhrSlave(Fmi2Slave):
         self._guard(run)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        def run():
+        try:  # what _guard does, without a closure per call
             if not self._initialized:
                 raise FmuError("fmi2DoStep before fmi2ExitInitializationMode")
             if not (math.isfinite(step_size) and step_size >= 0.0 and math.isfinite(current_time)):
@@ -272,13 +358,27 @@ class TedhrSlave(Fmi2Slave):
             self.time = float(current_time) + float(step_size)
             self._update_outputs()
             return True
-        return self._guard(run)
+        except Exception as e:  # noqa: BLE001 - every failure becomes a logged, named FMI error
+            raise self._fail(e) from None
 
     def terminate(self):
         pass
 
     def get_real(self, vrs):
-        return self._guard(super().get_real, vrs)
+        """Fast path: one fancy index of the flat buffer for a list of Real inputs/outputs;
+        otherwise the per-variable table; anything neither covers (an unknown or non-Real
+        reference) takes pythonfmu's general path, which reports it as before."""
+        try:
+            key = tuple(vrs)
+            plan = self._get_plans.get(key, False)
+            if plan is False:
+                plan = self._get_plan(key)
+            if plan is not None:
+                return self._rbuf[plan].tolist()
+            get = self._real_get.__getitem__
+            return [float(c[k]) for c, k in map(get, key)]
+        except Exception:  # noqa: BLE001 - the general path below raises the named error
+            return self._guard(super().get_real, vrs)
 
     def get_integer(self, vrs):
         return self._guard(super().get_integer, vrs)
@@ -290,6 +390,22 @@ class TedhrSlave(Fmi2Slave):
         return self._guard(super().get_string, vrs)
 
     def set_real(self, vrs, values):
+        """Fast path for a list of Real inputs whose values are all finite and within their
+        minima: one fancy assignment into the flat buffer. Every other call (a bad value,
+        parameters, other types) takes the general per-variable path: same order, same
+        checks (:meth:`_set_input`) and messages as without the fast path."""
+        try:
+            key = tuple(vrs)
+            plan = self._set_plans.get(key, False)
+            if plan is False:
+                plan = self._set_plan(key)
+            if plan is not None and len(values) == len(key):
+                total = sum(values)
+                if total - total == 0.0 and all(values[k] >= lo for k, lo in plan[1]):
+                    self._rbuf[plan[0]] = values  # every value finite: a non-finite one makes the sum non-finite
+                    return None
+        except Exception:  # noqa: BLE001 - e.g. a value that is not a number: the general path reports it
+            pass
         return self._guard(super().set_real, vrs, values)
 
     def set_integer(self, vrs, values):
@@ -315,6 +431,7 @@ class TedhrSlave(Fmi2Slave):
                 raise FmuError(f"not a {type(self).__name__} FMU state" + (f": {err}" if err else ""))
             for a, v in copy.deepcopy(state["data"]).items():
                 setattr(self, a, v)
+            self._index_reals()  # the containers are new objects now
         self._guard(run)
 
     @staticmethod

@@ -56,13 +56,19 @@ _ctypes.pythonapi.Py_IncRef(globals())
 import importlib.util as _util
 import pathlib as _pathlib
 
-_here = _pathlib.Path(__file__).resolve().parent
-_spec = _util.spec_from_file_location("_tedhr_stamp_{tag}", _here / "fmus" / "stamp.py")
-_stamp = _util.module_from_spec(_spec)
-_spec.loader.exec_module(_stamp)
-_problem = _stamp.check_loaded(_stamp.read_manifest(_here))
-if _problem:
-    raise ImportError(_problem)
+# The check runs once per process: on a re-execution (a later fmi2Instantiate of this build) __file__
+# is still the folder of the first load, which the importer may have deleted since (fmpy's simulate_fmu
+# and libcosim remove their unzip folders); the module name carries this build's content hash, so the
+# first check holds for every later instance of it.
+if not globals().get("_tedhr_checked"):
+    _here = _pathlib.Path(__file__).resolve().parent
+    _spec = _util.spec_from_file_location("_tedhr_stamp_{tag}", _here / "fmus" / "stamp.py")
+    _stamp = _util.module_from_spec(_spec)
+    _spec.loader.exec_module(_stamp)
+    _problem = _stamp.check_loaded(_stamp.read_manifest(_here))
+    if _problem:
+        raise ImportError(_problem)
+    _tedhr_checked = True
 
 from fmus.slaves import {model}  # noqa: E402
 '''

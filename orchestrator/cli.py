@@ -33,6 +33,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default fmus/build/)")
     p.add_argument("--only", nargs="*", default=None, metavar="MODEL",
                    help="build only these models (e.g. TedhrPlant TedhrHC)")
+    from fmus import ssp
+    ssp.add_arguments(sub.add_parser(
+        "export-ssp", help="write the closed loop as an SSP 1.0 package (SystemStructure.ssd + the FMUs)",
+        description="Write an SSP 1.0 package with the closed loop of reference, sensors, controller, plant and "
+                    "wind FMUs, their connectors (types, units), connections, parameter bindings and the default "
+                    "experiment; validated against the SSP 1.0 schema. The 12 ms feedback delay is not part of "
+                    "SSP 1.0: a plain SSP master connects the feedback without it."))
+    from mavlink_bridge import cli as bridge_cli
+    bridge_cli.add_arguments(sub.add_parser(
+        "bridge", help="the controller as a PX4-like vehicle over MAVLink 2/UDP (sitl or hil)",
+        description="Run the TedHR controller as flight software over MAVLink 2 (common dialect): sitl "
+                    "simulates the vehicle here at 100 Hz in real time (--speed), hil steps the controller in "
+                    "lockstep with HIL_STATE_QUATERNION from an external simulator. See mavlink_bridge/README.md."))
     return parser
 
 
@@ -48,9 +61,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "campaign":
         from . import campaign
         return campaign.main(args)
+    if args.command == "bridge":
+        from mavlink_bridge import cli as bridge_cli
+        return bridge_cli.main(args)
     if args.command == "build-fmus":
         from fmus.build import run  # lazy: pythonfmu is needed only here
         return run(args)
+    if args.command == "export-ssp":
+        from fmus.ssp import run as export
+        return export(args)
     return 0
 
 

@@ -13,10 +13,14 @@ at t_k), controller (u at t_k). FMI adds no physics: with the same seeds the tra
 equal the in-process loop's (tests/test_master.py).
 
 An :class:`FmuSystem` instantiates each FMU once and serves many flights through fmi2Reset.
+Its wiring comes from the SSP (:mod:`fmus.ssp`): the SystemStructure.ssd that ``tedhr export-ssp``
+writes for the same FMUs (or a given package) says which input each output feeds, and the
+master checks that it realises every connection of it.
 """
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import json
 import zipfile
@@ -27,8 +31,9 @@ import numpy as np
 
 from tedhr_fmu.kpis import KpiAccumulator
 from tedhr_fmu.loop import CONTROL, SAMPLE, SERIES_COLUMNS, FlightResult, event_schedule
-from tedhr_fmu.references import SCHEDULES
+from tedhr_fmu.references import SCHEDULES, RefSample
 from tedhr_fmu.scenarios import Scenario
+from tedhr_fmu.sensors import Measurement
 
 MODELS = ("TedhrPlant", "TedhrWind", "TedhrReference", "TedhrSensors", "TedhrFC", "TedhrHC")
 _EPS = 1e-12
@@ -182,33 +187,54 @@ def _names(pairs) -> list[str]:
 class FmuSystem:
     """The closed loop of FMUs for one controller; ``fly`` may be called many times."""
 
-    def __init__(self, controller: str, fmu_dir: Path | None = None) -> None:
+    def __init__(self, controller: str, fmu_dir: Path | None = None, ssp: Path | None = None,
+                 external=None) -> None:
+        """``external``: an object with the core controller interface (e.g. a
+        :class:`mavlink_bridge.hil_client.HilController` driving a ``tedhr bridge --mode hil``)
+        that replaces the controller FMU; it gets the same measurement and reference."""
+        from fmus import ssp as sspmod
+        self.external = external
         d = ensure_fmus(fmu_dir)
         self.controller = controller
-        ctrl_model = "TedhrFC" if controller == "fc" else "TedhrHC"
+        # The wiring is the SSP's (fmus/ssp.py): the exported package if given, else the SystemStructure.ssd
+        # that `tedhr export-ssp` writes for these FMUs. The master names the outputs it reads; the SSD says
+        # which inputs they feed, and every connection of the SSD must be one the master realises.
+        # (The FMUs are always those of fmu_dir; the master applies the scenario's parameters, not the SSP's.)
+        ssd = sspmod.read_ssd(ssp) if ssp is not None else sspmod.system_structure(controller, d)
+        sspmod.check_system(ssd, controller)
+        wiring = sspmod.Wiring.of(ssd)
+        ctrl_model = sspmod.model_of("controller", controller)
         self.plant = Fmu(d / "TedhrPlant.fmu", "plant")
         self.wind = Fmu(d / "TedhrWind.fmu", "wind")
         self.ref = Fmu(d / "TedhrReference.fmu", "reference")
         self.sens = Fmu(d / "TedhrSensors.fmu", "sensors")
         self.ctrl = Fmu(d / f"{ctrl_model}.fmu", "controller")
-        state = [("p", 3), ("v", 3), ("q", 4), ("omega", 3)]
-        self.get_state = self.plant.getter(_names(state))
+        state = _names([("p", 3), ("v", 3), ("q", 4), ("omega", 3)])
+        wind_out = _names([("wind", 3), ("rho", 1)])
+        meas = _names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3), ("omega_m", 3)])
+        ref_out = _names(zip(_REF_OUT, _REF_N))
+        u = indexed("u", 6)
+        self.get_state = self.plant.getter(state)
         self.get_plant_extra = self.plant.getter(_names([("euler", 3), ("f_aero", 3), ("u_applied", 6)]))
-        self.set_plant_in = self.plant.setter(_names([("u", 6), ("wind", 3), ("rho", 1)]))
-        self.set_wind_in = self.wind.setter(_names([("p", 3), ("v", 3)]))
-        self.get_wind = self.wind.getter(_names([("wind", 3), ("rho", 1)]))
-        self.set_sens_in = self.sens.setter(_names(state))
-        self.get_meas = self.sens.getter(_names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3), ("omega_m", 3)]))
-        self.get_ref = self.ref.getter(_names(zip(_REF_OUT, _REF_N)))
-        self.set_ctrl_in = self.ctrl.setter(_names([("p", 3), ("v", 3), ("q", 4), ("euler", 3), ("omega", 3)]
-                                                   + list(zip(_REF_OUT, _REF_N))))
-        self.get_u = self.ctrl.getter(indexed("u", 6))
+        self.set_plant_in = self.plant.setter(wiring.inputs("controller", u, "plant")
+                                              + wiring.inputs("wind", wind_out, "plant"))
+        self.set_wind_in = self.wind.setter(wiring.inputs("plant", state[0:6], "wind"))
+        self.get_wind = self.wind.getter(wind_out)
+        self.set_sens_in = self.sens.setter(wiring.inputs("plant", state, "sensors"))
+        self.get_meas = self.sens.getter(meas)
+        self.get_ref = self.ref.getter(ref_out)
+        self.set_ctrl_in = self.ctrl.setter(wiring.inputs("sensors", meas, "controller")
+                                            + wiring.inputs("reference", ref_out, "controller"))
+        self.get_u = self.ctrl.getter(u)
+        wiring.check_complete()
 
     def close(self) -> None:
         for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl):
             f.close()
 
     def _start(self, sc: Scenario) -> None:
+        if self.external is not None:
+            self.external.reset()
         ref = sc.reference
         ini = sc.initial
         self.plant.start({**sc.vehicle.to_dict(), "max_step": sc.timing.max_step, "p_start": ini.p,
@@ -284,10 +310,16 @@ class FmuSystem:
             if t_prev_ctrl is not None:
                 self.ref.step(t_prev_ctrl, t_k - t_prev_ctrl)
             r = self.get_ref()
-            self.set_ctrl_in(np.concatenate([meas, r]))
-            self.ctrl.step(t_k, dt)
+            if self.external is None:
+                self.set_ctrl_in(np.concatenate([meas, r]))
+                self.ctrl.step(t_k, dt)
+                u = self.get_u()
+            else:
+                u = np.asarray(self.external.step(
+                    t_k, Measurement(meas[0:3], meas[3:6], meas[6:10], meas[10:13], meas[13:16]),
+                    RefSample(r[0:3], r[3:6], r[6:9], r[9:12], r[12:15], r[15:18], r[18:21], r[21:25],
+                              r[25:28], r[28:31])), dtype=float)
             t_prev_ctrl = t_k
-            u = self.get_u()
             last = k
             if progress is not None and k % int(rate) == 0:
                 progress(k / n)
@@ -314,14 +346,37 @@ class FmuSystem:
         return FlightResult(acc.result(), series)
 
 
-_SYSTEMS: dict[tuple[str, str], FmuSystem] = {}
+_SYSTEMS: dict[tuple, FmuSystem] = {}
 
 
 def fly_fmus(controller: str, sc: Scenario, fmu_dir: Path | None = None,
-             progress: Callable[[float], None] | None = None, record: bool = True) -> FlightResult:
-    """One flight through the FMUs; the instances are kept and reset for the next flight."""
-    key = (controller, str(fmu_dir))
+             progress: Callable[[float], None] | None = None, record: bool = True,
+             ssp: Path | None = None, hil: str | None = None) -> FlightResult:
+    """One flight through the FMUs (wired as the SSP says); the instances are kept and reset for the
+    next flight. ``hil``: a pymavlink URL of a ``tedhr bridge --mode hil`` that replaces the controller FMU."""
+    key = (controller, str(fmu_dir), str(ssp), hil, sc.reference.attitude if hil else None)
     system = _SYSTEMS.get(key)
     if system is None:
-        system = _SYSTEMS[key] = FmuSystem(controller, fmu_dir)
+        external = None
+        if hil is not None:
+            from mavlink_bridge.hil_client import HilController
+            external = HilController(hil, controller, sc.reference.attitude, rate=sc.timing.rate,
+                                     vehicle=sc.vehicle, timeout=5.0)
+        system = _SYSTEMS[key] = FmuSystem(controller, fmu_dir, ssp, external)
     return system.fly(sc, progress, record)
+
+
+def close_all() -> None:
+    """Free every cached FMU system (registered at exit: free the instances before the interpreter
+    finalises, which pythonfmu 0.7.0's wrapper does not survive reliably)."""
+    while _SYSTEMS:
+        _, system = _SYSTEMS.popitem()
+        try:
+            system.close()
+            if system.external is not None and hasattr(system.external, "close"):
+                system.external.close()
+        except Exception:  # noqa: BLE001 - best effort at exit
+            pass
+
+
+atexit.register(close_all)

@@ -52,25 +52,30 @@ def apply_overrides(sc: Scenario, seed: int | None = None, delay: float | None =
     return sc
 
 
-def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu_dir: Path | None = None) -> FlightResult:
-    """One flight of a controller in a scenario, through the FMUs or in process."""
+def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu_dir: Path | None = None,
+        hil: str | None = None) -> FlightResult:
+    """One flight of a controller in a scenario, through the FMUs or in process; ``hil`` replaces the
+    controller FMU by a ``tedhr bridge --mode hil`` at that pymavlink URL (FMU backend)."""
+    if hil is not None and backend != "fmu":
+        raise RunError("--hil-bridge replaces the controller FMU: use it with --backend fmu")
     if backend == "core":
         return simulate(make_controller(controller, sc.vehicle, rate=sc.timing.rate), sc.reference.build(),
                         vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
                         x0=sc.initial.state(), progress=progress)
     if backend == "fmu":
         from .master import fly_fmus
-        return fly_fmus(controller, sc, fmu_dir=fmu_dir, progress=progress)
+        return fly_fmus(controller, sc, fmu_dir=fmu_dir, progress=progress, hil=hil)
     raise RunError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
 
 
 def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, backend: str = "core",
-        quiet: bool = False, as_json: bool = False, plots: bool = True, fmu_dir: Path | None = None) -> dict:
+        quiet: bool = False, as_json: bool = False, plots: bool = True, fmu_dir: Path | None = None,
+        hil: str | None = None) -> dict:
     scenarios = {c.name: apply_overrides(load_scenario(c.scenario), **overrides) for c in configs}
     results: dict[str, FlightResult] = {}
     for c in configs:
         bar = Progress(c.name, quiet=quiet or as_json)
-        results[c.name] = fly(c.controller, scenarios[c.name], backend, bar, fmu_dir)
+        results[c.name] = fly(c.controller, scenarios[c.name], backend, bar, fmu_dir, hil)
         bar.done()
     kpis = {name: r.kpis.to_dict() for name, r in results.items()}
     if out is not None:
@@ -113,6 +118,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", default="fmu", choices=BACKENDS,
                    help="'fmu': through the built FMUs with fmpy (default); 'core': the same loop in process")
     p.add_argument("--fmu-dir", default=None, help="folder of built FMUs (default fmus/build, built if missing)")
+    p.add_argument("--hil-bridge", default=None, metavar="URL",
+                   help="replace the controller FMU by a `tedhr bridge --mode hil` at this pymavlink URL, "
+                        "e.g. udpout:127.0.0.1:14560 (lockstep over MAVLink)")
     p.add_argument("--json", action="store_true", help="print one JSON object keyed by configuration")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
 
@@ -135,7 +143,8 @@ def main(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else Path("results") / time.strftime("%Y%m%d-%H%M%S")
         t0 = time.perf_counter()
         kpis = run(configs, overrides, out, backend=args.backend, quiet=args.quiet, as_json=args.json,
-                   plots=not args.no_plots, fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None)
+                   plots=not args.no_plots, fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None,
+                   hil=args.hil_bridge)
     except (ScenarioError, ParameterError, RunError, ValueError, RuntimeError, OSError) as exc:
         # FmuMissing and FMU errors are RuntimeErrors with a message naming the FMU and what to do
         print(f"tedhr run: error: {exc}", file=sys.stderr)

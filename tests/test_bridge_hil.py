@@ -81,3 +81,17 @@ def test_hil_actuator_encoding_is_lossless(hil_bridge):
     back = (hi.astype(np.float64) + lo.astype(np.float64)) * b.u_max
     assert np.abs(back - u).max() < 1e-9
     assert np.abs(hi.astype(np.float64) * b.u_max - u).max() > 1e-5  # float32 alone would not do
+
+
+def test_orchestrator_with_hil_bridge_in_place_of_controller_fmu(hil_bridge):
+    """`tedhr run --hil-bridge URL`: the FMU master with the bridge's controller over MAVLink
+    matches the master with the controller FMU (tolerances of this file: float32 on the wire)."""
+    from orchestrator.run import apply_overrides, fly
+    from orchestrator.scenarios import load_scenario
+    sc = apply_overrides(load_scenario("A"), seed=4, duration=6.0)
+    r_fmu = fly("hc", sc, "fmu")
+    r_hil = fly("hc", sc, "fmu", hil=f"udpout:127.0.0.1:{hil_bridge.port}")
+    for key, tol in (("p", TOL_P), ("euler", TOL_E), ("u", TOL_U)):
+        err = np.abs(r_hil.series[key] - r_fmu.series[key]).max()
+        assert err < tol, (key, err)
+    assert r_hil.kpis.e_p == pytest.approx(r_fmu.kpis.e_p, abs=1e-6)

@@ -423,6 +423,11 @@ def test_version_mismatch_is_reported(built, tmp_path):
             print("LOADED")
         except Exception as e:
             print("REFUSED", e)
+        # skip interpreter finalisation: pythonfmu 0.7.0's wrapper may abort the process at exit
+        # ("corrupted double-linked list") after a refused instantiation; what we test is printed
+        sys.stdout.flush()
+        import os
+        os._exit(0)
     ''')
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]

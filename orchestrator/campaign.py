@@ -36,9 +36,10 @@ class CampaignError(RuntimeError):
 
 
 def flight_seed(campaign_seed: int, config: str, index: int) -> int:
-    """Deterministic 63-bit seed of one flight."""
+    """Deterministic seed of one flight, in [0, 2^30) so that its derived noise and turbulence seeds
+    (2 s, 2 s + 1) fit an FMI Integer."""
     ss = np.random.SeedSequence([campaign_seed, zlib.crc32(config.encode()), index])
-    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+    return int(ss.generate_state(1, np.uint32)[0] >> np.uint32(2))
 
 
 def fly_one(controller: str, scenario, seed: int, backend: str, fmu_dir: str | None) -> tuple[dict, float]:
@@ -191,7 +192,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: every core)")
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--out", default="campaign", help="campaign folder (default ./campaign); rerun to resume")
-    p.add_argument("--backend", default="core", choices=BACKENDS, help="flight backend (default core)")
+    p.add_argument("--backend", default="fmu", choices=BACKENDS,
+                   help="'fmu': each worker loads the FMUs once and resets them between flights (default); "
+                        "'core': the same loop in process, bit-identical results, about 2x faster")
     p.add_argument("--fmu-dir", default=None, help="folder of built FMUs for --backend fmu")
     p.add_argument("--duration", type=float, default=None, help="flight duration [s] (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the final table as one JSON object")

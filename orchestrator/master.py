@@ -62,14 +62,31 @@ def is_current(fmu: Path) -> bool:
         return False
 
 
+def _rebuild(d: Path) -> None:
+    """Build the FMUs into ``d`` under a file lock, through a temporary folder and atomic renames,
+    so that concurrent processes (Dask workers on one machine) neither race nor see half a file."""
+    import fcntl
+    import os
+    import tempfile
+
+    from fmus.build import build_all
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / ".build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if all((d / f"{m}.fmu").is_file() and is_current(d / f"{m}.fmu") for m in MODELS):
+            return  # another process built them while we waited
+        with tempfile.TemporaryDirectory(prefix=".build-", dir=d) as tmp:
+            for path in build_all(Path(tmp)):
+                os.replace(path, d / Path(path).name)
+
+
 def ensure_fmus(fmu_dir: Path | None) -> Path:
     """The folder of built FMUs. The default folder is (re)built when missing or stale."""
     explicit = fmu_dir is not None
     d = Path(fmu_dir) if explicit else default_fmu_dir()
     stale = [m for m in MODELS if not (d / f"{m}.fmu").is_file() or not is_current(d / f"{m}.fmu")]
     if stale and not explicit:
-        from fmus.build import build_all
-        build_all(d)
+        _rebuild(d)
         stale = [m for m in MODELS if not is_current(d / f"{m}.fmu")]
     if stale:
         what = [m + ".fmu" for m in stale]

@@ -90,7 +90,7 @@ def test_scheduler_and_worker_processes(reference_table, tmp_path):
 
 def test_resume_after_sigkill(tmp_path):
     """Kill the campaign with SIGKILL mid-way, rerun: same table as uninterrupted, each flight once."""
-    args = ["campaign", "--runs", "10", "--configs", "fc-A,hc-B", "--seed", "3", "--duration", "2",
+    args = ["campaign", "--runs", "30", "--configs", "fc-A,hc-B", "--seed", "3", "--duration", "4",
             "--workers", "2", "--quiet"]
     killed = tmp_path / "killed"
     proc = subprocess.Popen([str(BIN / "tedhr"), *args, "--out", str(killed)],
@@ -111,13 +111,13 @@ def test_resume_after_sigkill(tmp_path):
     finally:
         proc.wait(timeout=30)
     partial = rows(killed)
-    assert 3 <= len(partial) < 20, len(partial)
+    assert 3 <= len(partial) < 60, len(partial)
     r = tedhr(*args, "--out", str(killed))
     assert r.returncode == 0, r.stderr
     full = tedhr(*args, "--out", str(tmp_path / "full"))
     assert full.returncode == 0, full.stderr
     resumed = rows(killed)
-    assert len(resumed) == 20 and len({(c, i) for c, i, *_ in resumed}) == 20
+    assert len(resumed) == 60 and len({(c, i) for c, i, *_ in resumed}) == 60
     assert resumed == rows(tmp_path / "full")
     assert set(partial) <= set(resumed)  # nothing stored before the kill was changed
     assert json.loads((killed / "table.json").read_text()) == json.loads((tmp_path / "full" / "table.json").read_text())
@@ -150,3 +150,10 @@ def test_bad_input_is_refused_and_store_survives(tmp_path):
               "--out", str(tmp_path / "z"), "--quiet")
     assert r.returncode == 2 and "different settings" in r.stderr
     assert rows(tmp_path / "z") == before
+
+
+def test_fmu_backend_gives_the_core_table(reference_table, tmp_path):
+    """Through the FMUs (each worker instantiates them once and resets them between flights) the
+    campaign table is the in-process one, number for number."""
+    table, _ = reference_table
+    assert run_campaign(CONFIGS, 4, 7, tmp_path, workers=2, backend="fmu", overrides=SHORT, quiet=True) == table

@@ -102,7 +102,7 @@ def test_wind_rejects_bad_value(name, value):
         P.WindParams(**{name: value})
 
 
-BAD_SEEDS = [-1, 1.5, True, 2 ** 63, NAN]
+BAD_SEEDS = [-1, 1.5, True, 2 ** 31, 2 ** 63, NAN]  # seeds are FMI Integers (32-bit)
 
 
 @pytest.mark.parametrize("cls", [P.WindParams, P.SensorParams])
@@ -127,7 +127,7 @@ def test_non_numeric_mass_raises_parameter_error(value):
 
 
 def test_good_seeds_accepted():
-    assert P.WindParams(seed=2 ** 63 - 1).seed == 2 ** 63 - 1
+    assert P.WindParams(seed=2 ** 31 - 1).seed == 2 ** 31 - 1
     assert P.SensorParams(seed=np.int64(7)).seed == 7
     assert P.SensorParams(seed=3.0).seed == 3 and isinstance(P.SensorParams(seed=3.0).seed, int)
 

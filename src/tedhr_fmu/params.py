@@ -19,6 +19,9 @@ G = 9.81
 FT = 0.3048
 """One foot in metres (MIL-F-8785C works in feet)."""
 
+SEED_MAX = 2 ** 31 - 1
+"""Largest seed: seeds are FMU parameters, and an FMI 2.0 Integer is 32-bit."""
+
 
 class ParameterError(ValueError):
     """A parameter is outside its allowed range; the message names it and the range."""
@@ -170,11 +173,11 @@ class WindParams(_Params):
 
 def _check_seed(name: str, seed: Any) -> None:
     try:
-        ok = not isinstance(seed, bool) and float(seed).is_integer() and 0 <= int(seed) < 2 ** 63
+        ok = not isinstance(seed, bool) and float(seed).is_integer() and 0 <= int(seed) <= SEED_MAX
     except (TypeError, ValueError, OverflowError):
         ok = False
     if not ok:
-        raise ParameterError(f"{name} = {seed!r}; allowed an integer in [0, 2^63)")
+        raise ParameterError(f"{name} = {seed!r}; allowed an integer in [0, {SEED_MAX}] (an FMI Integer)")
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from .params import KpiParams, ParameterError, SensorParams, TimingParams, VehicleParams, WindParams
+from .params import SEED_MAX, KpiParams, ParameterError, SensorParams, TimingParams, VehicleParams, WindParams
 from .references import SCHEDULES, Reference, make_reference
 
 
@@ -102,8 +102,9 @@ class Scenario:
 
     def with_seed(self, seed: int) -> "Scenario":
         """The same scenario with noise and turbulence seeds derived from one integer."""
-        return replace(self, wind=self.wind.replace(seed=(2 * seed) % 2 ** 63),
-                       sensors=self.sensors.replace(seed=(2 * seed + 1) % 2 ** 63))
+        m = SEED_MAX + 1
+        return replace(self, wind=self.wind.replace(seed=(2 * seed) % m),
+                       sensors=self.sensors.replace(seed=(2 * seed + 1) % m))
 
 
 def _from_section(kind, section: dict[str, Any]):

@@ -112,11 +112,24 @@ class Fmu:
         self.messages: list[str] = []
 
         def logger(component, instance_name, status, category, message):
-            self.messages.append(message.decode(errors="replace") if isinstance(message, bytes) else str(message))
+            if status >= 2:  # warnings and ok-level chatter are not kept
+                self.messages.append(message.decode(errors="replace") if isinstance(message, bytes) else str(message))
 
+        from fmpy.fmi1 import calloc, free
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                               fmi2CallbackLoggerTYPE)
+        self._callbacks = fmi2CallbackFunctions()  # kept alive as long as the instance
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
-        self.fmu.instantiate(loggingOn=True, callbacks=None)
+        try:
+            self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
+        except Exception as exc:  # fmpy raises a bare Exception; say which FMU and what it logged
+            log = "; ".join(self.messages) or "no log message"
+            raise FmuMissing(f"{path.name} failed to instantiate ({exc}): {log}; "
+                             f"rebuild the FMUs with `tedhr build-fmus`") from None
         self._fresh = True
 
     def vr(self, names: list[str]) -> "ctypes.Array":

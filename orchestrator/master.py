@@ -23,6 +23,7 @@ from __future__ import annotations
 import atexit
 import ctypes
 import json
+import sys
 import zipfile
 from pathlib import Path
 from typing import Callable
@@ -124,12 +125,18 @@ class Fmu:
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
+        path_before = set(sys.path)
         try:
             self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
         except Exception as exc:  # fmpy raises a bare Exception; say which FMU and what it logged
             log = "; ".join(self.messages) or "no log message"
             raise FmuMissing(f"{path.name} failed to instantiate ({exc}): {log}; "
                              f"rebuild the FMUs with `tedhr build-fmus`") from None
+        finally:
+            # pythonfmu puts the FMU's resources folder (a copy of tedhr_fmu and fmus) on sys.path.
+            # Its modules are imported by now; left there, the folder would shadow the installed
+            # packages in processes spawned later (Dask workers inherit sys.path).
+            sys.path[:] = [p for p in sys.path if p in path_before]
         self._fresh = True
 
     def vr(self, names: list[str]) -> "ctypes.Array":

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.master import Fmu, ensure_fmus, indexed
+from orchestrator.master import REF_OUTPUTS, REF_SIZES, Fmu, ensure_fmus, indexed, names
 from tedhr_fmu.controllers import NAMES
 from tedhr_fmu.dynamics import pack_constants, saturate
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, VehicleParams, WindParams
@@ -22,28 +22,7 @@ from tedhr_fmu.references import RefSample
 from tedhr_fmu.sensors import Measurement
 
 _STATE = indexed("p", 3) + indexed("v", 3) + indexed("q", 4) + indexed("omega", 3)
-_REF = [("p_r", 3), ("v_r", 3), ("a_r", 3), ("j_r", 3), ("euler_r", 3), ("euler_r_dot", 3),
-        ("euler_r_ddot", 3), ("q_r", 4), ("omega_r", 3), ("omega_r_dot", 3)]
-
-
-def _names(pairs) -> list[str]:
-    out: list[str] = []
-    for name, n in pairs:
-        out += indexed(name, n)
-    return out
-
-
-def _restart(fmu: Fmu, params: dict, t: float) -> None:
-    """fmi2Reset, parameters, initialisation at start time t."""
-    f = fmu.fmu
-    if not fmu._fresh:
-        f.reset()
-    fmu._fresh = False
-    f.setupExperiment(startTime=t)
-    f.enterInitializationMode()
-    for name, value in params.items():
-        fmu.set_param(name, value)
-    f.exitInitializationMode()
+_REF = list(zip(REF_OUTPUTS, REF_SIZES))
 
 
 class FmuWorld:
@@ -63,14 +42,14 @@ class FmuWorld:
         self._set_wind = self.wind.setter(indexed("p", 3) + indexed("v", 3))
         self._get_wind = self.wind.getter(indexed("wind", 3) + ["rho"])
         self._set_sens = self.sens.setter(_STATE)
-        self._get_meas = self.sens.getter(_names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3),
+        self._get_meas = self.sens.getter(names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3),
                                                   ("omega_m", 3)]))
         self.reset()
 
     def reset(self) -> None:
-        _restart(self.plant, {**self.vehicle.to_dict(), "max_step": self.max_step}, 0.0)
-        _restart(self.wind, self.wind_params.to_dict(), 0.0)
-        _restart(self.sens, self.sensor_params.to_dict(), 0.0)
+        self.plant.start({**self.vehicle.to_dict(), "max_step": self.max_step}, 0.0)
+        self.wind.start(self.wind_params.to_dict(), 0.0)
+        self.sens.start(self.sensor_params.to_dict(), 0.0)
         self.x = self._get_x()
         self.t = self.t_wind = self.t_sens = 0.0
         self.wind_rho = self._get_wind()
@@ -98,7 +77,7 @@ class FmuWorld:
 
     def set_wind(self, wind: WindParams) -> None:
         self.wind_params = wind
-        _restart(self.wind, wind.to_dict(), self.t_wind)
+        self.wind.start(wind.to_dict(), self.t_wind)
         self.wind_rho = self._get_wind()
 
     def applied(self, u: np.ndarray) -> np.ndarray:
@@ -116,7 +95,7 @@ class FmuController:
         self.vehicle = vehicle or VehicleParams()
         self.rate = float(rate)
         self._fmus = {"fc": Fmu(d / "TedhrFC.fmu", "bridge-fc"), "hc": Fmu(d / "TedhrHC.fmu", "bridge-hc")}
-        ins = _names([("p", 3), ("v", 3), ("q", 4), ("euler", 3), ("omega", 3)] + _REF)
+        ins = names([("p", 3), ("v", 3), ("q", 4), ("euler", 3), ("omega", 3)] + _REF)
         self._io = {k: (f.setter(ins), f.getter(indexed("u", 6))) for k, f in self._fmus.items()}
         self.name = ""
         self.configure(name, fc_gains or FCGains(), hc_gains or HCGains())
@@ -131,7 +110,7 @@ class FmuController:
 
     def _start(self, t: float) -> None:
         self._kind = "fc" if self.name == "fc" else "hc"
-        _restart(self._fmus[self._kind], {**self.vehicle.to_dict(), **self.gains.to_dict(), "rate": self.rate}, t)
+        self._fmus[self._kind].start({**self.vehicle.to_dict(), **self.gains.to_dict(), "rate": self.rate}, t)
 
     def reset(self) -> None:
         self._t = 0.0

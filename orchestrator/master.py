@@ -171,12 +171,12 @@ class Fmu:
             call(comp, vr, n, buf)
         return put
 
-    def start(self, params: dict) -> None:
-        """fmi2Reset (except the first time), set parameters, initialise at t = 0."""
+    def start(self, params: dict, start_time: float = 0.0) -> None:
+        """fmi2Reset (except the first time), set parameters, initialise at ``start_time``."""
         if not self._fresh:
             self.fmu.reset()
         self._fresh = False
-        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.setupExperiment(startTime=start_time)
         self.fmu.enterInitializationMode()
         for name, value in params.items():
             self.set_param(name, value)
@@ -210,11 +210,12 @@ class Fmu:
             self.fmu.freeInstance()
 
 
-_REF_OUT = ["p_r", "v_r", "a_r", "j_r", "euler_r", "euler_r_dot", "euler_r_ddot", "q_r", "omega_r", "omega_r_dot"]
-_REF_N = [3, 3, 3, 3, 3, 3, 3, 4, 3, 3]
+REF_OUTPUTS = ["p_r", "v_r", "a_r", "j_r", "euler_r", "euler_r_dot", "euler_r_ddot", "q_r", "omega_r", "omega_r_dot"]
+REF_SIZES = [3, 3, 3, 3, 3, 3, 3, 4, 3, 3]
 
 
-def _names(pairs) -> list[str]:
+def names(pairs) -> list[str]:
+    """Scalar variable names of (name, size) pairs: [("p", 3)] -> ["p[1]", "p[2]", "p[3]"]."""
     out: list[str] = []
     for name, n in pairs:
         out += indexed(name, n)
@@ -246,13 +247,13 @@ class FmuSystem:
         self.ref = Fmu(d / "TedhrReference.fmu", "reference")
         self.sens = Fmu(d / "TedhrSensors.fmu", "sensors")
         self.ctrl = Fmu(d / f"{ctrl_model}.fmu", "controller")
-        state = _names([("p", 3), ("v", 3), ("q", 4), ("omega", 3)])
-        wind_out = _names([("wind", 3), ("rho", 1)])
-        meas = _names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3), ("omega_m", 3)])
-        ref_out = _names(zip(_REF_OUT, _REF_N))
+        state = names([("p", 3), ("v", 3), ("q", 4), ("omega", 3)])
+        wind_out = names([("wind", 3), ("rho", 1)])
+        meas = names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3), ("omega_m", 3)])
+        ref_out = names(zip(REF_OUTPUTS, REF_SIZES))
         u = indexed("u", 6)
         self.get_state = self.plant.getter(state)
-        self.get_plant_extra = self.plant.getter(_names([("euler", 3), ("f_aero", 3), ("u_applied", 6)]))
+        self.get_plant_extra = self.plant.getter(names([("euler", 3), ("f_aero", 3), ("u_applied", 6)]))
         self.set_plant_in = self.plant.setter(wiring.inputs("controller", u, "plant")
                                               + wiring.inputs("wind", wind_out, "plant"))
         self.set_wind_in = self.wind.setter(wiring.inputs("plant", state[0:6], "wind"))

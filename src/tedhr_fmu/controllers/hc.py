@@ -65,6 +65,26 @@ def quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @jit
+def preferred_direction(q_r, a_r, m, g, d_prev):
+    """d* = d / |d|, d = R(q_r)^T (m g e3 + m p_r'') (eq:pref_direction); d_prev when |d| -> 0."""
+    acc = np.empty(3)
+    for i in range(3):
+        acc[i] = m * a_r[i]
+    acc[2] += m * g
+    d = quat_to_rotm(q_r).T @ acc
+    nd = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    return d / nd if nd > 1e-6 * m * g else d_prev.copy()
+
+
+@jit
+def force_reference(p, v, p_r, v_r, a_r, m, g, k_pp, k_pd):
+    """f_r = m g e3 + m p_r'' - k_pp e_p - k_pd e_v (eq:HC:f_r) [N, world]."""
+    f = m * a_r - k_pp * (p - p_r) - k_pd * (v - v_r)
+    f[2] += m * g
+    return f
+
+
+@jit
 def hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, state, gains, consts, u_out, f_delta_out):
     """One HC step (equations of the module docstring); ``state`` = [f_c, q_d (4), d* (3)] advanced in place.
 
@@ -74,20 +94,11 @@ def hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, sta
     m, g, f_min, dt = consts[0], consts[1], consts[2], consts[3]
     J = consts[4:13].reshape(3, 3)
     G_inv = consts[13:49].reshape(6, 6)
-    # eq:pref_direction, keeping the last d* when |d| -> 0
-    acc = np.empty(3)
-    for i in range(3):
-        acc[i] = m * a_r[i]
-    acc[2] += m * g
-    d = quat_to_rotm(q_r).T @ acc
-    nd = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-    if nd > 1e-6 * m * g:
-        for i in range(3):
-            state[5 + i] = d[i] / nd
-    d_star = state[5:8].copy()
+    d_star = preferred_direction(q_r, a_r, m, g, state[5:8])            # eq:pref_direction
+    state[5:8] = d_star
     e_p = p - p_r
     e_v = v - v_r
-    f_r = acc - k_pp * e_p - k_pd * e_v                                   # eq:HC:f_r
+    f_r = force_reference(p, v, p_r, v_r, a_r, m, g, k_pp, k_pd)         # eq:HC:f_r
     f_c = state[0]
     q_d = state[1:5].copy()
     R_d = quat_to_rotm(q_d)
@@ -177,10 +188,8 @@ class HierarchicalController:
     def _initialise(self, meas: Measurement, ref: RefSample) -> None:
         # f_D = 0 at start: f_c = |f_r| and q_d the rotation nearest q_r with R(q_d) d* = f_r/|f_r|.
         g, m = self.gains, self._m
-        acc = m * (self._g * E3 + ref.a)
-        d = quat_to_rotm(ref.q).T @ acc
-        d_star = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 * m * self._g else E3
-        f_r = acc - g.k_pp * (meas.p - ref.p) - g.k_pd * (meas.v - ref.v)
+        d_star = preferred_direction(ref.q, ref.a, m, self._g, E3)
+        f_r = force_reference(meas.p, meas.v, ref.p, ref.v, ref.a, m, self._g, g.k_pp, g.k_pd)
         n = float(np.linalg.norm(f_r))
         a = quat_to_rotm(ref.q) @ d_star
         q_d = quat_normalize(quat_mul(quat_between(a, f_r / n), ref.q)) if n > 0 else np.array(ref.q, float)

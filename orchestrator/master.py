@@ -125,6 +125,7 @@ class Fmu:
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
+        import pythonfmu  # noqa: F401 - the installed one first: the FMU's bundled copy has no binaries
         path_before = set(sys.path)
         try:
             self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)

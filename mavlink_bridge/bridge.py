@@ -52,7 +52,7 @@ from . import flight as fl
 from .backends import make_backends
 from .frames import Home, enu_to_ned, euler_ned, flu_to_frd, ned_to_enu, quat_enu_to_ned, quat_ned_to_enu, \
     frd_to_flu, yaw_enu_to_ned, yaw_ned_to_enu
-from .link import Link, mavlink
+from .link import Link, mavlink, wait_readable
 from .parameters import CONTROLLERS, ParamStore
 
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540")
@@ -287,8 +287,8 @@ class Bridge:
             if remaining <= 0 and not first:
                 return
             first = False
-            try:
-                ready, _, _ = select.select(fds, [], [], max(remaining, 0.0))
+            try:  # hil: spin briefly, the next lockstep state follows within microseconds
+                ready = wait_readable(fds, max(remaining, 0.0), spin=0.002 if hil else 0.0)
             except (OSError, ValueError):
                 return
             if not ready:

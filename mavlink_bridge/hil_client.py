@@ -33,6 +33,7 @@ from tedhr_fmu.references import RefSample, make_reference  # noqa: E402
 from tedhr_fmu.sensors import Measurement  # noqa: E402
 
 from .frames import Home, enu_to_ned, flu_to_frd, quat_enu_to_ned  # noqa: E402
+from .link import wait_readable  # noqa: E402
 from .parameters import CONTROLLERS, SCENARIOS  # noqa: E402
 
 M = mavutil.mavlink
@@ -158,7 +159,7 @@ class HilController:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
-            r, _, _ = select.select([sock], [], [], remaining)
+            r = wait_readable([sock], remaining, spin=0.002)
             if not r:
                 continue
             try:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import os
 import socket
+import select
 import time
 import types
 from pathlib import Path
@@ -166,3 +167,21 @@ def _refuse_unsigned(mav, msg_id: int) -> bool:
 
 
 __all__ = ["Link", "load_key", "safe_check_signature", "mavlink", "mavutil"]
+
+
+def wait_readable(fds, timeout: float, spin: float = 0.0) -> list:
+    """``select`` for reading, polling without sleeping for the first ``spin`` seconds.
+
+    Lockstep (hil) peers answer within tens of microseconds; a sleeping ``select`` costs a
+    scheduler wake-up (50-200 us on a loaded machine) on every step, a short spin does not.
+    """
+    if spin > 0.0:
+        end = time.perf_counter() + min(spin, timeout)
+        while True:
+            ready = select.select(fds, [], [], 0.0)[0]
+            if ready or time.perf_counter() >= end:
+                break
+        if ready:
+            return ready
+        timeout = max(timeout - spin, 0.0)
+    return select.select(fds, [], [], timeout)[0]

@@ -253,8 +253,8 @@ class FmuSystem:
         meas = names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3), ("omega_m", 3)])
         ref_out = names(zip(REF_OUTPUTS, REF_SIZES))
         u = indexed("u", 6)
-        self.get_state = self.plant.getter(state)
-        self.get_plant_extra = self.plant.getter(names([("euler", 3), ("f_aero", 3), ("u_applied", 6)]))
+        # one read per plant step: state (13), then euler, f_aero, u_applied (12)
+        self.get_plant = self.plant.getter(state + names([("euler", 3), ("f_aero", 3), ("u_applied", 6)]))
         self.set_plant_in = self.plant.setter(wiring.inputs("controller", u, "plant")
                                               + wiring.inputs("wind", wind_out, "plant"))
         self.set_wind_in = self.wind.setter(wiring.inputs("plant", state[0:6], "wind"))
@@ -302,7 +302,8 @@ class FmuSystem:
         acc = KpiAccumulator(sc.vehicle.spin_max, sc.kpi.diverge_distance)
         n = int(round(timing.duration * rate))
         rec = {k: np.full((n, w), np.nan) for k, (_, w) in SERIES_COLUMNS.items()} if record else None
-        x = self.get_state()
+        y = self.get_plant()
+        x, extra = y[:13], y[13:]
         x_init = x.copy()
         buffer: dict[int, np.ndarray] = {}
         u = np.zeros(6)
@@ -314,7 +315,7 @@ class FmuSystem:
         diverged = False
 
         def advance(t_to: float) -> None:
-            nonlocal t_cur, t_wind, wind_rho, x, pending, diverged
+            nonlocal t_cur, t_wind, wind_rho, x, extra, pending, diverged
             if t_cur > t_wind + _EPS:
                 self.set_wind_in(x[0:6])
                 self.wind.step(t_wind, t_cur - t_wind)
@@ -323,9 +324,10 @@ class FmuSystem:
             self.set_plant_in(np.concatenate([u, wind_rho]))
             self.plant.step(t_cur, t_to - t_cur)
             t_cur = t_to
-            x = self.get_state()
-            if pending is not None:
-                u_app = self.get_plant_extra()[6:12]
+            y = self.get_plant()
+            x, extra = y[:13], y[13:]
+            if pending is not None:  # u_applied of the input just held over this step
+                u_app = extra[6:12]
                 k, row = pending
                 if rec is not None:
                     rec["u_applied"][k] = u_app
@@ -362,7 +364,6 @@ class FmuSystem:
             last = k
             if progress is not None and k % int(rate) == 0:
                 progress(k / n)
-            extra = self.get_plant_extra()
             row = {"t": t_k, "p": x[0:3], "v": x[3:6], "q": x[6:10], "euler": extra[0:3], "omega": x[10:13],
                    "p_r": r[0:3], "euler_r": r[12:15], "q_r": r[21:25], "u": u, "wind": wind_rho[0:3],
                    "rho": wind_rho[3], "f_aero": extra[3:6],

@@ -37,9 +37,10 @@ class RunKpis:
         return d
 
 
+@jit
 def input_excess(u_unbounded: np.ndarray, spin_max: float = 83.5) -> float:
-    """max(0, max_i sqrt(u_i) - spin_max) [Hz]; negative u_i count as spin rate 0."""
-    return max(0.0, math.sqrt(max(float(np.max(u_unbounded)), 0.0)) - spin_max)
+    """u_e = max(0, max_i sqrt(u_i) - spin_max) [Hz]; negative u_i count as spin rate 0."""
+    return max(0.0, math.sqrt(max(np.max(u_unbounded), 0.0)) - spin_max)
 
 
 @jit
@@ -52,11 +53,9 @@ def _sample(p, p_r, q, q_r, u, u_app, spin_max):
     ok = math.isfinite(e)
     for x in q:
         ok = ok and math.isfinite(x)
-    umax = -math.inf
     n2 = 0.0
     for i in range(6):
         ok = ok and math.isfinite(u[i])
-        umax = max(umax, u[i])
         n2 += u_app[i] * u_app[i]
     if not ok:
         out[0] = math.nan
@@ -64,7 +63,7 @@ def _sample(p, p_r, q, q_r, u, u_app, spin_max):
     out[0] = math.sqrt(e)
     out[1] = math.degrees(quat_angle(q, q_r))
     out[2] = math.sqrt(n2)
-    out[3] = max(0.0, math.sqrt(max(umax, 0.0)) - spin_max)
+    out[3] = input_excess(u, spin_max)
     return out
 
 

@@ -136,9 +136,4 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
     return FlightResult(acc.result(), series)
 
 
-def ideal(timing: TimingParams | None = None) -> TimingParams:
-    """The timing with no feedback delay (FC-ideal)."""
-    return (timing or TimingParams()).replace(delay=0.0)
-
-
-__all__ = ["simulate", "event_schedule", "FlightResult", "SERIES_COLUMNS", "ideal"]
+__all__ = ["simulate", "event_schedule", "FlightResult", "SERIES_COLUMNS"]

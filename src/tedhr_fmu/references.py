@@ -85,10 +85,6 @@ class CircleWithTakeoff:
         end = _circle(self.t_takeoff, self.radius, self.height, self.period, self.t_takeoff)
         object.__setattr__(self, "_coef", poly7_coefficients(np.zeros((4, 3)), end, self.t_takeoff))
 
-    def _circle(self, t: float):
-        out = _circle(t, self.radius, self.height, self.period, self.t_takeoff)
-        return out[0], out[1], out[2], out[3]
-
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(p, v, a, j) at t."""
         out = _position(float(t), self.radius, self.height, self.period, self.t_takeoff, self._coef)

@@ -10,9 +10,10 @@ Errors. Every FMI entry point runs under :meth:`TedhrSlave._guard`: a bad value 
 out-of-range parameter, a non-finite input, an unknown scenario number, ...) is logged
 with status ``fmi2Error`` and a message that names the variable, then raised as
 :class:`FmuError`, so the FMI call fails instead of the slave running on. Inputs are
-checked when they are set, parameters when the core objects are built.
+checked when they are set, parameters when the core objects are built. The FMUs' own
+binary (:mod:`fmus.native`) returns ``fmi2Error`` for it and the instance stays valid.
 
-pythonfmu 0.7.0's C wrapper turns any Python exception into ``fmi2Fatal`` and, when it
+Fallback binary. pythonfmu 0.7.0's C wrapper (kept where ours cannot be compiled) turns any Python exception into ``fmi2Fatal`` and, when it
 does, releases its references to the slave instance, its class and its log queue although
 it keeps using them and releases them again in fmi2FreeInstance/fmi2Reset: a double
 release that would free live objects and crash the host. When running inside that wrapper
@@ -113,7 +114,8 @@ class TedhrSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        # pythonfmu's C wrapper passes a 'logger' keyword; the builder and plain Python do not.
+        # pythonfmu's C wrapper passes a 'logger' keyword; ours (fmus/native), the builder and plain
+        # Python do not. Only pythonfmu's needs the reference balancing of _fail.
         self._in_wrapper = "logger" in kwargs
         self._initialized = False
         self._warned: set[str] = set()

@@ -24,13 +24,14 @@ _cache: dict[str, str] = {}
 
 
 def package_files(root: str | os.PathLike) -> list[Path]:
-    """The ``*.py`` files of a package directory, sorted, without caches and build output."""
+    """The ``*.py`` (and ``*.c``: the FMI binary's source) files of a package directory, sorted,
+    without caches and build output."""
     root = Path(root)
     out = []
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames[:] = sorted(d for d in dirnames if d not in _EXCLUDE_DIRS)
         for name in sorted(filenames):
-            if name.endswith(".py"):
+            if name.endswith((".py", ".c")):
                 out.append(Path(dirpath) / name)
     return out
 

@@ -355,7 +355,7 @@ def test_fmu_state_round_trip_is_bit_identical(built, model):
 
 
 # ------------------------------------------------------------------ errors and version mismatch
-_BAD_SCRIPT = r'''
+_BAD_SCRIPT = r"""
 import json, sys
 sys.path.insert(0, {tests!r})
 from test_fmus import Loaded
@@ -370,6 +370,12 @@ def attempt(key, path, action):
         res[key] = {{"status": 0}}
     except FMICallException as e:
         res[key] = {{"status": e.status, "logs": [m for s, m in f.logs if s >= 3]}}
+    if {reuse!r}:  # FMI 2.0 2.1.3: after fmi2Error the instance may be reset and used again
+        f.fmu.reset()
+        f.init()
+        f.step(0.01)
+        res[key]["after_reset"] = f.get("p_r", 3).tolist() if "Reference" in path else f.t
+        f.fmu.terminate()
     f.fmu.freeInstance()
 
 paths = json.loads({paths!r})
@@ -386,20 +392,48 @@ for k in range(25):  # many instances of one FMU in one process, some alive at o
         g.init(); g.step(0.5); g.close()
 res["instances"] = 50
 print("RESULT" + json.dumps(res))
-'''
+"""
+_BAD_CASES = (("mass", "mass"), ("nan", "u[3]"), ("scenario", "scenario"), ("seed", "seed"),
+              ("drag_law", "drag_law"))
 
 
-def test_bad_values_fail_with_named_message_and_host_survives(built):
-    """pythonfmu 0.7.0's C wrapper reports every Python exception as fmi2Fatal (it has no path
-    from Python to fmi2Error), so the status is >= fmi2Error; the slave logs fmi2Error first."""
-    script = _BAD_SCRIPT.format(tests=str(Path(__file__).parent),
-                                paths=json.dumps({k: str(v) for k, v in built.items()}))
+def _run_bad(paths: dict[str, Path], reuse: bool) -> dict:
+    script = _BAD_SCRIPT.format(tests=str(Path(__file__).parent), reuse=reuse,
+                                paths=json.dumps({k: str(v) for k, v in paths.items()}))
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    res = json.loads(proc.stdout.split("RESULT", 1)[1])
-    for key, word in (("mass", "mass"), ("nan", "u[3]"), ("scenario", "scenario"), ("seed", "seed"),
-                      ("drag_law", "drag_law")):
-        assert res[key]["status"] >= fmi2Error, key
+    return json.loads(proc.stdout.split("RESULT", 1)[1])
+
+
+def test_bad_values_fail_with_fmi2error_named_message_and_host_survives(built):
+    """FMI 2.0 2.1.3: fmi2Error, not fmi2Fatal; the message names the variable; the same instance
+    can be reset and run again; the host process survives and keeps loading instances."""
+    from fmpy.fmi2 import fmi2Error as ERROR
+    res = _run_bad(built, reuse=True)
+    for key, word in _BAD_CASES:
+        assert res[key]["status"] == ERROR, (key, res[key])
+        assert any(word in m for m in res[key]["logs"]), (key, res[key]["logs"])
+        assert res[key]["after_reset"], key
+    assert res["scenario"]["after_reset"] == pytest.approx(make_reference("steps").sample(0.01).p.tolist(), abs=1e-12)
+    # the message is a printf format (FMI 2.0 2.1.5): formatted, as a C host does, it shows the value
+    assert "100%s" in " ".join(res["drag_law"]["logs"]) % ()
+    assert res["after"] == [0.0, 0.0, 0.0]
+
+
+def test_fallback_pythonfmu_binary_still_names_the_variable(tmp_path, monkeypatch):
+    """Where our binary cannot be compiled the build keeps pythonfmu's (TEDHR_FMI_BINARY=pythonfmu
+    forces it): its status for a bad value is fmi2Fatal, the message and the host's survival hold."""
+    from fmpy.fmi2 import fmi2Fatal as FATAL
+    from fmus import native
+    from fmus.build import build_all
+    monkeypatch.setenv(native.ENV, "pythonfmu")
+    paths = {p.stem: p for p in build_all(tmp_path, ["TedhrPlant", "TedhrReference", "TedhrSensors", "TedhrFC"])}
+    for p in paths.values():
+        with zipfile.ZipFile(p) as z:
+            assert json.loads(z.read("resources/tedhr_manifest.json"))["fmi_binary"].startswith("pythonfmu")
+    res = _run_bad(paths, reuse=False)
+    for key, word in _BAD_CASES:
+        assert res[key]["status"] == FATAL, (key, res[key])
         assert any(word in m for m in res[key]["logs"]), (key, res[key]["logs"])
     assert res["after"] == [0.0, 0.0, 0.0]
 
@@ -433,3 +467,46 @@ def test_version_mismatch_is_reported(built, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "REFUSED" in proc.stdout
     assert "version mismatch" in proc.stdout + proc.stderr
+
+
+def test_a_c_host_that_is_not_python_runs_the_plant(built, tmp_path):
+    """A C program (as Simulink or OpenModelica are) loads the plant's binary with dlopen: the
+    binary starts its own interpreter, a bad mass is fmi2Error, fmi2Reset recovers, and 0.1 s
+    with the rotors off from 10 m equals the core plant's free fall."""
+    import shutil
+    import sysconfig
+
+    import fmpy
+    from tedhr_fmu.atmosphere import density
+    from tedhr_fmu.dynamics import Plant, initial_state
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    exe = tmp_path / "host"
+    libdir = sysconfig.get_config_var("LIBDIR")
+    ldlib = sysconfig.get_config_var("LDLIBRARY") or ""
+    if not ldlib.endswith(".so"):
+        pytest.skip("this Python has no shared libpython to link a host against")
+    # linked with libpython (what LD_PRELOAD does for a tool one cannot relink): the FMU binary needs its symbols
+    subprocess.run([cc, "-O1", "-o", str(exe), str(Path(__file__).parent / "c_host" / "host.c"),
+                    "-I" + str(Path(fmpy.__file__).parent / "c-code"), "-ldl",
+                    f"-L{libdir}", f"-Wl,-rpath,{libdir}", "-Wl,--no-as-needed", "-l" + ldlib[3:-3]], check=True)
+    md = read_model_description(str(built["TedhrPlant"]))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzip = Path(extract(str(built["TedhrPlant"])))
+    env = {"PATH": "/usr/bin:/bin", "PYTHONHOME": sys.base_prefix,
+           "PYTHONPATH": sysconfig.get_paths()["purelib"] + ":" + sysconfig.get_paths()["platlib"]}
+    proc = subprocess.run([str(exe), str(unzip / "binaries" / "linux64" / "TedhrPlant.so"), str(unzip / "resources"),
+                           md.guid, str(vr["p[3]"]), str(vr["mass"]), str(vr["p_start[3]"])],
+                          capture_output=True, text=True, timeout=120, env=env)
+    out = proc.stdout
+    assert proc.returncode == 0, out + proc.stderr[-2000:]
+    assert "BAD 3" in out and "RESET 0" in out, out
+    assert any(line.startswith("LOG 3") and "mass" in line for line in out.splitlines()), out
+    z = float(out.split("Z ", 1)[1].split()[0])
+    core = Plant(VehicleParams(), 0.005, initial_state((0.0, 0.0, 10.0)))
+    for _ in range(10):
+        core.advance(0.01, np.zeros(6), np.zeros(3), density(0.0))
+    assert "STEP 0" in out
+    assert z == core.p[2]
+    assert z == pytest.approx(10.0 - 0.5 * VehicleParams().gravity * 0.1 ** 2, abs=1e-3)

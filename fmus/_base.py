@@ -227,7 +227,13 @@ class TedhrSlave(Fmi2Slave):
         ``_define`` and whenever the containers are replaced (fmi2SetFMUstate restores copies).
         """
         arrays = [(self._in, n) for n in self._in] + [(self._out, n) for n in self._out]
-        buf = np.empty(sum(len(d[n]) for d, n in arrays))
+        size = sum(len(d[n]) for d, n in arrays)
+        # one buffer per slave object: fmus/native reads and writes it by address (_native_table)
+        buf = getattr(self, "_rbuf", None)
+        if buf is None:
+            buf = np.empty(size)
+        elif buf.shape != (size,):
+            raise FmuError(f"the Real inputs and outputs changed size ({buf.shape[0]} -> {size})")
         offset: dict[tuple[int, str], int] = {}
         pos = 0
         for d, n in arrays:
@@ -255,6 +261,18 @@ class TedhrSlave(Fmi2Slave):
         self._fast_set = type(self)._set_input is TedhrSlave._set_input
         self._get_plans: dict[tuple, Any] = {}
         self._set_plans: dict[tuple, Any] = {}
+
+    def _native_table(self) -> tuple[int, int, list[tuple[int, int, float, bool]]]:
+        """For the FMUs' own binary (:mod:`fmus.native`): the address and length of the flat
+        buffer and, per Real input/output, ``(vr, position, minimum, is_input)``, so that
+        fmi2GetReal/fmi2SetReal of those run in C. The C set path takes a list only when every
+        value is finite and within its minimum; all else comes here, as with the Python fast path."""
+        rows = []
+        for vr, j in self._real_pos.items():
+            slot = self._real_in.get(vr) if self._fast_set else None
+            lo = -math.inf if slot is None or slot[1] is None else float(slot[1])
+            rows.append((int(vr), int(j), lo, slot is not None))
+        return int(self._rbuf.ctypes.data), int(self._rbuf.shape[0]), rows
 
     def _get_plan(self, key: tuple):
         """Positions in _rbuf of the references ``key``, or None when one is not a Real input/output."""

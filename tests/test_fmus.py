@@ -27,6 +27,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
                        fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2Error)
 from fmpy.validation import validate_fmu  # noqa: E402
 
+from fmus._base import FmuError  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402
 from tedhr_fmu.geometry import hover_input  # noqa: E402
 from tedhr_fmu.params import SensorParams, VehicleParams  # noqa: E402
@@ -510,3 +511,46 @@ def test_a_c_host_that_is_not_python_runs_the_plant(built, tmp_path):
     assert "STEP 0" in out
     assert z == core.p[2]
     assert z == pytest.approx(10.0 - 0.5 * VehicleParams().gravity * 0.1 ** 2, abs=1e-3)
+
+
+@pytest.mark.parametrize("model", ["TedhrPlant", "TedhrWind", "TedhrSensors", "TedhrHC"])
+def test_binary_get_set_equal_the_slave_in_process(built, model):
+    """Through the binary (whose fmi2GetReal/fmi2SetReal of Real inputs and outputs run in C on the
+    slave's buffer) and on the same slave class in process, the same calls give the same values:
+    mixed lists of parameters, inputs and outputs; a list with a NaN in the middle (rejected with
+    fmi2Error, the values before it set, as pythonfmu's per-variable path does); a negative rho."""
+    from fmpy.fmi2 import fmi2Error as ERROR
+    from fmus import slaves
+    from pythonfmu.variables import Real
+    f = Loaded(built[model])
+    s = getattr(slaves, model)(instance_name="t", resources=".", visible=False)
+    try:
+        f.init()
+        s.setup_experiment(0.0)
+        s.enter_initialization_mode()
+        s.exit_initialization_mode()
+        every = [vr for vr, v in s.vars.items() if isinstance(v, Real)]
+        inputs = [vr for vr in every if s.vars[vr].causality.name == "input"]
+        rng = np.random.default_rng(3)
+        for k in range(5):
+            vals = (rng.uniform(0.1, 2.0, len(inputs))).tolist()
+            f.fmu.setReal(inputs, vals)
+            s.set_real(inputs, vals)
+            f.fmu.doStep(0.01 * k, 0.01)
+            s.do_step(0.01 * k, 0.01)
+            order = list(rng.permutation(every))
+            assert f.fmu.getReal(order) == s.get_real(order)
+        bad = [0.5] * len(inputs)
+        bad[len(bad) // 2] = math.nan
+        with pytest.raises(FMICallException) as e:
+            f.fmu.setReal(inputs, bad)
+        assert e.value.status == ERROR
+        with pytest.raises(FmuError):
+            s.set_real(inputs, bad)
+        assert f.fmu.getReal(every) == s.get_real(every)
+        if model == "TedhrPlant":
+            with pytest.raises(FMICallException) as e:
+                f.fmu.setReal([f.vr["rho"]], [-1.0])
+            assert e.value.status == ERROR and any("rho" in m for st, m in f.logs if st >= 3)
+    finally:
+        f.close()

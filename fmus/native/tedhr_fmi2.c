@@ -10,7 +10,9 @@
  *   - errors: a Python exception in the slave returns fmi2Error with the slave's message; the
  *     instance stays valid, so the host may fmi2Reset or fmi2FreeInstance it (FMI 2.0 2.1.3).
  *     pythonfmu's binary turns every exception into fmi2Fatal;
- *   - cost: one method call per fmi2 call, the log queue is touched only when it holds messages.
+ *   - cost: fmi2GetReal/fmi2SetReal of Real inputs and outputs read and write the slave's flat
+ *     buffer directly (TedhrSlave._native_table), with the slave's finiteness and minimum checks;
+ *     any other call is one method call of the slave.
  *
  * Slave interface used (pythonfmu.Fmi2Slave): the class named like the model identifier in the
  * module named by resources/slavemodule.txt, constructed with the keywords instance_name,
@@ -30,6 +32,7 @@
 #include <Python.h>
 
 #include <dlfcn.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -49,6 +52,14 @@ typedef struct {
     fmi2ComponentEnvironment env;
     double last_time;
     int terminated;
+    /* the slave's flat Real buffer (TedhrSlave._native_table): get/set of Real inputs and outputs
+     * run here, without Python; everything else goes to the slave's methods */
+    PyObject *rbuf_owner;   /* the slave object the buffer belongs to (kept alive) */
+    double *rbuf;
+    size_t ntab;            /* table size: value references 0 .. ntab-1 */
+    long *pos;              /* position in rbuf, -1: not a Real input/output */
+    double *lo;             /* minimum of an input, -inf: none */
+    unsigned char *is_in;
 } Component;
 
 typedef struct {
@@ -301,6 +312,97 @@ static PyObject *construct(Component *c)
     return obj;
 }
 
+/* Read the slave's table; without one (another slave class) every call goes to Python. */
+static void clear_table(Component *c)
+{
+    Py_XDECREF(c->rbuf_owner);
+    free(c->pos);
+    free(c->lo);
+    free(c->is_in);
+    c->rbuf_owner = NULL;
+    c->rbuf = NULL;
+    c->pos = NULL;
+    c->lo = NULL;
+    c->is_in = NULL;
+    c->ntab = 0;
+}
+
+static void load_table(Component *c)
+{
+    clear_table(c);
+    PyObject *t = PyObject_CallMethod(c->slave, "_native_table", NULL);
+    PyObject *rows = NULL;
+    if (t == NULL || !PyTuple_Check(t) || PyTuple_Size(t) != 3)
+        goto out;
+    void *addr = PyLong_AsVoidPtr(PyTuple_GetItem(t, 0));
+    Py_ssize_t len = PyLong_AsSsize_t(PyTuple_GetItem(t, 1));
+    rows = PySequence_List(PyTuple_GetItem(t, 2));
+    if (addr == NULL || len < 0 || rows == NULL || PyErr_Occurred())
+        goto out;
+    Py_ssize_t n = PyList_Size(rows);
+    size_t ntab = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        long vr = PyLong_AsLong(PyTuple_GetItem(PyList_GetItem(rows, i), 0));
+        if (vr >= 0 && (size_t)vr + 1 > ntab)
+            ntab = (size_t)vr + 1;
+    }
+    c->pos = malloc(ntab * sizeof *c->pos + 1);
+    c->lo = malloc(ntab * sizeof *c->lo + 1);
+    c->is_in = calloc(ntab + 1, 1);
+    if (c->pos == NULL || c->lo == NULL || c->is_in == NULL || PyErr_Occurred())
+        goto fail;
+    for (size_t k = 0; k < ntab; k++)
+        c->pos[k] = -1;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *row = PyList_GetItem(rows, i);
+        long vr = PyLong_AsLong(PyTuple_GetItem(row, 0));
+        long j = PyLong_AsLong(PyTuple_GetItem(row, 1));
+        double lo = PyFloat_AsDouble(PyTuple_GetItem(row, 2));
+        int in = PyObject_IsTrue(PyTuple_GetItem(row, 3));
+        if (PyErr_Occurred() || vr < 0 || j < 0 || j >= len)
+            goto fail;
+        c->pos[vr] = j;
+        c->lo[vr] = lo;
+        c->is_in[vr] = in == 1;
+    }
+    c->rbuf = (double *)addr;
+    c->ntab = ntab;
+    Py_INCREF(c->slave);
+    c->rbuf_owner = c->slave;
+    goto out;
+fail:
+    clear_table(c);
+out:
+    Py_XDECREF(rows);
+    Py_XDECREF(t);
+    PyErr_Clear();
+}
+
+static int fast_get(const Component *c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    if (c->rbuf == NULL)
+        return 0;
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= c->ntab || c->pos[vr[i]] < 0)
+            return 0;
+    for (size_t i = 0; i < nvr; i++)
+        value[i] = c->rbuf[c->pos[vr[i]]];
+    return 1;
+}
+
+/* Only Real inputs, every value finite and within its minimum: else the slave checks and reports. */
+static int fast_set(const Component *c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    if (c->rbuf == NULL)
+        return 0;
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= c->ntab || !c->is_in[vr[i]] || !isfinite(value[i]) || !(value[i] >= c->lo[vr[i]]))
+            return 0;
+    for (size_t i = 0; i < nvr; i++)
+        c->rbuf[c->pos[vr[i]]] = value[i];
+    return 1;
+}
+
 #define ENTER(c)                                        \
     Component *c = (Component *)component;              \
     if (c == NULL)                                      \
@@ -352,6 +454,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
             fail(c, "fmi2Instantiate");
         } else {
             c->strings = PyList_New(0);
+            load_table(c);
             drain_log(c);
         }
     } else {
@@ -376,6 +479,7 @@ void fmi2FreeInstance(fmi2Component component)
     if (c == NULL)
         return;
     PyGILState_STATE gil = PyGILState_Ensure();
+    clear_table(c);
     Py_XDECREF(c->slave);
     Py_XDECREF(c->cls);
     Py_XDECREF(c->strings);
@@ -446,6 +550,7 @@ fmi2Status fmi2Reset(fmi2Component component)
         Py_XDECREF(c->slave);
         c->slave = fresh;
         c->terminated = 0;
+        load_table(c);
         status_ = drain_log(c) >= fmi2Error ? fmi2Error : fmi2OK;
     }
     LEAVE();
@@ -523,6 +628,8 @@ static fmi2Status set_values(Component *c, const char *name, const fmi2ValueRefe
 
 fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
+    if (component != NULL && fast_get((Component *)component, vr, nvr, value))
+        return fmi2OK;
     ENTER(c);
     PyObject *list = get_values(c, "get_real", vr, nvr);
     if (list == NULL) {
@@ -602,6 +709,8 @@ fmi2Status fmi2GetString(fmi2Component component, const fmi2ValueReference vr[],
 
 fmi2Status fmi2SetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
 {
+    if (component != NULL && fast_set((Component *)component, vr, nvr, value))
+        return fmi2OK;
     ENTER(c);
     PyObject *v = PyList_New((Py_ssize_t)nvr);
     for (size_t i = 0; v != NULL && i < nvr; i++)

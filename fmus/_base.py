@@ -262,6 +262,15 @@ class TedhrSlave(Fmi2Slave):
         self._get_plans: dict[tuple, Any] = {}
         self._set_plans: dict[tuple, Any] = {}
 
+    def _outputs_block(self) -> np.ndarray:
+        """All outputs as one view of the flat buffer, in the order they were added."""
+        block = getattr(self, "_out_block", None)
+        if block is None:
+            first, n = next(iter(self._out.values())), sum(len(a) for a in self._out.values())
+            start = (first.__array_interface__["data"][0] - self._rbuf.__array_interface__["data"][0]) // 8
+            block = self._out_block = self._rbuf[start:start + n]
+        return block
+
     def _native_table(self) -> tuple[int, int, list[tuple[int, int, float, bool]]]:
         """For the FMUs' own binary (:mod:`fmus.native`): the address and length of the flat
         buffer and, per Real input/output, ``(vr, position, minimum, is_input)``, so that

@@ -85,14 +85,16 @@ class TedhrPlant(TedhrSlave):
         self._core["plant"] = Plant(VehicleParams(**self.params_for(VehicleParams)), self.param("max_step"), x0)
 
     def _step(self, t: float, h: float) -> None:
-        self._core["plant"].advance(h, self._in["u"], self._in["wind"], float(self._in["rho"][0]))
+        # u and wind are finite (checked when set, _set_input); rho >= 0 is checked when set too,
+        # but a rejected value stays in place, so it is checked again here
+        rho = float(self._in["rho"][0])
+        if not rho >= 0.0:
+            raise FmuError(f"input rho = {rho!r}; allowed a density >= 0 [kg/m3]")
+        self._core["plant"].advance_checked(h, self._in["u"], self._in["wind"], rho)
 
     def _update_outputs(self) -> None:
-        pl, o, i = self._core["plant"], self._out, self._in
-        o["p"][:], o["v"][:], o["q"][:], o["omega"][:] = pl.p, pl.v, pl.q, pl.omega
-        o["euler"][:] = pl.euler
-        o["f_aero"][:] = pl.aero_force(i["wind"], float(i["rho"][0]))
-        o["u_applied"][:] = pl.applied_input(i["u"])
+        i = self._in
+        self._core["plant"].outputs(i["u"], i["wind"], float(i["rho"][0]), self._outputs_block())
 
     _INPUT_MINIMA = {"rho": (0.0, "allowed a density >= 0 [kg/m3]")}
 
@@ -239,10 +241,10 @@ class _ControllerSlave(TedhrSlave):
         if h > 0 and abs(h * ctrl.rate - 1.0) > 1e-6:
             self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / ctrl.rate} s: the "
                                    "controller's internal states advance by 1/rate per doStep")
-        meas = Measurement(i["p"].copy(), i["v"].copy(), i["q"].copy(), i["euler"].copy(), i["omega"].copy())
-        ref = RefSample(i["p_r"].copy(), i["v_r"].copy(), i["a_r"].copy(), i["j_r"].copy(), i["euler_r"].copy(),
-                        i["euler_r_dot"].copy(), i["euler_r_ddot"].copy(), i["q_r"].copy(), i["omega_r"].copy(),
-                        i["omega_r_dot"].copy())
+        # views of the inputs: the controllers read them and keep none (their states are their own arrays)
+        meas = Measurement(i["p"], i["v"], i["q"], i["euler"], i["omega"])
+        ref = RefSample(i["p_r"], i["v_r"], i["a_r"], i["j_r"], i["euler_r"], i["euler_r_dot"], i["euler_r_ddot"],
+                        i["q_r"], i["omega_r"], i["omega_r_dot"])
         u = np.asarray(ctrl.step(t, meas, ref), dtype=float)
         if not all(map(math.isfinite, u.ravel().tolist())):  # = np.all(np.isfinite(u)), 8x cheaper
             raise FmuError(f"output u = {u.tolist()} is not finite at t = {t}")

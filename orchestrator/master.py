@@ -153,10 +153,12 @@ class Fmu:
         vr = self.vr(names)
         buf = (fmi2Real * len(names))()
         arr = np.ctypeslib.as_array(buf)
-        call, comp, n = self.fmu.fmi2GetReal, self.fmu.component, len(names)
+        call, comp, n = self._raw("fmi2GetReal"), self.fmu.component, len(names)
 
         def get() -> np.ndarray:
-            call(comp, vr, n, buf)
+            st = call(comp, vr, n, buf)
+            if st > 1:
+                raise self._failed("fmi2GetReal", st)
             return arr.copy()
         return get
 
@@ -165,12 +167,32 @@ class Fmu:
         vr = self.vr(names)
         buf = (fmi2Real * len(names))()
         arr = np.ctypeslib.as_array(buf)
-        call, comp, n = self.fmu.fmi2SetReal, self.fmu.component, len(names)
+        call, comp, n = self._raw("fmi2SetReal"), self.fmu.component, len(names)
 
         def put(values: np.ndarray) -> None:
             arr[:] = values
-            call(comp, vr, n, buf)
+            st = call(comp, vr, n, buf)
+            if st > 1:
+                raise self._failed("fmi2SetReal", st)
         return put
+
+    def _raw(self, name: str):
+        """The ctypes function fmpy configured (argument and result types), called without fmpy's
+        per-call Python wrapper (its logging hook and status check: done by the callers here)."""
+        return getattr(self.fmu.dll, name)
+
+    def _failed(self, function: str, status: int) -> Exception:
+        from fmpy.fmi1 import FMICallException
+        return FMICallException(function=function, status=status)
+
+    def stepper(self) -> Callable[[float, float], None]:
+        call, comp = self._raw("fmi2DoStep"), self.fmu.component
+
+        def step(t: float, h: float) -> None:
+            st = call(comp, t, h, 1)
+            if st > 1:
+                raise self._failed("fmi2DoStep", st)
+        return step
 
     def start(self, params: dict, start_time: float = 0.0) -> None:
         """fmi2Reset (except the first time), set parameters, initialise at ``start_time``."""
@@ -265,6 +287,8 @@ class FmuSystem:
         self.set_ctrl_in = self.ctrl.setter(wiring.inputs("sensors", meas, "controller")
                                             + wiring.inputs("reference", ref_out, "controller"))
         self.get_u = self.ctrl.getter(u)
+        self.step_plant, self.step_wind, self.step_ref, self.step_sens, self.step_ctrl = (
+            f.stepper() for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl))
         wiring.check_complete()
 
     def close(self) -> None:
@@ -318,11 +342,11 @@ class FmuSystem:
             nonlocal t_cur, t_wind, wind_rho, x, extra, pending, diverged
             if t_cur > t_wind + _EPS:
                 self.set_wind_in(x[0:6])
-                self.wind.step(t_wind, t_cur - t_wind)
+                self.step_wind(t_wind, t_cur - t_wind)
                 t_wind = t_cur
                 wind_rho = self.get_wind()
             self.set_plant_in(np.concatenate([u, wind_rho]))
-            self.plant.step(t_cur, t_to - t_cur)
+            self.step_plant(t_cur, t_to - t_cur)
             t_cur = t_to
             y = self.get_plant()
             x, extra = y[:13], y[13:]
@@ -346,14 +370,14 @@ class FmuSystem:
             t_k = k / rate  # the same float as the in-process loop
             xs = buffer.pop(k, x_init)
             self.set_sens_in(xs)
-            self.sens.step(t_k, dt)
+            self.step_sens(t_k, dt)
             meas = self.get_meas()
             if t_prev_ctrl is not None:
-                self.ref.step(t_prev_ctrl, t_k - t_prev_ctrl)
+                self.step_ref(t_prev_ctrl, t_k - t_prev_ctrl)
             r = self.get_ref()
             if self.external is None:
                 self.set_ctrl_in(np.concatenate([meas, r]))
-                self.ctrl.step(t_k, dt)
+                self.step_ctrl(t_k, dt)
                 u = self.get_u()
             else:
                 u = np.asarray(self.external.step(

@@ -44,6 +44,7 @@ typedef struct {
     PyObject *cls;          /* the slave class */
     PyObject *slave;        /* the slave object */
     PyObject *strings;      /* list keeping the bytes behind the last fmi2GetString alive */
+    PyObject *queue;        /* the slave's log_queue list */
     char *instance_name;
     char *resources;        /* resources folder, a file system path */
     int visible;
@@ -111,10 +112,17 @@ static fmi2Status drain_log(Component *c)
     fmi2Status worst = fmi2OK;
     if (c->slave == NULL)
         return worst;
+    if (c->queue != NULL && PyList_Check(c->queue) && PyList_Size(c->queue) == 0)
+        return worst;       /* the common case: nothing to say */
     PyObject *queue = PyObject_GetAttrString(c->slave, "log_queue");
     if (queue == NULL) {
         PyErr_Clear();
         return worst;
+    }
+    if (queue != c->queue) {
+        Py_XDECREF(c->queue);
+        Py_INCREF(queue);
+        c->queue = queue;
     }
     Py_ssize_t n = PyList_Check(queue) ? PyList_Size(queue) : 0;
     for (Py_ssize_t i = 0; i < n; i++) {
@@ -480,6 +488,7 @@ void fmi2FreeInstance(fmi2Component component)
         return;
     PyGILState_STATE gil = PyGILState_Ensure();
     clear_table(c);
+    Py_XDECREF(c->queue);
     Py_XDECREF(c->slave);
     Py_XDECREF(c->cls);
     Py_XDECREF(c->strings);
@@ -548,6 +557,7 @@ fmi2Status fmi2Reset(fmi2Component component)
         status_ = fail(c, "fmi2Reset");
     } else {
         Py_XDECREF(c->slave);
+        Py_CLEAR(c->queue);
         c->slave = fresh;
         c->terminated = 0;
         load_table(c);
@@ -561,8 +571,13 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
 {
     (void)noSetFMUStatePriorToCurrentPoint;
     ENTER(c);
-    PyObject *r = PyObject_CallMethod(c->slave, "do_step", "(dd)", currentCommunicationPoint,
-                                      communicationStepSize);
+    static PyObject *name = NULL;   /* under the GIL: set once */
+    if (name == NULL)
+        name = PyUnicode_InternFromString("do_step");
+    PyObject *t = PyFloat_FromDouble(currentCommunicationPoint), *h = PyFloat_FromDouble(communicationStepSize);
+    PyObject *r = (name && t && h) ? PyObject_CallMethodObjArgs(c->slave, name, t, h, NULL) : NULL;
+    Py_XDECREF(t);
+    Py_XDECREF(h);
     if (r == NULL) {
         status_ = fail(c, "fmi2DoStep");
     } else {

@@ -172,6 +172,18 @@ def rk4_advance(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, dt: 
     return y
 
 
+@jit
+def plant_outputs(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, c: np.ndarray,
+                  out: np.ndarray) -> None:
+    """The plant's outputs (DESIGN.md section 8) into ``out`` (25,), in one call: the state x
+    [p, v, q, omega], its ZYX Euler angles, the aerodynamic force at x for the given wind and
+    rho (eq:dyn's f_a) and the saturated input u_sat (eq:sat)."""
+    out[0:13] = x
+    out[13:16] = quat_to_euler(x[6:10])
+    out[16:19] = aero_force(x, wind, rho, c)
+    out[19:25] = saturate(u, c)
+
+
 def initial_state(p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0),
                   omega=(0.0, 0.0, 0.0)) -> np.ndarray:
     """A state vector; default parked at the origin, level, at rest (DESIGN.md section 6)."""
@@ -227,6 +239,15 @@ class Plant:
             raise ValueError(f"f_ext must be 3 finite components [N], got {f_ext.tolist()}")
         self.x = rk4_advance(self.x, u, wind, float(rho), float(dt), self.max_step, self.consts, f_ext)
         return self.x
+
+    def advance_checked(self, dt: float, u: np.ndarray, wind: np.ndarray, rho: float) -> None:
+        """:meth:`advance` for an adapter that has already checked u, wind (float arrays of 6 and 3
+        finite values), rho >= 0 and dt >= 0 (the plant FMU checks them when they are set)."""
+        self.x = rk4_advance(self.x, u, wind, rho, dt, self.max_step, self.consts, _NO_FORCE)
+
+    def outputs(self, u: np.ndarray, wind: np.ndarray, rho: float, out: np.ndarray) -> None:
+        """All outputs into ``out`` (25,): see :func:`plant_outputs`."""
+        plant_outputs(self.x, u, wind, rho, self.consts, out)
 
     # -- outputs (DESIGN.md section 8 names) --
     @property

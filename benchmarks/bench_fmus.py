@@ -1,6 +1,8 @@
 """Per-call cost of one co-simulation round trip per FMU through fmpy, and the adapter's share.
 
-A round trip is fmi2SetReal(all inputs) + fmi2DoStep(h = 0.01 s) + fmi2GetReal(all outputs).
+A round trip is fmi2SetReal(all inputs) + fmi2DoStep(h = 0.01 s) + fmi2GetReal(all outputs),
+timed through fmpy's FMU2Slave API (Python lists) and through the bare ctypes functions with
+preallocated arrays (as the master calls them).
 The physics share is the same core call timed alone in-process (Plant.advance,
 WindField.sample, Reference.sample, Sensors.measure, controller.step); the rest is the
 adapter: the FMI C wrapper, ctypes in fmpy and the slave's Python bookkeeping.
@@ -74,9 +76,22 @@ def _fmu_round_trip(path: Path, params: dict, n: int) -> float:
         fmu.getReal(outs)
 
     cost = _best(once, n)
+    # the same with preallocated ctypes arrays and the bare ctypes functions, as orchestrator/master.py calls them
+    from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+    c_vin, c_xin = (fmi2ValueReference * len(vin))(*vin), (fmi2Real * len(xin))(*xin)
+    c_outs, c_out = (fmi2ValueReference * len(outs))(*outs), (fmi2Real * len(outs))()
+    set_real, do_step, get_real, comp = fmu.dll.fmi2SetReal, fmu.dll.fmi2DoStep, fmu.dll.fmi2GetReal, fmu.component
+
+    def bare():
+        set_real(comp, c_vin, len(vin), c_xin)
+        do_step(comp, t[0], H, 1)
+        t[0] += H
+        get_real(comp, c_outs, len(outs), c_out)
+
+    cost_bare = _best(bare, n)
     fmu.terminate()
     fmu.freeInstance()
-    return cost
+    return cost, cost_bare
 
 
 def _core_calls() -> dict[str, callable]:
@@ -125,13 +140,16 @@ def main() -> None:
             from fmus.build import build_all
             build_all(folder)
         core = _core_calls()
-        print(f"round trip = setReal(inputs) + doStep({H}) + getReal(outputs), best of 3 x {args.n} calls")
-        print(f"{'FMU':<16}{'round trip [us]':>16}{'core [us]':>12}{'adapter [us]':>14}{'adapter share':>15}")
+        print(f"round trip = setReal(inputs) + doStep({H}) + getReal(outputs), best of 3 x {args.n} calls;")
+        print("'fmpy API': FMU2Slave.setReal/getReal with Python lists; 'bare': preallocated ctypes arrays and")
+        print("the bare ctypes functions, as the master calls them. adapter = bare round trip - core call alone")
+        print(f"{'FMU':<16}{'fmpy API [us]':>14}{'bare [us]':>11}{'core [us]':>11}{'adapter [us]':>14}"
+              f"{'adapter share':>15}")
         for name in PARAMS:
-            total = _fmu_round_trip(folder / f"{name}.fmu", PARAMS[name], args.n)
+            total, bare = _fmu_round_trip(folder / f"{name}.fmu", PARAMS[name], args.n)
             phys = _best(core[name], args.n)
-            print(f"{name:<16}{total * 1e6:>16.1f}{phys * 1e6:>12.1f}{(total - phys) * 1e6:>14.1f}"
-                  f"{(total - phys) / total:>14.0%}")
+            print(f"{name:<16}{total * 1e6:>14.1f}{bare * 1e6:>11.1f}{phys * 1e6:>11.1f}"
+                  f"{(bare - phys) * 1e6:>14.1f}{(bare - phys) / bare:>14.0%}")
 
 
 if __name__ == "__main__":

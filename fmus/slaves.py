@@ -28,7 +28,7 @@ import numpy as np
 
 from tedhr_fmu.atmosphere import density
 from tedhr_fmu.controllers import make_controller
-from tedhr_fmu.dynamics import P, Q, V, W, Plant, initial_state
+from tedhr_fmu.dynamics import PLANT_OUTPUTS, P, Q, V, W, Plant, initial_state
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, TimingParams, VehicleParams, WindParams
 from tedhr_fmu.references import SCHEDULES, CircleWithTakeoff, RefSample, make_reference
 from tedhr_fmu.sensors import Measurement, Sensors, exact_measurement
@@ -76,6 +76,7 @@ class TedhrPlant(TedhrSlave):
         self.add_output("euler", 3, "ZYX Euler angles [phi, theta, psi]")
         self.add_output("f_aero", 3, "aerodynamic force at the current state and wind, world ENU")
         self.add_output("u_applied", 6, "saturated input acting on the vehicle")
+        assert list(self._out) == list(PLANT_OUTPUTS)  # the order dynamics.plant_outputs writes
 
     def _build(self) -> None:
         try:
@@ -149,6 +150,7 @@ class TedhrReference(TedhrSlave):
         self.add_output("q_r", 4, "reference quaternion")
         self.add_output("omega_r", 3, "reference body rate W(euler_r) euler_r_dot")
         self.add_output("omega_r_dot", 3, "reference body angular acceleration")
+        assert [n.replace("_r", "", 1) for n in self._out] == list(RefSample._fields)  # _update_outputs relies on it
 
     def _build(self) -> None:
         k = self.param("scenario")
@@ -157,11 +159,8 @@ class TedhrReference(TedhrSlave):
         self._core["ref"] = make_reference(SCENARIOS[k], **self.params_for(CircleWithTakeoff))
 
     def _update_outputs(self) -> None:
-        s = self._core["ref"].sample(self.time)
-        o = self._out
-        o["p_r"][:], o["v_r"][:], o["a_r"][:], o["j_r"][:] = s.p, s.v, s.a, s.j
-        o["euler_r"][:], o["euler_r_dot"][:], o["euler_r_ddot"][:] = s.euler, s.euler_dot, s.euler_ddot
-        o["q_r"][:], o["omega_r"][:], o["omega_r_dot"][:] = s.q, s.omega, s.omega_dot
+        # the outputs were added in RefSample's field order, so the sample vector fills them in one go
+        self._outputs_block()[:] = self._core["ref"].sample_vector(self.time)
 
     def _step(self, t: float, h: float) -> None:
         pass  # stateless: outputs are sampled at self.time = t + h

@@ -172,6 +172,10 @@ def rk4_advance(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, dt: 
     return y
 
 
+PLANT_OUTPUTS = ("p", "v", "q", "omega", "euler", "f_aero", "u_applied")
+"""The names and order of :func:`plant_outputs` (3 + 3 + 4 + 3 + 3 + 3 + 6 = 25 values)."""
+
+
 @jit
 def plant_outputs(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, c: np.ndarray,
                   out: np.ndarray) -> None:

@@ -219,9 +219,13 @@ class Reference:
     attitude: EulerSchedule
 
     def sample(self, t: float) -> RefSample:
+        return _split(self.sample_vector(t))
+
+    def sample_vector(self, t: float) -> np.ndarray:
+        """The sample as one (31,) vector in :class:`RefSample` field order
+        [p, v, a, j, euler, euler_dot, euler_ddot, q, omega, omega_dot]."""
         pos, att = self.position, self.attitude
-        return _split(_sample(float(t), pos.radius, pos.height, pos.period, pos.t_takeoff, pos._coef,
-                              *att._arrays))
+        return _sample(float(t), pos.radius, pos.height, pos.period, pos.t_takeoff, pos._coef, *att._arrays)
 
 
 SCHEDULES = {"steps": steps_schedule, "ramps": ramps_schedule, "level": level_schedule}

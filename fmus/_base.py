@@ -59,6 +59,7 @@ from tedhr_fmu.params import TimingParams
 from .units import indexed
 
 AUTHOR = "tedhr-fmu"
+_INF = math.inf
 LICENSE = "MIT"
 
 
@@ -380,11 +381,12 @@ class TedhrSlave(Fmi2Slave):
         try:  # what _guard does, without a closure per call
             if not self._initialized:
                 raise FmuError("fmi2DoStep before fmi2ExitInitializationMode")
-            if not (math.isfinite(step_size) and step_size >= 0.0 and math.isfinite(current_time)):
+            t, h = float(current_time), float(step_size)
+            if not (0.0 <= h < _INF and -_INF < t < _INF):  # finite t, finite h >= 0 (no NaN)
                 raise FmuError(f"communication step size {step_size!r} at t = {current_time!r}; "
                                "allowed a finite step >= 0 [s]")
-            self._step(float(current_time), float(step_size))
-            self.time = float(current_time) + float(step_size)
+            self._step(t, h)
+            self.time = t + h
             self._update_outputs()
             return True
         except Exception as e:  # noqa: BLE001 - every failure becomes a logged, named FMI error

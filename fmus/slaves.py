@@ -120,7 +120,7 @@ class TedhrWind(TedhrSlave):
 
     def _sample(self, t: float) -> None:
         w, rho = self._core["wind"].sample(t, self._in["p"], self._in["v"])
-        self._core["last"] = (np.array(w, dtype=float), float(rho))
+        self._core["last"] = (w, float(rho))  # w: a new array of the core's
 
     def _step(self, t: float, h: float) -> None:
         self._sample(t + h)

@@ -30,6 +30,7 @@ from typing import Callable
 
 import numpy as np
 
+from tedhr_fmu._checks import all_finite
 from tedhr_fmu.kpis import KpiAccumulator
 from tedhr_fmu.loop import CONTROL, SAMPLE, SERIES_COLUMNS, FlightResult, event_schedule
 from tedhr_fmu.references import SCHEDULES, RefSample
@@ -153,7 +154,7 @@ class Fmu:
         vr = self.vr(names)
         buf = (fmi2Real * len(names))()
         arr = np.ctypeslib.as_array(buf)
-        call, comp, n = self._raw("fmi2GetReal"), self.fmu.component, len(names)
+        call, comp, n = self._raw("fmi2GetReal"), ctypes.c_void_p(self.fmu.component), ctypes.c_size_t(len(names))
 
         def get() -> np.ndarray:
             st = call(comp, vr, n, buf)
@@ -167,29 +168,40 @@ class Fmu:
         vr = self.vr(names)
         buf = (fmi2Real * len(names))()
         arr = np.ctypeslib.as_array(buf)
-        call, comp, n = self._raw("fmi2SetReal"), self.fmu.component, len(names)
+        call, comp, n = self._raw("fmi2SetReal"), ctypes.c_void_p(self.fmu.component), ctypes.c_size_t(len(names))
 
-        def put(values: np.ndarray) -> None:
-            arr[:] = values
+        def put(values: np.ndarray, more: np.ndarray | None = None) -> None:
+            """Set the values (``more``: the rest of them, so that no concatenation is needed)."""
+            if more is None:
+                arr[:] = values
+            else:
+                k = len(values)
+                arr[:k] = values
+                arr[k:] = more
             st = call(comp, vr, n, buf)
             if st > 1:
                 raise self._failed("fmi2SetReal", st)
         return put
 
     def _raw(self, name: str):
-        """The ctypes function fmpy configured (argument and result types), called without fmpy's
-        per-call Python wrapper (its logging hook and status check: done by the callers here)."""
-        return getattr(self.fmu.dll, name)
+        """A bare ctypes function of the FMU, called without fmpy's per-call Python wrapper (its
+        logging hook and status check: done by the callers here) and without argtypes, which halves
+        the cost of a call: the callers pass exactly typed ctypes objects (c_void_p component,
+        c_size_t counts, c_double times, arrays of fmi2ValueReference and fmi2Real)."""
+        f = self.fmu.dll[name]  # a new function object: fmpy's configured one stays as it is
+        f.argtypes = None
+        f.restype = ctypes.c_int
+        return f
 
     def _failed(self, function: str, status: int) -> Exception:
         from fmpy.fmi1 import FMICallException
         return FMICallException(function=function, status=status)
 
     def stepper(self) -> Callable[[float, float], None]:
-        call, comp = self._raw("fmi2DoStep"), self.fmu.component
+        call, comp, c_double = self._raw("fmi2DoStep"), ctypes.c_void_p(self.fmu.component), ctypes.c_double
 
         def step(t: float, h: float) -> None:
-            st = call(comp, t, h, 1)
+            st = call(comp, c_double(t), c_double(h), 1)
             if st > 1:
                 raise self._failed("fmi2DoStep", st)
         return step
@@ -334,7 +346,7 @@ class FmuSystem:
         wind_rho = self.get_wind()
         t_wind = 0.0
         t_cur = 0.0
-        pending = None  # (k, p, p_r, q, q_r, u) waiting for u_applied from the next plant step
+        pending = None  # (k, t, p, p_r, q, q_r, u) waiting for u_applied from the next plant step
         last = -1
         diverged = False
 
@@ -345,17 +357,17 @@ class FmuSystem:
                 self.step_wind(t_wind, t_cur - t_wind)
                 t_wind = t_cur
                 wind_rho = self.get_wind()
-            self.set_plant_in(np.concatenate([u, wind_rho]))
+            self.set_plant_in(u, wind_rho)
             self.step_plant(t_cur, t_to - t_cur)
             t_cur = t_to
             y = self.get_plant()
             x, extra = y[:13], y[13:]
             if pending is not None:  # u_applied of the input just held over this step
                 u_app = extra[6:12]
-                k, row = pending
+                k = pending[0]
                 if rec is not None:
                     rec["u_applied"][k] = u_app
-                diverged = acc.add(row["t"], row["p"], row["p_r"], row["q"], row["q_r"], row["u"], u_app)
+                diverged = acc.add(*pending[1:], u_app)
                 pending = None
 
         t_prev_ctrl = None
@@ -365,7 +377,7 @@ class FmuSystem:
                 if diverged:
                     break
             if kind == SAMPLE:
-                buffer[k] = x.copy()
+                buffer[k] = x  # a fresh array from get_plant, never written to
                 continue
             t_k = k / rate  # the same float as the in-process loop
             xs = buffer.pop(k, x_init)
@@ -376,7 +388,7 @@ class FmuSystem:
                 self.step_ref(t_prev_ctrl, t_k - t_prev_ctrl)
             r = self.get_ref()
             if self.external is None:
-                self.set_ctrl_in(np.concatenate([meas, r]))
+                self.set_ctrl_in(meas, r)
                 self.step_ctrl(t_k, dt)
                 u = self.get_u()
             else:
@@ -388,23 +400,23 @@ class FmuSystem:
             last = k
             if progress is not None and k % int(rate) == 0:
                 progress(k / n)
-            row = {"t": t_k, "p": x[0:3], "v": x[3:6], "q": x[6:10], "euler": extra[0:3], "omega": x[10:13],
-                   "p_r": r[0:3], "euler_r": r[12:15], "q_r": r[21:25], "u": u, "wind": wind_rho[0:3],
-                   "rho": wind_rho[3], "f_aero": extra[3:6],
-                   "p_m": meas[0:3], "v_m": meas[3:6], "euler_m": meas[10:13], "omega_m": meas[13:16]}
             if rec is not None:
+                row = {"t": t_k, "p": x[0:3], "v": x[3:6], "q": x[6:10], "euler": extra[0:3], "omega": x[10:13],
+                       "p_r": r[0:3], "euler_r": r[12:15], "q_r": r[21:25], "u": u, "wind": wind_rho[0:3],
+                       "rho": wind_rho[3], "f_aero": extra[3:6],
+                       "p_m": meas[0:3], "v_m": meas[3:6], "euler_m": meas[10:13], "omega_m": meas[13:16]}
                 for key, val in row.items():
                     rec[key][k] = val
-            pending = (k, row)
-            if not np.all(np.isfinite(u)):
+            # what the KPIs need of this instant (t, p, p_r, q, q_r, u), until u_applied comes back
+            pending = (k, t_k, x[0:3], r[0:3], x[6:10], r[21:25], u)
+            if not all_finite(u):
                 break
         else:
             end = n * dt
             if end > t_cur + _EPS:
                 advance(end)
         if pending is not None:  # run cut short before the plant applied the last u
-            k, row = pending
-            acc.add(row["t"], row["p"], row["p_r"], row["q"], row["q_r"], row["u"], row["u"])
+            acc.add(*pending[1:], pending[-1])
         series = ({k: v[: last + 1, 0] if v.shape[1] == 1 else v[: last + 1] for k, v in rec.items()}
                   if rec is not None else {})
         return FlightResult(acc.result(), series)

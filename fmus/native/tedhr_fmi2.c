@@ -45,6 +45,7 @@ typedef struct {
     PyObject *slave;        /* the slave object */
     PyObject *strings;      /* list keeping the bytes behind the last fmi2GetString alive */
     PyObject *queue;        /* the slave's log_queue list */
+    PyObject *do_step;      /* the slave's bound do_step method */
     char *instance_name;
     char *resources;        /* resources folder, a file system path */
     int visible;
@@ -488,6 +489,7 @@ void fmi2FreeInstance(fmi2Component component)
         return;
     PyGILState_STATE gil = PyGILState_Ensure();
     clear_table(c);
+    Py_XDECREF(c->do_step);
     Py_XDECREF(c->queue);
     Py_XDECREF(c->slave);
     Py_XDECREF(c->cls);
@@ -558,6 +560,7 @@ fmi2Status fmi2Reset(fmi2Component component)
     } else {
         Py_XDECREF(c->slave);
         Py_CLEAR(c->queue);
+        Py_CLEAR(c->do_step);
         c->slave = fresh;
         c->terminated = 0;
         load_table(c);
@@ -571,11 +574,10 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
 {
     (void)noSetFMUStatePriorToCurrentPoint;
     ENTER(c);
-    static PyObject *name = NULL;   /* under the GIL: set once */
-    if (name == NULL)
-        name = PyUnicode_InternFromString("do_step");
+    if (c->do_step == NULL)     /* looked up once per slave object */
+        c->do_step = PyObject_GetAttrString(c->slave, "do_step");
     PyObject *t = PyFloat_FromDouble(currentCommunicationPoint), *h = PyFloat_FromDouble(communicationStepSize);
-    PyObject *r = (name && t && h) ? PyObject_CallMethodObjArgs(c->slave, name, t, h, NULL) : NULL;
+    PyObject *r = (c->do_step && t && h) ? PyObject_CallFunctionObjArgs(c->do_step, t, h, NULL) : NULL;
     Py_XDECREF(t);
     Py_XDECREF(h);
     if (r == NULL) {

@@ -1,8 +1,10 @@
 """One 60 s scenario-A flight with HC: through the FMUs (fmpy master) and in process.
 
-    python benchmarks/bench_orchestrator.py [--profile]
+    python benchmarks/bench_orchestrator.py [--pairs 7] [--profile]
 
-Targets (issue 5): <= 1 s per FMU flight, FMU / in-process ratio <= 1.5.
+Both flights are timed the same way, KPIs only (as a campaign flies) and with the time series
+(as ``tedhr run``), in alternation so that the machine's drifting speed cancels in the per-pair
+ratio. Targets (issue 5): <= 1 s per FMU flight, FMU / in-process ratio <= 1.5.
 """
 
 from __future__ import annotations
@@ -10,24 +12,32 @@ from __future__ import annotations
 import argparse
 import cProfile
 import pstats
+import statistics
 import time
 
 from orchestrator.master import FmuSystem, ensure_fmus
-from orchestrator.run import apply_overrides, fly
+from orchestrator.run import apply_overrides
 from orchestrator.scenarios import load_scenario
+from tedhr_fmu.controllers import make_controller
+from tedhr_fmu.loop import simulate
 
 
-def best_of(fn, n=3) -> float:
-    best = float("inf")
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+def core_flight(sc, record: bool):
+    """The in-process loop, end to end like the FMU flight: controller and reference made anew."""
+    return simulate(make_controller("hc", sc.vehicle, rate=sc.timing.rate), sc.reference.build(),
+                    vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
+                    x0=sc.initial.state(), record=record)
+
+
+def timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--pairs", type=int, default=7, help="interleaved FMU/in-process pairs per mode")
     ap.add_argument("--profile", action="store_true", help="print where the FMU flight spends its time")
     args = ap.parse_args()
     ensure_fmus(None)
@@ -35,19 +45,25 @@ def main() -> None:
     t0 = time.perf_counter()
     system = FmuSystem("hc")
     t_inst = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    system.fly(sc, record=False)
-    t_first = time.perf_counter() - t0
-    t_fmu = best_of(lambda: system.fly(sc, record=False))
-    fly("hc", sc, "core")
-    t_core = best_of(lambda: fly("hc", sc, "core"))
-    print("60 s scenario-A flight, HC, delay 12 ms + noise (best of 3 after a warm-up)")
+    t_first = timed(lambda: system.fly(sc, record=False))
+    core_flight(sc, False)
+    print(f"60 s scenario-A flight, HC, delay 12 ms + noise; {args.pairs} interleaved pairs per mode after a warm-up")
     print(f"  FMU instantiation (5 FMUs, once per process/worker): {t_inst:6.3f} s")
     print(f"  FMU first flight (incl. numba cache load):          {t_first:6.3f} s")
-    print(f"  FMU flight (reset + 6000 steps):                    {t_fmu:6.3f} s  target <= 1 s, "
-          f"{60 / t_fmu:5.1f}x real time")
-    print(f"  in-process core flight:                             {t_core:6.3f} s  {60 / t_core:5.1f}x real time")
-    print(f"  ratio FMU / in-process:                             {t_fmu / t_core:6.2f}   target <= 1.5")
+    # The machine's speed drifts by tens of percent from one second to the next: the FMU and the
+    # in-process flight are timed in alternation, and the ratio is taken per pair (median).
+    for record, what in ((False, "KPIs only, as a campaign flies"), (True, "with the time series, as tedhr run")):
+        fmu, core = [], []
+        for _ in range(args.pairs):
+            fmu.append(timed(lambda: system.fly(sc, record=record)))
+            core.append(timed(lambda: core_flight(sc, record)))
+        ratios = sorted(f / c for f, c in zip(fmu, core))
+        print(f"  {what}:")
+        print(f"    FMU flight (reset + 6000 steps): best {min(fmu):6.3f} s, median {statistics.median(fmu):6.3f} s "
+              f"(target <= 1 s), {60 / min(fmu):5.1f}x real time")
+        print(f"    in-process flight:               best {min(core):6.3f} s, median {statistics.median(core):6.3f} s")
+        print(f"    ratio FMU / in-process: median of pairs {statistics.median(ratios):5.2f} "
+              f"(range {ratios[0]:.2f}-{ratios[-1]:.2f}), of the bests {min(fmu) / min(core):5.2f}; target <= 1.5")
     if args.profile:
         pr = cProfile.Profile()
         pr.enable()

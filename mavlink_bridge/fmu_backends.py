@@ -37,13 +37,13 @@ class FmuWorld:
         self.plant = Fmu(d / "TedhrPlant.fmu", "bridge-plant")
         self.wind = Fmu(d / "TedhrWind.fmu", "bridge-wind")
         self.sens = Fmu(d / "TedhrSensors.fmu", "bridge-sensors")
+        wind_out = indexed("wind", 3) + ["rho"]
         self._get_x = self.plant.getter(_STATE)
-        self._set_plant = self.plant.setter(indexed("u", 6) + indexed("wind", 3) + ["rho"])
-        self._set_wind = self.wind.setter(indexed("p", 3) + indexed("v", 3))
-        self._get_wind = self.wind.getter(indexed("wind", 3) + ["rho"])
-        self._set_sens = self.sens.setter(_STATE)
-        self._get_meas = self.sens.getter(names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3),
-                                                  ("omega_m", 3)]))
+        self._x_plant = self.plant.exchanger(indexed("u", 6) + wind_out, _STATE)
+        self._get_wind = self.wind.getter(wind_out)
+        self._x_wind = self.wind.exchanger(indexed("p", 3) + indexed("v", 3), wind_out)
+        self._x_sens = self.sens.exchanger(_STATE, names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3),
+                                                          ("omega_m", 3)]))
         self.reset()
 
     def reset(self) -> None:
@@ -58,21 +58,15 @@ class FmuWorld:
         if dt <= 0.0:
             return
         if t > self.t_wind:
-            self._set_wind(self.x[0:6])
-            self.wind.step(self.t_wind, t - self.t_wind)
+            self.wind_rho = self._x_wind(self.t_wind, t - self.t_wind, self.x[0:6])
             self.t_wind = t
-            self.wind_rho = self._get_wind()
-        self._set_plant(np.concatenate([np.asarray(u, float), self.wind_rho]))
-        self.plant.step(t, dt)
+        self.x = self._x_plant(t, dt, np.asarray(u, float), self.wind_rho)
         self.t = t + dt
-        self.x = self._get_x()
 
     def measure(self) -> Measurement:
-        self._set_sens(self.x)
         h = max(self.t - self.t_sens, 0.0)
-        self.sens.step(self.t_sens, h)
+        m = self._x_sens(self.t_sens, h, self.x)
         self.t_sens += h
-        m = self._get_meas()
         return Measurement(m[0:3], m[3:6], m[6:10], m[10:13], m[13:16])
 
     def set_wind(self, wind: WindParams) -> None:
@@ -96,7 +90,7 @@ class FmuController:
         self.rate = float(rate)
         self._fmus = {"fc": Fmu(d / "TedhrFC.fmu", "bridge-fc"), "hc": Fmu(d / "TedhrHC.fmu", "bridge-hc")}
         ins = names([("p", 3), ("v", 3), ("q", 4), ("euler", 3), ("omega", 3)] + _REF)
-        self._io = {k: (f.setter(ins), f.getter(indexed("u", 6))) for k, f in self._fmus.items()}
+        self._io = {k: f.exchanger(ins, indexed("u", 6)) for k, f in self._fmus.items()}
         self.name = ""
         self.configure(name, fc_gains or FCGains(), hc_gains or HCGains())
 
@@ -117,11 +111,10 @@ class FmuController:
         self._start(0.0)
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
-        put, get = self._io[self._kind]
-        put(np.concatenate([meas.p, meas.v, meas.q, meas.euler, meas.omega, *ref]))
-        self._fmus[self._kind].step(t, 1.0 / self.rate)
+        u = self._io[self._kind](t, 1.0 / self.rate, np.concatenate([meas.p, meas.v, meas.q, meas.euler, meas.omega,
+                                                                      *ref]))
         self._t = t + 1.0 / self.rate
-        return get()
+        return u
 
     def close(self) -> None:
         for f in self._fmus.values():

@@ -163,25 +163,37 @@ class Fmu:
             return arr.copy()
         return get
 
-    def setter(self, names: list[str]) -> Callable[[np.ndarray], None]:
+    def exchanger(self, inputs: list[str], outputs: list[str]) -> Callable[..., np.ndarray]:
+        """``exchange(t, h, a=None, b=None)``: one co-simulation step of this FMU in one Python call,
+        fmi2SetReal(inputs = a, then b: no concatenation) unless ``a`` is None, fmi2DoStep(t, h),
+        fmi2GetReal(outputs) returned as a new array."""
         from fmpy.fmi2 import fmi2Real
-        vr = self.vr(names)
-        buf = (fmi2Real * len(names))()
-        arr = np.ctypeslib.as_array(buf)
-        call, comp, n = self._raw("fmi2SetReal"), ctypes.c_void_p(self.fmu.component), ctypes.c_size_t(len(names))
+        vin, vout = self.vr(inputs), self.vr(outputs)
+        bin_, bout = (fmi2Real * len(inputs))(), (fmi2Real * len(outputs))()
+        ain, aout = (np.ctypeslib.as_array(bin_) if inputs else None), np.ctypeslib.as_array(bout)
+        nin, nout = ctypes.c_size_t(len(inputs)), ctypes.c_size_t(len(outputs))
+        set_real, do_step, get_real = self._raw("fmi2SetReal"), self._raw("fmi2DoStep"), self._raw("fmi2GetReal")
+        comp, c_double, failed = ctypes.c_void_p(self.fmu.component), ctypes.c_double, self._failed
 
-        def put(values: np.ndarray, more: np.ndarray | None = None) -> None:
-            """Set the values (``more``: the rest of them, so that no concatenation is needed)."""
-            if more is None:
-                arr[:] = values
-            else:
-                k = len(values)
-                arr[:k] = values
-                arr[k:] = more
-            st = call(comp, vr, n, buf)
+        def exchange(t: float, h: float, a: np.ndarray | None = None, b: np.ndarray | None = None) -> np.ndarray:
+            if a is not None:
+                if b is None:
+                    ain[:] = a
+                else:
+                    k = len(a)
+                    ain[:k] = a
+                    ain[k:] = b
+                st = set_real(comp, vin, nin, bin_)
+                if st > 1:
+                    raise failed("fmi2SetReal", st)
+            st = do_step(comp, c_double(t), c_double(h), 1)
             if st > 1:
-                raise self._failed("fmi2SetReal", st)
-        return put
+                raise failed("fmi2DoStep", st)
+            st = get_real(comp, vout, nout, bout)
+            if st > 1:
+                raise failed("fmi2GetReal", st)
+            return aout.copy()
+        return exchange
 
     def _raw(self, name: str):
         """A bare ctypes function of the FMU, called without fmpy's per-call Python wrapper (its
@@ -196,15 +208,6 @@ class Fmu:
     def _failed(self, function: str, status: int) -> Exception:
         from fmpy.fmi1 import FMICallException
         return FMICallException(function=function, status=status)
-
-    def stepper(self) -> Callable[[float, float], None]:
-        call, comp, c_double = self._raw("fmi2DoStep"), ctypes.c_void_p(self.fmu.component), ctypes.c_double
-
-        def step(t: float, h: float) -> None:
-            st = call(comp, c_double(t), c_double(h), 1)
-            if st > 1:
-                raise self._failed("fmi2DoStep", st)
-        return step
 
     def start(self, params: dict, start_time: float = 0.0) -> None:
         """fmi2Reset (except the first time), set parameters, initialise at ``start_time``."""
@@ -234,9 +237,6 @@ class Fmu:
             self.fmu.setBoolean(ref, [bool(value)])
         elif v.type == "String":
             self.fmu.setString(ref, [str(value)])
-
-    def step(self, t: float, h: float) -> None:
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
 
     def close(self) -> None:
         try:
@@ -288,19 +288,17 @@ class FmuSystem:
         ref_out = names(zip(REF_OUTPUTS, REF_SIZES))
         u = indexed("u", 6)
         # one read per plant step: state (13), then euler, f_aero, u_applied (12)
-        self.get_plant = self.plant.getter(state + names([("euler", 3), ("f_aero", 3), ("u_applied", 6)]))
-        self.set_plant_in = self.plant.setter(wiring.inputs("controller", u, "plant")
-                                              + wiring.inputs("wind", wind_out, "plant"))
-        self.set_wind_in = self.wind.setter(wiring.inputs("plant", state[0:6], "wind"))
+        plant_out = state + names([("euler", 3), ("f_aero", 3), ("u_applied", 6)])
+        self.get_plant = self.plant.getter(plant_out)
         self.get_wind = self.wind.getter(wind_out)
-        self.set_sens_in = self.sens.setter(wiring.inputs("plant", state, "sensors"))
-        self.get_meas = self.sens.getter(meas)
         self.get_ref = self.ref.getter(ref_out)
-        self.set_ctrl_in = self.ctrl.setter(wiring.inputs("sensors", meas, "controller")
-                                            + wiring.inputs("reference", ref_out, "controller"))
-        self.get_u = self.ctrl.getter(u)
-        self.step_plant, self.step_wind, self.step_ref, self.step_sens, self.step_ctrl = (
-            f.stepper() for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl))
+        self.x_plant = self.plant.exchanger(wiring.inputs("controller", u, "plant")
+                                            + wiring.inputs("wind", wind_out, "plant"), plant_out)
+        self.x_wind = self.wind.exchanger(wiring.inputs("plant", state[0:6], "wind"), wind_out)
+        self.x_sens = self.sens.exchanger(wiring.inputs("plant", state, "sensors"), meas)
+        self.x_ref = self.ref.exchanger([], ref_out)
+        self.x_ctrl = self.ctrl.exchanger(wiring.inputs("sensors", meas, "controller")
+                                          + wiring.inputs("reference", ref_out, "controller"), u)
         wiring.check_complete()
 
     def close(self) -> None:
@@ -353,14 +351,10 @@ class FmuSystem:
         def advance(t_to: float) -> None:
             nonlocal t_cur, t_wind, wind_rho, x, extra, pending, diverged
             if t_cur > t_wind + _EPS:
-                self.set_wind_in(x[0:6])
-                self.step_wind(t_wind, t_cur - t_wind)
+                wind_rho = self.x_wind(t_wind, t_cur - t_wind, x[0:6])
                 t_wind = t_cur
-                wind_rho = self.get_wind()
-            self.set_plant_in(u, wind_rho)
-            self.step_plant(t_cur, t_to - t_cur)
+            y = self.x_plant(t_cur, t_to - t_cur, u, wind_rho)
             t_cur = t_to
-            y = self.get_plant()
             x, extra = y[:13], y[13:]
             if pending is not None:  # u_applied of the input just held over this step
                 u_app = extra[6:12]
@@ -381,16 +375,10 @@ class FmuSystem:
                 continue
             t_k = k / rate  # the same float as the in-process loop
             xs = buffer.pop(k, x_init)
-            self.set_sens_in(xs)
-            self.step_sens(t_k, dt)
-            meas = self.get_meas()
-            if t_prev_ctrl is not None:
-                self.step_ref(t_prev_ctrl, t_k - t_prev_ctrl)
-            r = self.get_ref()
+            meas = self.x_sens(t_k, dt, xs)
+            r = self.get_ref() if t_prev_ctrl is None else self.x_ref(t_prev_ctrl, t_k - t_prev_ctrl)
             if self.external is None:
-                self.set_ctrl_in(meas, r)
-                self.step_ctrl(t_k, dt)
-                u = self.get_u()
+                u = self.x_ctrl(t_k, dt, meas, r)
             else:
                 u = np.asarray(self.external.step(
                     t_k, Measurement(meas[0:3], meas[3:6], meas[6:10], meas[10:13], meas[13:16]),

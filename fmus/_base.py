@@ -28,7 +28,11 @@ references, the positions in that buffer and move the whole list with one numpy 
 index; a set takes that path only when every value is finite and within its input's
 minimum (``_INPUT_MINIMA``), so every other call (a bad value, a parameter, an unknown
 reference) runs pythonfmu's per-variable path with its checks, order and messages.
-``tests/test_fmu_fast_paths.py`` holds the two paths to the same results.
+``tests/test_fmu_fast_paths.py`` holds the two paths to the same results. The FMUs' own binary
+(:mod:`fmus.native`) goes one step further: :meth:`TedhrSlave._native_table` gives it the
+buffer's address and the same positions and minima, so fmi2GetReal/fmi2SetReal of Real
+inputs and outputs never enter Python; the buffer is therefore one object for the slave's
+lifetime (:meth:`_index_reals` reuses it, an FMU-state restore copies into it).
 
 FMU state. ``fmi2GetFMUstate`` returns a deep copy of everything that evolves (parameter
 values, inputs, outputs, the core objects with their random generators and integrator

@@ -554,3 +554,32 @@ def test_binary_get_set_equal_the_slave_in_process(built, model):
             assert e.value.status == ERROR and any("rho" in m for st, m in f.logs if st >= 3)
     finally:
         f.close()
+
+
+def test_binary_status_strings_and_unsupported_calls(built):
+    """FMI 2.0 inquiry functions of our binary: fmi2LastSuccessfulTime and fmi2Terminated,
+    String and Integer values through the slave, and fmi2Error (with a message) for what the
+    model description declares unsupported."""
+    from fmpy.fmi2 import fmi2Error as ERROR
+    from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+    f = Loaded(built["TedhrFC"])
+    try:
+        f.init()
+        f.step(0.01)
+        f.step(0.01)
+        assert f.fmu.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(0.02, abs=1e-15)
+        assert f.fmu.getBooleanStatus(fmi2Terminated) is False
+        assert f.fmu.getString([f.vr["drag_law"]]) == [b"paper"]
+        for call in (f.fmu.cancelStep, lambda: f.fmu.getDirectionalDerivative([f.vr["u[1]"]], [f.vr["p[1]"]], [1.0])):
+            with pytest.raises(FMICallException) as e:
+                call()
+            assert e.value.status == ERROR
+        assert any("not provided" in m or "synchronous" in m for st, m in f.logs if st >= 3)
+    finally:
+        f.close()
+    g = Loaded(built["TedhrSensors"])
+    try:
+        g.init(seed=42)
+        assert g.fmu.getInteger([g.vr["seed"]]) == [42]
+    finally:
+        g.close()

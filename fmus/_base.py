@@ -13,10 +13,11 @@ with status ``fmi2Error`` and a message that names the variable, then raised as
 checked when they are set, parameters when the core objects are built. The FMUs' own
 binary (:mod:`fmus.native`) returns ``fmi2Error`` for it and the instance stays valid.
 
-Fallback binary. pythonfmu 0.7.0's C wrapper (kept where ours cannot be compiled) turns any Python exception into ``fmi2Fatal`` and, when it
-does, releases its references to the slave instance, its class and its log queue although
-it keeps using them and releases them again in fmi2FreeInstance/fmi2Reset: a double
-release that would free live objects and crash the host. When running inside that wrapper
+Fallback binary. pythonfmu 0.7.0's C wrapper (kept where ours cannot be compiled) turns
+any Python exception into ``fmi2Fatal`` and, when it does, releases its references to the
+slave instance, its class and its log queue although it keeps using them and releases them
+again in fmi2FreeInstance/fmi2Reset: a double release that would free live objects and
+crash the host. When running inside that wrapper
 (it passes a ``logger`` keyword the builder does not) the slave therefore takes one extra
 reference to each of the three before every exception it lets escape; the wrapper's extra
 release consumes exactly that reference, so the instance stays usable (it can still be

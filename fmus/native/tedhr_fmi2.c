@@ -351,7 +351,10 @@ static void load_table(Component *c)
     Py_ssize_t n = PyList_Size(rows);
     size_t ntab = 0;
     for (Py_ssize_t i = 0; i < n; i++) {
-        long vr = PyLong_AsLong(PyTuple_GetItem(PyList_GetItem(rows, i), 0));
+        PyObject *row = PyList_GetItem(rows, i);
+        if (!PyTuple_Check(row) || PyTuple_Size(row) != 4)
+            goto out;   /* not the table this library knows: every call goes to Python */
+        long vr = PyLong_AsLong(PyTuple_GetItem(row, 0));
         if (vr >= 0 && (size_t)vr + 1 > ntab)
             ntab = (size_t)vr + 1;
     }

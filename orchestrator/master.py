@@ -32,7 +32,7 @@ import numpy as np
 
 from tedhr_fmu._checks import all_finite
 from tedhr_fmu.kpis import KpiAccumulator
-from tedhr_fmu.loop import CONTROL, SAMPLE, SERIES_COLUMNS, FlightResult, event_schedule
+from tedhr_fmu.loop import SAMPLE, SERIES_COLUMNS, FlightResult, event_schedule
 from tedhr_fmu.references import SCHEDULES, RefSample
 from tedhr_fmu.scenarios import Scenario
 from tedhr_fmu.sensors import Measurement

@@ -249,6 +249,8 @@ class TedhrSlave(Fmi2Slave):
             offset[(id(d), n)] = pos
             pos += k
         self._rbuf = buf
+        n_in = sum(len(a) for a in self._in.values())
+        self._out_block = buf[n_in:]  # the outputs, in the order they were added (after the inputs)
         self._real_get: dict[int, tuple[Any, Any]] = {}
         self._real_pos: dict[int, int] = {}    # vr -> position in _rbuf (Real inputs and outputs)
         self._real_in: dict[int, tuple[int, float | None]] = {}  # vr -> (position, minimum) of Real inputs
@@ -267,15 +269,6 @@ class TedhrSlave(Fmi2Slave):
         self._fast_set = type(self)._set_input is TedhrSlave._set_input
         self._get_plans: dict[tuple, Any] = {}
         self._set_plans: dict[tuple, Any] = {}
-
-    def _outputs_block(self) -> np.ndarray:
-        """All outputs as one view of the flat buffer, in the order they were added."""
-        block = getattr(self, "_out_block", None)
-        if block is None:
-            first, n = next(iter(self._out.values())), sum(len(a) for a in self._out.values())
-            start = (first.__array_interface__["data"][0] - self._rbuf.__array_interface__["data"][0]) // 8
-            block = self._out_block = self._rbuf[start:start + n]
-        return block
 
     def _native_table(self) -> tuple[int, int, list[tuple[int, int, float, bool]]]:
         """For the FMUs' own binary (:mod:`fmus.native`): the address and length of the flat
@@ -327,10 +320,10 @@ class TedhrSlave(Fmi2Slave):
         value = float(value)
         if not math.isfinite(value):
             raise FmuError(f"input {vname} = {value!r} is not finite")
-        self._in[name][index] = value
         lo = self._INPUT_MINIMA.get(name)
         if lo is not None and value < lo[0]:
             raise FmuError(f"input {vname} = {value!r}; {lo[1]}")
+        self._in[name][index] = value  # only a value that passed: the core may rely on every input
 
     def param(self, name: str) -> Any:
         """A parameter value as the core wants it (tuples for vectors)."""

@@ -86,16 +86,12 @@ class TedhrPlant(TedhrSlave):
         self._core["plant"] = Plant(VehicleParams(**self.params_for(VehicleParams)), self.param("max_step"), x0)
 
     def _step(self, t: float, h: float) -> None:
-        # u and wind are finite (checked when set, _set_input); rho >= 0 is checked when set too,
-        # but a rejected value stays in place, so it is checked again here
-        rho = float(self._in["rho"][0])
-        if not rho >= 0.0:
-            raise FmuError(f"input rho = {rho!r}; allowed a density >= 0 [kg/m3]")
-        self._core["plant"].advance_checked(h, self._in["u"], self._in["wind"], rho)
+        # u and wind finite, rho >= 0: every input value was checked when it was set (_set_input)
+        self._core["plant"].advance_checked(h, self._in["u"], self._in["wind"], float(self._in["rho"][0]))
 
     def _update_outputs(self) -> None:
         i = self._in
-        self._core["plant"].outputs(i["u"], i["wind"], float(i["rho"][0]), self._outputs_block())
+        self._core["plant"].outputs(i["u"], i["wind"], float(i["rho"][0]), self._out_block)
 
     _INPUT_MINIMA = {"rho": (0.0, "allowed a density >= 0 [kg/m3]")}
 
@@ -160,7 +156,7 @@ class TedhrReference(TedhrSlave):
 
     def _update_outputs(self) -> None:
         # the outputs were added in RefSample's field order, so the sample vector fills them in one go
-        self._outputs_block()[:] = self._core["ref"].sample_vector(self.time)
+        self._out_block[:] = self._core["ref"].sample_vector(self.time)
 
     def _step(self, t: float, h: float) -> None:
         pass  # stateless: outputs are sampled at self.time = t + h

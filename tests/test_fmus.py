@@ -549,9 +549,11 @@ def test_binary_get_set_equal_the_slave_in_process(built, model):
             s.set_real(inputs, bad)
         assert f.fmu.getReal(every) == s.get_real(every)
         if model == "TedhrPlant":
+            rho = f.fmu.getReal([f.vr["rho"]])
             with pytest.raises(FMICallException) as e:
                 f.fmu.setReal([f.vr["rho"]], [-1.0])
             assert e.value.status == ERROR and any("rho" in m for st, m in f.logs if st >= 3)
+            assert f.fmu.getReal([f.vr["rho"]]) == rho  # a rejected value is not taken
     finally:
         f.close()
 

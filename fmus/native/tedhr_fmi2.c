@@ -16,7 +16,7 @@
  *
  * Slave interface used (pythonfmu.Fmi2Slave): the class named like the model identifier in the
  * module named by resources/slavemodule.txt, constructed with the keywords instance_name,
- * resources, visible and fmi_wrapper; setup_experiment, enter_initialization_mode,
+ * resources and visible; setup_experiment, enter_initialization_mode,
  * exit_initialization_mode, do_step (a false result is fmi2Discard), terminate,
  * get_/set_{real,integer,boolean,string}, _get_fmu_state, _set_fmu_state, the class methods
  * _fmu_state_to_bytes and _fmu_state_from_bytes, and log_queue (LogMsg: status, category, msg).
@@ -56,7 +56,6 @@ typedef struct {
     int terminated;
     /* the slave's flat Real buffer (TedhrSlave._native_table): get/set of Real inputs and outputs
      * run here, without Python; everything else goes to the slave's methods */
-    PyObject *rbuf_owner;   /* the slave object the buffer belongs to (kept alive) */
     double *rbuf;
     size_t ntab;            /* table size: value references 0 .. ntab-1 */
     long *pos;              /* position in rbuf, -1: not a Real input/output */
@@ -111,20 +110,9 @@ static void say(Component *c, fmi2Status status, const char *category, const cha
 static fmi2Status drain_log(Component *c)
 {
     fmi2Status worst = fmi2OK;
-    if (c->slave == NULL)
-        return worst;
-    if (c->queue != NULL && PyList_Check(c->queue) && PyList_Size(c->queue) == 0)
+    PyObject *queue = c->queue;
+    if (queue == NULL || !PyList_Check(queue) || PyList_Size(queue) == 0)
         return worst;       /* the common case: nothing to say */
-    PyObject *queue = PyObject_GetAttrString(c->slave, "log_queue");
-    if (queue == NULL) {
-        PyErr_Clear();
-        return worst;
-    }
-    if (queue != c->queue) {
-        Py_XDECREF(c->queue);
-        Py_INCREF(queue);
-        c->queue = queue;
-    }
     Py_ssize_t n = PyList_Check(queue) ? PyList_Size(queue) : 0;
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *m = PyList_GetItem(queue, i); /* borrowed */
@@ -146,9 +134,7 @@ static fmi2Status drain_log(Component *c)
         Py_XDECREF(msg);
         Py_XDECREF(text);
     }
-    if (n > 0)
-        PyList_SetSlice(queue, 0, n, NULL);
-    Py_DECREF(queue);
+    PyList_SetSlice(queue, 0, n, NULL);
     PyErr_Clear();
     return worst;
 }
@@ -312,9 +298,8 @@ out:
 static PyObject *construct(Component *c)
 {
     PyObject *args = PyTuple_New(0);
-    PyObject *kw = Py_BuildValue("{s:s,s:s,s:O,s:s}", "instance_name", c->instance_name,
-                                 "resources", c->resources, "visible", c->visible ? Py_True : Py_False,
-                                 "fmi_wrapper", "tedhr");
+    PyObject *kw = Py_BuildValue("{s:s,s:s,s:O}", "instance_name", c->instance_name,
+                                 "resources", c->resources, "visible", c->visible ? Py_True : Py_False);
     PyObject *obj = (args && kw) ? PyObject_Call(c->cls, args, kw) : NULL;
     Py_XDECREF(args);
     Py_XDECREF(kw);
@@ -324,11 +309,9 @@ static PyObject *construct(Component *c)
 /* Read the slave's table; without one (another slave class) every call goes to Python. */
 static void clear_table(Component *c)
 {
-    Py_XDECREF(c->rbuf_owner);
     free(c->pos);
     free(c->lo);
     free(c->is_in);
-    c->rbuf_owner = NULL;
     c->rbuf = NULL;
     c->pos = NULL;
     c->lo = NULL;
@@ -378,9 +361,7 @@ static void load_table(Component *c)
         c->is_in[vr] = in == 1;
     }
     c->rbuf = (double *)addr;
-    c->ntab = ntab;
-    Py_INCREF(c->slave);
-    c->rbuf_owner = c->slave;
+    c->ntab = ntab;     /* the buffer lives as long as c->slave, which holds it (adopt) */
     goto out;
 fail:
     clear_table(c);
@@ -388,6 +369,23 @@ out:
     Py_XDECREF(rows);
     Py_XDECREF(t);
     PyErr_Clear();
+}
+
+/* Make `slave` (a new reference, taken over) the instance's slave object, with what is looked up
+ * once per object: its log queue, its bound do_step and its value table. NULL releases it all. */
+static void adopt(Component *c, PyObject *slave)
+{
+    clear_table(c);
+    Py_CLEAR(c->queue);
+    Py_CLEAR(c->do_step);
+    Py_XDECREF(c->slave);
+    c->slave = slave;
+    if (slave == NULL)
+        return;
+    c->queue = PyObject_GetAttrString(slave, "log_queue");
+    c->do_step = PyObject_GetAttrString(slave, "do_step");
+    PyErr_Clear();
+    load_table(c);
 }
 
 static int fast_get(const Component *c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
@@ -461,12 +459,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     char *why = NULL;
     c->cls = load_class(c, &why);
     if (c->cls != NULL) {
-        c->slave = construct(c);
-        if (c->slave == NULL) {
+        PyObject *slave = construct(c);
+        if (slave == NULL) {
             fail(c, "fmi2Instantiate");
         } else {
             c->strings = PyList_New(0);
-            load_table(c);
+            adopt(c, slave);
             drain_log(c);
         }
     } else {
@@ -491,10 +489,7 @@ void fmi2FreeInstance(fmi2Component component)
     if (c == NULL)
         return;
     PyGILState_STATE gil = PyGILState_Ensure();
-    clear_table(c);
-    Py_XDECREF(c->do_step);
-    Py_XDECREF(c->queue);
-    Py_XDECREF(c->slave);
+    adopt(c, NULL);
     Py_XDECREF(c->cls);
     Py_XDECREF(c->strings);
     PyGILState_Release(gil);
@@ -561,12 +556,8 @@ fmi2Status fmi2Reset(fmi2Component component)
     if (fresh == NULL) {
         status_ = fail(c, "fmi2Reset");
     } else {
-        Py_XDECREF(c->slave);
-        Py_CLEAR(c->queue);
-        Py_CLEAR(c->do_step);
-        c->slave = fresh;
+        adopt(c, fresh);
         c->terminated = 0;
-        load_table(c);
         status_ = drain_log(c) >= fmi2Error ? fmi2Error : fmi2OK;
     }
     LEAVE();
@@ -577,8 +568,6 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
 {
     (void)noSetFMUStatePriorToCurrentPoint;
     ENTER(c);
-    if (c->do_step == NULL)     /* looked up once per slave object */
-        c->do_step = PyObject_GetAttrString(c->slave, "do_step");
     PyObject *t = PyFloat_FromDouble(currentCommunicationPoint), *h = PyFloat_FromDouble(communicationStepSize);
     PyObject *r = (c->do_step && t && h) ? PyObject_CallFunctionObjArgs(c->do_step, t, h, NULL) : NULL;
     Py_XDECREF(t);

@@ -269,6 +269,11 @@ class TedhrSlave(Fmi2Slave):
         self._fast_set = type(self)._set_input is TedhrSlave._set_input
         self._get_plans: dict[tuple, Any] = {}
         self._set_plans: dict[tuple, Any] = {}
+        self._indexed()
+
+    def _indexed(self) -> None:
+        """Called whenever the inputs and outputs became new views of the buffer: a subclass keeps
+        its own views of them here."""
 
     def _native_table(self) -> tuple[int, int, list[tuple[int, int, float, bool]]]:
         """For the FMUs' own binary (:mod:`fmus.native`): the address and length of the flat

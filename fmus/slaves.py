@@ -22,16 +22,15 @@ Timing conventions (co-simulation, doStep(t, h) with any h >= 0):
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from tedhr_fmu._checks import all_finite
 from tedhr_fmu.atmosphere import density
 from tedhr_fmu.controllers import make_controller
 from tedhr_fmu.dynamics import PLANT_OUTPUTS, P, Q, V, W, Plant, initial_state
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, TimingParams, VehicleParams, WindParams
 from tedhr_fmu.references import SCHEDULES, CircleWithTakeoff, RefSample, make_reference
-from tedhr_fmu.sensors import Measurement, Sensors, exact_measurement
+from tedhr_fmu.sensors import MEASUREMENT_OUTPUTS, Measurement, Sensors
 from tedhr_fmu.wind import WindField
 
 from ._base import FmuError, TedhrSlave, field_defaults
@@ -109,6 +108,7 @@ class TedhrWind(TedhrSlave):
         self.add_input("v", 3, "vehicle velocity, world ENU")
         self.add_output("wind", 3, "wind velocity, world ENU")
         self.add_output("rho", 1, "air density")
+        assert list(self._out) == ["wind", "rho"]  # the order _sample writes
 
     def _build(self) -> None:
         self._core["wind"] = WindField(WindParams(**self.params_for(WindParams)))
@@ -116,15 +116,12 @@ class TedhrWind(TedhrSlave):
 
     def _sample(self, t: float) -> None:
         w, rho = self._core["wind"].sample(t, self._in["p"], self._in["v"])
-        self._core["last"] = (w, float(rho))  # w: a new array of the core's
+        out = self._out_block  # [wind, rho]
+        out[0:3] = w
+        out[3] = rho
 
     def _step(self, t: float, h: float) -> None:
         self._sample(t + h)
-
-    def _update_outputs(self) -> None:
-        w, rho = self._core["last"]
-        self._out["wind"][:] = w
-        self._out["rho"][0] = rho
 
 
 class TedhrReference(TedhrSlave):
@@ -180,20 +177,16 @@ class TedhrSensors(TedhrSlave):
         self.add_output("euler_m", 3, "measured ZYX Euler angles")
         self.add_output("q_m", 4, "measured quaternion (of euler_m)")
         self.add_output("omega_m", 3, "measured body angular velocity")
+        assert tuple(self._out) == MEASUREMENT_OUTPUTS  # the order measure_into writes
 
     def _build(self) -> None:
         self._core["sensors"] = Sensors(SensorParams(**self.params_for(SensorParams)))
         i = self._in
-        self._core["meas"] = exact_measurement(i["p"].copy(), i["v"].copy(), i["q"].copy(), i["omega"].copy())
+        self._core["sensors"].measure_into(i["p"], i["v"], i["q"], i["omega"], self._out_block, draw=False)
 
     def _step(self, t: float, h: float) -> None:
-        i = self._in
-        self._core["meas"] = self._core["sensors"].measure(i["p"].copy(), i["v"].copy(), i["q"].copy(),
-                                                           i["omega"].copy())
-
-    def _update_outputs(self) -> None:
-        m, o = self._core["meas"], self._out
-        o["p_m"][:], o["v_m"][:], o["euler_m"][:], o["q_m"][:], o["omega_m"][:] = m.p, m.v, m.euler, m.q, m.omega
+        i = self._in  # the outputs are written here, in the core's order (asserted in _define)
+        self._core["sensors"].measure_into(i["p"], i["v"], i["q"], i["omega"], self._out_block)
 
 
 class _ControllerSlave(TedhrSlave):
@@ -229,24 +222,24 @@ class _ControllerSlave(TedhrSlave):
         vehicle = VehicleParams(**self.params_for(VehicleParams))
         gains = self.GAINS(**self.params_for(self.GAINS))
         self._core["ctrl"] = make_controller(self._controller_name(), vehicle, gains, self.param("rate"))
-        self._core["u"] = np.zeros(6)
+        self._out["u"][:] = 0.0
+
+    def _indexed(self) -> None:
+        # views of the inputs, made once per buffer: the controllers read them and keep none
+        i = self._in
+        self._meas = Measurement(i["p"], i["v"], i["q"], i["euler"], i["omega"])
+        self._ref = RefSample(i["p_r"], i["v_r"], i["a_r"], i["j_r"], i["euler_r"], i["euler_r_dot"],
+                              i["euler_r_ddot"], i["q_r"], i["omega_r"], i["omega_r_dot"])
 
     def _step(self, t: float, h: float) -> None:
-        ctrl, i = self._core["ctrl"], self._in
+        ctrl = self._core["ctrl"]
         if h > 0 and abs(h * ctrl.rate - 1.0) > 1e-6:
             self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / ctrl.rate} s: the "
                                    "controller's internal states advance by 1/rate per doStep")
-        # views of the inputs: the controllers read them and keep none (their states are their own arrays)
-        meas = Measurement(i["p"], i["v"], i["q"], i["euler"], i["omega"])
-        ref = RefSample(i["p_r"], i["v_r"], i["a_r"], i["j_r"], i["euler_r"], i["euler_r_dot"], i["euler_r_ddot"],
-                        i["q_r"], i["omega_r"], i["omega_r_dot"])
-        u = np.asarray(ctrl.step(t, meas, ref), dtype=float)
-        if not all(map(math.isfinite, u.ravel().tolist())):  # = np.all(np.isfinite(u)), 8x cheaper
+        u = np.asarray(ctrl.step(t, self._meas, self._ref), dtype=float)
+        if not all_finite(u):
             raise FmuError(f"output u = {u.tolist()} is not finite at t = {t}")
-        self._core["u"] = u
-
-    def _update_outputs(self) -> None:
-        self._out["u"][:] = self._core["u"]
+        self._out["u"][:] = u  # held until the next doStep
 
 
 class TedhrFC(_ControllerSlave):

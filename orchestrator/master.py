@@ -37,6 +37,8 @@ from tedhr_fmu.references import SCHEDULES, RefSample
 from tedhr_fmu.scenarios import Scenario
 from tedhr_fmu.sensors import Measurement
 
+from .program import Link, Stage, StageFailed, copy, exchange, get, kernel
+
 MODELS = ("TedhrPlant", "TedhrWind", "TedhrReference", "TedhrSensors", "TedhrFC", "TedhrHC")
 _EPS = 1e-12
 
@@ -149,33 +151,32 @@ class Fmu:
             raise FmuMissing(f"{self.path.name} has no variable {e.args[0]!r}: rebuild the FMUs") from None
         return (fmi2ValueReference * len(refs))(*refs)
 
-    def getter(self, names: list[str]) -> Callable[[], np.ndarray]:
-        from fmpy.fmi2 import fmi2Real
-        vr = self.vr(names)
-        buf = (fmi2Real * len(names))()
-        arr = np.ctypeslib.as_array(buf)
-        call, comp, n = self._raw("fmi2GetReal"), ctypes.c_void_p(self.fmu.component), ctypes.c_size_t(len(names))
+    def link(self, inputs: list[str], outputs: list[str]) -> Link:
+        return Link(self, inputs, outputs)
 
-        def get() -> np.ndarray:
-            st = call(comp, vr, n, buf)
-            if st > 1:
-                raise self._failed("fmi2GetReal", st)
-            return arr.copy()
-        return get
+    def stage(self, ops: list, slots: int | None = None) -> Stage:
+        """A :class:`~orchestrator.program.Stage` run by the C kernel cached next to this FMU when it
+        compiles, else in Python."""
+        return Stage(ops, kernel(self.path.parent)[0], slots)
+
+    def getter(self, names: list[str]) -> Callable[[], np.ndarray]:
+        """``get()``: fmi2GetReal(names) as a new array."""
+        ln = self.link([], names)
+        stage, out = self.stage([get(ln)]), ln.aout
+
+        def get_() -> np.ndarray:
+            stage()
+            return out.copy()
+        return get_
 
     def exchanger(self, inputs: list[str], outputs: list[str]) -> Callable[..., np.ndarray]:
-        """``exchange(t, h, a=None, b=None)``: one co-simulation step of this FMU in one Python call,
-        fmi2SetReal(inputs = a, then b: no concatenation) unless ``a`` is None, fmi2DoStep(t, h),
-        fmi2GetReal(outputs) returned as a new array."""
-        from fmpy.fmi2 import fmi2Real
-        vin, vout = self.vr(inputs), self.vr(outputs)
-        bin_, bout = (fmi2Real * len(inputs))(), (fmi2Real * len(outputs))()
-        ain, aout = (np.ctypeslib.as_array(bin_) if inputs else None), np.ctypeslib.as_array(bout)
-        nin, nout = ctypes.c_size_t(len(inputs)), ctypes.c_size_t(len(outputs))
-        set_real, do_step, get_real = self._raw("fmi2SetReal"), self._raw("fmi2DoStep"), self._raw("fmi2GetReal")
-        comp, c_double, failed = ctypes.c_void_p(self.fmu.component), ctypes.c_double, self._failed
+        """``exchange(t, h, a=None, b=None)``: one co-simulation step of this FMU in one Python call:
+        the inputs set to ``a`` then ``b`` (no concatenation; None: as last time), fmi2DoStep(t, h),
+        the outputs returned as a new array."""
+        ln = self.link(inputs, outputs)
+        stage, ain, aout = self.stage([exchange(ln, 0)]), ln.ain, ln.aout
 
-        def exchange(t: float, h: float, a: np.ndarray | None = None, b: np.ndarray | None = None) -> np.ndarray:
+        def exchange_(t: float, h: float, a: np.ndarray | None = None, b: np.ndarray | None = None) -> np.ndarray:
             if a is not None:
                 if b is None:
                     ain[:] = a
@@ -183,17 +184,9 @@ class Fmu:
                     k = len(a)
                     ain[:k] = a
                     ain[k:] = b
-                st = set_real(comp, vin, nin, bin_)
-                if st > 1:
-                    raise failed("fmi2SetReal", st)
-            st = do_step(comp, c_double(t), c_double(h), 1)
-            if st > 1:
-                raise failed("fmi2DoStep", st)
-            st = get_real(comp, vout, nout, bout)
-            if st > 1:
-                raise failed("fmi2GetReal", st)
+            stage(t, h)
             return aout.copy()
-        return exchange
+        return exchange_
 
     def _raw(self, name: str):
         """A bare ctypes function of the FMU, called without fmpy's per-call Python wrapper (its
@@ -204,10 +197,6 @@ class Fmu:
         f.argtypes = None
         f.restype = ctypes.c_int
         return f
-
-    def _failed(self, function: str, status: int) -> Exception:
-        from fmpy.fmi1 import FMICallException
-        return FMICallException(function=function, status=status)
 
     def start(self, params: dict, start_time: float = 0.0) -> None:
         """fmi2Reset (except the first time), set parameters, initialise at ``start_time``."""
@@ -289,17 +278,30 @@ class FmuSystem:
         u = indexed("u", 6)
         # one read per plant step: state (13), then euler, f_aero, u_applied (12)
         plant_out = state + names([("euler", 3), ("f_aero", 3), ("u_applied", 6)])
-        self.get_plant = self.plant.getter(plant_out)
-        self.get_wind = self.wind.getter(wind_out)
-        self.get_ref = self.ref.getter(ref_out)
-        self.x_plant = self.plant.exchanger(wiring.inputs("controller", u, "plant")
-                                            + wiring.inputs("wind", wind_out, "plant"), plant_out)
-        self.x_wind = self.wind.exchanger(wiring.inputs("plant", state[0:6], "wind"), wind_out)
-        self.x_sens = self.sens.exchanger(wiring.inputs("plant", state, "sensors"), meas)
-        self.x_ref = self.ref.exchanger([], ref_out)
-        self.x_ctrl = self.ctrl.exchanger(wiring.inputs("sensors", meas, "controller")
-                                          + wiring.inputs("reference", ref_out, "controller"), u)
+        plant_in = wiring.inputs("controller", u, "plant") + wiring.inputs("wind", wind_out, "plant")
+        ctrl_in = wiring.inputs("sensors", meas, "controller") + wiring.inputs("reference", ref_out, "controller")
+        lp, lw = self.plant.link(plant_in, plant_out), self.wind.link(wiring.inputs("plant", state[0:6], "wind"), wind_out)
+        ls, lr = self.sens.link(wiring.inputs("plant", state, "sensors"), meas), self.ref.link([], ref_out)
+        lc = self.ctrl.link(ctrl_in, u)
         wiring.check_complete()
+        self.links = {"plant": lp, "wind": lw, "sensors": ls, "reference": lr, "controller": lc}
+        stage = self.plant.stage
+        m, nr = len(meas), len(ref_out)
+        # Gauss-Seidel per plant interval [t, t']: wind.doStep(t_w, t - t_w) with the plant's p, v at t,
+        # then plant.doStep(t, t' - t) with u and the wind held (slots: wind 0, plant 1)
+        self.start_stage = stage([get(lp), get(lw)])
+        self.first_interval = stage([copy(lw.aout, lp.ain[6:]), exchange(lp, 1)])  # wind at its start values
+        self.interval = stage([copy(lp.aout[0:6], lw.ain), exchange(lw, 0), copy(lw.aout, lp.ain[6:]),
+                               exchange(lp, 1)])
+        # per control instant t_k (the delayed state already in the sensors' input buffer): sensors (slot 0),
+        # reference (slot 1; at the first instant its start outputs), controller (slot 2), u on to the plant
+        to_ctrl = [copy(ls.aout, lc.ain[:m]), copy(lr.aout, lc.ain[m:m + nr]), exchange(lc, 2),
+                   copy(lc.aout, lp.ain[:6])]
+        if external is not None:  # the controller is outside: u comes back through Python
+            to_ctrl = []
+        self.first_control = stage([exchange(ls, 0), get(lr)] + to_ctrl, slots=3)
+        self.control = stage([exchange(ls, 0), exchange(lr, 1)] + to_ctrl, slots=3)
+        self.kernel = "C" if kernel(d)[0] is not None else f"Python ({kernel(d)[1]})"
 
     def close(self) -> None:
         for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl):
@@ -325,7 +327,7 @@ class FmuSystem:
             f.messages.clear()
         try:
             return self._fly(sc, progress, record)
-        except FMICallException as exc:
+        except (FMICallException, StageFailed) as exc:
             log = "; ".join(m for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl) for m in f.messages)
             raise RuntimeError(f"an FMU reported an error ({exc}): {log}") from None
 
@@ -336,12 +338,15 @@ class FmuSystem:
         acc = KpiAccumulator(sc.vehicle.spin_max, sc.kpi.diverge_distance)
         n = int(round(timing.duration * rate))
         rec = {k: np.full((n, w), np.nan) for k, (_, w) in SERIES_COLUMNS.items()} if record else None
-        y = self.get_plant()
+        lk = self.links
+        # views of the link buffers, rewritten in place by every stage: what must outlive one is copied
+        y, wind_rho = lk["plant"].aout, lk["wind"].aout
         x, extra = y[:13], y[13:]
+        sens_in, meas, r = lk["sensors"].ain, lk["sensors"].aout, lk["reference"].aout
+        u = lk["controller"].aout
+        self.start_stage()
         x_init = x.copy()
         buffer: dict[int, np.ndarray] = {}
-        u = np.zeros(6)
-        wind_rho = self.get_wind()
         t_wind = 0.0
         t_cur = 0.0
         pending = None  # (k, t, p, p_r, q, q_r, u) waiting for u_applied from the next plant step
@@ -349,13 +354,13 @@ class FmuSystem:
         diverged = False
 
         def advance(t_to: float) -> None:
-            nonlocal t_cur, t_wind, wind_rho, x, extra, pending, diverged
+            nonlocal t_cur, t_wind, pending, diverged
             if t_cur > t_wind + _EPS:
-                wind_rho = self.x_wind(t_wind, t_cur - t_wind, x[0:6])
+                self.interval(t_wind, t_cur - t_wind, t_cur, t_to - t_cur)
                 t_wind = t_cur
-            y = self.x_plant(t_cur, t_to - t_cur, u, wind_rho)
+            else:
+                self.first_interval(0.0, 0.0, t_cur, t_to - t_cur)
             t_cur = t_to
-            x, extra = y[:13], y[13:]
             if pending is not None:  # u_applied of the input just held over this step
                 u_app = extra[6:12]
                 k = pending[0]
@@ -371,19 +376,20 @@ class FmuSystem:
                 if diverged:
                     break
             if kind == SAMPLE:
-                buffer[k] = x  # a fresh array from get_plant, never written to
+                buffer[k] = x.copy()
                 continue
             t_k = k / rate  # the same float as the in-process loop
-            xs = buffer.pop(k, x_init)
-            meas = self.x_sens(t_k, dt, xs)
-            r = self.get_ref() if t_prev_ctrl is None else self.x_ref(t_prev_ctrl, t_k - t_prev_ctrl)
-            if self.external is None:
-                u = self.x_ctrl(t_k, dt, meas, r)
+            sens_in[:] = buffer.pop(k, x_init)
+            if t_prev_ctrl is None:
+                self.first_control(t_k, dt, 0.0, 0.0, t_k, dt)
             else:
+                self.control(t_k, dt, t_prev_ctrl, t_k - t_prev_ctrl, t_k, dt)
+            if self.external is not None:
                 u = np.asarray(self.external.step(
                     t_k, Measurement(meas[0:3], meas[3:6], meas[6:10], meas[10:13], meas[13:16]),
                     RefSample(r[0:3], r[3:6], r[6:9], r[9:12], r[12:15], r[15:18], r[18:21], r[21:25],
                               r[25:28], r[28:31])), dtype=float)
+                lk["plant"].ain[:6] = u
             t_prev_ctrl = t_k
             last = k
             if progress is not None and k % int(rate) == 0:
@@ -395,8 +401,10 @@ class FmuSystem:
                        "p_m": meas[0:3], "v_m": meas[3:6], "euler_m": meas[10:13], "omega_m": meas[13:16]}
                 for key, val in row.items():
                     rec[key][k] = val
-            # what the KPIs need of this instant (t, p, p_r, q, q_r, u), until u_applied comes back
-            pending = (k, t_k, x[0:3], r[0:3], x[6:10], r[21:25], u)
+            # what the KPIs need of this instant (t, p, p_r, q, q_r, u), until u_applied comes back: the
+            # plant's buffer is rewritten by that step, so p and q are copied; r and u stay until the next
+            # control instant, which comes after that step
+            pending = (k, t_k, x[0:3].copy(), r[0:3], x[6:10].copy(), r[21:25], u)
             if not all_finite(u):
                 break
         else:

@@ -40,18 +40,25 @@ def compile_binary(workdir: Path) -> tuple[Path | None, str]:
         return None, f"{ENV}=pythonfmu"
     if platform_folder() is None:
         return None, f"no build of tedhr_fmi2.c for {sys.platform}/{platform.machine()} yet"
+    out, why = compile_library(SOURCE, workdir / "tedhr_fmi2.so", python=True)
+    return (out, f"tedhr_fmi2 {source_hash()[:12]}") if out is not None else (None, why)
+
+
+def compile_library(source: Path, out: Path, python: bool) -> tuple[Path | None, str]:
+    """Compile one C file into the shared library ``out`` against the FMI 2.0 headers fmpy ships
+    (and this Python's headers if ``python``): (out, "") or (None, why not)."""
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not cc:
         return None, "no C compiler found (install gcc, or set CC)"
     import fmpy
     fmi_headers = Path(fmpy.__file__).resolve().parent / "c-code"
-    out = workdir / "tedhr_fmi2.so"
-    cmd = [cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(SOURCE),
-           "-I" + sysconfig.get_paths()["include"], "-I" + str(fmi_headers), "-lpthread", "-ldl"]
+    cmd = [cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(source), "-I" + str(fmi_headers)]
+    if python:
+        cmd += ["-I" + sysconfig.get_paths()["include"], "-lpthread", "-ldl"]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     except (OSError, subprocess.TimeoutExpired) as e:
-        return None, f"compiling tedhr_fmi2.c failed: {e}"
+        return None, f"compiling {source.name} failed: {e}"
     if proc.returncode != 0 or not out.is_file():
-        return None, f"compiling tedhr_fmi2.c failed: {(proc.stderr or proc.stdout).strip()[-800:]}"
-    return out, f"tedhr_fmi2 {source_hash()[:12]}"
+        return None, f"compiling {source.name} failed: {(proc.stderr or proc.stdout).strip()[-800:]}"
+    return out, ""

@@ -11,8 +11,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._jit import jit
 from .params import SensorParams
 from .rotations import euler_to_quat, quat_to_euler
+
+MEASUREMENT_OUTPUTS = ("p_m", "v_m", "euler_m", "q_m", "omega_m")
+"""The names and order of :func:`measurement_vector` (3 + 3 + 3 + 4 + 3 = 16 values)."""
 
 
 class Measurement(NamedTuple):
@@ -25,10 +29,46 @@ class Measurement(NamedTuple):
     omega: np.ndarray
 
 
+@jit
+def measurement_vector(p: np.ndarray, v: np.ndarray, q: np.ndarray, omega: np.ndarray, n: np.ndarray,
+                       noisy: bool, out: np.ndarray) -> None:
+    """The measurement of the true state into ``out`` (16,) as [p_m, v_m, euler_m, q_m, omega_m]:
+    p + n_p, v + n_v, delta(q) + n_delta, q(delta_m), omega + n_omega with the noise
+    n = [n_p, n_delta, n_v, n_omega] (12,) (Table sim_params). ``noisy = False``: the state itself,
+    q_m = q and euler_m = delta(q) (``n`` unused)."""
+    e = quat_to_euler(q)
+    for i in range(3):
+        if noisy:
+            out[i] = p[i] + n[i]
+            out[3 + i] = v[i] + n[6 + i]
+            out[6 + i] = e[i] + n[3 + i]
+            out[13 + i] = omega[i] + n[9 + i]
+        else:
+            out[i] = p[i]
+            out[3 + i] = v[i]
+            out[6 + i] = e[i]
+            out[13 + i] = omega[i]
+    qm = euler_to_quat(out[6:9]) if noisy else q
+    for i in range(4):
+        out[9 + i] = qm[i]
+
+
+_NO_NOISE = np.zeros(12)
+
+
+def _as_measurement(m: np.ndarray) -> Measurement:
+    return Measurement(m[0:3], m[3:6], m[9:13], m[6:9], m[13:16])
+
+
+def _vec(a) -> np.ndarray:
+    return np.asarray(a, dtype=float)
+
+
 def exact_measurement(p, v, q, omega) -> Measurement:
-    """The noiseless measurement of a true state."""
-    q = np.asarray(q, dtype=float)
-    return Measurement(np.asarray(p, float), np.asarray(v, float), q, quat_to_euler(q), np.asarray(omega, float))
+    """The noiseless measurement of a true state (new arrays: it never aliases its inputs)."""
+    m = np.empty(16)
+    measurement_vector(_vec(p), _vec(v), _vec(q), _vec(omega), _NO_NOISE, False, m)
+    return _as_measurement(m)
 
 
 class Sensors:
@@ -56,12 +96,19 @@ class Sensors:
         return n
 
     def measure(self, p, v, q, omega) -> Measurement:
-        if not self.params.enabled:
-            return exact_measurement(p, v, q, omega)
-        n = self.draw()
-        euler = quat_to_euler(np.asarray(q, dtype=float)) + n[3:6]
-        return Measurement(np.asarray(p, float) + n[0:3], np.asarray(v, float) + n[6:9],
-                           euler_to_quat(euler), euler, np.asarray(omega, float) + n[9:12])
+        """One measurement (one noise draw when enabled), in new arrays."""
+        m = np.empty(16)
+        self.measure_into(_vec(p), _vec(v), _vec(q), _vec(omega), m)
+        return _as_measurement(m)
+
+    def measure_into(self, p: np.ndarray, v: np.ndarray, q: np.ndarray, omega: np.ndarray, out: np.ndarray,
+                     draw: bool = True) -> None:
+        """:meth:`measure` written into ``out`` (16,) in :data:`MEASUREMENT_OUTPUTS` order (float arrays in);
+        ``draw = False``: the noiseless measurement, no draw."""
+        if draw and self.params.enabled:
+            measurement_vector(p, v, q, omega, self.draw(), True, out)
+        else:
+            measurement_vector(p, v, q, omega, _NO_NOISE, False, out)
 
     def get_state(self) -> tuple:
         return (self._rng.bit_generator.state, self._noise.copy(), self._k)

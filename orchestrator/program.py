@@ -1,0 +1,190 @@
+"""Co-simulation stages as lists of FMI operations, each stage run in one call.
+
+A :class:`Link` is one FMU's side of the loop: the value references of the Real inputs the
+master sets and of the outputs it reads, each with a buffer (a ctypes array and a numpy view
+of it). A :class:`Stage` is a list of operations on links, in order:
+
+- ``exchange(link, slot)``: fmi2SetReal(inputs) (unless there are none), fmi2DoStep(t, h) with
+  (t, h) the ``slot``-th pair passed to the stage, fmi2GetReal(outputs);
+- ``get(link)``: fmi2GetReal(outputs) only;
+- ``copy(src, dst)``: numpy views of buffers, an output wired to an input (an SSP connection).
+
+Stages run in C (``fmi2_program.c``, compiled once per machine and cached next to the FMUs),
+which calls the FMUs' exported functions directly: a plant interval or a control instant is one
+ctypes call instead of up to nine calls and the copies between them. Where no C compiler is
+found (or ``TEDHR_MASTER_KERNEL=python``) the same operations run in Python with the same
+results, bit for bit (tests/test_master.py).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SOURCE = Path(__file__).resolve().parent / "fmi2_program.c"
+ENV = "TEDHR_MASTER_KERNEL"
+"""``python`` runs the stages in Python; anything else (or unset) asks for the C kernel."""
+EXCHANGE, GET, COPY = 0, 1, 2
+CALLS = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
+
+
+class _Op(ctypes.Structure):
+    """``Op`` of fmi2_program.c."""
+    _fields_ = [("kind", ctypes.c_int), ("slot", ctypes.c_int), ("comp", ctypes.c_void_p),
+                ("set_real", ctypes.c_void_p), ("do_step", ctypes.c_void_p), ("get_real", ctypes.c_void_p),
+                ("vin", ctypes.c_void_p), ("nin", ctypes.c_size_t), ("in_", ctypes.c_void_p),
+                ("vout", ctypes.c_void_p), ("nout", ctypes.c_size_t), ("out", ctypes.c_void_p)]
+
+
+class Link:
+    """One FMU instance's Real inputs and outputs with their buffers; ``ain``/``aout`` are numpy
+    views of the buffers (written and read in place: copy what must outlive the next stage)."""
+
+    def __init__(self, fmu, inputs: list[str], outputs: list[str]) -> None:
+        from fmpy.fmi2 import fmi2Real
+        self.fmu = fmu
+        self.vin, self.vout = fmu.vr(inputs), fmu.vr(outputs)
+        self.bin, self.bout = (fmi2Real * len(inputs))(), (fmi2Real * len(outputs))()
+        self.ain = np.ctypeslib.as_array(self.bin) if inputs else np.zeros(0)
+        self.aout = np.ctypeslib.as_array(self.bout) if outputs else np.zeros(0)
+        self.nin, self.nout = ctypes.c_size_t(len(inputs)), ctypes.c_size_t(len(outputs))
+        self.comp = ctypes.c_void_p(fmu.fmu.component)
+        self.functions = {name: fmu._raw(name) for name in CALLS}
+
+
+@dataclass(frozen=True)
+class Operation:
+    kind: int
+    link: Link | None = None
+    slot: int = 0
+    src: np.ndarray | None = None
+    dst: np.ndarray | None = None
+
+
+def exchange(link: Link, slot: int) -> Operation:
+    return Operation(EXCHANGE, link, slot)
+
+
+def get(link: Link) -> Operation:
+    return Operation(GET, link)
+
+
+def copy(src: np.ndarray, dst: np.ndarray) -> Operation:
+    if src.shape != dst.shape:
+        raise ValueError(f"a connection of {src.shape[0]} values into {dst.shape[0]} inputs")
+    return Operation(COPY, src=src, dst=dst)
+
+
+class StageFailed(Exception):
+    """An FMI call of a stage returned a status above fmi2Warning."""
+
+    def __init__(self, link: Link, function: str, status: int) -> None:
+        super().__init__(f"{link.fmu.path.name}: {function} returned status {status}")
+        self.link, self.function, self.status = link, function, status
+
+
+class Stage:
+    """``stage(t0, h0, t1, h1, ...)`` runs the operations; raises :class:`StageFailed`.
+    ``slots``: the number of (t, h) pairs a call passes (default: those the exchanges use)."""
+
+    def __init__(self, ops: list[Operation], kernel: ctypes.CDLL | None, slots: int | None = None) -> None:
+        self.ops = ops
+        used = 1 + max((op.slot for op in ops if op.kind == EXCHANGE), default=-1)
+        if slots is not None and slots < used:
+            raise ValueError(f"an exchange uses (t, h) slot {used - 1} of a stage given {slots} slots")
+        self.slots = used if slots is None else slots
+        self._th = (ctypes.c_double * max(2 * self.slots, 1))()
+        self._where = (ctypes.c_int * 2)()
+        self._run = self._run_c if kernel is not None else self._run_py
+        if kernel is not None:
+            self._table = (_Op * len(ops))(*map(self._c_op, ops))
+            self._n = ctypes.c_size_t(len(ops))
+            self._kernel = kernel.tedhr_run
+            self._kernel.restype = ctypes.c_int
+            self._kernel.argtypes = None
+
+    @staticmethod
+    def _c_op(op: Operation) -> _Op:
+        addr = ctypes.addressof
+        if op.kind == COPY:
+            return _Op(kind=COPY, nin=op.src.shape[0], in_=op.src.ctypes.data, out=op.dst.ctypes.data)
+        ln = op.link
+        fn = {k: ctypes.cast(f, ctypes.c_void_p).value for k, f in ln.functions.items()}
+        nin = len(ln.bin) if op.kind == EXCHANGE else 0
+        return _Op(kind=op.kind, slot=op.slot, comp=ln.comp.value, set_real=fn["fmi2SetReal"],
+                   do_step=fn["fmi2DoStep"], get_real=fn["fmi2GetReal"], vin=addr(ln.vin), nin=nin,
+                   in_=addr(ln.bin), vout=addr(ln.vout), nout=len(ln.bout), out=addr(ln.bout))
+
+    def __call__(self, *th: float) -> None:
+        self._run(th)
+
+    def _run_c(self, th) -> None:
+        buf = self._th
+        for i, x in enumerate(th):
+            buf[i] = x
+        st = self._kernel(self._table, self._n, buf, self._where)
+        if st > 1:
+            op = self.ops[self._where[0]]
+            raise StageFailed(op.link, CALLS[self._where[1]], st)
+
+    def _run_py(self, th) -> None:
+        c_double = ctypes.c_double
+        for op in self.ops:
+            if op.kind == COPY:
+                op.dst[:] = op.src
+                continue
+            ln, f = op.link, op.link.functions
+            if op.kind == EXCHANGE:
+                if ln.nin.value:
+                    self._check(ln, "fmi2SetReal", f["fmi2SetReal"](ln.comp, ln.vin, ln.nin, ln.bin))
+                self._check(ln, "fmi2DoStep", f["fmi2DoStep"](ln.comp, c_double(th[2 * op.slot]),
+                                                             c_double(th[2 * op.slot + 1]), 1))
+            if ln.nout.value:
+                self._check(ln, "fmi2GetReal", f["fmi2GetReal"](ln.comp, ln.vout, ln.nout, ln.bout))
+
+    @staticmethod
+    def _check(link: Link, function: str, status: int) -> None:
+        if status > 1:
+            raise StageFailed(link, function, status)
+
+
+_KERNELS: dict[tuple[str, str], tuple[ctypes.CDLL | None, str]] = {}
+
+
+def kernel(cache_dir: Path) -> tuple[ctypes.CDLL | None, str]:
+    """:func:`load_kernel`, once per process and folder."""
+    key = (str(Path(cache_dir).resolve()), os.environ.get(ENV, ""))
+    if key not in _KERNELS:
+        _KERNELS[key] = load_kernel(Path(key[0]))
+    return _KERNELS[key]
+
+
+def load_kernel(cache_dir: Path) -> tuple[ctypes.CDLL | None, str]:
+    """(the C kernel, "") or (None, why the stages run in Python). The library is compiled once
+    into ``cache_dir`` under a name holding its source hash, through a temporary file and an
+    atomic rename (concurrent workers compile it side by side; one file wins, both are good)."""
+    if os.environ.get(ENV, "").strip().lower() == "python":
+        return None, f"{ENV}=python"
+    from fmus.native import compile_library
+    digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
+    lib = Path(cache_dir) / f"fmi2_program-{digest}.so"
+    if not lib.is_file():
+        try:
+            lib.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(prefix=".kernel-", dir=lib.parent) as tmp:
+                out, why = compile_library(SOURCE, Path(tmp) / lib.name, python=False)
+                if out is None:
+                    return None, why
+                os.replace(out, lib)
+        except OSError as e:
+            return None, f"cannot write the C kernel to {lib.parent}: {e}"
+    try:
+        return ctypes.CDLL(str(lib)), ""
+    except OSError as e:
+        return None, f"cannot load {lib}: {e}"

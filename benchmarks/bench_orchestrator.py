@@ -1,6 +1,7 @@
 """One 60 s scenario-A flight with HC: through the FMUs (fmpy master) and in process.
 
     python benchmarks/bench_orchestrator.py [--pairs 7] [--profile]
+    TEDHR_MASTER_KERNEL=python python benchmarks/bench_orchestrator.py   # stages run in Python
 
 Both flights are timed the same way, KPIs only (as a campaign flies) and with the time series
 (as ``tedhr run``), in alternation so that the machine's drifting speed cancels in the per-pair
@@ -48,6 +49,7 @@ def main() -> None:
     t_first = timed(lambda: system.fly(sc, record=False))
     core_flight(sc, False)
     print(f"60 s scenario-A flight, HC, delay 12 ms + noise; {args.pairs} interleaved pairs per mode after a warm-up")
+    print(f"  master stages run in: {system.kernel}")
     print(f"  FMU instantiation (5 FMUs, once per process/worker): {t_inst:6.3f} s")
     print(f"  FMU first flight (incl. numba cache load):          {t_first:6.3f} s")
     # The machine's speed drifts by tens of percent from one second to the next: the FMU and the

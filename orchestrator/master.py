@@ -228,10 +228,14 @@ class Fmu:
             self.fmu.setString(ref, [str(value)])
 
     def close(self) -> None:
+        """Terminate and free the instance, then delete the folder the FMU was extracted to (as
+        fmpy's simulate_fmu does; the slave's code is imported by then)."""
+        import shutil
         try:
             self.fmu.terminate()
         finally:
             self.fmu.freeInstance()
+            shutil.rmtree(self.unzip, ignore_errors=True)
 
 
 REF_OUTPUTS = ["p_r", "v_r", "a_r", "j_r", "euler_r", "euler_r_dot", "euler_r_ddot", "q_r", "omega_r", "omega_r_dot"]

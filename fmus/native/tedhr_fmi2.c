@@ -236,8 +236,8 @@ static char *model_identifier(void)
     return id;
 }
 
-/* The slave class: sys.path gets the resources folder first, the module of slavemodule.txt is
- * imported, and its attribute named like the model identifier is the class. */
+/* The slave class: with the resources folder first on sys.path (for the import only), the module of
+ * slavemodule.txt is imported, and its attribute named like the model identifier is the class. */
 static PyObject *load_class(Component *c, char **why)
 {
     static char msg[1024];
@@ -263,10 +263,22 @@ static PyObject *load_class(Component *c, char **why)
     module[strcspn(module, "\r\n")] = 0;
     PyObject *sys_path = PySys_GetObject("path"); /* borrowed */
     PyObject *res = PyUnicode_FromString(c->resources);
-    if (sys_path != NULL && res != NULL && PySequence_Contains(sys_path, res) != 1)
-        PyList_Insert(sys_path, 0, res);
-    Py_XDECREF(res);
+    int inserted = sys_path != NULL && res != NULL && PySequence_Contains(sys_path, res) == 0 &&
+                   PyList_Insert(sys_path, 0, res) == 0;
     PyObject *mod = PyImport_ImportModule(module);
+    if (inserted) {
+        /* The slave's packages are imported now. Left on sys.path, the folder would shadow the host's
+         * own packages of the same names in every later import and in the processes it spawns (a
+         * campaign's Dask workers inherit sys.path): take it off again. */
+        PyObject *type, *value, *tb;
+        PyErr_Fetch(&type, &value, &tb);
+        Py_ssize_t i = PySequence_Index(sys_path, res);
+        if (i >= 0)
+            PySequence_DelItem(sys_path, i);
+        PyErr_Clear();
+        PyErr_Restore(type, value, tb);
+    }
+    Py_XDECREF(res);
     if (mod == NULL) {
         PyObject *type, *value, *tb;
         PyErr_Fetch(&type, &value, &tb);

@@ -1,8 +1,9 @@
 """Per-call cost of one co-simulation round trip per FMU through fmpy, and the adapter's share.
 
 A round trip is fmi2SetReal(all inputs) + fmi2DoStep(h = 0.01 s) + fmi2GetReal(all outputs),
-timed through fmpy's FMU2Slave API (Python lists) and through the bare ctypes functions with
-preallocated arrays (as the master calls them).
+timed through fmpy's FMU2Slave API (Python lists), through the bare ctypes functions with
+preallocated arrays, and as one stage of the master's C kernel (orchestrator/program.py: the
+three calls made from C, as the master makes them).
 The physics share is the same core call timed alone in-process (Plant.advance,
 WindField.sample, Reference.sample, Sensors.measure, controller.step); the rest is the
 adapter: the FMI C wrapper, ctypes in fmpy and the slave's Python bookkeeping.
@@ -91,7 +92,25 @@ def _fmu_round_trip(path: Path, params: dict, n: int) -> float:
     cost_bare = _best(bare, n)
     fmu.terminate()
     fmu.freeInstance()
-    return cost, cost_bare
+    return cost, cost_bare, _stage_round_trip(path, params, [v.name for v in ins], xin, n)
+
+
+def _stage_round_trip(path: Path, params: dict, ins: list[str], xin: list[float], n: int) -> float:
+    from orchestrator import program
+    from orchestrator.master import Fmu
+    f = Fmu(path, "bench-stage")
+    f.start(params)
+    ln = f.link(ins, [v.name for v in f.md.modelVariables if v.causality == "output"])
+    ln.ain[:] = xin
+    stage, t = f.stage([program.exchange(ln, 0)]), [0.0]
+
+    def staged():
+        stage(t[0], H)
+        t[0] += H
+
+    cost = _best(staged, n)
+    f.close()
+    return cost
 
 
 def _core_calls() -> dict[str, callable]:
@@ -142,14 +161,15 @@ def main() -> None:
         core = _core_calls()
         print(f"round trip = setReal(inputs) + doStep({H}) + getReal(outputs), best of 3 x {args.n} calls;")
         print("'fmpy API': FMU2Slave.setReal/getReal with Python lists; 'bare': preallocated ctypes arrays and")
-        print("the bare ctypes functions, as the master calls them. adapter = bare round trip - core call alone")
-        print(f"{'FMU':<16}{'fmpy API [us]':>14}{'bare [us]':>11}{'core [us]':>11}{'adapter [us]':>14}"
-              f"{'adapter share':>15}")
+        print("the bare ctypes functions; 'stage': one call of the master's C kernel making the three calls.")
+        print("adapter = stage round trip - core call alone")
+        print(f"{'FMU':<16}{'fmpy API [us]':>14}{'bare [us]':>11}{'stage [us]':>12}{'core [us]':>11}"
+              f"{'adapter [us]':>14}{'adapter share':>15}")
         for name in PARAMS:
-            total, bare = _fmu_round_trip(folder / f"{name}.fmu", PARAMS[name], args.n)
+            total, bare, staged = _fmu_round_trip(folder / f"{name}.fmu", PARAMS[name], args.n)
             phys = _best(core[name], args.n)
-            print(f"{name:<16}{total * 1e6:>14.1f}{bare * 1e6:>11.1f}{phys * 1e6:>11.1f}"
-                  f"{(bare - phys) * 1e6:>14.1f}{(bare - phys) / bare:>14.0%}")
+            print(f"{name:<16}{total * 1e6:>14.1f}{bare * 1e6:>11.1f}{staged * 1e6:>12.1f}{phys * 1e6:>11.1f}"
+                  f"{(staged - phys) * 1e6:>14.1f}{(staged - phys) / staged:>14.0%}")
 
 
 if __name__ == "__main__":

@@ -37,7 +37,7 @@ from tedhr_fmu.references import SCHEDULES, RefSample
 from tedhr_fmu.scenarios import Scenario
 from tedhr_fmu.sensors import Measurement
 
-from .program import Link, Stage, StageFailed, copy, exchange, get, kernel
+from .program import ENV, Link, Stage, StageFailed, copy, exchange, get, kernel
 
 MODELS = ("TedhrPlant", "TedhrWind", "TedhrReference", "TedhrSensors", "TedhrFC", "TedhrHC")
 _EPS = 1e-12
@@ -305,7 +305,10 @@ class FmuSystem:
             to_ctrl = []
         self.first_control = stage([exchange(ls, 0), get(lr)] + to_ctrl, slots=3)
         self.control = stage([exchange(ls, 0), exchange(lr, 1)] + to_ctrl, slots=3)
-        self.kernel = "C" if kernel(d)[0] is not None else f"Python ({kernel(d)[1]})"
+        lib, why = kernel(d)
+        self.kernel = "C" if lib is not None else f"Python ({why})"
+        if lib is None and not why.startswith(ENV):
+            _say_once(f"tedhr: the co-simulation stages run in Python, about 1.3 times slower ({why})")
 
     def close(self) -> None:
         for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl):
@@ -423,6 +426,13 @@ class FmuSystem:
 
 
 _SYSTEMS: dict[tuple, FmuSystem] = {}
+_SAID: set[str] = set()
+
+
+def _say_once(msg: str) -> None:
+    if msg not in _SAID:
+        _SAID.add(msg)
+        print(msg, file=sys.stderr)
 
 
 def fly_fmus(controller: str, sc: Scenario, fmu_dir: Path | None = None,

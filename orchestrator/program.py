@@ -182,6 +182,9 @@ def load_kernel(cache_dir: Path) -> tuple[ctypes.CDLL | None, str]:
                 if out is None:
                     return None, why
                 os.replace(out, lib)
+            for old in lib.parent.glob("fmi2_program-*.so"):  # builds of earlier sources
+                if old != lib:
+                    old.unlink(missing_ok=True)
         except OSError as e:
             return None, f"cannot write the C kernel to {lib.parent}: {e}"
     try:

@@ -123,6 +123,24 @@ def test_without_a_compiler_the_stages_run_in_python(tmp_path, monkeypatch):
     assert not list((tmp_path / "cache").glob("*.so"))  # nothing half written
 
 
+def test_master_says_when_its_stages_fall_back_to_python(fmu_dir, tmp_path, monkeypatch, capsys):
+    """FMUs in a folder without a cached kernel and no compiler: the master flies with the Python
+    runner and says so once on stderr, with the reason."""
+    import shutil
+    for f in fmu_dir.glob("*.fmu"):
+        shutil.copy(f, tmp_path / f.name)
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    system = FmuSystem("fc", tmp_path)
+    try:
+        assert system.kernel.startswith("Python (compiling fmi2_program.c failed")
+        err = capsys.readouterr().err
+        assert "stages run in Python" in err and "no-such-cc" in err
+        r = system.fly(apply_overrides(load_scenario("hover"), seed=1, duration=1.0))
+        assert not r.kpis.diverged and len(r.series["t"]) == 100
+    finally:
+        system.close()
+
+
 def test_plain_fmpy_host_keeps_its_sys_path(fmu_dir):
     """The FMUs' binary puts the resources folder on sys.path only while it imports the slave: a
     host that instantiates the FMU with plain fmpy finds sys.path as it was (the FMU's copy of the

@@ -76,8 +76,12 @@ def get(link: Link) -> Operation:
 
 
 def copy(src: np.ndarray, dst: np.ndarray) -> Operation:
+    """The C kernel copies by address: both must be contiguous float64 vectors of one length."""
     if src.shape != dst.shape:
         raise ValueError(f"a connection of {src.shape[0]} values into {dst.shape[0]} inputs")
+    for a in (src, dst):
+        if a.dtype != np.float64 or a.ndim != 1 or not a.flags.c_contiguous:
+            raise ValueError("a connection needs contiguous float64 vectors (a slice with step 1 of a buffer)")
     return Operation(COPY, src=src, dst=dst)
 
 
@@ -122,6 +126,8 @@ class Stage:
                    in_=addr(ln.bin), vout=addr(ln.vout), nout=len(ln.bout), out=addr(ln.bout))
 
     def __call__(self, *th: float) -> None:
+        if len(th) != 2 * self.slots:
+            raise TypeError(f"a stage of {self.slots} (t, h) slots called with {len(th)} times")
         self._run(th)
 
     def _run_c(self, th) -> None:

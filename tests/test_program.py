@@ -71,6 +71,10 @@ def test_copy_and_get_operations(fmu_dir, kernel):
             program.copy(ln.aout[0:3], dst)
         with pytest.raises(ValueError, match="slot 1 of a stage given 1 slots"):
             program.Stage([program.exchange(ln, 1)], kernel, slots=1)
+        with pytest.raises(ValueError, match="contiguous float64"):
+            program.copy(ln.aout[0:4:2], dst)
+        with pytest.raises(TypeError, match="1 .t, h. slots called with 3 times"):
+            program.Stage([program.exchange(ln, 0)], kernel)(0.0, 0.01, 0.02)
     finally:
         f.close()
 

@@ -59,13 +59,15 @@ def main() -> None:
         for _ in range(args.pairs):
             fmu.append(timed(lambda: system.fly(sc, record=record)))
             core.append(timed(lambda: core_flight(sc, record)))
-        ratios = sorted(f / c for f, c in zip(fmu, core))
+        in_order = [f / c for f, c in zip(fmu, core)]
+        ratios = sorted(in_order)
         print(f"  {what}:")
         print(f"    FMU flight (reset + 6000 steps): best {min(fmu):6.3f} s, median {statistics.median(fmu):6.3f} s "
               f"(target <= 1 s), {60 / min(fmu):5.1f}x real time")
         print(f"    in-process flight:               best {min(core):6.3f} s, median {statistics.median(core):6.3f} s")
         print(f"    ratio FMU / in-process: median of pairs {statistics.median(ratios):5.2f} "
               f"(range {ratios[0]:.2f}-{ratios[-1]:.2f}), of the bests {min(fmu) / min(core):5.2f}; target <= 1.5")
+        print("    pairs in order: " + " ".join(f"{r:.2f}" for r in in_order))
     if args.profile:
         pr = cProfile.Profile()
         pr.enable()

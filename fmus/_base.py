@@ -382,12 +382,20 @@ class TedhrSlave(Fmi2Slave):
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         try:  # what _guard does, without a closure per call
-            if not self._initialized:
-                raise FmuError("fmi2DoStep before fmi2ExitInitializationMode")
             t, h = float(current_time), float(step_size)
             if not (0.0 <= h < _INF and -_INF < t < _INF):  # finite t, finite h >= 0 (no NaN)
                 raise FmuError(f"communication step size {step_size!r} at t = {current_time!r}; "
                                "allowed a finite step >= 0 [s]")
+        except Exception as e:  # noqa: BLE001 - every failure becomes a logged, named FMI error
+            raise self._fail(e) from None
+        return self._advance(t, h)
+
+    def _advance(self, t: float, h: float) -> bool:
+        """doStep with a finite t and a finite h >= 0 (floats), checked by :meth:`do_step` or, before
+        it calls this directly, by the FMUs' binary (fmus/native)."""
+        try:
+            if not self._initialized:
+                raise FmuError("fmi2DoStep before fmi2ExitInitializationMode")
             self._step(t, h)
             self.time = t + h
             self._update_outputs()

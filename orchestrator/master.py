@@ -409,9 +409,10 @@ class FmuSystem:
                 for key, val in row.items():
                     rec[key][k] = val
             # what the KPIs need of this instant (t, p, p_r, q, q_r, u), until u_applied comes back: the
-            # plant's buffer is rewritten by that step, so p and q are copied; r and u stay until the next
+            # plant's buffer is rewritten by that step, so the state is copied; r and u stay until the next
             # control instant, which comes after that step
-            pending = (k, t_k, x[0:3].copy(), r[0:3], x[6:10].copy(), r[21:25], u)
+            xk = x.copy()
+            pending = (k, t_k, xk[0:3], r[0:3], xk[6:10], r[21:25], u)
             if not all_finite(u):
                 break
         else:

@@ -385,6 +385,9 @@ attempt("nan", paths["TedhrPlant"], lambda f: (f.init(), f.set(u=[0, 0, math.nan
 attempt("scenario", paths["TedhrReference"], lambda f: f.init(scenario=7))
 attempt("seed", paths["TedhrSensors"], lambda f: f.init(seed=-3))
 attempt("drag_law", paths["TedhrFC"], lambda f: f.init(drag_law="100%s"))
+attempt("negative_step", paths["TedhrPlant"], lambda f: (f.init(), f.fmu.doStep(0.0, -0.01)))
+attempt("nan_step", paths["TedhrPlant"], lambda f: (f.init(), f.fmu.doStep(0.0, math.nan)))
+attempt("before_init", paths["TedhrPlant"], lambda f: f.fmu.doStep(0.0, 0.01))
 # the host still works: a fresh instance of the same FMU runs
 g = Loaded(paths["TedhrPlant"]); g.init(); g.step(0.01); res["after"] = g.get("p", 3).tolist(); g.close()
 for k in range(25):  # many instances of one FMU in one process, some alive at once
@@ -395,7 +398,8 @@ res["instances"] = 50
 print("RESULT" + json.dumps(res))
 """
 _BAD_CASES = (("mass", "mass"), ("nan", "u[3]"), ("scenario", "scenario"), ("seed", "seed"),
-              ("drag_law", "drag_law"))
+              ("drag_law", "drag_law"), ("negative_step", "communication step size -0.01"),
+              ("nan_step", "communication step size nan"), ("before_init", "before fmi2ExitInitializationMode"))
 
 
 def _run_bad(paths: dict[str, Path], reuse: bool) -> dict:

@@ -19,7 +19,8 @@
  * resources and visible; setup_experiment, enter_initialization_mode,
  * exit_initialization_mode, do_step (a false result is fmi2Discard), terminate,
  * get_/set_{real,integer,boolean,string}, _get_fmu_state, _set_fmu_state, the class methods
- * _fmu_state_to_bytes and _fmu_state_from_bytes, and log_queue (LogMsg: status, category, msg).
+ * _fmu_state_to_bytes and _fmu_state_from_bytes, and log_queue (LogMsg: status, category, msg);
+ * optionally _advance(t, h), do_step without its checks of t and h (made here, in C, instead).
  * fmi2Reset constructs a new slave object, as fmi2Instantiate does.
  *
  * Python: a host that is a Python process (fmpy, libcosimpy) already has an interpreter; in any
@@ -46,6 +47,7 @@ typedef struct {
     PyObject *strings;      /* list keeping the bytes behind the last fmi2GetString alive */
     PyObject *queue;        /* the slave's log_queue list */
     PyObject *do_step;      /* the slave's bound do_step method */
+    PyObject *advance;      /* its bound _advance (TedhrSlave: do_step once t, h are checked), or NULL */
     char *instance_name;
     char *resources;        /* resources folder, a file system path */
     int visible;
@@ -390,12 +392,14 @@ static void adopt(Component *c, PyObject *slave)
     clear_table(c);
     Py_CLEAR(c->queue);
     Py_CLEAR(c->do_step);
+    Py_CLEAR(c->advance);
     Py_XDECREF(c->slave);
     c->slave = slave;
     if (slave == NULL)
         return;
     c->queue = PyObject_GetAttrString(slave, "log_queue");
     c->do_step = PyObject_GetAttrString(slave, "do_step");
+    c->advance = PyObject_GetAttrString(slave, "_advance");
     PyErr_Clear();
     load_table(c);
 }
@@ -581,7 +585,11 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
     (void)noSetFMUStatePriorToCurrentPoint;
     ENTER(c);
     PyObject *t = PyFloat_FromDouble(currentCommunicationPoint), *h = PyFloat_FromDouble(communicationStepSize);
-    PyObject *r = (c->do_step && t && h) ? PyObject_CallFunctionObjArgs(c->do_step, t, h, NULL) : NULL;
+    /* a finite t and a finite h >= 0 go straight to _advance; anything else (or a slave without
+     * _advance) to do_step, which reports it */
+    PyObject *step = (c->advance && isfinite(currentCommunicationPoint) && isfinite(communicationStepSize) &&
+                      communicationStepSize >= 0.0) ? c->advance : c->do_step;
+    PyObject *r = (step && t && h) ? PyObject_CallFunctionObjArgs(step, t, h, NULL) : NULL;
     Py_XDECREF(t);
     Py_XDECREF(h);
     if (r == NULL) {

@@ -11,6 +11,7 @@ with the current position and velocity and held over it. KPIs use the true state
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -28,17 +29,19 @@ SAMPLE, CONTROL = 0, 1
 _EPS = 1e-12
 
 
-def event_schedule(rate: float, delay: float, duration: float) -> list[tuple[float, int, int]]:
+@lru_cache(maxsize=32)
+def event_schedule(rate: float, delay: float, duration: float) -> tuple[tuple[float, int, int], ...]:
     """Sorted ``(time, kind, k)``: SAMPLE k at t_k - delay (when >= 0), CONTROL k at t_k.
 
     At equal times the sample comes first, so ``delay = 0`` samples the state the control
-    acts on. Control steps k = 0 .. N-1 with N = round(duration * rate).
+    acts on. Control steps k = 0 .. N-1 with N = round(duration * rate). Cached (an immutable
+    tuple): a campaign's flights share a few timelines, and building one costs ~15 ms.
     """
     n = int(round(duration * rate))
     events = [(k / rate, CONTROL, k) for k in range(n)]
     events += [(k / rate - delay, SAMPLE, k) for k in range(n) if k / rate - delay >= -_EPS]
     events.sort(key=lambda e: (round(e[0], 12), e[1]))
-    return [(max(t, 0.0), kind, k) for t, kind, k in events]
+    return tuple((max(t, 0.0), kind, k) for t, kind, k in events)
 
 
 SERIES_COLUMNS = {

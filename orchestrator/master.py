@@ -12,6 +12,11 @@ and per control instant t_k: sensors (delayed state in, one noise draw), referen
 at t_k), controller (u at t_k). FMI adds no physics: with the same seeds the trajectories
 equal the in-process loop's (tests/test_master.py).
 
+A plant interval and a control instant are each one :class:`~orchestrator.program.Stage`: their
+fmi2SetReal/fmi2DoStep/fmi2GetReal calls and the copies between the FMUs' buffers run in one
+call of the C kernel (``fmi2_program.c``), or in Python where it cannot be compiled, with the
+same results.
+
 An :class:`FmuSystem` instantiates each FMU once and serves many flights through fmi2Reset.
 Its wiring comes from the SSP (:mod:`fmus.ssp`): the SystemStructure.ssd that ``tedhr export-ssp``
 writes for the same FMUs (or a given package) says which input each output feeds, and the

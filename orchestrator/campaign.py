@@ -194,7 +194,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="campaign", help="campaign folder (default ./campaign); rerun to resume")
     p.add_argument("--backend", default="fmu", choices=BACKENDS,
                    help="'fmu': each worker loads the FMUs once and resets them between flights (default); "
-                        "'core': the same loop in process, bit-identical results, about 2x faster")
+                        "'core': the same loop in process, bit-identical results, about 1.2x faster")
     p.add_argument("--fmu-dir", default=None, help="folder of built FMUs for --backend fmu")
     p.add_argument("--duration", type=float, default=None, help="flight duration [s] (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the final table as one JSON object")

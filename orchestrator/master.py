@@ -147,6 +147,7 @@ class Fmu:
             # packages in processes spawned later (Dask workers inherit sys.path).
             sys.path[:] = [p for p in sys.path if p in path_before]
         self._fresh = True
+        self.closed = False
 
     def vr(self, names: list[str]) -> "ctypes.Array":
         from fmpy.fmi2 import fmi2ValueReference
@@ -205,6 +206,8 @@ class Fmu:
 
     def start(self, params: dict, start_time: float = 0.0) -> None:
         """fmi2Reset (except the first time), set parameters, initialise at ``start_time``."""
+        if self.closed:
+            raise RuntimeError(f"{self.path.name} ({self.fmu.instanceName}) is closed: instantiate it again")
         if not self._fresh:
             self.fmu.reset()
         self._fresh = False
@@ -236,6 +239,9 @@ class Fmu:
         """Terminate and free the instance, then delete the folder the FMU was extracted to (as
         fmpy's simulate_fmu does; the slave's code is imported by then)."""
         import shutil
+        if self.closed:
+            return
+        self.closed = True  # stages and calls on a freed instance would reach freed memory
         try:
             self.fmu.terminate()
         finally:

@@ -171,29 +171,47 @@ def kernel(cache_dir: Path) -> tuple[ctypes.CDLL | None, str]:
     return _KERNELS[key]
 
 
+def user_cache() -> Path:
+    """Where the kernel goes when the FMUs' folder is not writable: $XDG_CACHE_HOME/tedhr-fmu."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tedhr-fmu"
+
+
 def load_kernel(cache_dir: Path) -> tuple[ctypes.CDLL | None, str]:
     """(the C kernel, "") or (None, why the stages run in Python). The library is compiled once
-    into ``cache_dir`` under a name holding its source hash, through a temporary file and an
-    atomic rename (concurrent workers compile it side by side; one file wins, both are good)."""
+    into ``cache_dir`` (else, if that is not writable, :func:`user_cache`) under a name holding its
+    source hash, through a temporary file and an atomic rename (concurrent workers compile it side
+    by side; one file wins, both are good)."""
     if os.environ.get(ENV, "").strip().lower() == "python":
         return None, f"{ENV}=python"
-    from fmus.native import compile_library
     digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
-    lib = Path(cache_dir) / f"fmi2_program-{digest}.so"
-    if not lib.is_file():
-        try:
-            lib.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(prefix=".kernel-", dir=lib.parent) as tmp:
-                out, why = compile_library(SOURCE, Path(tmp) / lib.name, python=False)
-                if out is None:
-                    return None, why
-                os.replace(out, lib)
-            for old in lib.parent.glob("fmi2_program-*.so"):  # builds of earlier sources
-                if old != lib:
-                    old.unlink(missing_ok=True)
-        except OSError as e:
-            return None, f"cannot write the C kernel to {lib.parent}: {e}"
+    name = f"fmi2_program-{digest}.so"
+    folders = [Path(cache_dir), user_cache()]
+    lib = next((d / name for d in folders if (d / name).is_file()), None)
+    why = ""
+    for d in folders if lib is None else ():
+        lib, why = _compile_into(d / name)
+        if lib is not None or not why.startswith("cannot write"):
+            break
+    if lib is None:
+        return None, why
     try:
         return ctypes.CDLL(str(lib)), ""
     except OSError as e:
         return None, f"cannot load {lib}: {e}"
+
+
+def _compile_into(lib: Path) -> tuple[Path | None, str]:
+    from fmus.native import compile_library
+    try:
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix=".kernel-", dir=lib.parent) as tmp:
+            out, why = compile_library(SOURCE, Path(tmp) / lib.name, python=False)
+            if out is None:
+                return None, why
+            os.replace(out, lib)
+        for old in lib.parent.glob("fmi2_program-*.so"):  # builds of earlier sources
+            if old != lib:
+                old.unlink(missing_ok=True)
+    except OSError as e:
+        return None, f"cannot write the C kernel to {lib.parent}: {e}"
+    return lib, ""

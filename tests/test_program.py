@@ -122,9 +122,20 @@ def test_python_runner_flies_the_same_flight_as_the_c_kernel(fmu_dir, monkeypatc
 
 def test_without_a_compiler_the_stages_run_in_python(tmp_path, monkeypatch):
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     lib, why = program.load_kernel(tmp_path / "cache")
     assert lib is None and "compiling fmi2_program.c failed" in why
     assert not list((tmp_path / "cache").glob("*.so"))  # nothing half written
+
+
+def test_kernel_goes_to_the_user_cache_when_the_fmu_folder_is_not_writable(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    blocked = tmp_path / "a-file"
+    blocked.write_text("not a folder")
+    lib, why = program.load_kernel(blocked / "fmus")
+    assert lib is not None, why
+    assert [p.name for p in (tmp_path / "xdg" / "tedhr-fmu").glob("*.so")] == [Path(lib._name).name]
+    assert program.load_kernel(blocked / "fmus")[0] is not None  # found there the next time
 
 
 def test_master_says_when_its_stages_fall_back_to_python(fmu_dir, tmp_path, monkeypatch, capsys):
@@ -134,6 +145,7 @@ def test_master_says_when_its_stages_fall_back_to_python(fmu_dir, tmp_path, monk
     for f in fmu_dir.glob("*.fmu"):
         shutil.copy(f, tmp_path / f.name)
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     system = FmuSystem("fc", tmp_path)
     try:
         assert system.kernel.startswith("Python (compiling fmi2_program.c failed")
@@ -170,3 +182,13 @@ def test_closing_an_fmu_deletes_its_extracted_folder(fmu_dir):
     assert (unzip / "resources").is_dir()
     f.close()
     assert not unzip.exists()
+
+
+def test_a_closed_system_refuses_to_fly(fmu_dir):
+    """After close the instances are freed: flying again is a clear error, not a call into freed
+    memory, and closing twice is harmless."""
+    system = FmuSystem("fc", fmu_dir)
+    system.close()
+    system.close()
+    with pytest.raises(RuntimeError, match=r"TedhrPlant.fmu \(plant\) is closed: instantiate it again"):
+        system.fly(apply_overrides(load_scenario("hover"), seed=1, duration=0.5))

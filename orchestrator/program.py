@@ -183,7 +183,10 @@ def load_kernel(cache_dir: Path) -> tuple[ctypes.CDLL | None, str]:
     by side; one file wins, both are good)."""
     if os.environ.get(ENV, "").strip().lower() == "python":
         return None, f"{ENV}=python"
-    digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
+    try:
+        digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
+    except OSError as e:
+        return None, f"the kernel's source is not installed ({e}); reinstall tedhr-fmu"
     name = f"fmi2_program-{digest}.so"
     folders = [Path(cache_dir), user_cache()]
     lib = next((d / name for d in folders if (d / name).is_file()), None)

@@ -194,7 +194,7 @@ class Fmu:
             return aout.copy()
         return exchange_
 
-    def _raw(self, name: str):
+    def function(self, name: str):
         """A bare ctypes function of the FMU, called without fmpy's per-call Python wrapper (its
         logging hook and status check: done by the callers here) and without argtypes, which halves
         the cost of a call: the callers pass exactly typed ctypes objects (c_void_p component,

@@ -55,7 +55,7 @@ class Link:
         self.aout = np.ctypeslib.as_array(self.bout) if outputs else np.zeros(0)
         self.nin, self.nout = ctypes.c_size_t(len(inputs)), ctypes.c_size_t(len(outputs))
         self.comp = ctypes.c_void_p(fmu.fmu.component)
-        self.functions = {name: fmu._raw(name) for name in CALLS}
+        self.functions = {name: fmu.function(name) for name in CALLS}
 
 
 @dataclass(frozen=True)

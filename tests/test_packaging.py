@@ -4,6 +4,7 @@ bridge's README and example. The wheel against the source tree."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -28,9 +29,15 @@ def _data_files() -> set[str]:
 
 
 def test_wheel_carries_every_package_file(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps",
-                           "-q", "-w", str(tmp_path)],
-                          capture_output=True, text=True, timeout=300)
+    build = ROOT / "build"  # setuptools builds in the tree: leave no build/ behind that was not there
+    had_build = build.exists()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps",
+                               "-q", "-w", str(tmp_path)],
+                              capture_output=True, text=True, timeout=300)
+    finally:
+        if not had_build:
+            shutil.rmtree(build, ignore_errors=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
     (wheel,) = tmp_path.glob("*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())

@@ -34,20 +34,14 @@ def measurement_vector(p: np.ndarray, v: np.ndarray, q: np.ndarray, omega: np.nd
                        noisy: bool, out: np.ndarray) -> None:
     """The measurement of the true state into ``out`` (16,) as [p_m, v_m, euler_m, q_m, omega_m]:
     p + n_p, v + n_v, delta(q) + n_delta, q(delta_m), omega + n_omega with the noise
-    n = [n_p, n_delta, n_v, n_omega] (12,) (Table sim_params). ``noisy = False``: the state itself,
-    q_m = q and euler_m = delta(q) (``n`` unused)."""
+    n = [n_p, n_delta, n_v, n_omega] (12,) (Table sim_params). ``noisy = False`` (n = 0): q_m is
+    q itself, not its round trip through the Euler angles."""
     e = quat_to_euler(q)
     for i in range(3):
-        if noisy:
-            out[i] = p[i] + n[i]
-            out[3 + i] = v[i] + n[6 + i]
-            out[6 + i] = e[i] + n[3 + i]
-            out[13 + i] = omega[i] + n[9 + i]
-        else:
-            out[i] = p[i]
-            out[3 + i] = v[i]
-            out[6 + i] = e[i]
-            out[13 + i] = omega[i]
+        out[i] = p[i] + n[i]
+        out[3 + i] = v[i] + n[6 + i]
+        out[6 + i] = e[i] + n[3 + i]
+        out[13 + i] = omega[i] + n[9 + i]
     qm = euler_to_quat(out[6:9]) if noisy else q
     for i in range(4):
         out[9 + i] = qm[i]

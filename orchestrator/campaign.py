@@ -155,7 +155,9 @@ def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers
 
 def _execute(store, todo, scenarios, seed, backend, fmu_dir, workers, scheduler, quiet) -> None:
     from dask.distributed import as_completed
+    from .worker_plugin import FreeFmusAtClose
     client, cluster = _client(workers, scheduler)
+    client.register_plugin(FreeFmusAtClose())
     t0 = time.perf_counter()
     n_done = 0
     try:

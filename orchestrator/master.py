@@ -28,6 +28,7 @@ from __future__ import annotations
 import atexit
 import ctypes
 import json
+import multiprocessing.util
 import sys
 import zipfile
 from pathlib import Path
@@ -108,6 +109,38 @@ def indexed(name: str, n: int) -> list[str]:
     return [name] if n == 1 else [f"{name}[{i + 1}]" for i in range(n)]
 
 
+_UNZIP_PREFIX = "tedhr-fmu-"
+_swept = False
+
+
+def _unzip_dir() -> str:
+    """A new folder to extract an FMU to, named after this process (``tedhr-fmu-<pid>-...``).
+    :meth:`Fmu.close` deletes it; a process that was killed cannot, so the first call of every
+    process deletes the folders of processes that no longer run (a killed campaign's workers)."""
+    import os
+    import shutil
+    import tempfile
+    global _swept
+    if not _swept:
+        _swept = True
+        for d in Path(tempfile.gettempdir()).glob(_UNZIP_PREFIX + "*-*"):
+            pid = d.name[len(_UNZIP_PREFIX):].split("-", 1)[0]
+            if pid.isdigit() and not _alive(int(pid)):
+                shutil.rmtree(d, ignore_errors=True)
+    return tempfile.mkdtemp(prefix=f"{_UNZIP_PREFIX}{os.getpid()}-")
+
+
+def _alive(pid: int) -> bool:
+    import os
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
 class Fmu:
     """One FMU instance through fmpy, with preallocated ctypes buffers for fast get/set."""
 
@@ -116,7 +149,7 @@ class Fmu:
         from fmpy.fmi2 import FMU2Slave
         self.path = path
         self.md = read_model_description(str(path))
-        self.unzip = extract(str(path))
+        self.unzip = extract(str(path), unzipdir=_unzip_dir())
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.messages: list[str] = []
 
@@ -478,3 +511,6 @@ def close_all() -> None:
 
 
 atexit.register(close_all)
+# Dask's workers are multiprocessing children, which end with os._exit: atexit never runs there,
+# multiprocessing's exit finalizers do (without this each worker left its FMUs' folders behind)
+multiprocessing.util.Finalize(None, close_all, exitpriority=0)

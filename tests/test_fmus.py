@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -112,6 +113,7 @@ class Loaded:
             self.fmu.terminate()
         finally:
             self.fmu.freeInstance()
+            shutil.rmtree(self.dir, ignore_errors=True)
 
 
 # ------------------------------------------------------------------ model descriptions
@@ -357,7 +359,7 @@ def test_fmu_state_round_trip_is_bit_identical(built, model):
 
 # ------------------------------------------------------------------ errors and version mismatch
 _BAD_SCRIPT = r"""
-import json, sys
+import json, shutil, sys
 sys.path.insert(0, {tests!r})
 from test_fmus import Loaded
 from fmpy.fmi1 import FMICallException
@@ -378,6 +380,7 @@ def attempt(key, path, action):
         res[key]["after_reset"] = f.get("p_r", 3).tolist() if "Reference" in path else f.t
         f.fmu.terminate()
     f.fmu.freeInstance()
+    shutil.rmtree(f.dir, ignore_errors=True)
 
 paths = json.loads({paths!r})
 attempt("mass", paths["TedhrPlant"], lambda f: f.init(mass=-1.0))
@@ -456,7 +459,8 @@ def test_version_mismatch_is_reported(built, tmp_path):
         from fmpy.fmi2 import FMU2Slave
         path = {str(built["TedhrWind"])!r}
         md = read_model_description(path)
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier="TedhrWind")
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path, {str(tmp_path / "unzip")!r}),
+                        modelIdentifier="TedhrWind")
         try:
             fmu.instantiate(loggingOn=True)
             print("LOADED")
@@ -498,7 +502,7 @@ def test_a_c_host_that_is_not_python_runs_the_plant(built, tmp_path):
                     f"-L{libdir}", f"-Wl,-rpath,{libdir}", "-Wl,--no-as-needed", "-l" + ldlib[3:-3]], check=True)
     md = read_model_description(str(built["TedhrPlant"]))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    unzip = Path(extract(str(built["TedhrPlant"])))
+    unzip = Path(extract(str(built["TedhrPlant"]), tmp_path / "unzip"))
     env = {"PATH": "/usr/bin:/bin", "PYTHONHOME": sys.base_prefix,
            "PYTHONPATH": sysconfig.get_paths()["purelib"] + ":" + sysconfig.get_paths()["platlib"]}
     proc = subprocess.run([str(exe), str(unzip / "binaries" / "linux64" / "TedhrPlant.so"), str(unzip / "resources"),

@@ -157,7 +157,7 @@ def test_master_says_when_its_stages_fall_back_to_python(fmu_dir, tmp_path, monk
         system.close()
 
 
-def test_plain_fmpy_host_keeps_its_sys_path(fmu_dir):
+def test_plain_fmpy_host_keeps_its_sys_path(fmu_dir, tmp_path):
     """The FMUs' binary puts the resources folder on sys.path only while it imports the slave: a
     host that instantiates the FMU with plain fmpy finds sys.path as it was (the FMU's copy of the
     project must not shadow the host's packages in later imports or in spawned Dask workers)."""
@@ -165,7 +165,7 @@ def test_plain_fmpy_host_keeps_its_sys_path(fmu_dir):
     from fmpy.fmi2 import FMU2Slave
     path = fmu_dir / "TedhrWind.fmu"
     md = read_model_description(str(path))
-    unzip = extract(str(path))
+    unzip = extract(str(path), tmp_path / "unzip")
     before = list(sys.path)
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="TedhrWind", instanceName="plain")
     fmu.instantiate()
@@ -192,3 +192,24 @@ def test_a_closed_system_refuses_to_fly(fmu_dir):
     system.close()
     with pytest.raises(RuntimeError, match=r"TedhrPlant.fmu \(plant\) is closed: instantiate it again"):
         system.fly(apply_overrides(load_scenario("hover"), seed=1, duration=0.5))
+
+
+def test_folders_of_killed_processes_are_swept(tmp_path, monkeypatch):
+    """A killed process cannot delete the folders its FMUs were extracted to; the next process
+    deletes those of processes that no longer run, and only those."""
+    import os
+    import subprocess
+
+    from orchestrator import master
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
+    monkeypatch.setattr(master, "_swept", False)
+    gone = subprocess.Popen(["true"])
+    gone.wait()  # a pid that no longer runs
+    dead = tmp_path / f"tedhr-fmu-{gone.pid}-abc"
+    live = tmp_path / f"tedhr-fmu-{os.getpid()}-def"
+    other = tmp_path / "tedhr-fmu-notapid"
+    for d in (dead, live, other):
+        (d / "resources").mkdir(parents=True)
+    new = Path(master._unzip_dir())
+    assert not dead.exists() and live.exists() and other.exists()
+    assert new.parent == tmp_path and new.name.startswith(f"tedhr-fmu-{os.getpid()}-")

@@ -45,10 +45,6 @@ _X0 = initial_state()  # the core's default start: parked at the origin, level, 
 _SLICES = {"p_start": P, "v_start": V, "q_start": Q, "omega_start": W}
 
 
-def _vector(v) -> tuple[float, ...]:
-    return tuple(float(x) for x in v)
-
-
 class TedhrPlant(TedhrSlave):
     """Rigid-body TedHR with rotor saturation, aerodynamic force and ground contact."""
 

@@ -30,6 +30,7 @@ import ctypes
 import json
 import multiprocessing.util
 import sys
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Callable
@@ -352,7 +353,9 @@ class FmuSystem:
         lib, why = kernel(d)
         self.kernel = "C" if lib is not None else f"Python ({why})"
         if lib is None and not why.startswith(ENV):
-            _say_once(f"tedhr: the co-simulation stages run in Python, about 1.3 times slower ({why})")
+            # a warning, shown once per process for the same reason (Python's default filter)
+            warnings.warn(f"the co-simulation stages run in Python, about 1.3 times slower ({why})", RuntimeWarning,
+                          stacklevel=2)
 
     def close(self) -> None:
         for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl):
@@ -471,13 +474,6 @@ class FmuSystem:
 
 
 _SYSTEMS: dict[tuple, FmuSystem] = {}
-_SAID: set[str] = set()
-
-
-def _say_once(msg: str) -> None:
-    if msg not in _SAID:
-        _SAID.add(msg)
-        print(msg, file=sys.stderr)
 
 
 def fly_fmus(controller: str, sc: Scenario, fmu_dir: Path | None = None,

@@ -138,19 +138,18 @@ def test_kernel_goes_to_the_user_cache_when_the_fmu_folder_is_not_writable(tmp_p
     assert program.load_kernel(blocked / "fmus")[0] is not None  # found there the next time
 
 
-def test_master_says_when_its_stages_fall_back_to_python(fmu_dir, tmp_path, monkeypatch, capsys):
+def test_master_says_when_its_stages_fall_back_to_python(fmu_dir, tmp_path, monkeypatch):
     """FMUs in a folder without a cached kernel and no compiler: the master flies with the Python
-    runner and says so once on stderr, with the reason."""
+    runner and says so in a RuntimeWarning, with the reason."""
     import shutil
     for f in fmu_dir.glob("*.fmu"):
         shutil.copy(f, tmp_path / f.name)
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    system = FmuSystem("fc", tmp_path)
+    with pytest.warns(RuntimeWarning, match="stages run in Python.*no-such-cc"):
+        system = FmuSystem("fc", tmp_path)
     try:
         assert system.kernel.startswith("Python (compiling fmi2_program.c failed")
-        err = capsys.readouterr().err
-        assert "stages run in Python" in err and "no-such-cc" in err
         r = system.fly(apply_overrides(load_scenario("hover"), seed=1, duration=1.0))
         assert not r.kpis.diverged and len(r.series["t"]) == 100
     finally:

@@ -35,21 +35,32 @@ buffer's address and the same positions and minima, so fmi2GetReal/fmi2SetReal o
 inputs and outputs never enter Python; the buffer is therefore one object for the slave's
 lifetime (:meth:`_index_reals` reuses it, an FMU-state restore copies into it).
 
-FMU state. ``fmi2GetFMUstate`` returns a deep copy of everything that evolves (parameter
-values, inputs, outputs, the core objects with their random generators and integrator
-states, the time); ``fmi2SetFMUstate`` restores it, so a continuation from a restored
-state is bit-identical. The state serialises with :mod:`pickle`.
+FMU state. ``fmi2GetFMUstate`` returns a data-only copy of everything that evolves (parameter
+values, inputs, outputs, the time, the FMI phase, and each core object's evolving state: its
+random generator, noise block, filter and integrator states, via the core's ``get_state``);
+``fmi2SetFMUstate`` rebuilds the core objects from the parameters and sets those states, so a
+continuation from a restored state is bit-identical. It serialises with :mod:`fmus.fmu_state`
+(a versioned struct header, a JSON tree and a float64 block), never with pickle: the bytes a host
+passes to fmi2DeSerializeFMUstate are parsed as data and checked (size, version, GUID, model and
+the tree's shape) before anything is restored; bad bytes give fmi2Error and a message.
+
+Call sequence (FMI 2.0 co-simulation state machine): setupExperiment and enterInitializationMode
+only once after instantiation (or fmi2Reset), exitInitializationMode only in initialisation mode,
+doStep only after it and before fmi2Terminate, at the FMU's current time (a communication point
+behind it, i.e. time going backwards, is refused unless a state was restored). Every call out of
+order returns fmi2Error with a message naming the call and what to do. A step or initialisation
+that would return a non-finite output fails (fmi2Error, naming the output) instead.
 """
 
 from __future__ import annotations
 
-import copy
 import ctypes
 import dataclasses
 import inspect
+import json
 import math
-import pickle
 import re
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -61,6 +72,7 @@ import tedhr_fmu
 
 from tedhr_fmu.params import TimingParams
 
+from . import fmu_state
 from .units import indexed
 
 AUTHOR = "tedhr-fmu"
@@ -79,6 +91,24 @@ def _balance_wrapper_release(obj: "TedhrSlave") -> None:
     incref.restype = None
     for o in (obj, type(obj), obj.log_queue):
         incref(o)
+
+
+_TIME_TOL = 1e-9
+"""Relative slack of the doStep time check (a master's own sum of steps may differ by rounding)."""
+_GUIDS: dict[str, str] = {}
+
+
+def _manifest_guid(resources: str | None) -> str:
+    """The GUID the build wrote into the FMU's manifest (``""`` outside an FMU or for older builds)."""
+    if not resources:
+        return ""
+    if resources not in _GUIDS:
+        from .stamp import MANIFEST
+        try:
+            _GUIDS[resources] = str(json.loads((Path(resources) / MANIFEST).read_text()).get("guid", ""))
+        except (OSError, ValueError, AttributeError):
+            _GUIDS[resources] = ""
+    return _GUIDS[resources]
 
 
 _FIELD_COMMENT = re.compile(r"^\s+(\w+)\s*:[^=#]+=[^#]*#\s*(.+?)\s*$")
@@ -117,13 +147,23 @@ class TedhrSlave(Fmi2Slave):
     version = tedhr_fmu.__version__
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=TimingParams().duration,
                                            step_size=TimingParams().dt)
+    REQUIRES: tuple[str, ...] = ("numpy",)
+    """Third-party packages this slave imports (measured: tests/test_fmus.py); numba is optional."""
 
     def __init__(self, **kwargs):
+        # our binary (fmus/native) passes the host's fmuGUID: it must be the GUID this build wrote
+        host_guid = kwargs.pop("guid", None)
         super().__init__(**kwargs)
         # pythonfmu's C wrapper passes a 'logger' keyword; ours (fmus/native), the builder and plain
         # Python do not. Only pythonfmu's needs the reference balancing of _fail.
         self._in_wrapper = "logger" in kwargs
+        self._guid = _manifest_guid(self.resources)
+        if host_guid is not None and self._guid and host_guid != self._guid:
+            raise FmuError(f"fmi2Instantiate with fmuGUID {host_guid!r}, but this FMU's modelDescription.xml "
+                           f"has guid {self._guid!r}: the model description and the binary are of different "
+                           "builds; use the FMU as built by `tedhr build-fmus`")
         self._initialized = False
+        self._phase = "instantiated"  # -> "init" -> "step" -> "terminated" (FMI 2.0 co-simulation)
         self._warned: set[str] = set()
         self.time = 0.0
         self._params: dict[str, Any] = {}
@@ -363,21 +403,50 @@ class TedhrSlave(Fmi2Slave):
             raise self._fail(e) from None
 
     # ---------------------------------------------------------------- FMI entry points
+    def _expect(self, call: str, *phases: str) -> None:
+        """Refuse an FMI call out of the FMI 2.0 co-simulation call sequence."""
+        if self._phase not in phases:
+            now = {"instantiated": "right after fmi2Instantiate/fmi2Reset", "init": "in initialisation mode",
+                   "step": "in step mode (after fmi2ExitInitializationMode)",
+                   "terminated": "after fmi2Terminate"}[self._phase]
+            hint = {"terminated": "; call fmi2Reset to start again"}.get(self._phase, "")
+            raise FmuError(f"{call} called {now}; the FMI 2.0 call sequence is fmi2SetupExperiment, "
+                           f"fmi2EnterInitializationMode, fmi2ExitInitializationMode, fmi2DoStep..., "
+                           f"fmi2Terminate{hint}")
+
+    def _check_outputs(self, when: str) -> None:
+        """No output that is not finite leaves the FMU with fmi2OK (e.g. a start velocity of 1e308)."""
+        block = self._out_block
+        if block.size and not np.isfinite(block).all():
+            for name, arr in self._out.items():
+                bad = np.flatnonzero(~np.isfinite(arr))
+                if bad.size:
+                    vname = name if arr.size == 1 else f"{name}[{bad[0] + 1}]"
+                    raise FmuError(f"output {vname} = {float(arr[bad[0]])!r} is not finite {when}: a parameter "
+                                   "or input is outside the range this model can represent")
+
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         def run():
+            self._expect("fmi2SetupExperiment", "instantiated")
             if not math.isfinite(start_time):
                 raise FmuError(f"start time {start_time!r} is not finite")
             self.time = float(start_time)
         self._guard(run)
 
     def enter_initialization_mode(self):
-        pass
+        def run():
+            self._expect("fmi2EnterInitializationMode", "instantiated")
+            self._phase = "init"
+        self._guard(run)
 
     def exit_initialization_mode(self):
         def run():
+            self._expect("fmi2ExitInitializationMode", "init")
             self._build()
             self._initialized = True
             self._update_outputs()
+            self._check_outputs("after initialisation")
+            self._phase = "step"
         self._guard(run)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -394,17 +463,26 @@ class TedhrSlave(Fmi2Slave):
         """doStep with a finite t and a finite h >= 0 (floats), checked by :meth:`do_step` or, before
         it calls this directly, by the FMUs' binary (fmus/native)."""
         try:
-            if not self._initialized:
+            if self._phase != "step":
+                if self._phase == "terminated":
+                    raise FmuError("fmi2DoStep after fmi2Terminate; call fmi2Reset to start again")
                 raise FmuError("fmi2DoStep before fmi2ExitInitializationMode")
+            if t < self.time - _TIME_TOL * max(1.0, abs(self.time)):
+                raise FmuError(f"fmi2DoStep at t = {t!r}, behind the FMU's time {self.time!r}: time cannot go "
+                               "backwards (restore an earlier state with fmi2SetFMUstate first)")
             self._step(t, h)
             self.time = t + h
             self._update_outputs()
+            self._check_outputs(f"at t = {self.time!r}")
             return True
         except Exception as e:  # noqa: BLE001 - every failure becomes a logged, named FMI error
             raise self._fail(e) from None
 
     def terminate(self):
-        pass
+        def run():
+            self._expect("fmi2Terminate", "step", "terminated")
+            self._phase = "terminated"
+        self._guard(run)
 
     def get_real(self, vrs):
         """Fast path: one fancy index of the flat buffer for a list of Real inputs/outputs;
@@ -460,32 +538,108 @@ class TedhrSlave(Fmi2Slave):
         return self._guard(super().set_string, vrs, values)
 
     # ---------------------------------------------------------------- FMU state
-    _STATE = ("_params", "_in", "_out", "_core", "time", "_initialized", "_warned")
+    def _core_state(self) -> dict[str, Any]:
+        """The evolving part of each core object (the rest follows from the parameters)."""
+        return {k: (obj.get_state() if hasattr(obj, "get_state") else None) for k, obj in self._core.items()}
+
+    def _set_core_state(self, states: dict[str, Any]) -> None:
+        for k, obj in self._core.items():
+            if hasattr(obj, "set_state"):
+                obj.set_state(states[k])
+
+    def _state_tree(self) -> dict[str, Any]:
+        """Everything that evolves, as data (arrays copied): see :mod:`fmus.fmu_state`."""
+        return {"params": {k: (list(v) if isinstance(v, list) else v) for k, v in self._params.items()},
+                "inputs": {k: v.copy() for k, v in self._in.items()},
+                "outputs": {k: v.copy() for k, v in self._out.items()},
+                "time": float(self.time), "phase": self._phase, "initialized": bool(self._initialized),
+                "warned": sorted(self._warned), "core": _copy_tree(self._core_state())}
+
+    def _restore(self, tree: dict[str, Any]) -> None:
+        """Apply a state tree of this FMU's structure: parameters, a rebuild of the core objects, their
+        states, then inputs, outputs and time; on any failure the previous state is put back."""
+        if tree.get("phase") not in ("instantiated", "init", "step", "terminated"):
+            raise FmuError(f"FMU state with an unknown phase {tree.get('phase')!r}")
+        before = self._state_tree()
+        try:
+            for k, v in tree["params"].items():
+                kind = self._param_kind[k]
+                self._params[k] = [float(x) for x in v] if kind is tuple else kind(v)
+            self.time = float(tree["time"])
+            for k, v in tree["inputs"].items():
+                self._in[k][:] = v
+            self._build()
+            self._set_core_state(_copy_tree(tree["core"]))
+            for k, v in tree["outputs"].items():
+                self._out[k][:] = v
+            self._phase, self._initialized = tree["phase"], bool(tree["initialized"])
+            self._warned = set(tree["warned"])
+        except Exception:
+            if tree is not before:
+                self._restore(before)
+            raise
 
     def _get_fmu_state(self):
-        return self._guard(lambda: {"tedhr_fmu_state": type(self).__name__,
-                                    "data": copy.deepcopy({a: getattr(self, a) for a in self._STATE})})
+        return self._guard(lambda: {"tedhr_fmu_state": type(self).__name__, "guid": self._guid,
+                                    "data": self._state_tree()})
+
+    def _check_state(self, state) -> dict[str, Any]:
+        """The tree of ``state`` once it is known to be a state of this FMU (model, GUID, structure)."""
+        if not isinstance(state, dict) or "data" not in state:
+            err = state.get("error") if isinstance(state, dict) else None
+            raise FmuError(f"not a {type(self).__name__} FMU state" + (f": {err}" if err else ""))
+        if state.get("tedhr_fmu_state") != type(self).__name__:
+            raise FmuError(f"a state of model {state.get('tedhr_fmu_state')!r}, not of {type(self).__name__}")
+        if state.get("guid") != self._guid:
+            raise FmuError(f"a state of the FMU with GUID {state.get('guid')!r}; this FMU is {self._guid!r} "
+                           "(another build)")
+        fmu_state.conform(self._state_tree(), state["data"], free_length=("state.warned",))
+        return state["data"]
 
     def _set_fmu_state(self, state):
-        def run():
-            if not isinstance(state, dict) or state.get("tedhr_fmu_state") != type(self).__name__:
-                err = state.get("error") if isinstance(state, dict) else None
-                raise FmuError(f"not a {type(self).__name__} FMU state" + (f": {err}" if err else ""))
-            for a, v in copy.deepcopy(state["data"]).items():
-                setattr(self, a, v)
-            self._index_reals()  # the containers are new objects now
-        self._guard(run)
+        self._guard(lambda: self._restore(self._check_state(state)))
 
+    def _serialize_state(self, state) -> bytes:
+        """fmi2SerializeFMUstate (our binary): the :mod:`fmus.fmu_state` bytes of a state."""
+        return self._guard(lambda: fmu_state.encode(state["data"], state["guid"],
+                                                    state["tedhr_fmu_state"]))
+
+    def _deserialize_state(self, data: bytes):
+        """fmi2DeSerializeFMUstate (our binary): ``data`` parsed as data (never executed) and checked
+        against this FMU (size, version, GUID, model, structure); raises, so that the call returns
+        fmi2Error with the reason, on bytes that are not a state of this FMU."""
+        def run():
+            tree, guid, model = fmu_state.decode(data, self._guid, type(self).__name__)
+            state = {"tedhr_fmu_state": model, "guid": guid, "data": tree}
+            self._check_state(state)
+            return state
+        return self._guard(run)
+
+    # pythonfmu's own binary (the fallback) calls these two on the class: the checks then happen
+    # in fmi2SetFMUstate (_check_state) instead of fmi2DeSerializeFMUstate
     @staticmethod
     def _fmu_state_to_bytes(state) -> bytes:
         try:
-            return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+            return fmu_state.encode(state["data"], state["guid"], state["tedhr_fmu_state"])
         except Exception as e:  # noqa: BLE001 - must not raise inside the wrapper (see module doc)
-            return pickle.dumps({"error": f"FMU state not serialisable: {e!r}"})
+            return fmu_state.encode({"error": f"FMU state not serialisable: {e!r}"}, "", "")
 
     @staticmethod
     def _fmu_state_from_bytes(data: bytes):
         try:
-            return pickle.loads(data)
+            tree, guid, model = fmu_state.decode(data, None, None)
+            return {"tedhr_fmu_state": model, "guid": guid, "data": tree}
         except Exception as e:  # noqa: BLE001 - reported by _set_fmu_state
-            return {"error": f"FMU state bytes not readable: {e!r}"}
+            return {"error": f"FMU state bytes not readable: {e}"}
+
+
+def _copy_tree(x: Any) -> Any:
+    """A copy of a state tree: arrays copied, tuples as lists (as the state format carries them),
+    a bit generator's state dict copied."""
+    if isinstance(x, np.ndarray):
+        return x.copy()
+    if isinstance(x, dict):
+        return {k: _copy_tree(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_copy_tree(v) for v in x]
+    return x

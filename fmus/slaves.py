@@ -22,16 +22,19 @@ Timing conventions (co-simulation, doStep(t, h) with any h >= 0):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+# Only what every slave uses is imported here (numpy and numpy-only core modules): each slave
+# imports the rest of the core where it builds its objects, so an FMU needs only the packages it
+# uses (REQUIRES, measured in tests/test_fmus.py): TedhrReference does not import scipy or control.
 from tedhr_fmu._checks import all_finite
-from tedhr_fmu.atmosphere import density
-from tedhr_fmu.controllers import make_controller
-from tedhr_fmu.dynamics import PLANT_OUTPUTS, P, Q, V, W, Plant, initial_state
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, TimingParams, VehicleParams, WindParams
 from tedhr_fmu.references import SCHEDULES, CircleWithTakeoff, RefSample, make_reference
-from tedhr_fmu.sensors import MEASUREMENT_OUTPUTS, Measurement, Sensors
-from tedhr_fmu.wind import WindField
+from tedhr_fmu.sensors import MEASUREMENT_OUTPUTS, Measurement
+
+from pythonfmu.enums import Fmi2Status
 
 from ._base import FmuError, TedhrSlave, field_defaults
 
@@ -41,9 +44,12 @@ SCENARIOS = ("steps", "ramps", "level")
 assert set(SCENARIOS) == set(SCHEDULES)
 
 _TIMING = field_defaults(TimingParams)
-_X0 = initial_state()  # the core's default start: parked at the origin, level, at rest
-_SLICES = {"p_start": P, "v_start": V, "q_start": Q, "omega_start": W}
-
+_X0_PARTS = {"p_start": (0.0, 0.0, 0.0), "v_start": (0.0, 0.0, 0.0), "q_start": Q_IDENTITY,
+             "omega_start": (0.0, 0.0, 0.0)}
+"""The core's default start (dynamics.initial_state()): parked at the origin, level, at rest."""
+MAX_SUBSTEPS = 200_000
+"""Most RK4 steps one TedhrPlant doStep may take (1000 s at the default max_step of 5 ms): a
+longer communication step is refused rather than left to run for minutes."""
 
 class TedhrPlant(TedhrSlave):
     """Rigid-body TedHR with rotor saturation, aerodynamic force and ground contact."""
@@ -52,7 +58,10 @@ class TedhrPlant(TedhrSlave):
                    "wind [m/s] and air density; outputs the state, Euler angles, aerodynamic force and "
                    "the saturated input. World ENU, body FLU, q = [eta, eps1, eps2, eps3].")
 
+    REQUIRES = ("numpy", "scipy")
+
     def _define(self) -> None:
+        from tedhr_fmu.atmosphere import density
         self.add_parameters_from(VehicleParams)
         self.add_parameter("max_step", float(_TIMING["max_step"]),
                            "TimingParams.max_step: largest RK4 step of the plant [s]")
@@ -60,7 +69,7 @@ class TedhrPlant(TedhrSlave):
                               ("v_start", 3, "initial velocity, world ENU [m/s]"),
                               ("q_start", 4, "initial attitude quaternion (normalised)"),
                               ("omega_start", 3, "initial body angular velocity [rad/s]")):
-            self.add_parameter(name, tuple(float(x) for x in _X0[_SLICES[name]]), desc)
+            self.add_parameter(name, tuple(float(x) for x in _X0_PARTS[name]), desc)
         self.add_input("u", 6, "squared rotor spin rates (unbounded; saturated here)")
         self.add_input("wind", 3, "wind velocity, world ENU")
         self.add_input("rho", 1, "air density", start=(density(0.0),))
@@ -71,9 +80,11 @@ class TedhrPlant(TedhrSlave):
         self.add_output("euler", 3, "ZYX Euler angles [phi, theta, psi]")
         self.add_output("f_aero", 3, "aerodynamic force at the current state and wind, world ENU")
         self.add_output("u_applied", 6, "saturated input acting on the vehicle")
+        from tedhr_fmu.dynamics import PLANT_OUTPUTS
         assert list(self._out) == list(PLANT_OUTPUTS)  # the order dynamics.plant_outputs writes
 
     def _build(self) -> None:
+        from tedhr_fmu.dynamics import Plant, initial_state
         try:
             x0 = initial_state(*(self.param(n) for n in ("p_start", "v_start", "q_start", "omega_start")))
         except ValueError as e:
@@ -81,12 +92,24 @@ class TedhrPlant(TedhrSlave):
         self._core["plant"] = Plant(VehicleParams(**self.params_for(VehicleParams)), self.param("max_step"), x0)
 
     def _step(self, t: float, h: float) -> None:
+        plant = self._core["plant"]
+        n = h / plant.max_step
+        if n > MAX_SUBSTEPS:
+            raise FmuError(f"communication step {h!r} s would take {math.ceil(n)} RK4 steps of max_step = "
+                           f"{plant.max_step} s; at most {MAX_SUBSTEPS} per fmi2DoStep: use shorter "
+                           "communication steps")
         # u and wind finite, rho >= 0: every input value was checked when it was set (_set_input)
-        self._core["plant"].advance_checked(h, self._in["u"], self._in["wind"], float(self._in["rho"][0]))
+        plant.advance_checked(h, self._in["u"], self._in["wind"], float(self._in["rho"][0]))
 
     def _update_outputs(self) -> None:
         i = self._in
         self._core["plant"].outputs(i["u"], i["wind"], float(i["rho"][0]), self._out_block)
+
+    def _core_state(self) -> dict:
+        return {"plant": self._core["plant"].x.copy()}  # the integrator state; the rest is parameters
+
+    def _set_core_state(self, states: dict) -> None:
+        self._core["plant"].x = np.array(states["plant"], dtype=float)
 
     _INPUT_MINIMA = {"rho": (0.0, "allowed a density >= 0 [kg/m3]")}
 
@@ -98,6 +121,8 @@ class TedhrWind(TedhrSlave):
                    "(world ENU) and the U.S. Standard Atmosphere 1976 density at the vehicle position. "
                    "Outputs after doStep(t, h) are the values at t + h for the input position/velocity.")
 
+    REQUIRES = ("numpy",)
+
     def _define(self) -> None:
         self.add_parameters_from(WindParams)
         self.add_input("p", 3, "vehicle position, world ENU")
@@ -107,6 +132,7 @@ class TedhrWind(TedhrSlave):
         assert list(self._out) == ["wind", "rho"]  # the order _sample writes
 
     def _build(self) -> None:
+        from tedhr_fmu.wind import WindField
         self._core["wind"] = WindField(WindParams(**self.params_for(WindParams)))
         self._sample(self.time)
 
@@ -126,6 +152,8 @@ class TedhrReference(TedhrSlave):
     description = ("TedHR scenario reference: C3 take-off then circle (position and its derivatives up to "
                    "jerk) and the attitude schedule (scenario 0 steps: A/B, 1 ramps: C, 2 level), with the "
                    "Euler-angle derivatives, q_r and the body-rate reference, at the communication time.")
+
+    REQUIRES = ("numpy",)
 
     def _define(self) -> None:
         self.add_parameter("scenario", 0, "attitude schedule: 0 steps (scenarios A, B), 1 ramps (C), 2 level")
@@ -162,6 +190,8 @@ class TedhrSensors(TedhrSlave):
                    "true position, Euler angles, velocity and body rate; q_m is the quaternion of euler_m. "
                    "One draw per doStep; enabled = false passes the state through.")
 
+    REQUIRES = ("numpy",)
+
     def _define(self) -> None:
         self.add_parameters_from(SensorParams)
         self.add_input("p", 3, "true position, world ENU")
@@ -176,6 +206,7 @@ class TedhrSensors(TedhrSlave):
         assert tuple(self._out) == MEASUREMENT_OUTPUTS  # the order measure_into writes
 
     def _build(self) -> None:
+        from tedhr_fmu.sensors import Sensors
         self._core["sensors"] = Sensors(SensorParams(**self.params_for(SensorParams)))
         i = self._in
         self._core["sensors"].measure_into(i["p"], i["v"], i["q"], i["omega"], self._out_block, draw=False)
@@ -215,10 +246,12 @@ class _ControllerSlave(TedhrSlave):
         raise NotImplementedError
 
     def _build(self) -> None:
+        from tedhr_fmu.controllers import make_controller
         vehicle = VehicleParams(**self.params_for(VehicleParams))
         gains = self.GAINS(**self.params_for(self.GAINS))
         self._core["ctrl"] = make_controller(self._controller_name(), vehicle, gains, self.param("rate"))
         self._out["u"][:] = 0.0
+        self._u_valid = self._holding = False
 
     def _indexed(self) -> None:
         # views of the inputs, made once per buffer: the controllers read them and keep none
@@ -227,15 +260,50 @@ class _ControllerSlave(TedhrSlave):
         self._ref = RefSample(i["p_r"], i["v_r"], i["a_r"], i["j_r"], i["euler_r"], i["euler_r_dot"],
                               i["euler_r_ddot"], i["q_r"], i["omega_r"], i["omega_r_dot"])
 
+    QUAT_TOL = 1e-3
+    """A quaternion input whose norm is further than this from 1 is not an attitude (e.g. the zeros an
+    SSP master such as fmpy's simulate_ssp feeds before the first exchange)."""
+
     def _step(self, t: float, h: float) -> None:
         ctrl = self._core["ctrl"]
         if h > 0 and abs(h * ctrl.rate - 1.0) > 1e-6:
             self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / ctrl.rate} s: the "
                                    "controller's internal states advance by 1/rate per doStep")
+        bad = [(name, float(np.linalg.norm(self._in[name]))) for name in ("q", "q_r")
+               if abs(float(np.linalg.norm(self._in[name])) - 1.0) > self.QUAT_TOL]
+        if bad:
+            self._hold(t, bad)
+            return
+        self._holding = False
         u = np.asarray(ctrl.step(t, self._meas, self._ref), dtype=float)
         if not all_finite(u):
             raise FmuError(f"output u = {u.tolist()} is not finite at t = {t}")
         self._out["u"][:] = u  # held until the next doStep
+        self._u_valid = True
+
+    def _hold(self, t: float, bad: list[tuple[str, float]]) -> None:
+        """Inputs that are no attitude: keep a safe u (the last valid one, else the hover input) and
+        say so once per episode of bad inputs; the controller is not stepped (its states wait)."""
+        if not getattr(self, "_u_valid", False):
+            from tedhr_fmu.geometry import hover_input
+            self._out["u"][:] = hover_input(VehicleParams(**self.params_for(VehicleParams)))
+            what = "the hover input"
+        else:
+            what = "the last valid u"
+        if not getattr(self, "_holding", False):
+            self._holding = True
+            names = ", ".join(f"{n}[1..4] (norm {norm:.3g})" for n, norm in bad)
+            self.log(f"{type(self).__name__} '{self.instance_name}': at t = {t}, input {names} is not a unit "
+                     f"quaternion; u holds {what} until it is (check the connections: an SSP master may feed "
+                     "0.0 before the first exchange)", Fmi2Status.warning)
+
+    def _core_state(self) -> dict:
+        return {"ctrl": self._core["ctrl"].get_state(), "u_valid": bool(getattr(self, "_u_valid", False)),
+                "holding": bool(getattr(self, "_holding", False))}
+
+    def _set_core_state(self, states: dict) -> None:
+        self._core["ctrl"].set_state(states["ctrl"])
+        self._u_valid, self._holding = bool(states["u_valid"]), bool(states["holding"])
 
 
 class TedhrFC(_ControllerSlave):
@@ -244,6 +312,7 @@ class TedhrFC(_ControllerSlave):
     description = ("TedHR flatness-based controller FC: flatness feed-forward plus LQR feedback, inverted to "
                    "squared spin rates. Inputs: measured state (plant names) and reference (reference names).")
     GAINS = FCGains
+    REQUIRES = ("numpy", "scipy", "control")
 
     def _controller_name(self) -> str:
         return "fc"
@@ -255,6 +324,7 @@ class TedhrHC(_ControllerSlave):
     description = ("TedHR hierarchical controller HC (rate_feedforward = false) or HC+ (true: reference body "
                    "rate feed-forward). Inputs: measured state (plant names) and reference (reference names).")
     GAINS = HCGains
+    REQUIRES = ("numpy", "scipy")
 
     def _controller_name(self) -> str:
         return "hcplus" if self.param("rate_feedforward") else "hc"

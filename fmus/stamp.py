@@ -74,3 +74,55 @@ def check_loaded(manifest: dict) -> str | None:
     return ("tedhr_fmu version mismatch: all pythonfmu FMUs in one process share sys.modules, so this FMU "
             "would run on other code than it was built with; load FMUs of one build only (and/or the same "
             "tedhr_fmu as the host). " + "; ".join(problems))
+
+
+CACHE_ENV = "TEDHR_FMU_CACHE"
+"""Folder of the per-user code cache (default ``$XDG_CACHE_HOME/tedhr-fmu`` or ``~/.cache/tedhr-fmu``);
+``0`` turns the cache off (the FMU then runs from its extraction folder)."""
+
+
+def cache_root() -> Path | None:
+    """The per-user cache folder, or None when turned off."""
+    env = os.environ.get(CACHE_ENV)
+    if env is not None:
+        return None if env.strip() in ("", "0", "off", "no") else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "tedhr-fmu"
+
+
+def stable_copy(resources: str | os.PathLike, manifest: dict) -> Path | None:
+    """A folder holding this FMU's ``tedhr_fmu`` and ``fmus`` at a path that does not change between
+    extractions: ``<cache>/<hash of both>``, copied there once (atomically) from ``resources``.
+
+    Why: numba caches compiled kernels next to their source (``__pycache__``). Every host extracts an
+    FMU to a new folder, so from the extraction folder each new host process would compile again
+    (some 6-7 s of CPU per FMU); from this folder it compiles once per user and code version. The
+    copy is checked against the manifest's hashes on every load; None (use ``resources``) when the
+    cache is off, not writable or its content differs."""
+    root = cache_root()
+    if root is None:
+        return None
+    tag = "-".join(manifest["packages"][name]["hash"][:16] for name in PACKAGES)
+    dest = root / tag
+    try:
+        if not dest.is_dir():
+            root.mkdir(parents=True, exist_ok=True, mode=0o700)
+            import shutil
+            import tempfile
+            tmp = Path(tempfile.mkdtemp(prefix=".part-", dir=root))
+            try:
+                for name in PACKAGES:
+                    for f in package_files(Path(resources) / name):
+                        target = tmp / name / f.relative_to(Path(resources) / name)
+                        target.parent.mkdir(parents=True, exist_ok=True)
+                        shutil.copyfile(f, target)
+                os.rename(tmp, dest)  # atomic; fails if another process was first, which is as good
+            except OSError:
+                shutil.rmtree(tmp, ignore_errors=True)
+        for name in PACKAGES:
+            _cache.pop(str((dest / name).resolve()), None)
+            if package_hash(dest / name) != manifest["packages"][name]["hash"]:
+                return None
+        return dest
+    except OSError:
+        return None

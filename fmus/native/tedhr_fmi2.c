@@ -18,10 +18,12 @@
  * module named by resources/slavemodule.txt, constructed with the keywords instance_name,
  * resources and visible; setup_experiment, enter_initialization_mode,
  * exit_initialization_mode, do_step (a false result is fmi2Discard), terminate,
- * get_/set_{real,integer,boolean,string}, _get_fmu_state, _set_fmu_state, the class methods
- * _fmu_state_to_bytes and _fmu_state_from_bytes, and log_queue (LogMsg: status, category, msg);
+ * get_/set_{real,integer,boolean,string}, _get_fmu_state, _set_fmu_state, _serialize_state and
+ * _deserialize_state (a data-only layout, fmus/fmu_state.py: the bytes a host passes are parsed and
+ * checked by the slave, never unpickled), and log_queue (LogMsg: status, category, msg);
  * optionally _advance(t, h), do_step without its checks of t and h (made here, in C, instead).
- * fmi2Reset constructs a new slave object, as fmi2Instantiate does.
+ * fmi2Reset constructs a new slave object, as fmi2Instantiate does. The slave is constructed with
+ * the keyword guid (the host's fmuGUID) too, and refuses a GUID other than its build's.
  *
  * Python: a host that is a Python process (fmpy, libcosimpy) already has an interpreter; in any
  * other host the library initialises one (never finalised) and needs the CPython shared library
@@ -49,6 +51,7 @@ typedef struct {
     PyObject *do_step;      /* the slave's bound do_step method */
     PyObject *advance;      /* its bound _advance (TedhrSlave: do_step once t, h are checked), or NULL */
     char *instance_name;
+    char *guid;             /* the host's fmuGUID, checked by the slave */
     char *resources;        /* resources folder, a file system path */
     int visible;
     int logging_on;
@@ -312,8 +315,9 @@ out:
 static PyObject *construct(Component *c)
 {
     PyObject *args = PyTuple_New(0);
-    PyObject *kw = Py_BuildValue("{s:s,s:s,s:O}", "instance_name", c->instance_name,
-                                 "resources", c->resources, "visible", c->visible ? Py_True : Py_False);
+    PyObject *kw = Py_BuildValue("{s:s,s:s,s:O,s:s}", "instance_name", c->instance_name,
+                                 "resources", c->resources, "visible", c->visible ? Py_True : Py_False,
+                                 "guid", c->guid);
     PyObject *obj = (args && kw) ? PyObject_Call(c->cls, args, kw) : NULL;
     Py_XDECREF(args);
     Py_XDECREF(kw);
@@ -448,11 +452,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn)
 {
-    (void)fmuGUID;
     Component *c = calloc(1, sizeof *c);
     if (c == NULL)
         return NULL;
     c->instance_name = copy_str(instanceName ? instanceName : "");
+    c->guid = copy_str(fmuGUID ? fmuGUID : "");
     c->logger = functions ? functions->logger : NULL;
     c->env = functions ? functions->componentEnvironment : NULL;
     c->visible = visible;
@@ -460,12 +464,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (fmuType != fmi2CoSimulation) {
         say(c, fmi2Error, "logStatusError", "this FMU supports co-simulation only (fmuType fmi2CoSimulation)");
         free(c->instance_name);
+        free(c->guid);
         free(c);
         return NULL;
     }
     if (fmuResourceLocation == NULL) {
         say(c, fmi2Error, "logStatusError", "fmuResourceLocation is missing: pass the URI of the FMU's resources folder");
         free(c->instance_name);
+        free(c->guid);
         free(c);
         return NULL;
     }
@@ -493,6 +499,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (!ok) {
         free(c->resources);
         free(c->instance_name);
+        free(c->guid);
         free(c);
         return NULL;
     }
@@ -511,6 +518,7 @@ void fmi2FreeInstance(fmi2Component component)
     PyGILState_Release(gil);
     free(c->resources);
     free(c->instance_name);
+    free(c->guid);
     free(c);
 }
 
@@ -840,16 +848,16 @@ fmi2Status fmi2FreeFMUstate(fmi2Component component, fmi2FMUstate *FMUstate)
     LEAVE();
 }
 
-/* The pickled state (cached in the State): a new reference to bytes, or NULL with a log message. */
+/* The serialised state (cached in the State): a new reference to bytes, or NULL with a Python error. */
 static PyObject *state_bytes(Component *c, State *st)
 {
     if (st->bytes == NULL) {
-        PyObject *b = PyObject_CallMethod(c->cls, "_fmu_state_to_bytes", "(O)", st->state);
+        PyObject *b = PyObject_CallMethod(c->slave, "_serialize_state", "(O)", st->state);
         if (b == NULL)
             return NULL;
         if (!PyBytes_Check(b)) {
             Py_DECREF(b);
-            PyErr_SetString(PyExc_TypeError, "_fmu_state_to_bytes did not return bytes");
+            PyErr_SetString(PyExc_TypeError, "_serialize_state did not return bytes");
             return NULL;
         }
         st->bytes = b;
@@ -898,7 +906,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component component, const fmi2Byte seria
 {
     ENTER(c);
     PyObject *b = PyBytes_FromStringAndSize(serializedState, (Py_ssize_t)size);
-    PyObject *s = b ? PyObject_CallMethod(c->cls, "_fmu_state_from_bytes", "(O)", b) : NULL;
+    PyObject *s = b ? PyObject_CallMethod(c->slave, "_deserialize_state", "(O)", b) : NULL;
     if (s == NULL) {
         Py_XDECREF(b);
         status_ = fail(c, "fmi2DeSerializeFMUstate");

@@ -23,8 +23,8 @@ definition omega = W(delta) delta' the slot is W(delta) delta' (a typo we correc
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
-import control
 import numpy as np
 
 from ..geometry import allocation
@@ -37,14 +37,35 @@ from ..sensors import Measurement
 
 
 def lqr_gain(vehicle: VehicleParams, gains: FCGains) -> np.ndarray:
-    """K_f (6 x 12) of the LQR on eqn:model:ss:full at hover, weights of ``gains``."""
+    """K_f (6 x 12) of the LQR on eqn:model:ss:full at hover, weights of ``gains`` (a new array).
+
+    Only this function needs python-control: it is imported here, not with the package, so that
+    what does not compute an LQR gain (the other controllers, every FMU but TedhrFC) runs without
+    it. The gain depends on the mass, the inertia and the six weights only: it is cached on them
+    (a campaign or an FMU reset rebuilds FC with the same values many times)."""
+    J = np.asarray(vehicle.J, dtype=float)
+    key = (float(vehicle.mass), tuple(J.reshape(-1).tolist()), float(gains.q_p), float(gains.q_v),
+           float(gains.q_att), float(gains.q_omega), float(gains.r_f), float(gains.r_tau))
+    return _lqr_gain(key).copy()
+
+
+@lru_cache(maxsize=64)
+def _lqr_gain(key: tuple) -> np.ndarray:
+    try:
+        import control
+    except ImportError as e:
+        raise ImportError(f"the FC controller's LQR gain needs the Python package 'control' (python-control, "
+                          f"`pip install control`), which cannot be imported here: {e}") from None
+    mass, J, q_p, q_v, q_att, q_omega, r_f, r_tau = key
     Z, I = np.zeros((3, 3)), np.eye(3)
     A = np.block([[Z, I, Z, Z], [Z, Z, Z, Z], [Z, Z, Z, I], [Z, Z, Z, Z]])
-    B = np.block([[Z, Z], [I / vehicle.mass, Z], [Z, Z], [Z, np.linalg.inv(vehicle.J)]])
-    Q = np.diag(np.repeat([gains.q_p, gains.q_v, gains.q_att, gains.q_omega], 3))
-    R = np.diag(np.repeat([gains.r_f, gains.r_tau], 3))
+    B = np.block([[Z, Z], [I / mass, Z], [Z, Z], [Z, np.linalg.inv(np.reshape(J, (3, 3)))]])
+    Q = np.diag(np.repeat([q_p, q_v, q_att, q_omega], 3))
+    R = np.diag(np.repeat([r_f, r_tau], 3))
     K, _, _ = control.lqr(A, B, Q, R)
-    return np.asarray(K)
+    K = np.asarray(K, dtype=float)
+    K.setflags(write=False)  # shared by every caller with these values: lqr_gain hands out copies
+    return K
 
 
 @jit

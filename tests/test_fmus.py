@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import shlex
 import shutil
 import subprocess
 import sys
@@ -478,10 +479,19 @@ def test_version_mismatch_is_reported(built, tmp_path):
     assert "version mismatch" in proc.stdout + proc.stderr
 
 
+def _readme_native_recipe() -> list[str]:
+    """The shell lines of the README's native-host recipe (the ```sh block after "Native hosts")."""
+    text = (Path(__file__).parent.parent / "README.md").read_text()
+    block = text.split("- Native hosts", 1)[1].split("```sh", 1)[1].split("```", 1)[0]
+    return [line.strip() for line in block.strip().splitlines()]
+
+
 def test_a_c_host_that_is_not_python_runs_the_plant(built, tmp_path):
-    """A C program (as Simulink or OpenModelica are) loads the plant's binary with dlopen: the
-    binary starts its own interpreter, a bad mass is fmi2Error, fmi2Reset recovers, and 0.1 s
-    with the rotors off from 10 m equals the core plant's free fall."""
+    """A C program (as Simulink or OpenModelica are), built without libpython, loads the plant's
+    binary with dlopen under the README's recipe run as written (LD_PRELOAD, PYTHONHOME,
+    PYTHONPATH from the venv's interpreter): the binary starts its own interpreter, a bad mass is
+    fmi2Error, fmi2Reset recovers, and 0.1 s with the rotors off from 10 m equals the core
+    plant's free fall."""
     import shutil
     import sysconfig
 
@@ -491,23 +501,26 @@ def test_a_c_host_that_is_not_python_runs_the_plant(built, tmp_path):
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler")
+    if not (sysconfig.get_config_var("LDLIBRARY") or "").endswith(".so"):
+        pytest.skip("this Python has no shared libpython to preload")
     exe = tmp_path / "host"
-    libdir = sysconfig.get_config_var("LIBDIR")
-    ldlib = sysconfig.get_config_var("LDLIBRARY") or ""
-    if not ldlib.endswith(".so"):
-        pytest.skip("this Python has no shared libpython to link a host against")
-    # linked with libpython (what LD_PRELOAD does for a tool one cannot relink): the FMU binary needs its symbols
+    # not linked with libpython: the preload of the recipe provides the Python C API symbols
     subprocess.run([cc, "-O1", "-o", str(exe), str(Path(__file__).parent / "c_host" / "host.c"),
-                    "-I" + str(Path(fmpy.__file__).parent / "c-code"), "-ldl",
-                    f"-L{libdir}", f"-Wl,-rpath,{libdir}", "-Wl,--no-as-needed", "-l" + ldlib[3:-3]], check=True)
+                    "-I" + str(Path(fmpy.__file__).parent / "c-code"), "-ldl"], check=True)
     md = read_model_description(str(built["TedhrPlant"]))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     unzip = Path(extract(str(built["TedhrPlant"]), tmp_path / "unzip"))
-    env = {"PATH": "/usr/bin:/bin", "PYTHONHOME": sys.base_prefix,
-           "PYTHONPATH": sysconfig.get_paths()["purelib"] + ":" + sysconfig.get_paths()["platlib"]}
-    proc = subprocess.run([str(exe), str(unzip / "binaries" / "linux64" / "TedhrPlant.so"), str(unzip / "resources"),
-                           md.guid, str(vr["p[3]"]), str(vr["mass"]), str(vr["p_start[3]"])],
-                          capture_output=True, text=True, timeout=120, env=env)
+    args = [str(unzip / "binaries" / "linux64" / "TedhrPlant.so"), str(unzip / "resources"),
+            md.guid, str(vr["p[3]"]), str(vr["mass"]), str(vr["p_start[3]"])]
+    without = subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=120)
+    assert "undefined symbol" in without.stdout, without.stdout  # the preload is what makes it load
+    lines = _readme_native_recipe()
+    assert lines[0].startswith("PY=") and lines[-1] == "your-tool ...", lines
+    venv_python = Path(sys.prefix) / "bin" / "python"
+    assert venv_python.exists()
+    script = "\n".join([f"PY={venv_python}", *lines[1:-1], " ".join(map(shlex.quote, [str(exe), *args]))])
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "TEDHR_FMU_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.run(["bash", "-euc", script], capture_output=True, text=True, timeout=180, env=env)
     out = proc.stdout
     assert proc.returncode == 0, out + proc.stderr[-2000:]
     assert "BAD 3" in out and "RESET 0" in out, out
@@ -519,6 +532,12 @@ def test_a_c_host_that_is_not_python_runs_the_plant(built, tmp_path):
     assert "STEP 0" in out
     assert z == core.p[2]
     assert z == pytest.approx(10.0 - 0.5 * VehicleParams().gravity * 0.1 ** 2, abs=1e-3)
+    if sys.prefix != sys.base_prefix:  # from a venv, the old recipe (PYTHONHOME = the venv) aborts
+        old = script.replace('export PYTHONHOME="$("$PY" -c \'import sys; print(sys.base_prefix)\')"',
+                             f"export PYTHONHOME={sys.prefix}")
+        assert old != script
+        bad = subprocess.run(["bash", "-euc", old], capture_output=True, text=True, timeout=120, env=env)
+        assert bad.returncode != 0 and "encodings" in bad.stderr + bad.stdout
 
 
 @pytest.mark.parametrize("model", ["TedhrPlant", "TedhrWind", "TedhrSensors", "TedhrHC"])
@@ -593,3 +612,152 @@ def test_binary_status_strings_and_unsupported_calls(built):
         assert g.fmu.getInteger([g.vr["seed"]]) == [42]
     finally:
         g.close()
+
+
+# ------------------------------------------------------------------ hostile hosts (issue 13)
+def _errors(f: Loaded) -> str:
+    return " | ".join(m for st, m in f.logs if st >= 3)
+
+
+class _Marker:
+    """A pickle that creates a file when unpickled: what a crafted FMU state could do."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_deserialize_refuses_pickles_and_foreign_bytes(built, tmp_path):
+    """fmi2DeSerializeFMUstate parses data only: a crafted pickle is refused with fmi2Error and
+    never executed; truncated bytes, another format version, another model's and another build's
+    states are refused too, each with a message; a genuine state still restores."""
+    import pickle
+    marker = tmp_path / "pwned"
+    f, w = Loaded(built["TedhrPlant"]), Loaded(built["TedhrWind"])
+    try:
+        f.init()
+        w.init()
+        good = f.fmu.serializeFMUstate(f.fmu.getFMUstate())
+        foreign = w.fmu.serializeFMUstate(w.fmu.getFMUstate())
+        guid = md_guid = f.md.guid.encode()
+        other_build = good.replace(md_guid, md_guid[:-2] + (b"00" if md_guid[-2:] != b"00" else b"11"))
+        assert other_build != good
+        version2 = good[:8] + (2).to_bytes(2, "little") + good[10:]
+        cases = {"pickle": (pickle.dumps({"x": _Marker(str(marker))}), "not a TedHR FMU state"),
+                 "truncated": (good[:-9], "size"), "version": (version2, "version 2"),
+                 "other model": (foreign, "TedhrWind"), "other build": (other_build, "GUID"),
+                 "empty": (b"\0" * 4, "too short")}
+        for name, (blob, words) in cases.items():
+            f.logs.clear()
+            with pytest.raises(FMICallException):
+                f.fmu.deSerializeFMUstate(blob)
+            assert words in _errors(f), (name, f.logs)
+        assert not marker.exists()  # the pickle was never loaded
+        assert guid in good
+        state = f.fmu.deSerializeFMUstate(good)
+        f.fmu.setFMUstate(state)
+        f.fmu.freeFMUstate(state)
+    finally:
+        f.close()
+        w.close()
+
+
+def test_fmi_call_sequence_is_enforced(built):
+    f = Loaded(built["TedhrReference"])
+    try:
+        with pytest.raises(FMICallException):
+            f.fmu.exitInitializationMode()  # without enterInitializationMode
+        assert "fmi2ExitInitializationMode called right after fmi2Instantiate" in _errors(f)
+        f.init()
+        f.step(0.01)
+        f.step(0.01)
+        f.logs.clear()
+        with pytest.raises(FMICallException):
+            f.fmu.doStep(0.0, 0.01)  # back to t = 0 after two steps
+        assert "time cannot go backwards" in _errors(f)
+        f.fmu.doStep(0.02, 0.01)  # the FMU's own time is fine
+        f.fmu.terminate()
+        f.logs.clear()
+        with pytest.raises(FMICallException):
+            f.fmu.doStep(0.03, 0.01)
+        assert "fmi2DoStep after fmi2Terminate" in _errors(f)
+        f.fmu.reset()  # and the instance is usable again
+        f.init()
+        f.step(0.01)
+    finally:
+        f.fmu.freeInstance()
+        shutil.rmtree(f.dir, ignore_errors=True)
+
+
+@pytest.mark.parametrize("model, params, output", [
+    ("TedhrPlant", {"p_start": [0.0, 0.0, 1.0], "v_start": [1e308, 0.0, 0.0]}, "output p[1]"),
+    ("TedhrReference", {"radius": 1e308}, "output "),
+])
+def test_non_finite_outputs_are_never_returned_with_ok(built, model, params, output):
+    f = Loaded(built[model])
+    try:
+        with pytest.raises(FMICallException):
+            f.init(**params)
+            for _ in range(500):  # the reference reaches the circle after take-off
+                f.step(0.1)
+        assert output in _errors(f) and "is not finite" in _errors(f), f.logs
+    finally:
+        f.close()
+
+
+def test_plant_refuses_a_step_it_could_not_finish(built):
+    """doStep(0, 1e6) would take 2e8 RK4 steps (it hung): refused at once, the instance unharmed."""
+    f = Loaded(built["TedhrPlant"])
+    try:
+        f.init(p_start=[0.0, 0.0, 1.0])
+        with pytest.raises(FMICallException):
+            f.fmu.doStep(0.0, 1e6)
+        assert "at most 200000 per fmi2DoStep" in _errors(f)
+        f.fmu.doStep(0.0, 0.01)
+        assert f.get("p", 3)[2] < 1.0  # falls with the rotors off
+    finally:
+        f.close()
+
+
+def test_instantiate_refuses_another_guid(built):
+    md = read_model_description(str(built["TedhrSensors"]))
+    d = extract(str(built["TedhrSensors"]))
+    logs = []
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, st, cat, msg: logs.append(msg.decode()))
+    from fmpy.fmi1 import calloc, free
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    try:
+        fmu = FMU2Slave(guid="{00000000-0000-0000-0000-000000000000}", unzipDirectory=d,
+                        modelIdentifier="TedhrSensors", instanceName="g")
+        with pytest.raises(Exception, match="instantiate"):
+            fmu.instantiate(callbacks=cb, loggingOn=True)
+        assert any("fmuGUID" in m and md.guid in m for m in logs), logs
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.mark.parametrize("model", ["TedhrHC", "TedhrFC"])
+def test_controller_holds_a_safe_u_on_a_zero_quaternion(built, model):
+    """What fmpy's simulate_ssp does at the first step (every input 0.0): no NaN, a warning naming
+    the input, u = the hover input; then the last valid u while the inputs stay bad."""
+    f = Loaded(built[model])
+    try:
+        f.init()
+        f.set(q=[0.0] * 4, q_r=[0.0] * 4)
+        f.step(0.01)
+        np.testing.assert_allclose(f.get("u", 6), hover_input(VehicleParams()), rtol=1e-12)
+        warn = [m for st, m in f.logs if st == 1]
+        assert any("input q[1..4] (norm 0)" in m and "q_r[1..4]" in m for m in warn), f.logs
+        f.set(q=[1.0, 0, 0, 0], q_r=[1.0, 0, 0, 0], p_r=[0.0, 0.0, 1.0])
+        f.step(0.01)
+        u_ok = f.get("u", 6)
+        assert np.all(np.isfinite(u_ok)) and not np.allclose(u_ok, hover_input(VehicleParams()))
+        f.set(q=[2.0, 0, 0, 0])
+        f.step(0.01)
+        np.testing.assert_array_equal(f.get("u", 6), u_ok)  # held
+    finally:
+        f.close()

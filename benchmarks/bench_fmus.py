@@ -9,6 +9,14 @@ WindField.sample, Reference.sample, Sensors.measure, controller.step); the rest 
 adapter: the FMI C wrapper, ctypes in fmpy and the slave's Python bookkeeping.
 
     python benchmarks/bench_fmus.py [--n 2000] [--fmus DIR]
+    python benchmarks/bench_fmus.py --start 3 [--fmus DIR]   # fresh host processes instead
+
+``--start N``: N fresh host processes one after another, each loading the five FMUs of the HC
+loop through fmpy from new extraction folders (as every new fmpy or libcosim process does) and
+taking one step of each; printed per process: wall time and CPU time (children's user + system,
+the sturdier figure on a shared machine). The FMUs' per-user code cache (``TEDHR_FMU_CACHE``,
+fmus/stamp.py) starts empty in a temporary folder, so process 1 compiles numba's kernels and
+later ones reuse them; FMUs built before the cache existed compile in every process.
 """
 
 from __future__ import annotations
@@ -148,16 +156,62 @@ PARAMS = {"TedhrPlant": {"p_start[3]": 1.0}, "TedhrWind": {"w20": 10.0, "seed": 
           "TedhrReference": {}, "TedhrSensors": {"seed": 1}, "TedhrFC": {}, "TedhrHC": {}}
 
 
+_HOST = """
+import os, shutil, sys, tempfile
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+dirs = []
+for path in sys.argv[1:]:
+    md = read_model_description(path)
+    d = extract(path, tempfile.mkdtemp())
+    dirs.append(d)
+    f = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier, instanceName="x")
+    f.instantiate()
+    f.setupExperiment(startTime=0.0)
+    f.enterInitializationMode()
+    f.exitInitializationMode()
+    f.doStep(0.0, 0.01)
+for d in dirs:  # only now: the FMUs of one build share the code imported from the first folder
+    shutil.rmtree(d, ignore_errors=True)
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+def host_start(folder: Path, runs: int, cache: Path) -> list[tuple[float, float]]:
+    """(wall, CPU) seconds of ``runs`` fresh host processes loading the HC loop's FMUs (see module doc)."""
+    import os
+    import resource
+    import subprocess
+    import sys
+    fmus = [str(folder / f"{m}.fmu") for m in ("TedhrReference", "TedhrSensors", "TedhrHC", "TedhrPlant", "TedhrWind")]
+    env = dict(os.environ, TEDHR_FMU_CACHE=str(cache))
+    out = []
+    for _ in range(runs):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", _HOST, *fmus], check=True, env=env, cwd=tempfile.gettempdir())
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        out.append((wall, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--fmus", default=None, help="folder with built FMUs (default: build into a temp folder)")
+    ap.add_argument("--start", type=int, default=0, metavar="N", help="time N fresh host processes instead")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(args.fmus) if args.fmus else Path(tmp)
         if not args.fmus:
             from fmus.build import build_all
             build_all(folder)
+        if args.start:
+            for k, (wall, cpu) in enumerate(host_start(folder, args.start, Path(tmp) / "cache"), 1):
+                print(f"host process {k}: {wall:.2f} s wall, {cpu:.2f} s CPU (5 FMUs loaded, one step each)")
+            return
         core = _core_calls()
         print(f"round trip = setReal(inputs) + doStep({H}) + getReal(outputs), best of 3 x {args.n} calls;")
         print("'fmpy API': FMU2Slave.setReal/getReal with Python lists; 'bare': preallocated ctypes arrays and")

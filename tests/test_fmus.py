@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shlex
 import shutil
 import subprocess
@@ -365,6 +366,7 @@ sys.path.insert(0, {tests!r})
 from test_fmus import Loaded
 from fmpy.fmi1 import FMICallException
 import math
+import os
 res = {{}}
 
 def attempt(key, path, action):
@@ -761,3 +763,88 @@ def test_controller_holds_a_safe_u_on_a_zero_quaternion(built, model):
         np.testing.assert_array_equal(f.get("u", 6), u_ok)  # held
     finally:
         f.close()
+
+
+# ------------------------------------------------------------------ what a host needs (issue 14)
+_HOST_SCRIPT = r"""
+import json, os, sys
+for name in {blocked!r}:
+    sys.modules[name] = None  # as if not installed: its import fails
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+logs = []
+cb = fmi2CallbackFunctions()
+cb.logger = fmi2CallbackLoggerTYPE(lambda e, i, st, c, m: logs.append(m.decode()))
+path = {path!r}
+md = read_model_description(path)
+f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path, {unzip!r}), modelIdentifier=md.coSimulation.modelIdentifier,
+              instanceName="x")
+try:
+    f.instantiate(callbacks=cb, loggingOn=True)
+    f.setupExperiment(startTime=0.0)
+    f.enterInitializationMode()
+    f.exitInitializationMode()
+    f.doStep(0.0, 0.01)
+    ok = True
+except Exception:
+    ok = False
+third = sorted(m for m in ("numpy", "scipy", "control", "numba") if sys.modules.get(m) is not None)
+print(json.dumps({{"ok": ok, "modules": third, "logs": logs}}))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+def _fresh_host(path: Path, tmp: Path, blocked: tuple[str, ...] = (), env: dict | None = None) -> dict:
+    script = _HOST_SCRIPT.format(blocked=list(blocked), path=str(path), unzip=str(tmp / f"unzip-{len(list(tmp.iterdir()))}"))
+    e = dict(os.environ, TEDHR_JIT="0", TEDHR_FMU_CACHE=str(tmp / "cache"), **(env or {}))
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                          env=e, cwd=str(tmp))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_each_fmu_imports_only_what_its_manifest_requires(built, model, tmp_path):
+    """Measured in a fresh host process without numba (optional: the kernels then run as plain
+    Python; when installed, numba itself imports scipy if present): the third-party packages
+    imported by loading, initialising and stepping the FMU are exactly its manifest's requirements."""
+    from fmus import slaves
+    with zipfile.ZipFile(built[model]) as z:
+        manifest = json.loads(z.read("resources/tedhr_manifest.json"))
+    assert manifest["requirements"] == list(getattr(slaves, model).REQUIRES) and manifest["optional"] == ["numba"]
+    assert manifest["guid"] == read_model_description(str(built[model])).guid
+    got = _fresh_host(built[model], tmp_path, blocked=("numba",))
+    assert got["ok"], got["logs"]
+    assert got["modules"] == sorted(manifest["requirements"]), got
+    if model != "TedhrFC":
+        assert "control" not in got["modules"]
+
+
+def test_a_missing_requirement_is_named_in_the_log(built, tmp_path):
+    """Without python-control, TedhrReference and TedhrHC still run; TedhrFC refuses to instantiate
+    with a log message naming the package (libcosim shows no more than that it failed)."""
+    for model in ("TedhrReference", "TedhrHC"):
+        assert _fresh_host(built[model], tmp_path, blocked=("control",))["ok"]
+    got = _fresh_host(built["TedhrFC"], tmp_path, blocked=("control",))
+    assert not got["ok"]
+    assert any("needs the Python package(s) 'control'" in m and "pip install control" in m for m in got["logs"]), got
+
+
+def test_numba_cache_survives_new_extractions(built, tmp_path):
+    """Two fresh host processes, each extracting the FMU to a new folder: the second compiles
+    nothing (numba loads every kernel from the per-user cache the first one filled)."""
+    pytest.importorskip("numba")
+    debug = {"TEDHR_JIT": "1", "NUMBA_DEBUG_CACHE": "1"}
+
+    def run() -> str:
+        script = _HOST_SCRIPT.format(blocked=[], path=str(built["TedhrReference"]),
+                                     unzip=str(tmp_path / f"unzip-{len(list(tmp_path.iterdir()))}"))
+        e = dict(os.environ, TEDHR_FMU_CACHE=str(tmp_path / "cache"), **debug)
+        proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                              env=e, cwd=str(tmp_path))
+        assert proc.returncode == 0 and json.loads(proc.stdout.strip().splitlines()[-1])["ok"], proc.stderr[-2000:]
+        return proc.stdout
+    first, second = run(), run()
+    assert "[cache] data saved" in first  # compiled once ...
+    assert "[cache] data loaded" in second and "[cache] data saved" not in second  # ... and reused

@@ -60,17 +60,79 @@ def default_fmu_dir() -> Path:
 
 
 def is_current(fmu: Path) -> bool:
-    """True when the FMU carries the same tedhr_fmu and fmus code as this process imports."""
+    """True when the FMU carries the same tedhr_fmu and fmus code as this process imports and its
+    model description is the one that code declares (see :func:`fmu_problem`)."""
+    return fmu_problem(fmu) is None
+
+
+def _expected_variables(model: str) -> tuple:
+    """(name, valueReference, causality, variability, type) of every variable the slave class of
+    ``model`` in this process declares: what the FMU's modelDescription.xml must say."""
+    if model not in _EXPECTED:
+        from fmus import slaves
+        slave = getattr(slaves, model)(instance_name="check")
+        _EXPECTED[model] = tuple((v.name, int(v.value_reference), v.causality.name, v.variability.name,
+                                  type(v).__name__) for v in slave.vars.values())
+    return _EXPECTED[model]
+
+
+_EXPECTED: dict[str, tuple] = {}
+
+
+def fmu_problem(fmu: Path) -> str | None:
+    """None when ``fmu`` is fit to use, else what is wrong with it, in words.
+
+    Checked before an FMU is used, besides the code hash of its manifest: a readable zip with
+    only relative member paths, a modelDescription.xml whose model identifier is the file's
+    model, whose GUID is the one the build wrote into the manifest and whose variables (names,
+    valueReferences, causality, variability, type) are those the slave class declares (a
+    description with swapped valueReferences would otherwise run, wrongly), and a binary for
+    this platform."""
     import fmus
     import tedhr_fmu
+    from fmus import native
     from fmus.stamp import MANIFEST, package_hash
+    from xml.etree import ElementTree as ET
+    model = fmu.stem
     try:
         with zipfile.ZipFile(fmu) as z:
+            names = z.namelist()
+            bad = [n for n in names if n.startswith(("/", "\\")) or ".." in Path(n).parts or ":" in n.split("/")[0]]
+            if bad:
+                return f"{fmu.name} holds a file outside the FMU's folder ({bad[0]!r}): refused, not extracted"
             manifest = json.loads(z.read(f"resources/{MANIFEST}"))
-        return all(manifest["packages"][m.__name__]["hash"] == package_hash(Path(m.__file__).parent)
-                   for m in (tedhr_fmu, fmus))
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-        return False
+            md = ET.fromstring(z.read("modelDescription.xml"))
+            lib = f"binaries/{native.platform_folder()}/{model}.so"
+            if lib not in names or z.getinfo(lib).file_size == 0:
+                return f"{fmu.name} has no binary {lib} for this platform"
+    except KeyError as e:
+        return f"{fmu.name} lacks {e.args[0]}" if e.args else f"{fmu.name} is incomplete"
+    except (OSError, zipfile.BadZipFile, ValueError) as e:
+        return f"{fmu.name} is not a readable FMU ({e})"
+    for m in (tedhr_fmu, fmus):
+        if manifest.get("packages", {}).get(m.__name__, {}).get("hash") != package_hash(Path(m.__file__).parent):
+            return f"{fmu.name} carries other {m.__name__} code than this installation (out of date)"
+    cs = md.find("CoSimulation")
+    ident = cs.get("modelIdentifier") if cs is not None else None
+    if ident != model:
+        return f"{fmu.name}: modelIdentifier {ident!r} in modelDescription.xml, expected {model!r}"
+    if manifest.get("guid") != md.get("guid"):
+        return (f"{fmu.name}: modelDescription.xml guid {md.get('guid')!r} is not the build's "
+                f"{manifest.get('guid')!r} (the description was replaced or edited)")
+    if model not in MODELS:
+        return f"{fmu.name}: unknown model {model!r}; known: {', '.join(MODELS)}"
+    got = []
+    for sv in md.iter("ScalarVariable"):
+        kind = next((c.tag for c in sv if c.tag in ("Real", "Integer", "Boolean", "String")), None)
+        vr = sv.get("valueReference", "")
+        got.append((sv.get("name"), int(vr) if vr.isdigit() else vr, sv.get("causality", "local"),
+                    sv.get("variability", "continuous"), kind))
+    want = _expected_variables(model)
+    if tuple(got) != want:
+        diff = next((f"{g} instead of {w}" for g, w in zip(got, want) if g != w),
+                    f"{len(got)} variables instead of {len(want)}")
+        return f"{fmu.name}: its model description does not match its code ({diff})"
+    return None
 
 
 def _rebuild(d: Path) -> None:
@@ -95,14 +157,16 @@ def ensure_fmus(fmu_dir: Path | None) -> Path:
     """The folder of built FMUs. The default folder is (re)built when missing or stale."""
     explicit = fmu_dir is not None
     d = Path(fmu_dir) if explicit else default_fmu_dir()
-    stale = [m for m in MODELS if not (d / f"{m}.fmu").is_file() or not is_current(d / f"{m}.fmu")]
+    def problems() -> list[str]:
+        found = [f"{m}.fmu is missing" if not (d / f"{m}.fmu").is_file() else fmu_problem(d / f"{m}.fmu")
+                 for m in MODELS]
+        return [p for p in found if p]
+    stale = problems()
     if stale and not explicit:
         _rebuild(d)
-        stale = [m for m in MODELS if not is_current(d / f"{m}.fmu")]
+        stale = problems()
     if stale:
-        what = [m + ".fmu" for m in stale]
-        raise FmuMissing(f"missing, unreadable or out-of-date FMU(s) {', '.join(what)} in {d}; "
-                         f"build them with `tedhr build-fmus --out {d}`")
+        raise FmuMissing(f"unusable FMU(s) in {d}: {'; '.join(stale)}; build them with `tedhr build-fmus --out {d}`")
     return d
 
 
@@ -165,8 +229,14 @@ class Fmu:
         self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
+        try:
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
+        except Exception as exc:  # noqa: BLE001 - e.g. OSError: a binary that is not a loadable library
+            import shutil
+            shutil.rmtree(self.unzip, ignore_errors=True)
+            raise FmuMissing(f"{path.name}: its binary cannot be loaded ({exc}); rebuild the FMUs with "
+                             "`tedhr build-fmus`") from None
         import pythonfmu  # noqa: F401 - the installed one first: the FMU's bundled copy has no binaries
         path_before = set(sys.path)
         try:

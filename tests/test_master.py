@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -83,3 +84,68 @@ def test_fmu_system_serves_many_flights():
             np.testing.assert_array_equal(a.series[key], b.series[key])
     finally:
         system.close()
+
+
+# ------------------------------------------------------------------ FMUs the master must not use
+def _rezip(src, dst, replace: dict, add: dict | None = None) -> None:
+    """A copy of the FMU ``src`` with members replaced (bytes), dropped (None) or added."""
+    import zipfile
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            data = replace.get(info.filename, zin.read(info.filename))
+            if data is not None:
+                zout.writestr(info, data)
+        for name, data in (add or {}).items():
+            zout.writestr(zipfile.ZipInfo(name), data)
+
+
+def _swap_vrs(xml: bytes, a: str, b: str) -> bytes:
+    import re
+    va = re.search(rb'name="' + re.escape(a.encode()) + rb'" valueReference="(\d+)"', xml).group(1)
+    vb = re.search(rb'name="' + re.escape(b.encode()) + rb'" valueReference="(\d+)"', xml).group(1)
+    xml = xml.replace(b'name="%s" valueReference="%s"' % (a.encode(), va), b'name="%s" valueReference="X"' % a.encode())
+    xml = xml.replace(b'name="%s" valueReference="%s"' % (b.encode(), vb), b'name="%s" valueReference="%s"' % (b.encode(), va))
+    return xml.replace(b'name="%s" valueReference="X"' % a.encode(), b'name="%s" valueReference="%s"' % (a.encode(), vb))
+
+
+def test_tampered_fmus_are_refused_with_a_message(tmp_path):
+    """Each of these ran silently wrong or ended in a traceback: swapped valueReferences, another
+    GUID or modelIdentifier in the model description, a missing or unloadable binary, a member
+    with an absolute path. The master refuses each with a message naming the FMU and the problem,
+    and `tedhr run` prints it (exit 2), no traceback."""
+    import shutil
+    import subprocess
+    import sys
+    import zipfile
+
+    from orchestrator.master import FmuMissing, ensure_fmus
+    good = ensure_fmus(None)
+    plant = good / "TedhrPlant.fmu"
+    with zipfile.ZipFile(plant) as z:
+        xml = z.read("modelDescription.xml")
+    guid = xml.split(b'guid="', 1)[1].split(b'"', 1)[0]
+    lib = "binaries/linux64/TedhrPlant.so"
+    cases = {
+        "swapped": ({"modelDescription.xml": _swap_vrs(xml, "p[1]", "p[2]")}, None, "does not match its code"),
+        "guid": ({"modelDescription.xml": xml.replace(guid, b"{11111111-2222-3333-4444-555555555555}")}, None,
+                 "is not the build's"),
+        "ident": ({"modelDescription.xml": xml.replace(b'modelIdentifier="TedhrPlant"', b'modelIdentifier="Other"')},
+                  None, "modelIdentifier 'Other'"),
+        "no binary": ({lib: None}, None, "has no binary binaries/linux64/TedhrPlant.so"),
+        "absolute": ({}, {"/tmp/evil.txt": b"x"}, "outside the FMU's folder ('/tmp/evil.txt')"),
+        "bad binary": ({lib: b"not an ELF file" * 10}, None, "its binary cannot be loaded"),
+    }
+    for name, (replace, add, words) in cases.items():
+        d = tmp_path / name.replace(" ", "_")
+        shutil.copytree(good, d, ignore=shutil.ignore_patterns(".*", "*.lock"))
+        _rezip(plant, d / "TedhrPlant.fmu", replace, add)
+        with pytest.raises(FmuMissing) as exc:
+            FmuSystem("hc", fmu_dir=d).close()
+        assert "TedhrPlant.fmu" in str(exc.value) and words in str(exc.value), (name, str(exc.value))
+    assert not Path("/tmp/evil.txt").exists()
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", "--backend", "fmu", "--fmu-dir",
+                           str(tmp_path / "swapped"), "--config", "hc-A", "--duration", "0.1", "--quiet",
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert "does not match its code" in proc.stderr
+    assert ensure_fmus(good) == good  # the genuine ones still pass

@@ -199,11 +199,13 @@ def build_all(out: str | Path | None = None, names: list[str] | None = None) -> 
     """Build every FMU (or those named) into ``out`` (default ``fmus/build/``); returns the paths."""
     from .slaves import SLAVES
     out = Path(out) if out is not None else DEFAULT_OUT
-    out.mkdir(parents=True, exist_ok=True)
     selected = [c for c in SLAVES if names is None or c.__name__ in names]
     unknown = set(names or ()) - {c.__name__ for c in SLAVES}
     if unknown:
-        raise ValueError(f"unknown FMU(s) {sorted(unknown)}; known: {[c.__name__ for c in SLAVES]}")
+        raise ValueError(f"unknown FMU(s) {', '.join(sorted(unknown))}; known: {', '.join(c.__name__ for c in SLAVES)}")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; give a folder for the FMUs")
+    out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="tedhr_fmus_") as tmp:
         workdir = Path(tmp)
         binary, what = native.compile_binary(workdir)
@@ -223,8 +225,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    for path in build_all(args.out, args.only):
-        print(path)
+    try:
+        for path in build_all(args.out, args.only):
+            print(path)
+    except (ValueError, OSError) as e:
+        print(f"tedhr build-fmus: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

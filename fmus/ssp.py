@@ -313,6 +313,8 @@ def export_ssp(controller: str, out: str | Path | None = None, fmu_dir: str | Pa
         check = has_validator()
     from .build import DEFAULT_OUT, build_all
     out = Path(out) if out is not None else DEFAULT_OUT / f"TedhrClosedLoop_{controller}.ssp"
+    if out.is_dir():
+        raise SspError(f"--out {out} is a folder; give the package's file name, e.g. {out / f'loop_{controller}.ssp'}")
     models = sorted({model_of(c, controller) for c in COMPONENTS})
     with tempfile.TemporaryDirectory(prefix="tedhr_ssp_") as tmp:
         if fmu_dir is None:
@@ -323,13 +325,18 @@ def export_ssp(controller: str, out: str | Path | None = None, fmu_dir: str | Pa
             problems = validate(ssd)
             if problems:
                 raise SspError("the SSD does not validate against the SSP 1.0 schema: " + "; ".join(problems))
-        out.parent.mkdir(parents=True, exist_ok=True)
         part = out.with_name(out.name + ".part")
-        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr(SSD_NAME, ssd)
-            for m in models:
-                z.write(Path(fmu_dir) / f"{m}.fmu", f"resources/{m}.fmu")
-        part.replace(out)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+                z.writestr(SSD_NAME, ssd)
+                for m in models:
+                    z.write(Path(fmu_dir) / f"{m}.fmu", f"resources/{m}.fmu")
+            part.replace(out)
+        except OSError as e:  # an unwritable folder, a full disk: no half-written package left behind
+            if part.is_file():
+                part.unlink()
+            raise SspError(f"cannot write {out}: {e.strerror or e}") from None
     return out
 
 

@@ -214,3 +214,38 @@ def test_master_flies_bit_identically_from_the_exported_package(packages, built)
     b = fly_fmus("hcplus", sc, fmu_dir=built, ssp=packages["hcplus"])
     for key in a.series:
         np.testing.assert_array_equal(b.series[key], a.series[key], err_msg=key)
+
+
+@pytest.mark.parametrize("controller", ["hc", "fc"])
+def test_fmpy_simulate_ssp_flies_the_exported_loop(packages, controller, capsys):
+    """fmpy's own SSP master feeds 0.0 to every connected input at the first step (q = 0: HC
+    returned NaN and the run stopped). The controller now says so and holds the hover input; the
+    loop then tracks the reference (both read from fmpy's result), within 0.1 m after take-off."""
+    from fmpy.ssp.simulation import simulate_ssp
+    r = simulate_ssp(str(packages[controller]), stop_time=8.0, step_size=0.01)
+    assert "input q[1..4] (norm 0)" in capsys.readouterr().out
+    p = np.column_stack([r[f"plant.p[{i}]"] for i in (1, 2, 3)])
+    p_r = np.column_stack([r[f"reference.p_r[{i}]"] for i in (1, 2, 3)])
+    assert np.isfinite(p).all()
+    e = np.linalg.norm(p - p_r, axis=1)
+    assert p[-1, 2] > 0.9 and e[r["time"] > 3.0].max() < 0.1, (p[-1], e.max())
+
+
+def test_cli_bad_output_paths_give_messages(built, tmp_path, capsys):
+    """`export-ssp --out DIR` (a folder) and `build-fmus --only Bogus` ended in tracebacks (the
+    first leaving DIR.part behind): now a message and exit status 2, nothing written."""
+    from orchestrator.cli import main
+    folder = tmp_path / "pkg"
+    folder.mkdir()
+    assert main(["export-ssp", "--controller", "hc", "--fmus", str(built), "--out", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "is a folder" in err and "Traceback" not in err
+    assert not (tmp_path / "pkg.part").exists() and list(folder.iterdir()) == []
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    (ro / "file").write_text("x")
+    assert main(["export-ssp", "--controller", "hc", "--fmus", str(built), "--out", str(ro / "file" / "x.ssp")]) == 2
+    assert "cannot write" in capsys.readouterr().err
+    assert main(["build-fmus", "--only", "Bogus", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown FMU(s) Bogus" in err and "TedhrPlant" in err and not (tmp_path / "b").exists()

@@ -249,3 +249,59 @@ def test_cli_bad_output_paths_give_messages(built, tmp_path, capsys):
     assert main(["build-fmus", "--only", "Bogus", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err
     assert "unknown FMU(s) Bogus" in err and "TedhrPlant" in err and not (tmp_path / "b").exists()
+
+
+FMPY_CONTAINER = "0.3.26"  # the last fmpy with fmpy.fmucontainer (removed in 0.3.32)
+
+
+@pytest.fixture(scope="session")
+def fmpy_0326() -> Path:
+    """The interpreter of a separate virtual environment with fmpy 0.3.26, made as the README says
+    (python -m venv, pip install fmpy==0.3.26) the first time and kept in the per-user cache."""
+    import os
+    import subprocess
+    import sys
+
+    from fmus.stamp import cache_root
+    root = cache_root() or Path(os.path.expanduser("~/.cache/tedhr-fmu"))
+    venv = root / f"venv-fmpy-{FMPY_CONTAINER}"
+    python = venv / "bin" / "python"
+    probe = [str(python), "-c", "import fmpy, fmpy.fmucontainer; print(fmpy.__version__)"]
+    ok = python.exists() and subprocess.run(probe, capture_output=True, text=True).stdout.strip() == FMPY_CONTAINER
+    if not ok:
+        import shutil
+        shutil.rmtree(venv, ignore_errors=True)
+        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
+        subprocess.run([str(python), "-m", "pip", "install", "--quiet", f"fmpy=={FMPY_CONTAINER}"], check=True,
+                       timeout=600, capture_output=True)
+        assert subprocess.run(probe, capture_output=True, text=True).stdout.strip() == FMPY_CONTAINER
+    return python
+
+
+def test_container_fmu_of_the_loop_with_fmpy_0326(packages, fmpy_0326, tmp_path):
+    """fmus/container.py run by fmpy 0.3.26 makes one FMU of the exported HC loop; the project's
+    fmpy (0.3.32) validates and simulates it, and it tracks the reference it contains, as fmpy's
+    simulate_ssp does with the same package (the same plain master scheme: within 1 mm)."""
+    import subprocess
+
+    from fmpy import simulate_fmu
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.validation import validate_fmu
+    out = tmp_path / "loop_hc.fmu"
+    script = Path(ssp.__file__).with_name("container.py")
+    proc = subprocess.run([str(fmpy_0326), str(script), str(packages["hc"]), str(out)], capture_output=True,
+                          text=True, timeout=300, cwd=str(tmp_path))
+    assert proc.returncode == 0 and out.is_file(), proc.stderr[-2000:]
+    assert validate_fmu(str(out)) == []
+    md = read_model_description(str(out))
+    assert {"plant.p[1]", "reference.p_r[3]", "controller.u[6]"} <= {v.name for v in md.modelVariables}
+    r = simulate_fmu(str(out), stop_time=8.0, output_interval=0.01)
+    p = np.column_stack([r[f"plant.p[{i}]"] for i in (1, 2, 3)])
+    p_r = np.column_stack([r[f"reference.p_r[{i}]"] for i in (1, 2, 3)])
+    e = np.linalg.norm(p - p_r, axis=1)
+    assert np.isfinite(p).all() and p[-1, 2] > 0.9 and e[r["time"] > 3.0].max() < 0.1, (p[-1], e.max())
+    s = simulate_ssp(str(packages["hc"]), stop_time=8.0, step_size=0.01)
+    p_ssp = np.column_stack([s[f"plant.p[{i}]"] for i in (1, 2, 3)])
+    # simulate_ssp labels the state after the step [t, t + h] with t, simulate_fmu with t + h
+    n = min(len(p) - 1, len(p_ssp))
+    assert np.abs(p[1:n + 1] - p_ssp[:n]).max() < 1e-3

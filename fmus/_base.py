@@ -479,10 +479,9 @@ class TedhrSlave(Fmi2Slave):
             raise self._fail(e) from None
 
     def terminate(self):
-        def run():
-            self._expect("fmi2Terminate", "step", "terminated")
-            self._phase = "terminated"
-        self._guard(run)
+        # accepted in every phase: hosts commonly terminate whatever they free, and ending a run that
+        # never started harms nothing (only what follows it is refused, until fmi2Reset)
+        self._phase = "terminated"
 
     def get_real(self, vrs):
         """Fast path: one fancy index of the flat buffer for a list of Real inputs/outputs;

@@ -229,11 +229,14 @@ class Fmu:
         self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        import os
+        cwd = os.getcwd()
         try:
             self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                                  modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
         except Exception as exc:  # noqa: BLE001 - e.g. OSError: a binary that is not a loadable library
             import shutil
+            os.chdir(cwd)  # fmpy changed into the binaries folder and does not change back when loading fails
             shutil.rmtree(self.unzip, ignore_errors=True)
             raise FmuMissing(f"{path.name}: its binary cannot be loaded ({exc}); rebuild the FMUs with "
                              "`tedhr build-fmus`") from None

@@ -143,6 +143,7 @@ def test_tampered_fmus_are_refused_with_a_message(tmp_path):
             FmuSystem("hc", fmu_dir=d).close()
         assert "TedhrPlant.fmu" in str(exc.value) and words in str(exc.value), (name, str(exc.value))
     assert not Path("/tmp/evil.txt").exists()
+    assert Path.cwd().is_dir()  # a failed load leaves the working directory where it was
     proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", "--backend", "fmu", "--fmu-dir",
                            str(tmp_path / "swapped"), "--config", "hc-A", "--duration", "0.1", "--quiet",
                            "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)

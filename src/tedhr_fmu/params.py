@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -22,35 +22,140 @@ FT = 0.3048
 SEED_MAX = 2 ** 31 - 1
 """Largest seed: seeds are FMU parameters, and an FMI 2.0 Integer is 32-bit."""
 
+MAX_DURATION = 3600.0
+"""Longest flight [s]: every control step of a flight is recorded in memory and in its CSV."""
+
+MAX_SAMPLES = 360_000
+"""Most control steps of one flight (an hour at 100 Hz): the recorded series of
+:data:`RECORD_COLUMNS` float64 columns then take about 170 MB."""
+
+RECORD_COLUMNS = 58
+"""Width of a flight's recorded series (``tedhr_fmu.loop.SERIES_COLUMNS``; a test keeps them equal)."""
+
 
 class ParameterError(ValueError):
     """A parameter is outside its allowed range; the message names it and the range."""
 
 
+@dataclass(frozen=True)
+class Bound:
+    """The accepted values of one parameter: an interval (per component for a vector), or a set
+    of ``choices`` for a string, and why. :data:`BOUNDS` holds one for every parameter."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    why: str = ""
+    lo_open: bool = False
+    hi_open: bool = False
+    unit: str = ""
+    size: tuple[int, ...] = ()           # allowed lengths of a vector parameter
+    choices: tuple[str, ...] = ()        # allowed values of a string parameter
+
+    def text(self) -> str:
+        """The allowed values, e.g. ``(0, 100] kg``."""
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        lb, rb = ("(" if self.lo_open else "["), (")" if self.hi_open else "]")
+        return f"{lb}{self.lo:g}, {self.hi:g}{rb}" + (f" {self.unit}" if self.unit else "")
+
+    def contains(self, v: float) -> bool:
+        return (math.isfinite(v) and (v > self.lo if self.lo_open else v >= self.lo)
+                and (v < self.hi if self.hi_open else v <= self.hi))
+
+
 def _check_range(name: str, value: float, lo: float = -math.inf, hi: float = math.inf,
                  lo_open: bool = False, hi_open: bool = False) -> None:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} = {value!r} is not a number") from None
-    ok = math.isfinite(v)
-    ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-    if not ok:
+    v = _number(name, value, f"a number in {Bound(lo, hi, lo_open=lo_open, hi_open=hi_open).text()}")
+    if not Bound(lo, hi, lo_open=lo_open, hi_open=hi_open).contains(v):
         lb = "(" if lo_open else "["
         rb = ")" if hi_open else "]"
         raise ParameterError(f"{name} = {value!r} is out of range; allowed {lb}{lo}, {hi}{rb}")
 
 
-def _as_vec(name: str, value: Any, n: int) -> tuple[float, ...]:
-    try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} = {value!r} is not a vector of {n} numbers") from None
-    if arr.size != n:
-        raise ParameterError(f"{name} must have {n} components, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise ParameterError(f"{name} = {arr.tolist()} has non-finite components")
-    return tuple(float(x) for x in arr)
+def _kind(value: Any) -> str:
+    """How a value is called in a message: 'a string', 'a boolean', ..."""
+    if isinstance(value, (bool, np.bool_)):
+        return "a boolean"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, (int, np.integer)):
+        return "an integer"
+    if isinstance(value, (float, np.floating)):
+        return "a number"
+    if value is None:
+        return "nothing (None)"
+    return f"a {type(value).__name__}"
+
+
+def _number(name: str, value: Any, allowed: str) -> float:
+    """``value`` as a float; a string, a boolean or anything else not a real number is refused
+    (TOML's ``"1"`` or ``true`` must not become 1.0)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ParameterError(f"{name} = {value!r} is {_kind(value)}; allowed {allowed}")
+    return float(value)
+
+
+def _as_vec(name: str, value: Any, n: int | tuple[int, ...]) -> tuple[float, ...]:
+    sizes = (n,) if isinstance(n, int) else n
+    want = " or ".join(str(k) for k in sizes)
+    if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple, np.ndarray)):
+        raise ParameterError(f"{name} = {value!r} is {_kind(value)}; allowed a vector of {want} numbers")
+    arr = np.asarray(value, dtype=object).reshape(-1)
+    vals = tuple(_number(f"{name}[{i}]", x, f"a vector of {want} numbers") for i, x in enumerate(arr))
+    if len(vals) not in sizes:
+        raise ParameterError(f"{name} must have {want} components, got {len(vals)}")
+    if not all(math.isfinite(x) for x in vals):
+        raise ParameterError(f"{name} = {list(vals)} has non-finite components")
+    return vals
+
+
+def _check_fields(obj: Any) -> None:
+    """Type and bound of every field of a parameter dataclass, by its annotation and its entry
+    in :data:`BOUNDS`; numbers become float, vectors tuples of float, seeds int. Cross-field
+    rules stay in each class's ``__post_init__``."""
+    bounds = BOUNDS.get(type(obj).__name__, {})
+    for f in fields(obj):
+        name, value, b = f.name, getattr(obj, f.name), bounds.get(f.name)
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+        if kind == "bool":
+            if not isinstance(value, (bool, np.bool_)):
+                raise ParameterError(f"{name} = {value!r} is {_kind(value)}; allowed true or false (a boolean)")
+            object.__setattr__(obj, name, bool(value))
+            continue
+        if kind == "str":
+            if not isinstance(value, str):
+                raise ParameterError(f"{name} = {value!r} is {_kind(value)}; allowed "
+                                     + (b.text() if b and b.choices else "a string"))
+            if b is not None and b.choices and value not in b.choices:
+                raise ParameterError(f"{name} = {value!r}; allowed {b.text()}" + (f" ({b.why})" if b.why else ""))
+            continue
+        if b is None:
+            continue
+        if kind.startswith("tuple"):
+            vec = _as_vec(name, value, b.size or (len(value),))
+            bad = [x for x in vec if not b.contains(x)]
+            if bad:
+                raise ParameterError(f"{name} = {list(vec)} is out of range; allowed components in {b.text()}: "
+                                     f"{b.why}")
+            object.__setattr__(obj, name, vec)
+            continue
+        if kind == "int":
+            ok = (not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
+                  and math.isfinite(value) and float(value).is_integer())
+            if not ok:
+                raise ParameterError(f"{name} = {value!r} is {_kind(value)}; allowed an integer in {b.text()}: {b.why}")
+            value = int(value)
+            if not b.contains(value):
+                raise ParameterError(f"{name} = {value!r} is out of range; allowed an integer in {b.text()}: {b.why}")
+            object.__setattr__(obj, name, value)
+            continue
+        v = _number(name, value, f"a number in {b.text()}")
+        if not b.contains(v):
+            raise ParameterError(f"{name} = {value!r} is out of range; allowed {b.text()}: {b.why}")
+        object.__setattr__(obj, name, v)
+
+
+_P = TypeVar("_P", bound="_Params")
 
 
 class _Params:
@@ -69,6 +174,19 @@ class _Params:
 
     def replace(self, **changes: Any):
         return replace(self, **changes)  # type: ignore[type-var]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        # Every parameter class checks the type and bound of each field (from its annotation and
+        # BOUNDS) before its own cross-field rules, so a new class or field needs no own check code.
+        super().__init_subclass__(**kwargs)
+        own = cls.__dict__.get("__post_init__")
+
+        def __post_init__(self) -> None:
+            _check_fields(self)
+            if own is not None:
+                own(self)
+
+        cls.__post_init__ = __post_init__  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -95,28 +213,14 @@ class VehicleParams(_Params):
     gravity: float = G                     # g [m/s^2]
 
     def __post_init__(self) -> None:
-        _check_range("mass", self.mass, 0.0, lo_open=True)
-        for name in ("tilt_alpha", "tilt_beta"):
-            _check_range(name, getattr(self, name), -math.pi / 2, math.pi / 2, True, True)
-        _check_range("arm_length", self.arm_length, 0.0, lo_open=True)
-        object.__setattr__(self, "inertia", _as_vec("inertia", self.inertia, 9)
-                           if np.asarray(self.inertia).size == 9
-                           else tuple(np.diag(_as_vec("inertia", self.inertia, 3)).reshape(-1)))
+        if len(self.inertia) == 3:  # diagonal shorthand
+            object.__setattr__(self, "inertia", tuple(np.diag(self.inertia).reshape(-1).tolist()))
         J = np.asarray(self.inertia).reshape(3, 3)
         if not np.allclose(J, J.T, rtol=0, atol=1e-12 * max(1.0, np.abs(J).max())):
             raise ParameterError(f"inertia must be symmetric, got {J.tolist()}")
         if np.linalg.eigvalsh(J).min() <= 0:
             raise ParameterError(f"inertia must be positive definite, eigenvalues {np.linalg.eigvalsh(J).tolist()}")
-        _check_range("c_f", self.c_f, 0.0, lo_open=True)
-        _check_range("c_tau_ratio", self.c_tau_ratio, 0.0)
-        _check_range("spin_min", self.spin_min, 0.0)
         _check_range("spin_max", self.spin_max, self.spin_min, lo_open=True)
-        _check_range("area_lateral", self.area_lateral, 0.0)
-        _check_range("area_upper", self.area_upper, 0.0)
-        if self.drag_law not in ("paper", "quadratic"):
-            raise ParameterError(f"drag_law = {self.drag_law!r}; allowed 'paper' or 'quadratic'")
-        _check_range("drag_coefficient", self.drag_coefficient, 0.0)
-        _check_range("gravity", self.gravity, 0.0, lo_open=True)
         if self.tilt_alpha == 0.0 and self.tilt_beta == 0.0:
             raise ParameterError("tilt_alpha = tilt_beta = 0 gives a coplanar hexarotor: [F; M] is singular, "
                                  "the vehicle is not fully actuated; set a non-zero tilt")
@@ -157,27 +261,7 @@ class WindParams(_Params):
     seed: int = 0                            # turbulence seed
 
     def __post_init__(self) -> None:
-        _check_range("w20", self.w20, 0.0, 100.0)
-        _check_range("z0_ft", self.z0_ft, 0.0, 20.0, lo_open=True, hi_open=True)
-        _check_range("direction_deg", self.direction_deg, -360.0, 360.0)
         _check_range("h_min_ft", self.h_min_ft, self.z0_ft, lo_open=True)
-        _check_range("airspeed_min", self.airspeed_min, 0.0, lo_open=True)
-        _check_range("gust_start", self.gust_start, 0.0)
-        _check_range("gust_length", self.gust_length, 0.0, lo_open=True)
-        object.__setattr__(self, "gust_amplitude", _as_vec("gust_amplitude", self.gust_amplitude, 3))
-        _check_range("altitude_home", self.altitude_home, -5000.0, 80000.0)
-        _check_seed("seed", self.seed)
-        object.__setattr__(self, "seed", int(self.seed))
-        object.__setattr__(self, "turbulence", bool(self.turbulence))
-
-
-def _check_seed(name: str, seed: Any) -> None:
-    try:
-        ok = not isinstance(seed, bool) and float(seed).is_integer() and 0 <= int(seed) <= SEED_MAX
-    except (TypeError, ValueError, OverflowError):
-        ok = False
-    if not ok:
-        raise ParameterError(f"{name} = {seed!r}; allowed an integer in [0, {SEED_MAX}] (an FMI Integer)")
 
 
 @dataclass(frozen=True)
@@ -190,16 +274,6 @@ class SensorParams(_Params):
     var_omega_deg: tuple[float, ...] = (0.0024, 0.0022, 0.0022)    # [(deg/s)^2]
     enabled: bool = True
     seed: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("var_p", "var_euler_deg", "var_v", "var_omega_deg"):
-            vec = _as_vec(name, getattr(self, name), 3)
-            if min(vec) < 0:
-                raise ParameterError(f"{name} = {list(vec)}; variances must be >= 0")
-            object.__setattr__(self, name, vec)
-        _check_seed("seed", self.seed)
-        object.__setattr__(self, "seed", int(self.seed))
-        object.__setattr__(self, "enabled", bool(self.enabled))
 
     def std(self) -> np.ndarray:
         """Standard deviations in SI (rad, rad/s), stacked [p, euler, v, omega] (12,)."""
@@ -219,10 +293,17 @@ class TimingParams(_Params):
     max_step: float = 0.005    # largest RK4 step of the plant [s]
 
     def __post_init__(self) -> None:
-        _check_range("rate", self.rate, 0.0, 10000.0, lo_open=True)
-        _check_range("delay", self.delay, 0.0, 10.0)
-        _check_range("duration", self.duration, 0.0, 1e6, lo_open=True)
-        _check_range("max_step", self.max_step, 0.0, 1.0, lo_open=True)
+        n = self.duration * self.rate
+        if round(n) < 1:
+            raise ParameterError(f"duration = {self.duration!r} s at rate = {self.rate!r} Hz is {n:.3g} control "
+                                 f"steps; allowed at least one step ({1 / self.rate:g} s): a flight without a "
+                                 "step has no KPIs")
+        if round(n) > MAX_SAMPLES:
+            raise ParameterError(
+                f"duration = {self.duration!r} s at rate = {self.rate!r} Hz is {n:.6g} control steps; allowed at "
+                f"most {MAX_SAMPLES} (every step is recorded in memory: {MAX_SAMPLES} steps of the "
+                f"{RECORD_COLUMNS} recorded columns take about {MAX_SAMPLES * RECORD_COLUMNS * 8 / 1e6:.0f} MB); "
+                "shorten the flight or split it")
 
     @property
     def dt(self) -> float:
@@ -234,9 +315,6 @@ class KpiParams(_Params):
     """Divergence rule of DESIGN.md section 7."""
 
     diverge_distance: float = 5.0   # ||p - p_r|| beyond which a run has diverged [m]
-
-    def __post_init__(self) -> None:
-        _check_range("diverge_distance", self.diverge_distance, 0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -254,10 +332,6 @@ class FCGains(_Params):
     r_f: float = 0.05
     r_tau: float = 1.0
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            _check_range(f.name, getattr(self, f.name), 0.0, lo_open=True)
-
 
 @dataclass(frozen=True)
 class HCGains(_Params):
@@ -273,14 +347,136 @@ class HCGains(_Params):
     f_min_ratio: float = 0.1   # guard: f_c >= f_min_ratio m g
     rate_feedforward: bool = False  # HC+: reference body rate and its derivative as feed-forward
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            if f.name != "rate_feedforward":
-                _check_range(f.name, getattr(self, f.name), 0.0, lo_open=True)
-        object.__setattr__(self, "rate_feedforward", bool(self.rate_feedforward))
+
+_PI2 = math.pi / 2
+_SEED = Bound(0, SEED_MAX, "seeds are FMU parameters, and an FMI 2.0 Integer is 32-bit")
+_VAR = "a noise standard deviation above 10 (m, deg, m/s, deg/s) swamps any feedback; a variance is >= 0"
+
+BOUNDS: dict[str, dict[str, Bound]] = {
+    "VehicleParams": {
+        "mass": Bound(0.0, 100.0, "a positive mass up to a heavy-lift multirotor's; a rigid frame with "
+                      "quasi-static rotor thrust is no model of anything heavier", lo_open=True, unit="kg"),
+        "tilt_alpha": Bound(-_PI2, _PI2, "beyond +-90 deg the spin axis points down", True, True, "rad"),
+        "tilt_beta": Bound(-_PI2, _PI2, "beyond +-90 deg the spin axis points down", True, True, "rad"),
+        "arm_length": Bound(0.0, 5.0, "a positive arm, at most a 10 m wide vehicle", lo_open=True, unit="m"),
+        "inertia": Bound(-100.0, 100.0, "row-major J (or its diagonal), symmetric positive definite; "
+                         "100 kg m^2 is a 100 kg point mass 1 m out", unit="kg m^2", size=(3, 9)),
+        "c_f": Bound(0.0, 1.0, "positive; 1 N/Hz^2 is 7 kN per rotor at 83.5 Hz, far beyond any propeller",
+                     lo_open=True, unit="N/Hz^2"),
+        "c_tau_ratio": Bound(0.0, 1.0, "drag torque per thrust; propellers have 0.01 to 0.05 m", unit="m"),
+        "spin_min": Bound(0.0, 1000.0, "a spin rate >= 0; 1000 Hz (60000 rpm) is beyond any propeller", unit="Hz"),
+        "spin_max": Bound(0.0, 1000.0, "above spin_min; 1000 Hz (60000 rpm) is beyond any propeller",
+                          lo_open=True, unit="Hz"),
+        "area_lateral": Bound(0.0, 10.0, "a frontal area >= 0 of a vehicle at most 10 m wide", unit="m^2"),
+        "area_upper": Bound(0.0, 10.0, "a frontal area >= 0 of a vehicle at most 10 m wide", unit="m^2"),
+        "drag_law": Bound(why="the two aerodynamic laws of the plant", choices=("paper", "quadratic")),
+        "drag_coefficient": Bound(0.0, 5.0, "bluff bodies have C_d <= 2", unit="-"),
+        "gravity": Bound(0.0, 30.0, "positive, at most Jupiter's 24.8 m/s^2", lo_open=True, unit="m/s^2"),
+    },
+    "WindParams": {
+        "w20": Bound(0.0, 30.0, "MIL-F-8785C's severe turbulence is W20 = 45 kt (23 m/s); no multirotor "
+                     "holds station beyond 30 m/s", unit="m/s"),
+        "z0_ft": Bound(0.0, 20.0, "the log-law roughness length is positive and below the 20 ft reference "
+                       "height", True, True, "ft"),
+        "direction_deg": Bound(-360.0, 360.0, "one turn either way", unit="deg"),
+        "h_min_ft": Bound(0.0, 1000.0, "above z0_ft, within MIL-F-8785C's low-altitude model (< 1000 ft)",
+                          lo_open=True, unit="ft"),
+        "airspeed_min": Bound(0.0, 50.0, "positive (the Dryden filters divide by the airspeed), at most the "
+                              "fastest wind", lo_open=True, unit="m/s"),
+        "gust_start": Bound(0.0, MAX_DURATION, "within the longest flight", unit="s"),
+        "gust_length": Bound(0.0, MAX_DURATION, "a positive rise time within the longest flight",
+                             lo_open=True, unit="s"),
+        "gust_amplitude": Bound(-30.0, 30.0, "a gust no stronger than the strongest mean wind (w20)",
+                                unit="m/s", size=(3,)),
+        "altitude_home": Bound(-5000.0, 80000.0, "within the COESA 1976 standard atmosphere's tables", unit="m"),
+        "seed": _SEED,
+    },
+    "SensorParams": {
+        "var_p": Bound(0.0, 100.0, _VAR, unit="m^2", size=(3,)),
+        "var_euler_deg": Bound(0.0, 100.0, _VAR, unit="deg^2", size=(3,)),
+        "var_v": Bound(0.0, 100.0, _VAR, unit="(m/s)^2", size=(3,)),
+        "var_omega_deg": Bound(0.0, 100.0, _VAR, unit="(deg/s)^2", size=(3,)),
+        "seed": _SEED,
+    },
+    "TimingParams": {
+        "rate": Bound(0.0, 10000.0, "positive, and the plant's RK4 steps stay below 1/rate", lo_open=True, unit="Hz"),
+        "delay": Bound(0.0, 10.0, "a delay >= 0; every sample in flight is buffered", unit="s"),
+        "duration": Bound(0.0, MAX_DURATION, f"every control step is recorded in memory (at most {MAX_SAMPLES}"
+                          " steps, an hour at 100 Hz); split longer flights", lo_open=True, unit="s"),
+        "max_step": Bound(1e-4, 1.0, "RK4's error (order h^4) at 0.1 ms is far below the sensor noise; smaller "
+                          "steps only cost time (an hour at 0.1 ms is 36 million steps)", unit="s"),
+    },
+    "FCGains": {
+        "q_p": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "q_v": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "q_att": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "q_omega": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "r_f": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "r_tau": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+    },
+    "HCGains": {
+        "k_pp": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "k_pd": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "k_delta": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "k_q": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "k_att": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "k_rate": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "f_min_ratio": Bound(0.0, 1.0, "PROVISIONAL", lo_open=True, hi_open=True),
+    },
+    "ReferenceSpec": {  # tedhr_fmu.scenarios: the take-off + circle reference
+        "radius": Bound(0.0, 100.0, "a circle radius >= 0 (0 hovers) within a geofence's 100 m", unit="m"),
+        "height": Bound(0.0, 100.0, "above the ground z = 0, within a test flight's ceiling", unit="m"),
+        "period": Bound(1.0, MAX_DURATION, "one lap of the circle takes at least a second, at most the longest "
+                        "flight", unit="s"),
+        "t_takeoff": Bound(0.5, MAX_DURATION, "the take-off polynomial's peak acceleration is 7.5 h / t^2: "
+                           "below 0.5 s a 1 m take-off needs 3 g", unit="s"),
+    },
+    "InitialState": {  # tedhr_fmu.scenarios: the start state
+        "p": Bound(-1000.0, 1000.0, "a start within 1 km of the origin", unit="m", size=(3,)),
+        "v": Bound(-50.0, 50.0, "a start at most as fast as the strongest wind", unit="m/s", size=(3,)),
+        "q": Bound(-1.0, 1.0, "components of a unit quaternion [eta, eps1, eps2, eps3] (normalised)", size=(4,)),
+        "omega": Bound(-50.0, 50.0, "a body rate at most 8 turns a second", unit="rad/s", size=(3,)),
+    },
+    "KpiParams": {
+        "diverge_distance": Bound(0.0, 1e6, "a positive distance; 1e6 m switches the rule off in practice",
+                                  lo_open=True, unit="m"),
+    },
+}
+"""The accepted values of every parameter, by class and field, each with its reason; the
+type comes from the field's annotation. docs/parameters.md lists them."""
+
+
+def parameter_bound(cls: type | str, name: str) -> Bound | None:
+    """The :class:`Bound` of ``cls.name`` (for a GCS's min/max, a help text), None if it has none."""
+    return BOUNDS.get(cls if isinstance(cls, str) else cls.__name__, {}).get(name)
+
+
+def validate_parameter_change(params: _P, name: str, value: Any) -> _P:
+    """``params`` with one parameter set to ``value``, checked as a whole: type, bound and the
+    class's cross-field rules. ``name`` is a field or one component of a vector field,
+    ``gust_amplitude[0]``. The one check for a single change (a MAVLink PARAM_SET, a
+    command-line override); raises :class:`ParameterError` naming the parameter, the type
+    given and the allowed values, and leaves ``params`` as it was."""
+    field_name, _, index = name.partition("[")
+    known = {f.name for f in fields(params)}  # type: ignore[arg-type]
+    if field_name not in known:
+        raise ParameterError(f"unknown {type(params).__name__} parameter {name!r}; known: {sorted(known)}")
+    if index:
+        vec = list(getattr(params, field_name))
+        try:
+            i = int(index.rstrip("]"))
+            vec[i] = value
+        except (ValueError, IndexError):
+            raise ParameterError(f"{name}: no such component; {field_name} has {len(vec)}") from None
+        value = tuple(vec)
+    try:
+        return params.replace(**{field_name: value})
+    except ParameterError as exc:
+        raise ParameterError(f"{name}: {exc}" if not str(exc).startswith(field_name) else str(exc)) from None
 
 
 __all__ = [
     "G", "FT", "ParameterError", "VehicleParams", "WindParams", "SensorParams",
-    "TimingParams", "KpiParams", "FCGains", "HCGains",
+    "TimingParams", "KpiParams", "FCGains", "HCGains", "Bound", "BOUNDS", "MAX_DURATION", "MAX_SAMPLES",
+    "parameter_bound", "validate_parameter_change",
 ]

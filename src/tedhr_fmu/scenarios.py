@@ -2,22 +2,27 @@
 
 A scenario is built from a nested dict whose sections override the defaults of
 :mod:`tedhr_fmu.params`; only what differs from the defaults needs to be written. The
-built-in scenarios are the TOML files in ``orchestrator/scenarios/`` (one source). Unknown sections or keys are refused with a
-message that names them.
+built-in scenarios are the TOML files in ``orchestrator/scenarios/`` (one source). Unknown
+sections or keys are refused with a message that names them; every value is type-checked and
+bounded by :data:`tedhr_fmu.params.BOUNDS` (a string for a number, ``"false"`` for a boolean or
+``true`` for a mass are refused, naming the key, the type given and the allowed values).
+Every section is a parameter dataclass, so :meth:`Scenario.to_dict` (and with it a campaign's
+fingerprint) covers a new section without a list to keep.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from typing import Any
 
-from .params import SEED_MAX, KpiParams, ParameterError, SensorParams, TimingParams, VehicleParams, WindParams
+from .params import (SEED_MAX, KpiParams, ParameterError, SensorParams, TimingParams, VehicleParams, WindParams,
+                     _kind, _Params)
 from .references import SCHEDULES, Reference, make_reference
 
 
 @dataclass(frozen=True)
-class ReferenceSpec:
+class ReferenceSpec(_Params):
     """Take-off + circle position reference and an attitude schedule name."""
 
     attitude: str = "steps"      # 'steps' (A, B), 'ramps' (C), 'level' (hover)
@@ -29,13 +34,19 @@ class ReferenceSpec:
     def __post_init__(self) -> None:
         if self.attitude not in SCHEDULES:
             raise ParameterError(f"reference.attitude = {self.attitude!r}; allowed {sorted(SCHEDULES)}")
+        a = 4 * math.pi ** 2 * self.radius / self.period ** 2  # centripetal acceleration of the circle
+        if a > CIRCLE_ACCELERATION_MAX:
+            raise ParameterError(
+                f"radius = {self.radius!r} m at period = {self.period!r} s needs {a:.3g} m/s^2 of centripetal "
+                f"acceleration; allowed at most {CIRCLE_ACCELERATION_MAX} m/s^2 (4 pi^2 r / T^2 <= g: more asks "
+                "more lateral force than the weight); enlarge the period or shrink the radius")
 
     def build(self) -> Reference:
         return make_reference(self.attitude, self.radius, self.height, self.period, self.t_takeoff)
 
 
 @dataclass(frozen=True)
-class InitialState:
+class InitialState(_Params):
     """Start state (DESIGN.md section 6: parked at the origin, level, at rest)."""
 
     p: tuple[float, ...] = (0.0, 0.0, 0.0)            # [m], world ENU
@@ -44,28 +55,16 @@ class InitialState:
     omega: tuple[float, ...] = (0.0, 0.0, 0.0)        # [rad/s], body
 
     def __post_init__(self) -> None:
-        for name, n in (("p", 3), ("v", 3), ("q", 4), ("omega", 3)):
-            object.__setattr__(self, name, _vector(f"initial.{name}", getattr(self, name), n))
+        if sum(x * x for x in self.q) == 0:
+            raise ParameterError("q is the zero quaternion; give a unit quaternion [eta, eps1, eps2, eps3]")
 
     def state(self):
         from .dynamics import initial_state
         return initial_state(self.p, self.v, self.q, self.omega)
 
 
-def _vector(name: str, value: Any, n: int) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(x) for x in value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} = {value!r}; allowed {n} numbers") from None
-    if len(vals) != n or not all(math.isfinite(x) for x in vals):
-        raise ParameterError(f"{name} = {list(vals)}; allowed {n} finite numbers")
-    if n == 4 and sum(x * x for x in vals) == 0:
-        raise ParameterError(f"{name} is the zero quaternion; give a unit quaternion [eta, eps1, eps2, eps3]")
-    return vals
-
-
-_SECTIONS = {"reference": ReferenceSpec, "initial": InitialState, "wind": WindParams, "sensors": SensorParams,
-             "timing": TimingParams, "vehicle": VehicleParams, "kpi": KpiParams}
+CIRCLE_ACCELERATION_MAX = 9.81
+"""Largest centripetal acceleration 4 pi^2 r / T^2 of the reference circle [m/s^2]."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +83,9 @@ class Scenario:
     def from_dict(cls, data: dict[str, Any], name: str | None = None) -> "Scenario":
         data = dict(data)
         top = {"name": data.pop("name", name or "custom"), "description": data.pop("description", "")}
+        for key, value in top.items():
+            if not isinstance(value, str):
+                raise ParameterError(f"{key} = {value!r} is {_kind(value)}; allowed a string")
         unknown = sorted(set(data) - set(_SECTIONS))
         if unknown:
             raise ParameterError(f"unknown scenario section(s) {unknown}; known: {sorted(_SECTIONS)}")
@@ -93,12 +95,15 @@ class Scenario:
             if not isinstance(section, dict):
                 raise ParameterError(f"scenario section [{key}] must be a table of parameters")
             try:
-                parts[key] = _from_section(kind, section)
-            except TypeError as exc:  # wrong keyword from a dataclass constructor
-                raise ParameterError(f"[{key}]: {exc}") from None
+                parts[key] = kind.from_dict(section)
             except ParameterError as exc:
                 raise ParameterError(f"[{key}] {exc}") from None
         return cls(**top, **parts)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field of every section as plain data (vectors as lists): what a results folder
+        records and a campaign fingerprints; a new section or field is in it without more code."""
+        return _plain(asdict(self))
 
     def with_seed(self, seed: int) -> "Scenario":
         """The same scenario with noise and turbulence seeds derived from one integer."""
@@ -107,11 +112,13 @@ class Scenario:
                        sensors=self.sensors.replace(seed=(2 * seed + 1) % m))
 
 
-def _from_section(kind, section: dict[str, Any]):
-    if kind in (ReferenceSpec, InitialState):
-        names = set(kind.__dataclass_fields__)
-        unknown = sorted(set(section) - names)
-        if unknown:
-            raise ParameterError(f"unknown parameter(s) {unknown}; known: {sorted(names)}")
-        return kind(**section)
-    return kind.from_dict(section)
+_SECTIONS = {f.name: f.default_factory for f in fields(Scenario) if f.default_factory is not MISSING}
+"""The sections of a scenario file and their classes: every parameter-class field of Scenario."""
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x

@@ -95,9 +95,9 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
 
 
 def _scenario_dict(sc: Scenario) -> dict:
-    return {"name": sc.name, "reference": sc.reference.__dict__, "initial": sc.initial.__dict__,
-            "wind": sc.wind.to_dict(),
-            "sensors": sc.sensors.to_dict(), "timing": sc.timing.to_dict(), "kpi": sc.kpi.to_dict()}
+    """The whole scenario, every section and field (:meth:`Scenario.to_dict`): what run.json records
+    and a campaign fingerprints, so a changed vehicle, timing or sensor value is never mixed in."""
+    return sc.to_dict()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -12,13 +12,33 @@ from __future__ import annotations
 import json
 import sqlite3
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Iterable
 
 KPI_NAMES = ("e_p", "e_a", "u_n", "u_e")
 
 
 class StoreError(RuntimeError):
     pass
+
+
+_MISSING = object()
+
+
+def differences(old: Any, new: Any, path: str = "") -> list[str]:
+    """What changed between two fingerprints, one ``dotted.key: old -> new`` per leaf that differs."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out: list[str] = []
+        for k in sorted(set(old) | set(new)):
+            sub = f"{path}.{k}" if path else str(k)
+            a, b = old.get(k, _MISSING), new.get(k, _MISSING)
+            if a is _MISSING:
+                out.append(f"{sub} added")
+            elif b is _MISSING:
+                out.append(f"{sub} removed")
+            else:
+                out += differences(a, b, sub)
+        return out
+    return [] if old == new else [f"{path}: {old!r} -> {new!r}"]
 
 
 class Store:
@@ -53,10 +73,9 @@ class Store:
             with self.db:
                 self.db.execute("INSERT INTO configs VALUES (?, ?)", (name, fp))
         elif row[0] != fp:
-            old, new = json.loads(row[0]), fingerprint
-            diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+            changes = differences(json.loads(row[0]), json.loads(fp))
             raise StoreError(f"configuration {name!r} in {self.path} was run with different settings "
-                             f"({', '.join(diff)} changed); use a new --out folder for the new settings")
+                             f"({'; '.join(changes)}); use a new --out folder for the new settings")
 
     def done(self, name: str) -> set[int]:
         return {r[0] for r in self.db.execute("SELECT idx FROM flights WHERE config = ?", (name,))}

@@ -149,6 +149,7 @@ def test_bad_input_is_refused_and_store_survives(tmp_path):
     r = tedhr("campaign", "--runs", "2", "--configs", "fc-A", "--duration", "2", "--workers", "1",
               "--out", str(tmp_path / "z"), "--quiet")
     assert r.returncode == 2 and "different settings" in r.stderr
+    assert "(scenario.timing.duration: 1.0 -> 2.0)" in r.stderr  # only what changed
     assert rows(tmp_path / "z") == before
 
 
@@ -157,3 +158,47 @@ def test_fmu_backend_gives_the_core_table(reference_table, tmp_path):
     campaign table is the in-process one, number for number."""
     table, _ = reference_table
     assert run_campaign(CONFIGS, 4, 7, tmp_path, workers=2, backend="fmu", overrides=SHORT, quiet=True) == table
+
+
+def test_resume_refuses_a_changed_vehicle_and_names_the_change(tmp_path):
+    """Issue 13 item 4: a rerun with another [vehicle] mass under the same configuration name was
+    accepted and its flights averaged with the earlier ones; the refusal named 'scenario' for any change."""
+    from orchestrator.store import StoreError
+    toml = tmp_path / "my.toml"
+    toml.write_text('[reference]\nattitude = "level"\nradius = 0.0\n[vehicle]\nmass = 3.5\n')
+    cfg = [parse_config(f"hc-{toml}")]
+    out = tmp_path / "c"
+    run_campaign(cfg, 2, 1, out, workers=1, overrides={"duration": 1.0}, quiet=True)
+    before = rows(out)
+    toml.write_text('[reference]\nattitude = "level"\nradius = 0.0\n[vehicle]\nmass = 4.0\n')
+    with pytest.raises(StoreError) as exc:
+        run_campaign(cfg, 3, 1, out, workers=1, overrides={"duration": 1.0}, quiet=True)
+    msg = str(exc.value)
+    assert "scenario.vehicle.mass: 3.5 -> 4.0" in msg
+    assert msg.count("->") == 1, msg  # exactly what changed, nothing else
+    assert rows(out) == before
+    # the same for a timing, sensor or kpi value: each named by its section
+    toml.write_text('[reference]\nattitude = "level"\nradius = 0.0\n[vehicle]\nmass = 3.5\n'
+                    '[sensors]\nenabled = false\n[kpi]\ndiverge_distance = 2.0\n')
+    with pytest.raises(StoreError) as exc:
+        run_campaign(cfg, 3, 1, out, workers=1, overrides={"duration": 1.0}, quiet=True)
+    assert "scenario.sensors.enabled: True -> False" in str(exc.value)
+    assert "scenario.kpi.diverge_distance: 5.0 -> 2.0" in str(exc.value)
+    assert str(exc.value).count("->") == 2
+
+
+def test_fingerprint_covers_every_scenario_field():
+    """The fingerprint is the whole scenario, built from the dataclasses: every field of every
+    section is in it (a new section or field is covered without a hand-kept list)."""
+    from dataclasses import fields
+
+    from orchestrator.run import _scenario_dict
+    from tedhr_fmu.scenarios import Scenario
+    sc = Scenario()
+    d = _scenario_dict(sc)
+    for f in fields(sc):
+        assert f.name in d
+        section = getattr(sc, f.name)
+        if hasattr(section, "__dataclass_fields__"):
+            assert set(d[f.name]) == {g.name for g in fields(section)}, f.name
+    assert Scenario.from_dict({k: v for k, v in d.items()}) == sc  # the record round-trips

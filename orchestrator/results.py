@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -11,15 +12,38 @@ from typing import Any, Callable
 import numpy as np
 
 
+def _umask() -> int:
+    """The process umask, read without changing it (Linux reports it in /proc; elsewhere set and restore)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> None:
-    """Write through a temporary file in the same folder, then rename over ``path``."""
-    path = Path(path)
+    """Write through a temporary file in the same folder, then rename over ``path``.
+
+    The file gets the mode a plain ``open`` would give it (0666 less the umask; an existing
+    file keeps its own), not the temporary file's 0600; a symbolic link is written through:
+    its target is replaced and the link stays.
+    """
+    path = Path(os.path.realpath(path))
     path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        perm = path.stat().st_mode & 0o7777
+    except FileNotFoundError:
+        perm = 0o666 & ~_umask()
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, mode) as f:
             write(f)
             f.flush()
+            os.fchmod(f.fileno(), perm)
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -31,7 +55,19 @@ def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> N
 
 
 def write_json(path: Path, data: Any) -> None:
-    atomic_write(path, lambda f: json.dump(data, f, indent=2, sort_keys=False, default=_jsonable))
+    """Standard JSON: a NaN or infinite number (a KPI without samples) is written as null."""
+    atomic_write(path, lambda f: json.dump(_finite(data), f, indent=2, sort_keys=False, default=_jsonable,
+                                           allow_nan=False))
+
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, (float, np.floating)) and not math.isfinite(x):
+        return None
+    return x
 
 
 def write_series_csv(path: Path, columns: list[str], table: np.ndarray) -> None:

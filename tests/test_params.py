@@ -191,3 +191,190 @@ def test_params_are_frozen_and_hashable():
     with pytest.raises(Exception):
         vp.mass = 1.0  # type: ignore[misc]
     assert hash(vp) == hash(P.VehicleParams())
+
+
+# ---- issue 13 item 9: every value type-checked; item 2/6/10: every parameter bounded ----
+
+from tedhr_fmu.scenarios import InitialState, ReferenceSpec, Scenario  # noqa: E402
+
+ALL_CLASSES = [P.VehicleParams, P.WindParams, P.SensorParams, P.TimingParams, P.KpiParams, P.FCGains,
+               P.HCGains, ReferenceSpec, InitialState]
+
+
+def _typed_fields():
+    for cls in ALL_CLASSES:
+        for f in fields(cls):
+            yield cls, f
+
+
+@pytest.mark.parametrize("cls, f", list(_typed_fields()), ids=lambda x: getattr(x, "name", getattr(x, "__name__", "")))
+def test_every_field_refuses_the_wrong_type(cls, f):
+    """A string for anything, a boolean for a number, a string or a number for a boolean: refused with
+    the key, the type given and the allowed values (before: "1" and true became 1.0, "false" True)."""
+    default = getattr(cls(), f.name)
+    if isinstance(default, bool):
+        bad = ["false", "off", 0, 1.0, None]
+        allowed = "true or false"
+    elif isinstance(default, str):
+        bad = [1, True, None]
+        allowed = "allowed"
+    elif isinstance(default, tuple):
+        bad = ["1", [str(x) for x in default], [True] * len(default), None]
+        allowed = "vector"
+    else:
+        bad = [str(default), True, False, None, [default]]
+        allowed = "allowed"
+    for value in bad:
+        with pytest.raises(ParameterError) as exc:
+            cls(**{f.name: value})
+        msg = str(exc.value)
+        assert f.name in msg and allowed in msg, msg
+        if isinstance(value, str) and not isinstance(default, tuple):
+            assert "a string" in msg, msg
+
+
+def test_every_numeric_field_has_a_bound_with_a_reason():
+    """One table, BOUNDS, bounds every number and vector (a new field without one fails here)."""
+    for cls, f in _typed_fields():
+        default = getattr(cls(), f.name)
+        if isinstance(default, bool) or (cls is ReferenceSpec and f.name == "attitude"):
+            continue
+        b = P.parameter_bound(cls, f.name)
+        assert b is not None, f"{cls.__name__}.{f.name} has no entry in params.BOUNDS"
+        assert b.why, f"{cls.__name__}.{f.name} has no reason"
+        if not b.choices:
+            assert math.isfinite(b.lo) and math.isfinite(b.hi), f"{cls.__name__}.{f.name} is unbounded"
+            comps = default if isinstance(default, tuple) else (default,)
+            assert all(b.contains(float(x)) for x in comps), f"default of {cls.__name__}.{f.name} outside"
+            # just beyond either end is refused, naming the parameter and the reason
+            for beyond in (b.lo - 1.0 - abs(b.lo), b.hi + 1.0 + abs(b.hi)):
+                value = tuple([beyond] * len(default)) if isinstance(default, tuple) else beyond
+                if f.name == "inertia":
+                    value = (beyond, 0.0, 0.0, 0.0, beyond, 0.0, 0.0, 0.0, beyond)
+                with pytest.raises(ParameterError, match=f.name) as exc:
+                    cls(**{f.name: value})
+                assert b.why in str(exc.value) or f.name in ("spin_max", "h_min_ft"), str(exc.value)
+
+
+@pytest.mark.parametrize("section, key, value, words", [
+    ("timing", "duration", "1", ["duration = '1'", "a string", "(0, 3600] s"]),
+    ("reference", "radius", "2", ["radius = '2'", "a string", "[0, 100] m"]),
+    ("sensors", "enabled", "false", ["enabled = 'false'", "a string", "true or false"]),
+    ("wind", "turbulence", "off", ["turbulence = 'off'", "a string", "true or false"]),
+    ("vehicle", "mass", True, ["mass = True", "a boolean", "(0, 100] kg"]),
+])
+def test_issue_values_refused_in_scenarios(section, key, value, words):
+    """The values of issue 13 item 9, as a scenario file gives them."""
+    with pytest.raises(ParameterError) as exc:
+        Scenario.from_dict({section: {key: value}})
+    assert f"[{section}]" in str(exc.value)
+    for w in words:
+        assert w in str(exc.value), str(exc.value)
+
+
+@pytest.mark.parametrize("cls, name, value, why", [
+    (P.WindParams, "gust_amplitude", (1e30, 0.0, 0.0), "gust"),      # item 2: 1e30 crashed the bridge
+    (P.WindParams, "w20", 1e30, "MIL-F-8785C"),
+    (P.HCGains, "k_pp", 3e38, ""), (P.HCGains, "k_att", 3e38, ""),   # item 6: accepted in flight
+    (P.FCGains, "r_f", 1e-45, ""),                                     # item 1: singular R
+    (P.TimingParams, "duration", 1e6, "recorded in memory"),          # item 10: MemoryError
+    (P.TimingParams, "max_step", 1e-9, "RK4"),                       # item 10: hang
+    (P.TimingParams, "max_step", 1e-300, "RK4"),                     # item 10: silently one step
+])
+def test_issue_values_out_of_bounds(cls, name, value, why):
+    with pytest.raises(ParameterError, match=name) as exc:
+        cls(**{name: value})
+    assert why in str(exc.value) and "allowed" in str(exc.value)
+
+
+def test_duration_needs_a_step_and_fits_in_memory():
+    """Zero steps gave NaN KPIs in kpis.json; more than MAX_SAMPLES steps a MemoryError."""
+    with pytest.raises(ParameterError, match="at least one step"):
+        P.TimingParams(duration=0.004)
+    assert P.TimingParams(duration=0.01).duration == 0.01
+    with pytest.raises(ParameterError, match="at most 360000"):
+        P.TimingParams(rate=1000.0, duration=3600.0)  # within each bound, 3.6 million steps together
+    assert P.TimingParams(duration=P.MAX_DURATION).duration == 3600.0
+
+
+def test_record_columns_matches_the_loop():
+    from tedhr_fmu.loop import SERIES_COLUMNS
+    assert P.RECORD_COLUMNS == sum(n for _, n in SERIES_COLUMNS.values())
+
+
+def test_numbers_are_stored_as_float_and_vectors_as_tuples():
+    vp = P.VehicleParams(mass=3, inertia=np.array([0.06, 0.06, 0.11]))
+    assert type(vp.mass) is float and vp.mass == 3.0
+    assert vp.inertia == (0.06, 0.0, 0.0, 0.0, 0.06, 0.0, 0.0, 0.0, 0.11)
+    assert P.WindParams(gust_amplitude=[1, 2, 3]).gust_amplitude == (1.0, 2.0, 3.0)
+    assert P.SensorParams(enabled=np.bool_(False)).enabled is False
+
+
+def test_validate_parameter_change():
+    """The single-change check for the bridge: the whole object is validated, the old one kept."""
+    w = P.WindParams()
+    w2 = P.validate_parameter_change(w, "gust_amplitude[1]", 2.5)
+    assert w2.gust_amplitude == (0.0, 2.5, 0.0) and w.gust_amplitude == (0.0, 0.0, 0.0)
+    assert P.validate_parameter_change(P.HCGains(), "k_pp", 40).k_pp == 40.0
+    with pytest.raises(ParameterError, match=r"gust_amplitude\[0\]"):
+        P.validate_parameter_change(w, "gust_amplitude[0]", 1e30)
+    with pytest.raises(ParameterError, match="h_min_ft"):   # a cross-field rule: h_min_ft > z0_ft
+        P.validate_parameter_change(w, "h_min_ft", 0.1)
+    with pytest.raises(ParameterError, match="unknown WindParams parameter 'speed'"):
+        P.validate_parameter_change(w, "speed", 1.0)
+    with pytest.raises(ParameterError, match="no such component"):
+        P.validate_parameter_change(w, "gust_amplitude[5]", 1.0)
+    with pytest.raises(ParameterError, match="a string"):
+        P.validate_parameter_change(P.HCGains(), "k_pp", "40")
+    b = P.parameter_bound(P.HCGains, "k_pp")
+    assert b.lo > 0 and b.hi < 3e38
+
+
+def _gain_ends():
+    for cls in (P.FCGains, P.HCGains):
+        for f in fields(cls):
+            b = P.parameter_bound(cls, f.name)
+            if b is not None:
+                yield cls, f.name, b.lo
+                yield cls, f.name, b.hi
+
+
+@pytest.mark.parametrize("cls, name, value", list(_gain_ends()),
+                         ids=lambda x: getattr(x, "__name__", str(x)))
+def test_gain_bounds_are_stable_ranges(cls, name, value):
+    """Each gain at either end of its documented range (the others at their defaults) still flies
+    scenario A's take-off, circle and first attitude step: a change within the range does not
+    destabilise the vehicle (independent truth: the closed loop itself, core physics, delay, noise)."""
+    from orchestrator.run import apply_overrides
+    from orchestrator.scenarios import load_scenario
+    from tedhr_fmu.controllers.fc import FlatnessController
+    from tedhr_fmu.controllers.hc import HierarchicalController
+    from tedhr_fmu.loop import simulate
+    sc = apply_overrides(load_scenario("A"), seed=1, duration=12.0)
+    kind = FlatnessController if cls is P.FCGains else HierarchicalController
+    ctrl = kind(sc.vehicle, cls(**{name: value}), sc.timing.rate)
+    k = simulate(ctrl, sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors,
+                 timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(), record=False).kpis
+    assert not k.diverged and k.e_p < 0.3 and k.e_a < 10.0, k
+
+
+@pytest.mark.parametrize("cls, name, value", [(P.HCGains, "k_att", 4000.0), (P.HCGains, "k_rate", 300.0),
+                                              (P.FCGains, "q_omega", 1000.0)])
+def test_gains_beyond_the_range_do_destabilise(cls, name, value):
+    """The check above can fail: ten times past the upper end the same flight loses its attitude."""
+    from orchestrator.run import apply_overrides
+    from orchestrator.scenarios import load_scenario
+    from tedhr_fmu.controllers.fc import FlatnessController
+    from tedhr_fmu.controllers.hc import HierarchicalController
+    from tedhr_fmu.loop import simulate
+    sc = apply_overrides(load_scenario("A"), seed=1, duration=12.0)
+    gains = object.__new__(cls)  # past the bound: built without the check
+    for f in fields(cls):
+        object.__setattr__(gains, f.name, value if f.name == name else getattr(cls(), f.name))
+    kind = FlatnessController if cls is P.FCGains else HierarchicalController
+    k = simulate(kind(sc.vehicle, gains, sc.timing.rate), sc.reference.build(), vehicle=sc.vehicle,
+                 wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(),
+                 record=False).kpis
+    assert k.diverged or k.e_a > 10.0, k
+    with pytest.raises(ParameterError, match=name):
+        cls(**{name: value})

@@ -350,6 +350,7 @@ class HCGains(_Params):
 
 _PI2 = math.pi / 2
 _SEED = Bound(0, SEED_MAX, "seeds are FMU parameters, and an FMI 2.0 Integer is 32-bit")
+_GAIN = "stable in scenario A from end to end of the range, the others at their defaults"
 _VAR = "a noise standard deviation above 10 (m, deg, m/s, deg/s) swamps any feedback; a variance is >= 0"
 
 BOUNDS: dict[str, dict[str, Bound]] = {
@@ -406,22 +407,28 @@ BOUNDS: dict[str, dict[str, Bound]] = {
         "max_step": Bound(1e-4, 1.0, "RK4's error (order h^4) at 0.1 ms is far below the sensor noise; smaller "
                           "steps only cost time (an hour at 0.1 ms is 36 million steps)", unit="s"),
     },
+    # Gains: LQR weights (only their ratios matter) and HC gains. The upper ends are where the 100 Hz
+    # sampling and the 12 ms delay start to eat the loops' phase margin, the lower ends where the loops
+    # get too slow to follow scenario A's attitude steps. In scenario A (delay, noise) with the other
+    # gains at their defaults, flights at either end stay within a few degrees (tests/test_params.py);
+    # the defaults are the paper's tuning.
     "FCGains": {
-        "q_p": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "q_v": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "q_att": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "q_omega": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "r_f": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "r_tau": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
+        "q_p": Bound(1.0, 1e5, _GAIN, unit="1/m^2"),
+        "q_v": Bound(0.1, 2000.0, _GAIN, unit="s^2/m^2"),
+        "q_att": Bound(6.0, 600.0, _GAIN, unit="1/rad^2"),
+        "q_omega": Bound(0.01, 30.0, _GAIN, unit="s^2/rad^2"),
+        "r_f": Bound(1e-4, 10.0, _GAIN + "; R must stay invertible", unit="1/N^2"),
+        "r_tau": Bound(0.3, 1000.0, _GAIN + "; R must stay invertible", unit="1/(N m)^2"),
     },
     "HCGains": {
-        "k_pp": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "k_pd": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "k_delta": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "k_q": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "k_att": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "k_rate": Bound(0.0, 1e5, "PROVISIONAL", lo_open=True),
-        "f_min_ratio": Bound(0.0, 1.0, "PROVISIONAL", lo_open=True, hi_open=True),
+        "k_pp": Bound(0.3, 300.0, _GAIN, unit="N/m"),
+        "k_pd": Bound(0.2, 200.0, _GAIN, unit="N s/m"),
+        "k_delta": Bound(0.1, 100.0, _GAIN, unit="1/s"),
+        "k_q": Bound(1.5, 40.0, _GAIN, unit="1/s"),
+        "k_att": Bound(4.0, 1000.0, _GAIN, unit="1/s^2"),
+        "k_rate": Bound(10.0, 80.0, _GAIN, unit="1/s"),
+        "f_min_ratio": Bound(0.01, 0.3, "the collective-thrust floor as a fraction of the weight: positive, "
+                             "and low enough to let the vehicle descend"),
     },
     "ReferenceSpec": {  # tedhr_fmu.scenarios: the take-off + circle reference
         "radius": Bound(0.0, 100.0, "a circle radius >= 0 (0 hovers) within a geofence's 100 m", unit="m"),
@@ -472,7 +479,8 @@ def validate_parameter_change(params: _P, name: str, value: Any) -> _P:
     try:
         return params.replace(**{field_name: value})
     except ParameterError as exc:
-        raise ParameterError(f"{name}: {exc}" if not str(exc).startswith(field_name) else str(exc)) from None
+        named = name == field_name and str(exc).startswith(field_name)
+        raise ParameterError(str(exc) if named else f"{name}: {exc}") from None
 
 
 __all__ = [

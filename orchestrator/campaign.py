@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sqlite3
 import sys
 import time
 import zlib
@@ -214,6 +215,14 @@ def main(args: argparse.Namespace) -> int:
                              args.backend, {"duration": args.duration}, args.fmu_dir, args.quiet or args.json)
     except (CampaignError, StoreError, ScenarioError, ValueError) as exc:
         print(f"tedhr campaign: error: {exc}", file=sys.stderr)
+        return 2
+    except sqlite3.DatabaseError as exc:  # the store damaged while the campaign ran
+        print(f"tedhr campaign: error: the store in {args.out} is damaged ({exc}); choose a new --out folder",
+              file=sys.stderr)
+        return 2
+    except OSError as exc:  # a table or plot that cannot be written
+        print(f"tedhr campaign: error: cannot write to {args.out}: {exc.strerror or exc} "
+              f"({exc.filename or args.out}); choose a writable --out folder", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(table))

@@ -1,13 +1,22 @@
-"""Result files, written atomically: a failed run leaves no half file and earlier results intact."""
+"""Result files, written atomically: a failed run leaves no half file and earlier results intact.
+
+A results folder is written whole (:func:`staged_folder`): into a hidden sibling
+``.<name>.part-<pid>`` that replaces the folder only when complete. A killed run leaves
+only that hidden folder, recognisable by its name and swept by the next run into the same
+parent; a reused folder holds exactly the last run's files, never stale ones of another.
+"""
 
 from __future__ import annotations
 
 import json
 import math
 import os
+import re
+import shutil
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -52,6 +61,73 @@ def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> N
         except FileNotFoundError:
             pass
         raise
+
+
+class ResultsFolderError(OSError):
+    """--out cannot be used as a results folder; the message says why and what to do."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextmanager
+def staged_folder(out: Path, marker: str) -> Iterator[Path]:
+    """A fresh hidden folder to write results into; on success it replaces ``out`` as a whole.
+
+    ``out`` may be missing, empty or an earlier results folder (it holds ``marker``); anything
+    else (a file, a folder of other files) is refused, never replaced. On an exception the
+    staged folder is removed and ``out`` stays as it was.
+    """
+    out = Path(os.path.abspath(out))
+    if out.exists() and not out.is_dir():
+        raise ResultsFolderError(f"--out {out} is a file, not a folder; choose a folder path")
+    if out.is_dir() and any(out.iterdir()) and not (out / marker).is_file():
+        raise ResultsFolderError(f"--out {out} is a folder of other files (no {marker}); results replace the "
+                                 "folder as a whole, so choose a new or empty folder")
+    parent = out.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ResultsFolderError(f"cannot create the results folder {out}: {exc.strerror or exc}") from None
+    pattern = re.compile(rf"^\.{re.escape(out.name)}\.(part|old)-(\d+)$")
+    for p in parent.iterdir():  # leftovers of killed runs
+        m = pattern.match(p.name)
+        if m and not _alive(int(m.group(2))):
+            shutil.rmtree(p, ignore_errors=True)
+    stage = parent / f".{out.name}.part-{os.getpid()}"
+    try:
+        stage.mkdir(mode=0o777)
+    except FileExistsError:
+        shutil.rmtree(stage)
+        stage.mkdir(mode=0o777)
+    except OSError as exc:
+        raise ResultsFolderError(f"cannot write the results folder {out}: {exc.strerror or exc}") from None
+    try:
+        yield stage
+        if out.is_dir():
+            old = parent / f".{out.name}.old-{os.getpid()}"
+            os.replace(out, old)
+            os.replace(stage, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(stage, out)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+
+
+def file_name(name: str) -> str:
+    """A configuration name as a file name inside the results folder: path separators and other
+    characters that could leave the folder (``/``, ``..``, a leading dot) become ``_``."""
+    safe = re.sub(r"[^A-Za-z0-9_.+=-]", "_", name).lstrip(".")
+    return safe.replace("..", "__") or "_"
 
 
 def write_json(path: Path, data: Any) -> None:

@@ -2,10 +2,15 @@
 
 Results folder layout (``--out``, default ``results/<timestamp>``):
     kpis.json                 {configuration: {e_p, e_a, u_n, u_e, diverged[, diverged_at], samples}}
-    <configuration>.csv       time series, one header row of names with units
+                              (standard JSON: a KPI without samples is null)
+    <configuration>.csv       time series, one header row of names with units (the name with any
+                              character that could leave the folder, such as "/", made "_")
     pose.png, mismatch.png    figures like the paper's, configurations side by side
-    run.json                  the settings of the run
-Every file is written atomically.
+    run.json                  the settings of the run: configurations, overrides, CSV file names and
+                              every section of every scenario, written last
+The folder is written whole: into a hidden ``.<name>.part-<pid>`` beside it that replaces it
+when complete (:func:`orchestrator.results.staged_folder`), so a reused ``--out`` holds only the
+last run's files and a killed run leaves only that hidden folder, swept by the next run.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from tedhr_fmu.scenarios import Scenario
 
 from .configs import DEFAULT_RUN, PAPER_TABLE, Config, parse_config
 from .progress import Progress
-from .results import kpi_table, write_json, write_series_csv
+from .results import file_name, kpi_table, staged_folder, write_json, write_series_csv
 from .scenarios import ScenarioError, builtin_names, load_scenario
 
 BACKENDS = ("fmu", "core")
@@ -79,18 +84,21 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
         bar.done()
     kpis = {name: r.kpis.to_dict() for name, r in results.items()}
     if out is not None:
-        out = Path(out)
-        for name, r in results.items():
-            if len(r.series.get("t", [])):
-                write_series_csv(out / f"{name}.csv", r.column_names(), r.table())
-        if plots:
-            from .plots import plot_flights
-            plot_flights({n: r.series for n, r in results.items() if len(r.series.get("t", []))}, out,
-                         title=", ".join(results))
-        write_json(out / "run.json", {"configs": [c.name for c in configs], "backend": backend,
-                                       "overrides": overrides,
-                                       "scenarios": {n: _scenario_dict(s) for n, s in scenarios.items()}})
-        write_json(out / "kpis.json", kpis)
+        files = {name: file_name(name) for name in results}
+        if len(set(files.values())) != len(files):
+            raise RunError(f"configurations {sorted(files)} give the same file names; rename the scenario files")
+        with staged_folder(Path(out), "run.json") as stage:  # the folder appears whole, or not at all
+            for name, r in results.items():
+                if len(r.series.get("t", [])):
+                    write_series_csv(stage / f"{files[name]}.csv", r.column_names(), r.table())
+            if plots:
+                from .plots import plot_flights
+                plot_flights({n: r.series for n, r in results.items() if len(r.series.get("t", []))}, stage,
+                             title=", ".join(results))
+            write_json(stage / "kpis.json", kpis)
+            write_json(stage / "run.json", {"configs": [c.name for c in configs], "backend": backend,
+                                             "overrides": overrides, "files": files,
+                                             "scenarios": {n: _scenario_dict(s) for n, s in scenarios.items()}})
     return kpis
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import time
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -22,6 +23,11 @@ class StoreError(RuntimeError):
 
 
 _MISSING = object()
+
+
+def _busy(exc: sqlite3.OperationalError) -> bool:
+    text = str(exc).lower()
+    return "locked" in text or "busy" in text
 
 
 def differences(old: Any, new: Any, path: str = "") -> list[str]:
@@ -41,26 +47,71 @@ def differences(old: Any, new: Any, path: str = "") -> list[str]:
     return [] if old == new else [f"{path}: {old!r} -> {new!r}"]
 
 
+APPLICATION_ID = 0x54454448  # "TEDH": marks a SQLite file as a campaign store (PRAGMA application_id)
+_TABLES = {"configs", "flights"}
+_OPEN_DEADLINE = 60.0  # [s] to wait for other processes that open the same fresh store
+
+
 class Store:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            self.db = sqlite3.connect(self.path, timeout=30.0)
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=NORMAL")
-            self.db.executescript("""
-                CREATE TABLE IF NOT EXISTS configs (name TEXT PRIMARY KEY, fingerprint TEXT NOT NULL);
-                CREATE TABLE IF NOT EXISTS flights (
-                    config TEXT NOT NULL, idx INTEGER NOT NULL, seed INTEGER NOT NULL,
-                    e_p REAL, e_a REAL, u_n REAL, u_e REAL,
-                    diverged INTEGER NOT NULL, diverged_at REAL, samples INTEGER NOT NULL,
-                    wall REAL NOT NULL, PRIMARY KEY (config, idx));
-            """)
-            self.db.commit()
-        except sqlite3.DatabaseError as exc:
-            raise StoreError(f"{self.path} is not a usable campaign store ({exc}); "
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StoreError(f"cannot create the campaign folder {self.path.parent}: {exc.strerror or exc}; "
                              "choose another --out folder") from None
+        if self.path.exists() and not self.path.is_file():
+            raise StoreError(f"{self.path} is not a file; choose another --out folder")
+        deadline = time.monotonic() + _OPEN_DEADLINE
+        while True:
+            try:
+                self._open()
+                return
+            except sqlite3.OperationalError as exc:
+                # another process is creating the same fresh store (switching it to WAL takes an
+                # exclusive lock that SQLite's busy timeout does not always wait for): retry
+                self._close_quietly()
+                if _busy(exc) and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                    continue
+                raise StoreError(f"{self.path} is not a usable campaign store ({exc}); "
+                                 "choose another --out folder") from None
+            except sqlite3.DatabaseError as exc:
+                self._close_quietly()
+                raise StoreError(f"{self.path} is not a usable campaign store ({exc}); "
+                                 "choose another --out folder") from None
+
+    def _open(self) -> None:
+        self.db = sqlite3.connect(self.path, timeout=30.0)
+        tables = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        app = self.db.execute("PRAGMA application_id").fetchone()[0]
+        legacy = app == 0 and tables == _TABLES  # a store written before the application id
+        if tables and not legacy and (app != APPLICATION_ID or not tables <= _TABLES):
+            raise sqlite3.DatabaseError(f"a SQLite file of something else (tables {sorted(tables)})")
+        check = self.db.execute("PRAGMA quick_check").fetchone()[0]
+        if check != "ok":
+            raise sqlite3.DatabaseError(f"damaged: {check}")
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=NORMAL")
+        self.db.executescript(f"""
+            BEGIN IMMEDIATE;
+            PRAGMA application_id = {APPLICATION_ID};
+            CREATE TABLE IF NOT EXISTS configs (name TEXT PRIMARY KEY, fingerprint TEXT NOT NULL);
+            CREATE TABLE IF NOT EXISTS flights (
+                config TEXT NOT NULL, idx INTEGER NOT NULL, seed INTEGER NOT NULL,
+                e_p REAL, e_a REAL, u_n REAL, u_e REAL,
+                diverged INTEGER NOT NULL, diverged_at REAL, samples INTEGER NOT NULL,
+                wall REAL NOT NULL, PRIMARY KEY (config, idx));
+            COMMIT;
+        """)
+
+    def _close_quietly(self) -> None:
+        db = getattr(self, "db", None)
+        if db is not None:
+            try:
+                db.close()
+            except sqlite3.Error:
+                pass
 
     def close(self) -> None:
         self.db.close()
@@ -68,11 +119,10 @@ class Store:
     def register(self, name: str, fingerprint: dict) -> None:
         """Record a configuration, or refuse it when the stored one differs."""
         fp = json.dumps(fingerprint, sort_keys=True)
-        row = self.db.execute("SELECT fingerprint FROM configs WHERE name = ?", (name,)).fetchone()
-        if row is None:
-            with self.db:
-                self.db.execute("INSERT INTO configs VALUES (?, ?)", (name, fp))
-        elif row[0] != fp:
+        with self.db:  # insert-if-new and read back in one transaction: two campaigns starting together agree
+            self.db.execute("INSERT OR IGNORE INTO configs VALUES (?, ?)", (name, fp))
+            row = self.db.execute("SELECT fingerprint FROM configs WHERE name = ?", (name,)).fetchone()
+        if row[0] != fp:
             changes = differences(json.loads(row[0]), json.loads(fp))
             raise StoreError(f"configuration {name!r} in {self.path} was run with different settings "
                              f"({'; '.join(changes)}); use a new --out folder for the new settings")

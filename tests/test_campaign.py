@@ -202,3 +202,29 @@ def test_fingerprint_covers_every_scenario_field():
         if hasattr(section, "__dataclass_fields__"):
             assert set(d[f.name]) == {g.name for g in fields(section)}, f.name
     assert Scenario.from_dict({k: v for k, v in d.items()}) == sc  # the record round-trips
+
+
+def test_bad_out_and_bad_values_are_messages_before_any_flight(tmp_path, capsys):
+    """Before: tracebacks for --out a file (FileExistsError) and for a string duration on the Dask
+    workers (TypeError); now refused on the client, before a cluster starts or a store is made."""
+    from orchestrator.cli import main
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["campaign", "--runs", "1", "--configs", "fc-A", "--out", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot create the campaign folder" in err and "Traceback" not in err
+    toml = tmp_path / "s.toml"
+    toml.write_text('[timing]\nduration = "1"\n')
+    out = tmp_path / "c"
+    assert main(["campaign", "--runs", "1", "--configs", f"hc-{toml}", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "duration = '1' is a string" in err and "Traceback" not in err
+    assert not out.exists()  # nothing submitted, nothing stored
+    assert main(["campaign", "--runs", "1", "--configs", "fc-A", "--duration", "1e6", "--out", str(out)]) == 2
+    assert "duration = 1000000.0" in capsys.readouterr().err and not out.exists()
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    with sqlite3.connect(foreign / "store.sqlite") as db:
+        db.execute("CREATE TABLE photos (id INTEGER)")
+    assert main(["campaign", "--runs", "1", "--configs", "fc-A", "--out", str(foreign)]) == 2
+    assert "not a usable campaign store" in capsys.readouterr().err

@@ -120,3 +120,77 @@ def test_missing_and_broken_fmus_keep_earlier_results(tmp_path, default_run):
     r = tedhr("run", "--fmu-dir", str(broken), "--out", str(out))
     assert r.returncode == 2 and "TedhrPlant.fmu" in r.stderr and "Traceback" not in r.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+CORE = ["--backend", "core", "--duration", "1", "--no-plots", "--quiet"]
+
+
+def test_reused_out_holds_only_the_last_run(tmp_path):
+    """Before: a reused --out kept the CSVs of the earlier run's other configurations."""
+    out = tmp_path / "o"
+    assert tedhr("run", "--config", "fc-A", *CORE, "--out", str(out)).returncode == 0
+    r = tedhr("run", "--config", "hc-hover", *CORE, "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["hc-hover.csv", "kpis.json", "run.json"]
+    assert list(json.loads((out / "kpis.json").read_text())) == ["hc-hover"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]  # no staging folder left
+
+
+def test_config_with_a_path_writes_only_inside_out(tmp_path):
+    """Before: --config hc-/some/dir/s.toml wrote /some/dir/s.toml.csv, outside --out."""
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "s.toml").write_text('[reference]\nattitude = "level"\nradius = 0.0\n')
+    out = tmp_path / "o"
+    r = tedhr("run", "--config", f"hc-{elsewhere / 's.toml'}", *CORE, "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["s.toml"]
+    csvs = list(out.glob("*.csv"))
+    assert len(csvs) == 1 and csvs[0].parent == out
+    run = json.loads((out / "run.json").read_text())
+    assert run["files"] == {f"hc-{elsewhere / 's.toml'}": csvs[0].stem}
+
+
+def test_run_json_records_the_whole_scenario(tmp_path):
+    """Before: run.json had no [vehicle] (nor anything not listed by hand)."""
+    toml = tmp_path / "heavy.toml"
+    toml.write_text("[vehicle]\nmass = 3.7\n[timing]\nmax_step = 0.0025\n")
+    out = tmp_path / "o"
+    assert tedhr("run", "--scenario", str(toml), "--controller", "hc", *CORE, "--out", str(out)).returncode == 0
+    sc = json.loads((out / "run.json").read_text())["scenarios"]["hc-heavy"]
+    assert sc["vehicle"]["mass"] == 3.7 and sc["timing"]["max_step"] == 0.0025
+    from tedhr_fmu.scenarios import Scenario
+    assert Scenario.from_dict(sc).vehicle.mass == 3.7  # the record is a loadable scenario
+
+
+@pytest.mark.parametrize("text, words", [
+    ('[timing]\nduration = "1"\n', ["duration = '1'", "a string"]),
+    ('[reference]\nradius = "2"\n', ["radius = '2'", "a string"]),
+    ("[sensors]\nenabled = \"false\"\n", ["enabled = 'false'", "true or false"]),
+    ("[vehicle]\nmass = true\n", ["mass = True", "a boolean"]),
+    ("[timing]\nduration = 1e6\n", ["duration = 1000000.0", "recorded in memory"]),
+    ("[timing]\nmax_step = 1e-9\n", ["max_step = 1e-09", "RK4"]),
+])
+def test_bad_scenario_values_are_messages(tmp_path, capsys, text, words):
+    """Before: TypeError tracebacks, or "false" flown as True and true as 1 kg (in process: fast)."""
+    from orchestrator.cli import main
+    toml = tmp_path / "bad.toml"
+    toml.write_text(text)
+    assert main(["run", "--scenario", str(toml), "--controller", "hc", *CORE, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tedhr run: error: scenario file") and "Traceback" not in err
+    for w in words:
+        assert w in err, err
+    assert not (tmp_path / "x").exists()
+
+
+def test_out_that_is_not_a_results_folder(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    r = tedhr("run", "--config", "hc-hover", *CORE, "--out", str(f))
+    assert r.returncode == 2 and "is a file" in r.stderr and "Traceback" not in r.stderr
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep")
+    r = tedhr("run", "--config", "hc-hover", *CORE, "--out", str(tmp_path / "mine"))
+    assert r.returncode == 2 and "folder of other files" in r.stderr
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"

@@ -18,8 +18,9 @@ max s' = 35/16, max s'' = 7.513, max s''' = 52.5 (per unit distance and unit tim
 
     T = max(t_min, 2.1875 D / v_max, sqrt(7.513 D / a_max), (52.5 D / j_max)^(1/3), 1.875 dV / a_max),
 
-and is lengthened (x1.25, at most 16 times) until the sampled polynomial respects the
-per-axis bounds on |x'| and |x''|. A set-point gives, per axis, a position, a velocity,
+and is lengthened (x1.3 at a time, at most 12 times) until the polynomial, sampled at 33
+points, respects the per-axis bounds on |x'| and |x''| (each widened by 2 %, and to what the
+start or end state itself carries); after the 12th lengthening it is used as it is. A set-point gives, per axis, a position, a velocity,
 an acceleration or any combination (NaN = not given):
 
 - position given: target motion p + v tau + a tau^2 / 2 from the set-point's time

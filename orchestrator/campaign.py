@@ -26,6 +26,7 @@ import numpy as np
 from tedhr_fmu import __version__
 
 from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
+from .progress import Progress
 from .results import atomic_write, write_json
 from .run import BACKENDS, _scenario_dict, apply_overrides, fly
 from .scenarios import ScenarioError, load_scenario
@@ -159,7 +160,10 @@ def _execute(store, todo, scenarios, seed, backend, fmu_dir, workers, scheduler,
     from .worker_plugin import FreeFmusAtClose
     client, cluster = _client(workers, scheduler)
     client.register_plugin(FreeFmusAtClose())
-    t0 = time.perf_counter()
+    bar = Progress("campaign", quiet=quiet, delay=0.0, total=len(todo))
+    left = {}  # flights still to come per configuration: a line when one is complete
+    for c, _ in todo:
+        left[c.name] = left.get(c.name, 0) + 1
     n_done = 0
     try:
         futures = {}
@@ -173,14 +177,13 @@ def _execute(store, todo, scenarios, seed, backend, fmu_dir, workers, scheduler,
             kpis, wall = f.result()
             store.add(name, i, s, kpis, wall)
             n_done += 1
-            if not quiet:
-                el = time.perf_counter() - t0
-                rate = n_done / el
-                sys.stderr.write(f"\rcampaign [{n_done}/{len(todo)}] {60 * rate:6.1f} flights/min, "
-                                 f"eta {(len(todo) - n_done) / rate:6.0f} s")
-                sys.stderr.flush()
-        if not quiet:
-            sys.stderr.write("\n")
+            rate = n_done / max(bar.elapsed(), 1e-9)
+            bar.count(n_done, f"{60 * rate:.1f} flights/min, eta {(len(todo) - n_done) / rate:.0f} s")
+            left[name] -= 1
+            if left[name] == 0:
+                bar.line(f"{name}: complete, {len(store.done(name))} flights stored "
+                         f"({n_done}/{len(todo)} flights of this run after {bar.elapsed():.0f} s)")
+        bar.done(f"campaign: {n_done} flights in {bar.elapsed():.1f} s")
     finally:
         client.close()
         if cluster is not None:

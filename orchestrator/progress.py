@@ -1,33 +1,83 @@
-"""A small progress bar on stderr, shown only for work that takes longer than a second."""
+"""Progress on stderr, one helper for flights (``tedhr run``) and campaigns (``tedhr campaign``).
+
+On a terminal a bar is redrawn in place (carriage return), shown only for work that takes
+longer than ``delay`` seconds. Anywhere else (a log file, a pipe, CI) nothing is redrawn: the
+helper writes whole lines only, one when a piece of work (a configuration) is done, so a log
+holds readable lines instead of hundreds of carriage-return updates.
+"""
 
 from __future__ import annotations
 
 import sys
 import time
+from typing import TextIO
+
+_WIDTH = 30
 
 
 class Progress:
-    def __init__(self, label: str, quiet: bool = False, delay: float = 1.0, stream=None) -> None:
-        self.label, self.quiet, self.delay = label, quiet, delay
+    """``progress(fraction)`` or ``progress.count(done)`` (with ``total``) while working,
+    ``progress.line(text)`` for a permanent line, ``progress.done(summary)`` at the end."""
+
+    def __init__(self, label: str, quiet: bool = False, delay: float = 1.0, stream: TextIO | None = None,
+                 total: int | None = None) -> None:
+        self.label, self.quiet, self.delay, self.total = label, quiet, delay, total
         self.stream = stream or sys.stderr
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty and isatty())
         self.t0 = time.perf_counter()
-        self.shown = False
+        self.shown = False  # a bar is on the current terminal line
+        self.fraction = 0.0
+        self.note = ""
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
 
     def __call__(self, fraction: float) -> None:
-        if self.quiet:
+        """Work done so far, as a fraction in [0, 1]."""
+        self.fraction = min(max(fraction, 0.0), 1.0)
+        if self.quiet or not self.tty:
             return
-        elapsed = time.perf_counter() - self.t0
+        elapsed = self.elapsed()
         if elapsed < self.delay and not self.shown:
             return
         self.shown = True
-        n = int(30 * min(max(fraction, 0.0), 1.0))
-        eta = elapsed * (1 - fraction) / fraction if fraction > 0 else float("nan")
-        self.stream.write(f"\r{self.label:14s} [{'#' * n}{'.' * (30 - n)}] {100 * fraction:5.1f} %  "
-                          f"{elapsed:5.1f} s, eta {eta:4.1f} s")
+        n = int(_WIDTH * self.fraction)
+        f = self.fraction
+        eta = elapsed * (1 - f) / f if f > 0 else float("nan")
+        tail = self.note or f"{elapsed:5.1f} s, eta {eta:4.1f} s"
+        self.stream.write(f"\r{self.label:14s} [{'#' * n}{'.' * (_WIDTH - n)}] {100 * f:5.1f} %  {tail}\x1b[K")
         self.stream.flush()
 
-    def done(self) -> None:
-        if self.shown and not self.quiet:
-            self(1.0)
-            self.stream.write("\n")
-            self.stream.flush()
+    def count(self, done: int, note: str = "") -> None:
+        """``done`` of ``total`` items finished; ``note`` replaces the time estimate in the bar."""
+        self.note = f"{done}/{self.total}" + (f", {note}" if note else "")
+        self(done / self.total if self.total else 1.0)
+
+    def line(self, text: str) -> None:
+        """A permanent line (on a terminal above the bar, which is redrawn below it)."""
+        if self.quiet:
+            return
+        if self.tty and self.shown:
+            self.stream.write("\r\x1b[K")
+        self.stream.write(text + "\n")
+        self.stream.flush()
+        if self.tty and self.shown:
+            self.shown = False
+            self(self.fraction)
+
+    def done(self, summary: str = "") -> None:
+        """End of the work: the finished bar on a terminal, one line elsewhere."""
+        if self.quiet:
+            return
+        text = summary or f"{self.label}: done in {self.elapsed():.1f} s"
+        if self.tty:
+            if self.shown:
+                self.note = ""
+                self(1.0)
+                self.stream.write("\n")
+                self.stream.flush()
+            if summary:
+                self.line(summary)
+        else:
+            self.line(text)

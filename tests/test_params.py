@@ -378,3 +378,23 @@ def test_gains_beyond_the_range_do_destabilise(cls, name, value):
     assert k.diverged or k.e_a > 10.0, k
     with pytest.raises(ParameterError, match=name):
         cls(**{name: value})
+
+
+def test_docs_list_every_bound():
+    """docs/parameters.md lists every field with the allowed values and the reason of BOUNDS."""
+    from pathlib import Path
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "parameters.md").read_text()
+    rows = {}
+    section = None
+    for line in doc.splitlines():
+        if line.startswith("### "):
+            section = line.split("`")[1]
+        elif line.startswith("| `") and section:
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows[(section, cells[0].strip("`"))] = cells
+    for cls, f in _typed_fields():
+        assert (cls.__name__, f.name) in rows, f"{cls.__name__}.{f.name} missing in docs/parameters.md"
+        b = P.parameter_bound(cls, f.name)
+        if b is not None:
+            cells = rows[(cls.__name__, f.name)]
+            assert cells[3].startswith(b.text()) and cells[4] == b.why, (cells, b)

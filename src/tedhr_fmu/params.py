@@ -1,8 +1,14 @@
 """Every parameter of the project and its default, in one place (DESIGN.md sections 2-7).
 
 Plain frozen dataclasses, validated on construction: a bad value raises
-:class:`ParameterError` naming the parameter and the allowed range. FMUs, scenario files
-and the MAVLink parameter protocol all read their defaults from here.
+:class:`ParameterError` naming the parameter, the type given and the allowed values. FMUs,
+scenario files and the MAVLink parameter protocol all read their defaults from here.
+
+Validation is in one place: the type of every field comes from its annotation (a string or a
+boolean is never a number, only ``True``/``False`` is a boolean), its accepted values and the
+reason for them from :data:`BOUNDS` (listed in docs/parameters.md); rules that involve several
+fields stay in each class's ``__post_init__``. :func:`validate_parameter_change` checks one
+change (a MAVLink PARAM_SET, an override) against all of that.
 """
 
 from __future__ import annotations
@@ -371,7 +377,7 @@ BOUNDS: dict[str, dict[str, Bound]] = {
         "area_lateral": Bound(0.0, 10.0, "a frontal area >= 0 of a vehicle at most 10 m wide", unit="m^2"),
         "area_upper": Bound(0.0, 10.0, "a frontal area >= 0 of a vehicle at most 10 m wide", unit="m^2"),
         "drag_law": Bound(why="the two aerodynamic laws of the plant", choices=("paper", "quadratic")),
-        "drag_coefficient": Bound(0.0, 5.0, "bluff bodies have C_d <= 2", unit="-"),
+        "drag_coefficient": Bound(0.0, 5.0, "bluff bodies have C_d <= 2"),
         "gravity": Bound(0.0, 30.0, "positive, at most Jupiter's 24.8 m/s^2", lo_open=True, unit="m/s^2"),
     },
     "WindParams": {

@@ -194,3 +194,13 @@ def test_out_that_is_not_a_results_folder(tmp_path):
     r = tedhr("run", "--config", "hc-hover", *CORE, "--out", str(tmp_path / "mine"))
     assert r.returncode == 2 and "folder of other files" in r.stderr
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
+
+
+def test_flight_without_a_step_is_refused_not_nan(tmp_path, capsys):
+    """Before: --duration 0.004 (no 100 Hz step) wrote NaN KPIs into kpis.json (not even JSON)."""
+    from orchestrator.cli import main
+    assert main(["run", "--config", "hc-hover", "--backend", "core", "--duration", "0.004", "--no-plots",
+                 "--quiet", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "duration = 0.004" in err and "at least one step" in err
+    assert not (tmp_path / "x").exists()

@@ -62,12 +62,17 @@ def test_not_a_database_is_refused(tmp_path):
         Store(path)
 
 
-def test_damaged_page_is_refused(tmp_path):
-    path = tmp_path / "store.sqlite"
+def _store(path: Path, flights: int) -> Store:
     s = Store(path)
     s.register("hc-A", {"controller": "hc"})
-    for i in range(400):
+    for i in range(flights):
         s.add("hc-A", i, i, FLIGHT, 1.0)
+    return s
+
+
+def test_damaged_page_is_refused(tmp_path):
+    path = tmp_path / "store.sqlite"
+    s = _store(path, 400)
     s.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
     s.close()
     data = bytearray(path.read_bytes())
@@ -81,10 +86,7 @@ def test_damaged_page_is_refused(tmp_path):
 
 def test_store_reopens_with_its_rows_and_legacy_stores_open(tmp_path):
     path = tmp_path / "store.sqlite"
-    s = Store(path)
-    s.register("hc-A", {"controller": "hc"})
-    s.add("hc-A", 0, 5, FLIGHT, 1.0)
-    s.close()
+    _store(path, 1).close()
     s = Store(path)
     assert s.done("hc-A") == {0}
     s.db.execute("PRAGMA application_id = 0")  # as written before stores carried the id

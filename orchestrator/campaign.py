@@ -27,7 +27,7 @@ from tedhr_fmu import __version__
 
 from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
 from .progress import Progress
-from .results import atomic_write, write_json
+from .results import atomic_write, sweep_temporaries, write_json
 from .run import BACKENDS, _scenario_dict, apply_overrides, fly
 from .scenarios import ScenarioError, load_scenario
 from .store import KPI_NAMES, Store, StoreError
@@ -137,6 +137,7 @@ def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers
     overrides = overrides or {}
     scenarios = {c.name: apply_overrides(load_scenario(c.scenario), **overrides) for c in configs}
     store = Store(Path(out) / "store.sqlite")
+    sweep_temporaries(Path(out))  # half-written tables of a killed campaign
     try:
         for c in configs:
             store.register(c.name, {"controller": c.controller, "backend": backend, "version": __version__,

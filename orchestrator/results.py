@@ -47,7 +47,8 @@ def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> N
         perm = path.stat().st_mode & 0o7777
     except FileNotFoundError:
         perm = 0o666 & ~_umask()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    # the writer's pid in the name: a killed writer's leftover is recognisable (sweep_temporaries)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, mode) as f:
             write(f)
@@ -61,6 +62,27 @@ def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> N
         except FileNotFoundError:
             pass
         raise
+
+
+_TEMPORARY = re.compile(r"^\..+\.(\d+)-[^.]+\.tmp$")
+
+
+def sweep_temporaries(folder: Path) -> list[Path]:
+    """Remove the temporary files of :func:`atomic_write` left in ``folder`` by killed processes."""
+    removed = []
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        m = _TEMPORARY.match(p.name)
+        if m and p.is_file() and not _alive(int(m.group(1))):
+            try:
+                p.unlink()
+                removed.append(p)
+            except OSError:
+                pass
+    return removed
 
 
 class ResultsFolderError(OSError):

@@ -141,3 +141,35 @@ def test_sigkill_leaves_a_recognisable_hidden_folder_swept_next_time(tmp_path):
     with staged_folder(out, "run.json") as d:
         (d / "run.json").write_text("{}")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # the dead run's folder swept
+
+
+TABLE_WRITER = """
+import sys
+from pathlib import Path
+from orchestrator.results import atomic_write
+def write(f):
+    f.write("half a table")
+    f.flush()
+    print("ready", flush=True)
+    sys.stdin.read()  # until killed
+atomic_write(Path(sys.argv[1]) / "table.md", write)
+"""
+
+
+def test_sigkilled_atomic_write_leaves_a_temporary_that_is_swept(tmp_path):
+    """A campaign killed while writing its table left a hidden .tmp file for good."""
+    from orchestrator.results import sweep_temporaries
+    proc = subprocess.Popen([sys.executable, "-c", TABLE_WRITER, str(tmp_path)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1])
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        mine = tmp_path / f".table.md.{os.getpid()}-x.tmp"  # a live writer's (this process) is kept
+        mine.write_text("in progress")
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    left = [p.name for p in tmp_path.iterdir()]
+    assert not (tmp_path / "table.md").exists() and len(left) == 2
+    removed = sweep_temporaries(tmp_path)
+    assert [p.name for p in removed] == [n for n in left if n != mine.name]
+    assert [p.name for p in tmp_path.iterdir()] == [mine.name]

@@ -398,3 +398,22 @@ def test_docs_list_every_bound():
         if b is not None:
             cells = rows[(cls.__name__, f.name)]
             assert cells[3].startswith(b.text()) and cells[4] == b.why, (cells, b)
+
+
+def test_integer_choices():
+    """An integer parameter may be a set of values (e.g. a spin direction of -1 or +1)."""
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Demo(P._Params):
+        spin: int = 1
+
+    P.BOUNDS["Demo"] = {"spin": P.Bound(why="a direction", choices=(-1, 1))}
+    try:
+        assert Demo(spin=-1).spin == -1 and Demo(spin=1.0).spin == 1
+        with pytest.raises(ParameterError, match=r"spin = 0; allowed one of -1, 1: a direction"):
+            Demo(spin=0)
+        with pytest.raises(ParameterError, match="a boolean"):
+            Demo(spin=True)
+    finally:
+        del P.BOUNDS["Demo"]

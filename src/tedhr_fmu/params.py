@@ -55,7 +55,7 @@ class Bound:
     hi_open: bool = False
     unit: str = ""
     size: tuple[int, ...] = ()           # allowed lengths of a vector parameter
-    choices: tuple[str, ...] = ()        # allowed values of a string parameter
+    choices: tuple[Any, ...] = ()        # the allowed values of a string (or integer) parameter
 
     def text(self) -> str:
         """The allowed values, e.g. ``(0, 100] kg``."""
@@ -151,7 +151,9 @@ def _check_fields(obj: Any) -> None:
             if not ok:
                 raise ParameterError(f"{name} = {value!r} is {_kind(value)}; allowed an integer in {b.text()}: {b.why}")
             value = int(value)
-            if not b.contains(value):
+            if b.choices and value not in b.choices:
+                raise ParameterError(f"{name} = {value!r}; allowed {b.text()}: {b.why}")
+            if not b.choices and not b.contains(value):
                 raise ParameterError(f"{name} = {value!r} is out of range; allowed an integer in {b.text()}: {b.why}")
             object.__setattr__(obj, name, value)
             continue

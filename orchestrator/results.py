@@ -1,25 +1,59 @@
-"""Result files, written atomically: a failed run leaves no half file and earlier results intact."""
+"""Result files, written atomically: a failed run leaves no half file and earlier results intact.
+
+A results folder is written whole (:func:`staged_folder`): into a hidden sibling
+``.<name>.part-<pid>`` that replaces the folder only when complete. A killed run leaves
+only that hidden folder, recognisable by its name and swept by the next run into the same
+parent; a reused folder holds exactly the last run's files, never stale ones of another.
+"""
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
+import shutil
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
 
+def _umask() -> int:
+    """The process umask, read without changing it (Linux reports it in /proc; elsewhere set and restore)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> None:
-    """Write through a temporary file in the same folder, then rename over ``path``."""
-    path = Path(path)
+    """Write through a temporary file in the same folder, then rename over ``path``.
+
+    The file gets the mode a plain ``open`` would give it (0666 less the umask; an existing
+    file keeps its own), not the temporary file's 0600; a symbolic link is written through:
+    its target is replaced and the link stays.
+    """
+    path = Path(os.path.realpath(path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        perm = path.stat().st_mode & 0o7777
+    except FileNotFoundError:
+        perm = 0o666 & ~_umask()
+    # the writer's pid in the name: a killed writer's leftover is recognisable (sweep_temporaries)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, mode) as f:
             write(f)
             f.flush()
+            os.fchmod(f.fileno(), perm)
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -30,8 +64,108 @@ def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> N
         raise
 
 
+_TEMPORARY = re.compile(r"^\..+\.(\d+)-[^.]+\.tmp$")
+
+
+def sweep_temporaries(folder: Path) -> list[Path]:
+    """Remove the temporary files of :func:`atomic_write` left in ``folder`` by killed processes."""
+    removed = []
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        m = _TEMPORARY.match(p.name)
+        if m and p.is_file() and not _alive(int(m.group(1))):
+            try:
+                p.unlink()
+                removed.append(p)
+            except OSError:
+                pass
+    return removed
+
+
+class ResultsFolderError(OSError):
+    """--out cannot be used as a results folder; the message says why and what to do."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextmanager
+def staged_folder(out: Path, marker: str) -> Iterator[Path]:
+    """A fresh hidden folder to write results into; on success it replaces ``out`` as a whole.
+
+    ``out`` may be missing, empty or an earlier results folder (it holds ``marker``); anything
+    else (a file, a folder of other files) is refused, never replaced. On an exception the
+    staged folder is removed and ``out`` stays as it was.
+    """
+    out = Path(os.path.abspath(out))
+    if out.exists() and not out.is_dir():
+        raise ResultsFolderError(f"--out {out} is a file, not a folder; choose a folder path")
+    if out.is_dir() and any(out.iterdir()) and not (out / marker).is_file():
+        raise ResultsFolderError(f"--out {out} is a folder of other files (no {marker}); results replace the "
+                                 "folder as a whole, so choose a new or empty folder")
+    parent = out.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ResultsFolderError(f"cannot create the results folder {out}: {exc.strerror or exc}") from None
+    pattern = re.compile(rf"^\.{re.escape(out.name)}\.(part|old)-(\d+)$")
+    for p in parent.iterdir():  # leftovers of killed runs
+        m = pattern.match(p.name)
+        if m and not _alive(int(m.group(2))):
+            shutil.rmtree(p, ignore_errors=True)
+    stage = parent / f".{out.name}.part-{os.getpid()}"
+    try:
+        stage.mkdir(mode=0o777)
+    except FileExistsError:
+        shutil.rmtree(stage)
+        stage.mkdir(mode=0o777)
+    except OSError as exc:
+        raise ResultsFolderError(f"cannot write the results folder {out}: {exc.strerror or exc}") from None
+    try:
+        yield stage
+        if out.is_dir():
+            old = parent / f".{out.name}.old-{os.getpid()}"
+            os.replace(out, old)
+            os.replace(stage, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(stage, out)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+
+
+def file_name(name: str) -> str:
+    """A configuration name as a file name inside the results folder: path separators and other
+    characters that could leave the folder (``/``, ``..``, a leading dot) become ``_``."""
+    safe = re.sub(r"[^A-Za-z0-9_.+=-]", "_", name).lstrip(".")
+    return safe.replace("..", "__") or "_"
+
+
 def write_json(path: Path, data: Any) -> None:
-    atomic_write(path, lambda f: json.dump(data, f, indent=2, sort_keys=False, default=_jsonable))
+    """Standard JSON: a NaN or infinite number (a KPI without samples) is written as null."""
+    atomic_write(path, lambda f: json.dump(_finite(data), f, indent=2, sort_keys=False, default=_jsonable,
+                                           allow_nan=False))
+
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, (float, np.floating)) and not math.isfinite(x):
+        return None
+    return x
 
 
 def write_series_csv(path: Path, columns: list[str], table: np.ndarray) -> None:

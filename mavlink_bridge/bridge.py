@@ -43,7 +43,8 @@ from typing import Any, Callable
 import numpy as np
 
 from tedhr_fmu import __version__
-from tedhr_fmu.params import ParameterError, SensorParams, VehicleParams
+from tedhr_fmu.controllers import make_controller
+from tedhr_fmu.params import FCGains, HCGains, ParameterError, SensorParams, VehicleParams
 from tedhr_fmu.references import make_reference
 from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.sensors import exact_measurement
@@ -53,7 +54,7 @@ from .backends import make_backends
 from .frames import Home, enu_to_ned, euler_ned, flu_to_frd, ned_to_enu, quat_enu_to_ned, quat_ned_to_enu, \
     frd_to_flu, yaw_enu_to_ned, yaw_ned_to_enu
 from .link import Link, mavlink, wait_readable
-from .parameters import CONTROLLERS, ParamStore
+from .parameters import CONTROLLERS, PARAM_TYPE_REAL32, ParamStore, decode_value
 
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540")
 
@@ -76,10 +77,18 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | 
            | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
            | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
            | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-           | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+           | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK)
+# health bits that depend on the state: pre-arm checks pass / geofence not breached (as PX4)
+STATE_HEALTH = M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK
+U_PROBE_MAX = 10.0
+"""A controller change in flight is refused when the new controller, stepped once at the current
+state, commands more than this many times u_max (or a non-finite value)."""
+CTRL_FAILURES_MAX = 3
+"""Consecutive failed controller steps (after recovery attempts) before the motors are stopped."""
 
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
@@ -90,6 +99,13 @@ FORCE_BIT, YAW_BIT, YAW_RATE_BIT = 512, 1024, 2048
 ATT_IGNORE_BIT = 128
 RELATIVE_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 AMSL_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+
+
+# MAVFTP (mavlink.io "File Transfer Protocol"): opcodes and error codes used by the NAK answers
+FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_ACK, FTP_NAK = 1, 2, 128, 129
+FTP_PATH_OPS = (3, 4, 6, 8, 9, 10, 11, 12, 13, 14)   # list, open RO, create, remove, mkdir, rmdir, open WO, ...
+FTP_SESSION_OPS = (5, 7, 15)                         # read, write, burst read: need an open session
+FTP_ERR_INVALID_SESSION, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 4, 7, 10
 
 
 class Refused(Exception):
@@ -112,6 +128,7 @@ class BridgeConfig:
     rate: float = 100.0
     backend: str = "inprocess"
     param_overrides: dict[str, float] = field(default_factory=dict)
+    listen_any: bool = False                 # hear every source (docs/security.md); default: the peer only
 
     def __post_init__(self) -> None:
         if self.mode not in ("sitl", "hil"):
@@ -157,16 +174,32 @@ class Bridge:
         self.params = ParamStore(cfg.params_file, None, None)
         for k, v in overrides.items():
             self.params.set(k, v, persist=False)
-        self.params.on_change = self._params_changed
         self.dt = 1.0 / cfg.rate
+        self.flight = None
+        try:  # the core decides first whether the stored gains make a controller at all
+            self._probe_controller(self.params.controller(), self.params.fc_gains(), self.params.hc_gains())
+        except ParameterError as e:
+            where = f"in {cfg.params_file}" if cfg.params_file else "given"
+            raise ParameterError(f"the parameters {where} do not make a working controller: {e}; "
+                                 f"fix or remove the value") from None
         self.world, self.controller = make_backends(
             cfg.backend, vehicle=self.vehicle, wind=self.params.wind(altitude_home=cfg.home.alt),
             sensors=SensorParams(enabled=cfg.noise), controller=self.params.controller(),
             fc_gains=self.params.fc_gains(), hc_gains=self.params.hc_gains(), rate=cfg.rate)
+        self.params.apply = self._apply_params
+        self.params.on_change = self._params_changed
         self.u_max = self.vehicle.u_max
         self.flight = fl.FlightLogic(self.params, 0.0, self.world.x.copy())
-        self.links = [Link(url, cfg.sysid, cfg.compid, cfg.signing_key, link_id=i)
-                      for i, url in enumerate(cfg.endpoints)]
+        self.links: list[Link] = []
+        try:
+            for i, url in enumerate(cfg.endpoints):
+                self.links.append(Link(url, cfg.sysid, cfg.compid, cfg.signing_key, link_id=i,
+                                       listen_any=cfg.listen_any))
+        except ValueError:
+            self.close()
+            raise
+        self._ctrl_failures = 0
+        self._last_step_error = 0.0
         self.stats = LoopStats()
         self.k = 0
         self.t = 0.0
@@ -198,6 +231,7 @@ class Bridge:
             "MISSION_ACK": lambda link, m, wall: None,
             "TIMESYNC": self._on_timesync, "HIL_STATE_QUATERNION": self._on_hil_state,
             "LOCAL_POSITION_NED": self._on_hil_lpos,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
         self._warm_up()
 
@@ -218,11 +252,46 @@ class Bridge:
             if msg is not None:
                 msg.pack(self.links[0].mav)
 
-    def _params_changed(self, groups: set[str]) -> None:
+    def _probe_controller(self, name: str, fc: FCGains, hc: HCGains) -> None:
+        """ParameterError unless the core builds this controller and, in flight, its first step at
+        the current state is finite and within U_PROBE_MAX u_max (a gain that would destabilise)."""
+        gains = fc if name == "fc" else hc
+        try:
+            ctrl = make_controller(name, self.vehicle, gains, self.cfg.rate)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
+            raise ParameterError(f"controller {name} cannot be built: {e}") from None
+        f = self.flight
+        if f is None or not f.armed or self.cfg.mode != "sitl":
+            return
+        impl = getattr(self.controller, "impl", None)
+        if impl is not None and (name == "fc") == (self.controller.name == "fc"):
+            ctrl.set_state(impl.get_state())  # in process: start from the live controller's state
+        x = self.x
+        u = np.asarray(ctrl.step(self.t, exact_measurement(x[0:3], x[3:6], x[6:10], x[10:13]),
+                                 f.reference(self.t)), dtype=float)
+        if not np.all(np.isfinite(u)) or np.abs(u).max() > U_PROBE_MAX * self.vehicle.u_max:
+            raise ParameterError(f"in flight, {name} with these gains would command u = "
+                                 f"{np.abs(u).max():.3g} Hz^2 (> {U_PROBE_MAX:g} u_max) now")
+
+    def _apply_params(self, groups: set[str], trial: dict[str, float]) -> None:
+        """ParamStore's apply hook: re-configure with the trial values before they are stored; a
+        failure restores the running configuration and refuses the value (ParameterError)."""
         if groups & {"fc", "hc", "ctrl"}:
-            self.controller.configure(self.params.controller(), self.params.fc_gains(), self.params.hc_gains())
+            name, fc, hc = self.params.controller(trial), self.params.fc_gains(trial), self.params.hc_gains(trial)
+            self._probe_controller(name, fc, hc)
+            try:
+                self.controller.configure(name, fc, hc)
+            except Exception as e:  # noqa: BLE001 - an FMU failure, whatever its type
+                try:
+                    self.controller.configure(self.params.controller(), self.params.fc_gains(),
+                                              self.params.hc_gains())
+                except Exception:  # noqa: BLE001 - the control step's guard fails safe from here
+                    pass
+                raise ParameterError(f"controller re-configuration failed: {e}") from None
         if "wind" in groups and hasattr(self.world, "set_wind"):
-            self.world.set_wind(self.params.wind(altitude_home=self.cfg.home.alt))
+            self.world.set_wind(self.params.wind(trial, altitude_home=self.cfg.home.alt))
+
+    def _params_changed(self, groups: set[str]) -> None:
         if "bridge" in groups:
             self.flight.apply_limits()
             self._hil_ref = make_reference(self.params.scenario())
@@ -243,9 +312,10 @@ class Bridge:
         return self.stats
 
     def close(self) -> None:
-        for link in self.links:
+        for link in getattr(self, "links", ()):
             link.close()
-        for backend in (self.world, self.controller):
+        self.params.close()  # pending parameter file writes reach the disk
+        for backend in (getattr(self, "world", None), getattr(self, "controller", None)):
             close = getattr(backend, "close", None)
             if close is not None:  # FMU backends: terminate and free the instances now, not at exit
                 close()
@@ -331,29 +401,59 @@ class Bridge:
         wall = time.monotonic()
         with self._lock:
             t = self.k * self.dt
-            x = self.world.x
-            self.flight.update(t, wall, x)
-            if self.flight.armed and self.flight.need_controller_reset:
-                self.controller.reset()
-                self.flight.need_controller_reset = False
-            ref = self.flight.reference(t)
-            if self.flight.armed:
-                meas = self.world.measure()
-                u = self.controller.step(t, meas, ref)
-                if not np.all(np.isfinite(u)):
-                    self.flight.disarm(t, force=True)
-                    self._statustext(M.MAV_SEVERITY_EMERGENCY, "controller output not finite: motors stopped")
-                    u = np.zeros(6)
-            else:
-                u = np.zeros(6)
-            self.world.advance(t, self.dt, u)
-            self.u = u
+            try:
+                self._step_world(t, wall)
+            except Exception as e:  # noqa: BLE001 - the loop never exits on a failing backend
+                if wall - self._last_step_error > 1.0:
+                    self._last_step_error = wall
+                    self._statustext(M.MAV_SEVERITY_CRITICAL, f"step failed: {type(e).__name__}: {e}"[:50])
             self.k += 1
             self.stats.steps += 1
             self.t = self.k * self.dt
-            self.x = self.world.x.copy()
+            self.x = np.asarray(self.world.x, dtype=float).copy()
             self._telemetry(self.t)
             self._periodic(wall)
+
+    def _step_world(self, t: float, wall: float) -> None:
+        self.flight.update(t, wall, self.world.x)
+        if self.flight.armed and self.flight.need_controller_reset:
+            self.controller.reset()
+            self.flight.need_controller_reset = False
+        ref = self.flight.reference(t)
+        if self.flight.armed:
+            meas = self.world.measure()
+            try:
+                u = np.asarray(self.controller.step(t, meas, ref), dtype=float)
+                error = None if np.all(np.isfinite(u)) else "output not finite"
+            except Exception as e:  # noqa: BLE001 - an FMU error status, a singular matrix, ...
+                u, error = None, f"{type(e).__name__}: {e}"
+            if error is None:
+                self._ctrl_failures = 0
+            else:
+                u = self._controller_failed(t, error)
+        else:
+            u = np.zeros(6)
+        self.u = u
+        self.world.advance(t, self.dt, u)
+
+    def _controller_failed(self, t: float, error: str) -> np.ndarray:
+        """A failed controller step in flight: re-configure the controller from the stored (last
+        accepted) parameters and fail safe -- hold, then land, as on link loss -- holding the last
+        command for this step; after CTRL_FAILURES_MAX failures in a row, stop the motors."""
+        self._ctrl_failures += 1
+        if self._ctrl_failures >= CTRL_FAILURES_MAX:
+            self.flight.disarm(t, force=True)
+            self._statustext(M.MAV_SEVERITY_EMERGENCY, f"controller failed {self._ctrl_failures}x: motors stopped")
+            self._ctrl_failures = 0
+            return np.zeros(6)
+        self._statustext(M.MAV_SEVERITY_CRITICAL, f"controller failed: {error}"[:50])
+        try:
+            self.controller.configure(self.params.controller(), self.params.fc_gains(), self.params.hc_gains())
+        except Exception:  # noqa: BLE001 - counted: the next failure stops the motors
+            pass
+        self.flight.fail_safe(t, "controller failure")
+        u = np.asarray(self.u, dtype=float)
+        return u if np.all(np.isfinite(u)) else np.zeros(6)
 
     # ================================================================ outgoing
     def _send(self, msg, link: Link | None = None) -> None:
@@ -408,8 +508,8 @@ class Bridge:
             v = enu_to_ned(x[3:6])
             hdg = math.degrees(yaw_enu_to_ned(quat_to_euler(x[6:10])[2])) % 360.0
             return M.MAVLink_global_position_int_message(
-                ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)), int(round(x[2] * 1e3)),
-                _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), int(round(hdg * 100)) % 36000)
+                ms, _r(lat * 1e7), _r(lon * 1e7), _r(alt * 1e3), _r(x[2] * 1e3),
+                _r(v[0] * 100), _r(v[1] * 100), _r(v[2] * 100), _r(hdg * 100) % 36000)
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             h = self.cfg.home
             return M.MAVLink_home_position_message(int(round(h.lat * 1e7)), int(round(h.lon * 1e7)),
@@ -420,7 +520,14 @@ class Bridge:
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             lat = self.stats.lateness[-100:]
             load = int(min(1000, 1000 * (np.mean(lat) if lat else 0.0) / self.dt))
-            return M.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, load, 16800, -1, -1, 0,
+            f = self.flight
+            health = SENSORS & ~STATE_HEALTH
+            if f.armed or f.can_arm():        # PX4: the pre-arm bit is healthy when arming would pass
+                health |= M.MAV_SYS_STATUS_PREARM_CHECK
+            if not f.fence_breached:
+                health |= M.MAV_SYS_STATUS_GEOFENCE
+            # no battery model: a full pack (16.8 V, 4S) that does not drain
+            return M.MAVLink_sys_status_message(SENSORS, SENSORS, health, load, 16800, -1, 100, 0,
                                                 min(65535, self.stats.bad_frames + sum(lk.bad for lk in self.links)),
                                                 0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
@@ -434,6 +541,7 @@ class Bridge:
         if mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
             f = self.flight
             state = (M.MISSION_STATE_NO_MISSION if not f.mission else
+                     M.MISSION_STATE_COMPLETE if f.mission_done else  # PX4: after the last item
                      M.MISSION_STATE_ACTIVE if f.mode == (fl.MAIN_AUTO, fl.SUB_MISSION) else M.MISSION_STATE_NOT_STARTED)
             return M.MAVLink_mission_current_message(f.mission_seq, len(f.mission), state, 0)
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -462,6 +570,9 @@ class Bridge:
                 self._statustext(M.MAV_SEVERITY_WARNING,
                                  f"signing: refused {rejects - self._last_rejects} frame(s)")
                 self._last_rejects = rejects
+        if self.params.save_error is not None:  # the writer thread failed: say so, the values stay applied
+            self._statustext(M.MAV_SEVERITY_WARNING, f"params file: {self.params.save_error}"[:50])
+            self.params.save_error = None
         for sev, text in self.flight.messages:
             self._statustext(sev, text)
         self.flight.messages.clear()
@@ -486,8 +597,8 @@ class Bridge:
     # ================================================================ parameters
     def _param_value(self, i: int):
         d = self.params.defs[i]
-        return M.MAVLink_param_value_message(d.name.encode(), float(self.params.values[d.name]),
-                                             M.MAV_PARAM_TYPE_REAL32, len(self.params.defs), i)
+        return M.MAVLink_param_value_message(d.name.encode(), self.params.wire_value(d.name), d.mav_type,
+                                             len(self.params.defs), i)
 
     def _on_param_request_list(self, link, m, wall) -> None:
         self._param_queue = [e for e in self._param_queue if e[0] is not link]
@@ -512,10 +623,17 @@ class Bridge:
         if name not in self.params.index:
             self._statustext(M.MAV_SEVERITY_WARNING, f"PARAM_SET: unknown parameter {name}"[:50], link)
             return
+        d = self.params.by_name[name]
+        ptype = int(m.param_type)
+        value = decode_value(m.param_value, ptype)  # byte-wise integers (PX4); REAL32 as is
         try:
-            self.params.set(name, m.param_value)
-        except (ParameterError, OSError) as e:
+            if not d.integer and ptype != PARAM_TYPE_REAL32:
+                raise ParameterError(f"{name} is a REAL32 parameter, sent as type {ptype}")
+            self.params.set(name, value)
+        except ParameterError as e:  # refused: nothing stored, nothing applied
             self._statustext(M.MAV_SEVERITY_WARNING, f"{name} refused: {e}"[:50], link)
+            if len(str(e)) > 40:
+                self._statustext(M.MAV_SEVERITY_INFO, str(e)[-50:], link)
         self._send(self._param_value(self.params.index[name]))
 
     # ================================================================ commands
@@ -746,8 +864,10 @@ class Bridge:
         lat = m.x * 1e-7 if is_int else m.x
         lon = m.y * 1e-7 if is_int else m.y
         try:
+            if not (_finite(lat) and _finite(lon)):
+                raise Refused("latitude/longitude not finite")
             item = self._mission_item(m.command, m.frame, m.param1, m.param2, m.param4, lat, lon, m.z,
-                                      has_xy=(m.x != 0 or m.y != 0))
+                                      has_xy=(m.x != 0 or m.y != 0), seq=m.seq)
         except Refused as e:
             self._statustext(M.MAV_SEVERITY_WARNING, f"mission item {m.seq}: {e}"[:50], link)
             code = M.MAV_MISSION_UNSUPPORTED if "command" in str(e) else M.MAV_MISSION_INVALID
@@ -767,8 +887,18 @@ class Bridge:
         self._send(M.MAVLink_mission_ack_message(up["sys"], up["comp"], M.MAV_MISSION_ACCEPTED), link)
         self._statustext(M.MAV_SEVERITY_INFO, f"mission accepted: {len(up['items'])} items", link)
 
-    def _mission_item(self, cmd, frame, p1, p2, p4, lat, lon, z, has_xy: bool) -> fl.MissionItem:
+    def _mission_item(self, cmd, frame, p1, p2, p4, lat, lon, z, has_xy: bool, seq: int = 1) -> fl.MissionItem:
         h = self.cfg.home
+        if cmd == M.MAV_CMD_DO_CHANGE_SPEED:  # no position: any frame (QGC and MAVSDK send MAV_FRAME_MISSION)
+            if not _finite(p1) or int(p1) not in (0, 1, 2, 3):
+                raise Refused(f"change speed: speed type {p1!r}; 0-1 horizontal, 2-3 vertical")
+            if not _finite(p2):
+                raise Refused("change speed: speed not finite")
+            # PX4: -1 (any negative) is "no change"; a speed above the parameter is capped by it
+            return fl.MissionItem("speed", speed=float(p2) if p2 > 0 else math.nan, vertical=int(p1) >= 2)
+        if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LOITER_TIME,
+                   M.MAV_CMD_NAV_LOITER_UNLIM) and not _finite(z):
+            raise Refused("altitude not finite")
         if frame in RELATIVE_FRAMES:
             alt = z
         elif frame in AMSL_FRAMES:
@@ -783,6 +913,12 @@ class Bridge:
         if _finite(alt):
             p[2] = alt
         yaw = yaw_ned_to_enu(math.radians(p4)) if _finite(p4) else math.nan
+        if seq == 0 and cmd == M.MAV_CMD_NAV_WAYPOINT and np.all(np.isfinite(p)) \
+                and np.hypot(p[0], p[1]) <= 1.0 and p[2] < 0.2:
+            # QGC WPL 110 files (MAVProxy's `wp save`, Mission Planner) carry home as row 0, and
+            # MAVProxy uploads it as item 0. PX4 keeps no special home item: it is a waypoint where
+            # the vehicle stands, reached at once. Here too: kept (download returns it), not flown.
+            return fl.MissionItem("home", p, yaw)
         if cmd == M.MAV_CMD_NAV_WAYPOINT:
             item = fl.MissionItem("waypoint", p, yaw, max(float(p1), 0.0) if _finite(p1) else 0.0,
                                   float(p2) if _finite(p2) and p2 > 0 else 0.3)
@@ -792,6 +928,8 @@ class Bridge:
             item = fl.MissionItem("takeoff", np.array([np.nan, np.nan, alt]), yaw)
         elif cmd == M.MAV_CMD_NAV_LAND:
             item = fl.MissionItem("land", np.array([p[0], p[1], np.nan]))
+            if np.all(np.isfinite(p[:2])):
+                self._check_geofence(np.array([p[0], p[1], 1.0]))
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             item = fl.MissionItem("rtl")
         elif cmd == M.MAV_CMD_NAV_LOITER_TIME:
@@ -846,6 +984,25 @@ class Bridge:
     # ================================================================ misc
     def _on_heartbeat(self, link, m, wall) -> None:
         pass
+
+    def _on_ftp(self, link, m, wall) -> None:
+        """MAVFTP is not served (no file system): every request gets the NAK a server without the
+        file would send, at once, so that clients (MAVProxy's parameter fetch tries
+        @PARAM/param.pck first) fall back to the message protocols instead of timing out."""
+        pl = bytes(m.payload)
+        seq, session, opcode = int.from_bytes(pl[0:2], "little"), pl[2], pl[3]
+        if opcode in (FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS):
+            reply, size, error = FTP_ACK, 0, 0
+        else:
+            reply, size = FTP_NAK, 1
+            error = (FTP_ERR_FILE_NOT_FOUND if opcode in FTP_PATH_OPS else
+                     FTP_ERR_INVALID_SESSION if opcode in FTP_SESSION_OPS else FTP_ERR_UNKNOWN_COMMAND)
+        out = bytearray(251)
+        out[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
+        out[2], out[3], out[4], out[5] = session, reply, size, opcode
+        out[12] = error
+        self._send(M.MAVLink_file_transfer_protocol_message(0, m.get_srcSystem(), m.get_srcComponent(), list(out)),
+                   link)
 
     def _on_timesync(self, link, m, wall) -> None:
         if m.tc1 == 0:
@@ -907,8 +1064,10 @@ def _finite(x) -> bool:
         return False
 
 
-def _i16(v: float) -> int:
-    return int(max(-32768, min(32767, round(v))))
+def _r(v: float) -> int:
+    """Rounded to an int (NaN/inf -> 0); the range is clamped to the wire type when packing."""
+    v = float(v)
+    return int(round(v)) if math.isfinite(v) else 0
 
 
 __all__ = ["Bridge", "BridgeConfig", "LoopStats", "DEFAULT_ENDPOINTS", "Refused"]

@@ -17,9 +17,17 @@ Behaviour (PX4-like, with no RC):
   Position/velocity/acceleration/yaw set-points join the position reference; attitude
   set-points join the attitude reference independently (the vehicle is fully actuated).
 - Failsafe: armed in the air with no GCS message for ``COM_DL_LOSS_T`` s (after one was
-  heard), or in OFFBOARD with no set-point for ``COM_OF_LOSS_T`` s: hold for
-  ``TEDHR_FS_HOLD`` s (sim time), then land. Time-outs are wall-clock seconds (the GCS
-  lives in wall time whatever ``--speed`` is); flight phases are sim time.
+  heard), in OFFBOARD with no set-point for ``COM_OF_LOSS_T`` s, a failed controller step
+  (:meth:`FlightLogic.fail_safe`) or the vehicle outside the geofence (``GF_MAX_HOR_DIST``
+  from home, ``GF_MAX_VER_DIST`` above it, 0.5 m margin): hold for ``TEDHR_FS_HOLD`` s (sim
+  time), then land. Time-outs are wall-clock seconds (the GCS lives in wall time whatever
+  ``--speed`` is); flight phases are sim time.
+- Missions: after the last item ``mission_done`` (MISSION_CURRENT: COMPLETE, as PX4). A
+  ``speed`` item (DO_CHANGE_SPEED) bounds the horizontal (or vertical) speed of the legs
+  that follow, up to MPC_XY_VEL_MAX / MPC_Z_VEL_MAX, until the mission ends; a ``home`` item
+  (a waypoint at home on the ground, the row 0 of a QGC WPL file) is reached at once.
+- Landing: ``landed_state`` is ON_GROUND from the land detection on (settled on the ground),
+  before the auto-disarm, as PX4's land detector.
 """
 
 from __future__ import annotations
@@ -61,15 +69,22 @@ def mode_name(mode: tuple[int, int]) -> str:
     return MODE_NAMES.get(mode, MODE_NAMES.get((mode[0], 0), f"{mode}"))
 
 
+FENCE_MARGIN = 0.5
+"""[m] beyond GF_MAX_HOR_DIST / GF_MAX_VER_DIST before the vehicle counts as outside the fence
+(the shaped joins overshoot by millimetres)."""
+
+
 @dataclass
 class MissionItem:
-    """One mission step in ENU: kind 'waypoint' | 'takeoff' | 'land' | 'rtl' | 'loiter'."""
+    """One mission step in ENU: kind 'waypoint' | 'takeoff' | 'land' | 'rtl' | 'loiter' | 'speed' | 'home'."""
 
     kind: str
     p: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # NaN: keep that component
     yaw: float = math.nan        # ENU yaw [rad], NaN keep
     hold: float = 0.0            # s at the waypoint
     radius: float = 0.3          # acceptance radius [m]
+    speed: float = math.nan      # 'speed': the new bound [m/s] (NaN: back to the parameter)
+    vertical: bool = False       # 'speed': bounds climb/descent instead of horizontal speed
 
 
 class FlightLogic:
@@ -85,6 +100,8 @@ class FlightLogic:
         self.need_controller_reset = True
         self.mission: list[MissionItem] = []
         self.mission_seq = 0
+        self.mission_done = False
+        self.fence_breached = False
         self.failsafe: str | None = None
         self._fs_land_at = math.inf
         self.last_gcs_wall: float | None = None
@@ -115,10 +132,20 @@ class FlightLogic:
     def on_ground(self, x: np.ndarray) -> bool:
         return bool(x[2] < 0.05 and np.linalg.norm(x[3:6]) < 0.2)
 
+    def can_arm(self) -> bool:
+        """Pre-arm checks (SYS_STATUS PREARM_CHECK health): on the ground, no failsafe pending."""
+        return self.on_ground(self._x) and self.failsafe is None
+
+    def inside_fence(self, p: np.ndarray, margin: float = 0.0) -> bool:
+        return bool(np.hypot(p[0], p[1]) <= self.params["GF_MAX_HOR_DIST"] + margin
+                    and p[2] <= self.params["GF_MAX_VER_DIST"] + margin)
+
     @property
     def landed_state(self) -> int:
         if self._phase == "takeoff":
             return TAKING_OFF
+        if self._landed_since is not None:  # land detected: on the ground, before the auto-disarm
+            return ON_GROUND
         if self._phase in ("land", "land_approach"):
             return LANDING
         return ON_GROUND if self.on_ground(self._x) else IN_AIR
@@ -142,6 +169,21 @@ class FlightLogic:
     # ------------------------------------------------------------------ commands
     def heard_gcs(self, wall: float) -> None:
         self.last_gcs_wall = wall
+
+    def fail_safe(self, t: float, reason: str) -> None:
+        """Hold for TEDHR_FS_HOLD s, then land (on the ground: disarm). Once per failsafe."""
+        if not self.armed or self.failsafe is not None:
+            return
+        if self._phase == "land" or self.mode == (MAIN_AUTO, SUB_LAND):
+            return  # already landing: keep landing
+        self.failsafe = reason
+        if self.on_ground(self._x) and self._phase != "takeoff":
+            self.say(2, f"Failsafe: {reason}, disarming on the ground")
+            self.disarm(t)
+            return
+        self.say(2, f"Failsafe: {reason}; holding {self.params['TEDHR_FS_HOLD']:g} s, then landing")
+        self.hold(t)
+        self._fs_land_at = t + self.params["TEDHR_FS_HOLD"]
 
     def arm(self, t: float) -> tuple[bool, str]:
         if self.armed:
@@ -225,6 +267,7 @@ class FlightLogic:
     def hold(self, t: float, mode: tuple[int, int] = HOLD) -> None:
         self.mode = mode
         self._set_phase(t, "")
+        self.apply_limits()  # a mission's speed item ends with the mission
         if self.armed:
             self.ref.position.hold(t)
             self._level_attitude(t)
@@ -317,6 +360,7 @@ class FlightLogic:
     def set_mission(self, items: list[MissionItem]) -> None:
         self.mission = list(items)
         self.mission_seq = 0
+        self.mission_done = False
         if self.mode == (MAIN_AUTO, SUB_MISSION) and self.armed:
             self.hold(t=self._phase_t)
 
@@ -328,12 +372,45 @@ class FlightLogic:
         self.mission_seq = max(0, min(int(seq), len(self.mission) - 1))
         self.mode = (MAIN_AUTO, SUB_MISSION)
         self.failsafe = None
+        self.mission_done = False
+        self.apply_limits()
         self._start_item(t)
         return True, ""
+
+    def _item_done(self, t: float) -> None:
+        self.reached.append(self.mission_seq)
+        if self.mission_seq + 1 < len(self.mission):
+            self.mission_seq += 1
+            self._start_item(t)
+        else:
+            self.mission_done = True
+            self.say(6, "Mission finished, holding")
+            self.hold(t)
+
+    def _apply_speed(self, it: MissionItem) -> None:
+        p = self.params
+        vxy, vz, a = p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX"], p["MPC_ACC_HOR"]
+        v_now = np.broadcast_to(np.asarray(self.ref.position.limits.v_max, dtype=float), (3,))
+        cur_xy, cur_z = float(v_now[0]), float(v_now[2])  # a previous speed item on the other axis stays
+        if not math.isfinite(it.speed):  # "no change"
+            return
+        if it.vertical:
+            cur_z = min(it.speed, vz)
+        else:
+            cur_xy = min(it.speed, vxy)
+        self.ref.position.set_limits(ShapingLimits((cur_xy, cur_xy, cur_z), (a, a, a), (5 * a,) * 3))
 
     def _start_item(self, t: float) -> None:
         it = self.mission[self.mission_seq]
         cur = self.ref.position(t)[0]
+        self._item_reached_t: float | None = None
+        if it.kind == "speed":  # takes effect for the legs that follow; done at once
+            self._apply_speed(it)
+            self._item_done(t)
+            return
+        if it.kind == "home":   # the WPL home row: where the vehicle already is
+            self._item_done(t)
+            return
         if it.kind == "takeoff":
             alt = it.p[2] if math.isfinite(it.p[2]) else self.params["MIS_TAKEOFF_ALT"]
             self._goto(t, np.array([cur[0], cur[1], alt]), it.yaw)
@@ -353,7 +430,6 @@ class FlightLogic:
             self._level_attitude(t)
             self._goto(t, np.array([0.0, 0.0, max(cur[2], 1.0)]))
             self._set_phase(t, "rtl")
-        self._item_reached_t: float | None = None
 
     def _mission_target(self) -> np.ndarray:
         return self.ref.position.target()[0]
@@ -367,6 +443,7 @@ class FlightLogic:
             return
         p = self._x[0:3]
         # failsafes
+        self.fence_breached = not self.inside_fence(p, FENCE_MARGIN)
         if self.failsafe is None:
             reason = None
             if (self.last_gcs_wall is not None and wall - self.last_gcs_wall > self.params["COM_DL_LOSS_T"]):
@@ -374,15 +451,12 @@ class FlightLogic:
             elif (self.mode == (MAIN_OFFBOARD, 0) and self.last_setpoint_wall is not None
                   and wall - self.last_setpoint_wall > self.params["COM_OF_LOSS_T"]):
                 reason = "offboard set-points lost"
-            if reason is not None and self._phase not in ("land",) and self.mode != (MAIN_AUTO, SUB_LAND):
-                self.failsafe = reason
-                if self.on_ground(self._x) and self._phase != "takeoff":
-                    self.say(2, f"Failsafe: {reason}, disarming on the ground")
-                    self.disarm(t)
+            elif self.fence_breached:
+                reason = "geofence breached"
+            if reason is not None:
+                self.fail_safe(t, reason)
+                if not self.armed:
                     return
-                self.say(2, f"Failsafe: {reason}; holding {self.params['TEDHR_FS_HOLD']:g} s, then landing")
-                self.hold(t)
-                self._fs_land_at = t + self.params["TEDHR_FS_HOLD"]
         if self.failsafe is not None and self.mode == HOLD and t >= self._fs_land_at:
             self._fs_land_at = math.inf
             self.land(t)
@@ -402,6 +476,7 @@ class FlightLogic:
                     self.disarm(t)
                     if self.mode == (MAIN_AUTO, SUB_MISSION):
                         self.reached.append(self.mission_seq)
+                        self.mission_done = self.mission_seq == len(self.mission) - 1
                     self._landed_since = None
             else:
                 self._landed_since = None
@@ -411,13 +486,7 @@ class FlightLogic:
                 if self._item_reached_t is None:
                     self._item_reached_t = t
                 if t - self._item_reached_t >= it.hold:
-                    self.reached.append(self.mission_seq)
-                    if self.mission_seq + 1 < len(self.mission):
-                        self.mission_seq += 1
-                        self._start_item(t)
-                    else:
-                        self.say(6, "Mission finished, holding")
-                        self.hold(t)
+                    self._item_done(t)
 
     def reference(self, t: float):
         return self.ref.sample(t)

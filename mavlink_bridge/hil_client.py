@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import select
+import sys
 import time
 
 import numpy as np
@@ -33,8 +34,8 @@ from tedhr_fmu.references import RefSample, make_reference  # noqa: E402
 from tedhr_fmu.sensors import Measurement  # noqa: E402
 
 from .frames import Home, enu_to_ned, flu_to_frd, quat_enu_to_ned  # noqa: E402
-from .link import wait_readable  # noqa: E402
-from .parameters import CONTROLLERS, SCENARIOS  # noqa: E402
+from .link import parse_endpoint, wait_readable  # noqa: E402
+from .parameters import CONTROLLERS, PARAM_TYPE_INT32, SCENARIOS, decode_value, encode_value  # noqa: E402
 
 M = mavutil.mavlink
 
@@ -57,9 +58,12 @@ class HilController:
     def __init__(self, url: str, controller: str = "hc", scenario: str = "steps", rate: float = 100.0,
                  vehicle: VehicleParams | None = None, home: Home | None = None, timeout: float = 2.0,
                  sysid: int = 255, compid: int = 190, target_system: int = 1, check_reference: bool = True,
-                 signing_key: bytes | None = None) -> None:
+                 signing_key: bytes | None = None, connect_timeout: float = 15.0) -> None:
         if controller not in CONTROLLERS or scenario not in SCENARIOS:
             raise ValueError(f"controller in {CONTROLLERS}, scenario in {SCENARIOS}")
+        parse_endpoint(url)  # a malformed URL: ValueError naming it
+        self.url = url
+        self.connect_timeout = float(connect_timeout)
         self.rate = float(rate)
         self.u_max = (vehicle or VehicleParams()).u_max
         self.home = home or Home()
@@ -86,19 +90,27 @@ class HilController:
         return None
 
     def _connect(self, controller: str, scenario: str) -> None:
-        deadline = time.monotonic() + 10 * self.timeout
+        deadline = time.monotonic() + self.connect_timeout
         hb = None
+        said = False
         while hb is None and time.monotonic() < deadline:
             self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             hb = self._recv("HEARTBEAT", time.monotonic() + 0.5)
+            if hb is None and not said:
+                said = True
+                print(f"hil client: waiting up to {self.connect_timeout:g} s for a hil bridge at {self.url} ...",
+                      file=sys.stderr, flush=True)
         if hb is None:
-            raise HilTimeout("no heartbeat from the hil bridge")
+            raise HilTimeout(f"no hil bridge answered at {self.url} within {self.connect_timeout:g} s: start "
+                             f"`tedhr bridge --mode hil --endpoint udpin:HOST:PORT` first (the URL here is "
+                             f"udpout:HOST:PORT of that endpoint)")
         for name, value in (("TEDHR_CTRL", CONTROLLERS.index(controller)), ("TEDHR_SCENARIO", SCENARIOS.index(scenario))):
-            for _ in range(5):
-                self.mav.param_set_send(self.target, 1, name.encode(), float(value), M.MAV_PARAM_TYPE_REAL32)
+            for _ in range(5):  # integer parameters: INT32, byte-wise (as PX4 and the bridge)
+                self.mav.param_set_send(self.target, 1, name.encode(), encode_value(value, PARAM_TYPE_INT32),
+                                        PARAM_TYPE_INT32)
                 pv = self._recv("PARAM_VALUE", time.monotonic() + self.timeout,
                                 lambda m: m.param_id.rstrip("\x00") == name)
-                if pv is not None and pv.param_value == value:
+                if pv is not None and decode_value(pv.param_value, pv.param_type) == value:
                     break
             else:
                 raise HilTimeout(f"the hil bridge did not confirm {name} = {value}")

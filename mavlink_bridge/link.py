@@ -13,14 +13,29 @@ signature, so one forged frame with a far-future timestamp would lock the real G
 links here use :func:`safe_check_signature`, which checks the signature first and only
 then enforces the per-stream (link id, system, component) monotonic timestamp that stops
 replays.
+
+Who is heard (docs/security.md): an ``udpout:HOST:PORT`` endpoint's socket is bound to the
+local address of the interface that reaches HOST (127.0.0.1 for the loopback default) and
+connected to HOST:PORT, so the kernel delivers only datagrams from that peer; an
+``udpin:ADDR:PORT`` endpoint listens on ADDR and talks to the first peer it hears, ignoring
+every other source until that peer has been silent for ``PEER_IDLE`` s. ``listen_any=True``
+(``tedhr bridge --listen-any``) restores pymavlink's behaviour: udpout unbound (all
+interfaces, an ephemeral port) and unconnected, any source heard and answered -- anyone who
+can reach the machine can then fly the vehicle unless signing is on.
+
+Outgoing messages never fail to pack: a field out of its wire type's range (a diverged
+simulation, a huge parameter) is clamped to it (:func:`clamp_fields`), NaN in an integer
+field becomes 0.
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import socket
 import select
+import struct
 import time
 import types
 from pathlib import Path
@@ -72,22 +87,111 @@ def safe_check_signature(self, msgbuf, srcSystem, srcComponent) -> bool:
     return True
 
 
+PEER_IDLE = 3.0
+"""[s] an udpin endpoint stays with its peer until the peer has been silent this long."""
+
+_INT_RANGES = {"int8_t": (-2 ** 7, 2 ** 7 - 1), "uint8_t": (0, 2 ** 8 - 1), "int16_t": (-2 ** 15, 2 ** 15 - 1),
+               "uint16_t": (0, 2 ** 16 - 1), "int32_t": (-2 ** 31, 2 ** 31 - 1), "uint32_t": (0, 2 ** 32 - 1),
+               "int64_t": (-2 ** 63, 2 ** 63 - 1), "uint64_t": (0, 2 ** 64 - 1)}
+_F32_MAX = 3.4028234663852886e38
+
+
+def _clamp(value, ftype: str):
+    rng = _INT_RANGES.get(ftype)
+    if rng is not None:
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            return 0
+        if not math.isfinite(v):
+            return rng[1] if v > 0 else (rng[0] if v < 0 else 0)
+        return int(max(rng[0], min(rng[1], round(v))))
+    if ftype == "float":
+        v = float(value)
+        return v if not math.isfinite(v) else max(-_F32_MAX, min(_F32_MAX, v))
+    return value
+
+
+def clamp_fields(msg) -> None:
+    """Clamp every numeric field of a pymavlink message into its wire type's range, in place."""
+    for name, ftype, n in zip(msg.fieldnames, msg.fieldtypes, msg.array_lengths):
+        value = getattr(msg, name)
+        if ftype == "char":
+            continue
+        if n:
+            setattr(msg, name, [_clamp(v, ftype) for v in value])
+        else:
+            setattr(msg, name, _clamp(value, ftype))
+
+
+def parse_endpoint(url: str) -> tuple[str, str, int] | None:
+    """(kind, host, port) of an ``udpout:``/``udpin:``/``udp:`` URL, None for other pymavlink
+    strings; ValueError naming the problem for a malformed UDP one."""
+    kind, sep, rest = url.partition(":")
+    if not sep:
+        raise ValueError(f"endpoint {url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT "
+                         f"(e.g. udpout:127.0.0.1:14550)")
+    if kind not in ("udpout", "udpin", "udp"):
+        return None
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"endpoint {url!r}: expected {kind}:HOST:PORT (e.g. {kind}:127.0.0.1:14550)")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"endpoint {url!r}: port {port!r} is not a number; expected {kind}:HOST:PORT "
+                         f"(e.g. {kind}:127.0.0.1:14550)") from None
+    if not 0 < p < 65536:
+        raise ValueError(f"endpoint {url!r}: port {p} outside 1..65535")
+    try:
+        socket.getaddrinfo(host, p, socket.AF_INET, socket.SOCK_DGRAM)
+    except socket.gaierror as e:
+        raise ValueError(f"endpoint {url!r}: host {host!r} not found ({e.strerror})") from None
+    return ("udpin" if kind in ("udpin", "udp") else "udpout"), host, p
+
+
+def local_address_for(host: str, port: int) -> str:
+    """The local IPv4 address the kernel would send from to reach ``host``:``port``."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.connect((host, port))  # UDP connect sends nothing: it only picks the route
+        return probe.getsockname()[0]
+
+
 class Link:
     """One endpoint (a pymavlink connection string)."""
 
-    def __init__(self, url: str, sysid: int, compid: int, key: bytes | None = None, link_id: int = 0) -> None:
+    def __init__(self, url: str, sysid: int, compid: int, key: bytes | None = None, link_id: int = 0,
+                 listen_any: bool = False) -> None:
         self.url = url
-        self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
-                                               robust_parsing=True)
+        ep = parse_endpoint(url)
+        try:
+            self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
+                                                   robust_parsing=True)
+        except (OSError, ValueError) as e:
+            raise ValueError(f"endpoint {url!r}: {e}") from None
         self.mav = self.conn.mav
         self.mav.robust_parsing = True
         self.bad = 0
         self.received = 0
+        self.foreign = 0            # datagrams from a source other than the peer, dropped
+        self.listen_any = listen_any
+        self.peer: tuple[str, int] | None = None
+        self._peer_seen = 0.0
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=_refuse_unsigned,
                                     link_id=link_id)
             self.mav.check_signature = types.MethodType(safe_check_signature, self.mav)
         self._udp = isinstance(self.conn, mavutil.mavudp)
+        if self._udp and ep is not None and ep[0] == "udpout" and not listen_any:
+            host, port = socket.gethostbyname(ep[1]), ep[2]
+            try:
+                self.conn.port.bind((local_address_for(host, port), 0))
+                self.conn.port.connect((host, port))  # the kernel now drops datagrams from anyone else
+            except OSError as e:
+                self.conn.close()
+                raise ValueError(f"endpoint {url!r}: cannot bind/connect a socket towards {host}:{port} "
+                                 f"({e.strerror or e})") from None
+            self.peer = (host, port)
 
     @property
     def signing(self):
@@ -108,9 +212,9 @@ class Link:
                     break
                 except OSError:  # e.g. ECONNREFUSED from an udpout peer that is not up
                     continue
-                if self.conn.udp_server:
-                    self.conn.clients.add(addr)
-                    self.conn.clients_last_alive[addr] = time.time()
+                if self.conn.udp_server and not self._accept_peer(addr):
+                    self.foreign += 1
+                    continue
                 self._parse(data, out)
         else:
             for _ in range(max_datagrams):
@@ -123,6 +227,20 @@ class Link:
                     break
                 self._count(m, out)
         return out
+
+    def _accept_peer(self, addr) -> bool:
+        """udpin: stay with the first peer heard until it is silent for PEER_IDLE s."""
+        now = time.monotonic()
+        if not self.listen_any and self.peer is not None and addr != self.peer \
+                and now - self._peer_seen < PEER_IDLE:
+            return False
+        if addr != self.peer and not self.listen_any:
+            self.conn.clients.clear()  # answer only the (new) peer
+            self.conn.clients_last_alive.clear()
+        self.peer, self._peer_seen = addr, now
+        self.conn.clients.add(addr)
+        self.conn.clients_last_alive[addr] = time.time()
+        return True
 
     def _parse(self, data: bytes, out: list) -> None:
         # MAVLink frames never span UDP datagrams: start every datagram with an empty parser,
@@ -151,7 +269,11 @@ class Link:
 
     def send(self, msg) -> None:
         try:
-            self.mav.send(msg)
+            try:
+                self.mav.send(msg)
+            except (struct.error, OverflowError, ValueError, TypeError):
+                clamp_fields(msg)  # a value beyond its wire type: saturate it rather than fail
+                self.mav.send(msg)
         except (OSError, socket.error):
             pass
 
@@ -166,7 +288,8 @@ def _refuse_unsigned(mav, msg_id: int) -> bool:
     return False
 
 
-__all__ = ["Link", "load_key", "safe_check_signature", "mavlink", "mavutil"]
+__all__ = ["Link", "load_key", "safe_check_signature", "mavlink", "mavutil", "clamp_fields", "parse_endpoint",
+           "local_address_for", "PEER_IDLE"]
 
 
 def wait_readable(fds, timeout: float, spin: float = 0.0) -> list:

@@ -8,13 +8,25 @@ with it -- so the core's :class:`~tedhr_fmu.params.ParameterError` decides, with
 ranges. Bridge-only parameters (PX4 names where PX4 has one) are checked against the
 ranges below, also raising ParameterError.
 
-All parameters travel as MAV_PARAM_TYPE_REAL32 (choices and seeds as whole numbers),
-so the C-cast and byte-wise encodings coincide and every GCS shows the same value.
-Seeds above 2^24 are not representable in float32 and are refused.
+Types on the wire, as PX4: choices, switches and seeds are MAV_PARAM_TYPE_INT32, the rest
+MAV_PARAM_TYPE_REAL32. Integers travel byte-wise in PARAM_VALUE/PARAM_SET's float field
+(the int32's four bytes reinterpreted as a float32, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE;
+:func:`encode_value`/:func:`decode_value`), so QGroundControl, MAVSDK's get/set_param_int
+and MAVProxy read them exactly. A PARAM_SET of an integer parameter sent as REAL32 (a
+C-cast client) is accepted when the value is a whole number.
+
+A set is atomic (:meth:`ParamStore.set`): the value is validated (bridge ranges here, the
+core dataclass for core fields), then handed to ``apply(groups, trial_values)`` -- the bridge
+re-configures the controller / wind with it -- and only when that succeeds is it stored and
+persisted. Anything ``apply`` raises refuses the value and leaves everything as it was.
 
 Persistence: ``--params FILE`` (``.json`` or ``.toml``) holds ``{NAME: value}`` of the
 values that differ from the defaults; it is read at start-up (unknown names or bad values
-are an error) and rewritten atomically after every accepted PARAM_SET.
+are an error) and rewritten after accepted PARAM_SETs by a writer thread (off the control
+loop; a burst of sets is coalesced into one write). Each write goes to a temporary file in
+the target's folder, fsync, rename: a crash leaves the old or the new file, never half of
+one. A symlinked FILE is written through (its target is replaced); the file keeps its mode,
+or gets 0666 minus the umask when new.
 """
 
 from __future__ import annotations
@@ -22,15 +34,46 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
+import struct
 import tempfile
+import threading
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
 
 from tedhr_fmu.params import FCGains, HCGains, ParameterError, WindParams
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: tomli, the package tomllib was made from (a dependency there)
+    import tomli as tomllib
+
 CONTROLLERS = ("fc", "hc", "hcplus")
 SCENARIOS = ("steps", "ramps", "level")
+
+# MAV_PARAM_TYPE values (common.xml) and the struct format of each integer type
+PARAM_TYPE_REAL32 = 9
+PARAM_TYPE_INT32 = 6
+_INT_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}  # UINT8 .. INT32
+
+
+def encode_value(value: float, param_type: int) -> float:
+    """The float carried in PARAM_VALUE.param_value: byte-wise for integer types (as PX4)."""
+    if param_type == PARAM_TYPE_REAL32:
+        return float(value)
+    fmt = _INT_FORMATS[param_type]
+    raw = struct.pack(fmt, int(value)).ljust(4, b"\0")
+    return struct.unpack("<f", raw)[0]
+
+
+def decode_value(wire: float, param_type: int) -> float:
+    """The value a PARAM_SET carries: byte-wise integer types decoded, REAL32 (and unknown) as is."""
+    fmt = _INT_FORMATS.get(int(param_type))
+    if fmt is None:
+        return float(wire)
+    raw = struct.pack("<f", wire)[:struct.calcsize(fmt)]
+    return float(struct.unpack(fmt, raw)[0])
 
 
 @dataclass(frozen=True)
@@ -43,6 +86,11 @@ class ParamDef:
     hi: float = math.inf
     integer: bool = False
     doc: str = ""
+
+    @property
+    def mav_type(self) -> int:
+        """MAV_PARAM_TYPE on the wire: INT32 for whole-number parameters, else REAL32."""
+        return PARAM_TYPE_INT32 if self.integer else PARAM_TYPE_REAL32
 
 
 def _core_defs() -> list[ParamDef]:
@@ -100,11 +148,13 @@ BRIDGE_DEFS = [
 class ParamStore:
     """Values by name, with core-backed validation and optional persistence.
 
-    ``on_change(changed_groups)`` is called after an accepted set (and after loading the file).
+    ``apply(changed_groups, trial_values)`` is called before a changed value is stored and may
+    raise to refuse it; ``on_change(changed_groups)`` after it is stored.
     """
 
     def __init__(self, path: str | os.PathLike | None = None, overrides: dict[str, float] | None = None,
-                 on_change: Callable[[set[str]], None] | None = None) -> None:
+                 on_change: Callable[[set[str]], None] | None = None,
+                 apply: Callable[[set[str], dict[str, float]], None] | None = None) -> None:
         self.defs = _core_defs() + BRIDGE_DEFS
         self.by_name = {d.name: d for d in self.defs}
         for d in self.defs:
@@ -113,6 +163,13 @@ class ParamStore:
         self.values: dict[str, float] = {d.name: d.default for d in self.defs}
         self.path = Path(path) if path else None
         self.on_change = on_change
+        self.apply = apply
+        self.save_error: str | None = None  # the last failed background write, for the bridge to report
+        self._cond = threading.Condition()
+        self._wanted = self._written = 0     # persist generations: requested, done
+        self._writer: threading.Thread | None = None
+        self._closing = False
+        self._umask = _current_umask()
         if self.path is not None and self.path.exists():
             self._load()
         for name, value in (overrides or {}).items():
@@ -144,8 +201,8 @@ class ParamStore:
                 kw[d.field] = v[d.name]
         return WindParams(gust_amplitude=tuple(gust), altitude_home=altitude_home, **kw)
 
-    def controller(self) -> str:
-        return CONTROLLERS[int(self.values["TEDHR_CTRL"])]
+    def controller(self, values: dict[str, float] | None = None) -> str:
+        return CONTROLLERS[int((values or self.values)["TEDHR_CTRL"])]
 
     def scenario(self) -> str:
         return SCENARIOS[int(self.values["TEDHR_SCENARIO"])]
@@ -183,23 +240,43 @@ class ParamStore:
         return v
 
     def set(self, name: str, value: Any, persist: bool = True) -> float:
+        """Validate, apply (``apply`` hook), then store and persist; ParameterError refuses it
+        and leaves the stored value, the file and the applied configuration unchanged."""
         v = self.validate(name, value)
-        changed = self.values[name] != v
+        if self.values[name] == v:
+            return v
+        groups = {self.by_name[name].group}
+        trial = dict(self.values)
+        trial[name] = v
+        if self.apply is not None:
+            try:
+                self.apply(groups, trial)
+            except ParameterError:
+                raise
+            except Exception as e:  # noqa: BLE001 - whatever the re-configuration raised refuses the value
+                raise ParameterError(f"{name} = {v:g} could not be applied: {e}") from None
         self.values[name] = v
         if persist and self.path is not None:
-            self.save()
-        if changed and self.on_change is not None:
-            self.on_change({self.by_name[name].group})
+            self.persist()
+        if self.on_change is not None:
+            self.on_change(groups)
         return v
+
+    def wire_value(self, name: str) -> float:
+        """PARAM_VALUE.param_value of ``name`` (integers byte-wise)."""
+        return encode_value(self.values[name], self.by_name[name].mav_type)
 
     # -- persistence --
     def _load(self) -> None:
         text = self.path.read_text()
-        if self.path.suffix.lower() == ".toml":
-            import tomllib
-            data = tomllib.loads(text)
-        else:
-            data = json.loads(text) if text.strip() else {}
+        try:
+            if self.path.suffix.lower() == ".toml":
+                data = tomllib.loads(text)
+            else:
+                data = json.loads(text) if text.strip() else {}
+        except (ValueError, tomllib.TOMLDecodeError) as e:  # JSONDecodeError is a ValueError
+            raise ParameterError(f"{self.path}: not a valid {self.path.suffix.lstrip('.').upper() or 'JSON'} "
+                                 f"file ({e}); fix or delete it") from None
         if not isinstance(data, dict):
             raise ParameterError(f"{self.path}: expected a table of NAME = value")
         for name, value in data.items():
@@ -209,17 +286,86 @@ class ParamStore:
                 value = float(value)
             self.values[name] = self.validate(name, value)
 
-    def save(self) -> None:
-        data = {d.name: self.values[d.name] for d in self.defs if self.values[d.name] != d.default}
+    def _text(self, values: dict[str, float]) -> str:
+        data: dict[str, float | int] = {d.name: (int(values[d.name]) if d.integer else values[d.name])
+                                        for d in self.defs if values[d.name] != d.default}
         if self.path.suffix.lower() == ".toml":
-            text = "".join(f"{k} = {v!r}\n" for k, v in data.items())
-        else:
-            text = json.dumps(data, indent=1, sort_keys=True) + "\n"
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=self.path.name, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, self.path)
+            return "".join(f"{k} = {v!r}\n" for k, v in data.items())
+        return json.dumps(data, indent=1, sort_keys=True) + "\n"
+
+    def save(self) -> None:
+        """Write the file now, in the calling thread (atomic, through a symlink, umask honoured)."""
+        self._write(self._text(dict(self.values)))
+
+    def _write(self, text: str) -> None:
+        target = Path(os.path.realpath(self.path))  # write through a symlink: replace its target
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            mode = stat.S_IMODE(os.stat(target).st_mode)  # an existing file keeps its mode
+        except FileNotFoundError:
+            mode = 0o666 & ~self._umask                    # a new one: what open() would give
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
+            os.chmod(tmp, mode)  # mkstemp makes it 0600
+            os.replace(tmp, target)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise
+
+    def persist(self) -> None:
+        """Ask the writer thread to write the current values (coalesced, never blocks the caller)."""
+        with self._cond:
+            self._wanted += 1
+            if self._writer is None:
+                self._writer = threading.Thread(target=self._writer_loop, name="tedhr-params-writer", daemon=True)
+                self._writer.start()
+            self._cond.notify_all()
+
+    def _writer_loop(self) -> None:
+        while True:
+            with self._cond:
+                while self._written >= self._wanted and not self._closing:
+                    self._cond.wait()
+                if self._written >= self._wanted and self._closing:
+                    return
+                gen = self._wanted
+                values = dict(self.values)
+            try:
+                self._write(self._text(values))
+                err = None
+            except OSError as e:
+                err = f"cannot write {self.path}: {e.strerror or e}"
+            with self._cond:
+                self._written = gen
+                self.save_error = err if err is not None else self.save_error
+                self._cond.notify_all()
+
+    def flush(self, timeout: float = 10.0) -> bool:
+        """Wait until every requested write is on disk; False on time-out."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._written >= self._wanted, timeout)
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Flush pending writes and stop the writer thread."""
+        with self._cond:
+            self._closing = True
+            self._cond.notify_all()
+        if self._writer is not None:
+            self._writer.join(timeout)
 
 
-__all__ = ["ParamStore", "ParamDef", "CONTROLLERS", "SCENARIOS", "BRIDGE_DEFS"]
+def _current_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+__all__ = ["ParamStore", "ParamDef", "CONTROLLERS", "SCENARIOS", "BRIDGE_DEFS", "encode_value", "decode_value",
+           "PARAM_TYPE_REAL32", "PARAM_TYPE_INT32"]

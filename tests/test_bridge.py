@@ -108,6 +108,7 @@ def test_param_store_validates_through_core(tmp_path):
         st.set("WIND_Z0_FT", 25.0)
     st.set("HC_K_PP", 33.0)
     st.set("TEDHR_CTRL", 0)
+    assert st.flush()  # written by the writer thread, off the caller
     assert ParamStore(path).hc_gains().k_pp == 33.0 and ParamStore(path).controller() == "fc"
 
 
@@ -175,6 +176,7 @@ def test_parameters(bridge_gcs, tmp_path):
     pv = g.recv("PARAM_VALUE", 3, lambda m: m.param_id == "HC_K_PP")
     assert pv.param_value == pytest.approx(35.5)
     assert bt.bridge.controller.gains.k_pp == pytest.approx(35.5)
+    assert bt.bridge.params.flush()
     assert json.loads((tmp_path / "params.json").read_text())["HC_K_PP"] == pytest.approx(35.5)
     g.mav.param_set_send(1, 1, b"TEDHR_CTRL", 0.0, M.MAV_PARAM_TYPE_REAL32)
     assert g.recv("PARAM_VALUE", 3, lambda m: m.param_id == "TEDHR_CTRL").param_value == 0.0
@@ -324,8 +326,9 @@ def test_foreign_and_fuzzed_traffic(bridge_gcs):
     # foreign system: a command addressed to system 42 is ignored (no ack, not armed)
     g.mav.command_long_send(42, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     assert g.recv("COMMAND_ACK", 0.5) is None and not bt.bridge.flight.armed
-    # fuzz: random bytes, truncated and bit-flipped frames at a high rate from another socket
-    src = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # fuzz: random bytes, truncated and bit-flipped frames at a high rate from the GCS's own
+    # socket (the peer the bridge's connected socket hears; other sources never reach it)
+    src = g.conn.port
     bridge_addr = None
     for lk in bt.bridge.links:
         bridge_addr = ("127.0.0.1", lk.conn.port.getsockname()[1])
@@ -369,7 +372,6 @@ def test_foreign_and_fuzzed_traffic(bridge_gcs):
     finally:
         stop.set()
         th.join(2)
-        src.close()
     wall = time.monotonic() - t0
     steps = bt.bridge.stats.steps - k0
     assert sent[0] > 2000

@@ -447,8 +447,9 @@ class Bridge:
             self._ctrl_failures = 0
             return np.zeros(6)
         self._statustext(M.MAV_SEVERITY_CRITICAL, f"controller failed: {error}"[:50])
-        try:
+        try:  # fresh internal states too: the failed ones may be non-finite
             self.controller.configure(self.params.controller(), self.params.fc_gains(), self.params.hc_gains())
+            self.controller.reset()
         except Exception:  # noqa: BLE001 - counted: the next failure stops the motors
             pass
         self.flight.fail_safe(t, "controller failure")
@@ -1064,10 +1065,11 @@ def _finite(x) -> bool:
         return False
 
 
-def _r(v: float) -> int:
-    """Rounded to an int (NaN/inf -> 0); the range is clamped to the wire type when packing."""
+def _r(v: float) -> int | float:
+    """Rounded to an int (NaN and inf stay floats); Link.send clamps to the wire type's range
+    (inf saturates, NaN becomes 0) when a value does not pack."""
     v = float(v)
-    return int(round(v)) if math.isfinite(v) else 0
+    return int(round(v)) if math.isfinite(v) else v
 
 
 __all__ = ["Bridge", "BridgeConfig", "LoopStats", "DEFAULT_ENDPOINTS", "Refused"]

@@ -3,6 +3,7 @@
     tedhr bridge [--controller {fc,hc,hcplus}] [--mode {sitl,hil}] [--endpoint URL]...
                  [--speed X] [--signing-key FILE] [--params FILE] [--home LAT,LON,ALT]
                  [--failsafe-timeout S] [--sysid N] [--noise] [--duration S] [--set NAME=VALUE]...
+                 [--listen-any]
 
 Also ``python -m mavlink_bridge ...``.
 """
@@ -10,6 +11,7 @@ Also ``python -m mavlink_bridge ...``.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -45,6 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "inprocess: the same core objects without FMI")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="set a parameter at start (not persisted), repeatable")
+    parser.add_argument("--listen-any", action="store_true",
+                        help="hear every source: udpout sockets unbound and unconnected, udpin answers "
+                             "everyone (default: only the endpoint's peer). Anyone who can reach this "
+                             "machine can then fly the vehicle unless --signing-key is set (docs/security.md)")
 
 
 def build_config(args: argparse.Namespace):
@@ -57,14 +63,20 @@ def build_config(args: argparse.Namespace):
         name, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"--set {item!r}: expected NAME=VALUE")
-        overrides[name.strip()] = float(value)
+        try:
+            overrides[name.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"--set {item!r}: the value {value!r} is not a number") from None
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration {args.duration:g}: expected a positive number of seconds "
+                         f"(leave it out to run until stopped)")
     return BridgeConfig(
         mode=args.mode, controller=args.controller,
         endpoints=tuple(args.endpoint) if args.endpoint else DEFAULT_ENDPOINTS,
         speed=args.speed, signing_key=load_key(args.signing_key) if args.signing_key else None,
         params_file=args.params, home=Home.parse(args.home) if args.home else Home(),
         sysid=args.sysid, failsafe_timeout=args.failsafe_timeout, noise=args.noise, backend=args.backend,
-        param_overrides=overrides)
+        param_overrides=overrides, listen_any=getattr(args, "listen_any", False))
 
 
 def main(args: argparse.Namespace) -> int:

@@ -133,8 +133,8 @@ class FlightLogic:
         return bool(x[2] < 0.05 and np.linalg.norm(x[3:6]) < 0.2)
 
     def can_arm(self) -> bool:
-        """Pre-arm checks (SYS_STATUS PREARM_CHECK health): on the ground, no failsafe pending."""
-        return self.on_ground(self._x) and self.failsafe is None
+        """Pre-arm checks (SYS_STATUS PREARM_CHECK health): what :meth:`arm` requires, on the ground."""
+        return self.on_ground(self._x)
 
     def inside_fence(self, p: np.ndarray, margin: float = 0.0) -> bool:
         return bool(np.hypot(p[0], p[1]) <= self.params["GF_MAX_HOR_DIST"] + margin

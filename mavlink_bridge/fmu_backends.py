@@ -95,12 +95,23 @@ class FmuController:
         self.configure(name, fc_gains or FCGains(), hc_gains or HCGains())
 
     def configure(self, name: str, fc_gains: FCGains, hc_gains: HCGains) -> None:
+        """Switch controller/gains (the FMU restarts at the current time). On failure the FMU is
+        started again with the previous configuration -- never left uninitialised -- and the
+        error is raised."""
         if name not in NAMES:
             raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(NAMES)}")
+        previous = (self.name, getattr(self, "gains", None))
         self.name = name
         self.gains = fc_gains if name == "fc" else hc_gains.replace(rate_feedforward=(name == "hcplus"))
         self._t = getattr(self, "_t", 0.0)
-        self._start(self._t)
+        try:
+            self._start(self._t)
+        except Exception:
+            if previous[1] is None:  # the first configuration: nothing to go back to
+                raise
+            self.name, self.gains = previous
+            self._start(self._t)
+            raise
 
     def _start(self, t: float) -> None:
         self._kind = "fc" if self.name == "fc" else "hc"

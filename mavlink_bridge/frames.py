@@ -1,4 +1,4 @@
-"""Frame conversions at the MAVLink boundary (DESIGN.md section 1, the mavros convention).
+"""Frame conversions at the MAVLink boundary (the mavros convention).
 
 Inside the project: world ENU (x East, y North, z Up), body FLU (x forward, y left, z up).
 On the wire: world NED (x North, y East, z Down), body FRD (x forward, y right, z down).
@@ -11,10 +11,19 @@ On the wire: world NED (x North, y East, z Down), body FRD (x forward, y right, 
 - yaw: psi_NED = pi/2 - psi_ENU (heading from North, clockwise).
 
 Geodetic positions (GLOBAL_POSITION_INT, HOME_POSITION, mission items) use a local
-equirectangular projection about home on a sphere of radius 6378137 m:
-lat = lat0 + north / R, lon = lon0 + east / (R cos lat0), alt = alt0 + up. Over the few
-hundred metres a bridge flight covers the error against WGS-84 is far below a centimetre
-of the GLOBAL_POSITION_INT resolution (1e-7 deg ~ 1.1 cm).
+tangent-plane projection about home on the WGS-84 ellipsoid, with the local radii of
+curvature at the home latitude phi0 and height h0:
+
+    M = a (1 - e^2) / (1 - e^2 sin^2 phi0)^(3/2)    (meridional)
+    N = a / (1 - e^2 sin^2 phi0)^(1/2)              (prime vertical)
+    lat = lat0 + north / (M + h0),   lon = lon0 + east / ((N + h0) cos phi0),   alt = alt0 + up
+
+(a = 6378137 m, e^2 = 6.69437999014e-3). Against the exact geodetic <-> ENU conversion
+(pymap3d, tests/test_bridge.py) the horizontal error is second order in the distance d:
+below 1 mm within 100 m of home, under the GLOBAL_POSITION_INT resolution (1e-7 deg ~
+1.1 cm), and 9 cm at 1 km East (a parallel curves away from the tangent plane's East axis,
+d^2 tan(phi0) / 2N); the altitude is the height above the ellipsoid at home's height, which
+differs from the tangent plane's up by d^2 / 2R (0.8 mm at 100 m).
 """
 
 from __future__ import annotations
@@ -29,7 +38,15 @@ from tedhr_fmu.rotations import quat_conj, quat_mul, quat_to_euler
 _S = math.sqrt(0.5)
 Q_ENU_TO_NED = np.array([0.0, _S, _S, 0.0])
 Q_FLU_TO_FRD = np.array([0.0, 1.0, 0.0, 0.0])
-EARTH_RADIUS = 6378137.0
+WGS84_A = 6378137.0                 # semi-major axis [m]
+WGS84_E2 = 6.69437999014e-3          # first eccentricity squared
+
+
+def local_radii(lat_deg: float, h: float = 0.0) -> tuple[float, float]:
+    """(M + h, N + h): meridional and prime-vertical radii of curvature [m] at a latitude and height."""
+    s2 = math.sin(math.radians(lat_deg)) ** 2
+    w = math.sqrt(1.0 - WGS84_E2 * s2)
+    return WGS84_A * (1.0 - WGS84_E2) / w ** 3 + h, WGS84_A / w + h
 
 
 def enu_to_ned(v) -> np.ndarray:
@@ -107,16 +124,18 @@ class Home:
     def enu_to_geodetic(self, p_enu) -> tuple[float, float, float]:
         """(lat [deg], lon [deg], alt AMSL [m]) of a local ENU position."""
         e, n, u = (float(x) for x in p_enu)
-        lat = self.lat + math.degrees(n / EARTH_RADIUS)
-        lon = self.lon + math.degrees(e / (EARTH_RADIUS * math.cos(math.radians(self.lat))))
+        rm, rn = local_radii(self.lat, self.alt)
+        lat = self.lat + math.degrees(n / rm)
+        lon = self.lon + math.degrees(e / (rn * math.cos(math.radians(self.lat))))
         return lat, lon, self.alt + u
 
     def geodetic_to_enu(self, lat: float, lon: float, alt_amsl: float) -> np.ndarray:
         """Local ENU position of a geodetic point (inverse of :meth:`enu_to_geodetic`)."""
-        n = math.radians(lat - self.lat) * EARTH_RADIUS
-        e = math.radians(lon - self.lon) * EARTH_RADIUS * math.cos(math.radians(self.lat))
+        rm, rn = local_radii(self.lat, self.alt)
+        n = math.radians(lat - self.lat) * rm
+        e = math.radians(lon - self.lon) * rn * math.cos(math.radians(self.lat))
         return np.array([e, n, alt_amsl - self.alt])
 
 
 __all__ = ["enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu", "quat_enu_to_ned", "quat_ned_to_enu",
-           "euler_ned", "yaw_enu_to_ned", "yaw_ned_to_enu", "wrap_pi", "Home"]
+           "euler_ned", "yaw_enu_to_ned", "yaw_ned_to_enu", "wrap_pi", "Home", "local_radii"]

@@ -114,8 +114,10 @@ def _clamp(value, ftype: str):
 
 def clamp_fields(msg) -> None:
     """Clamp every numeric field of a pymavlink message into its wire type's range, in place."""
-    for name, ftype, n in zip(msg.fieldnames, msg.fieldtypes, msg.array_lengths):
+    types_ = dict(zip(msg.fieldnames, msg.fieldtypes))       # fieldtypes follow fieldnames,
+    for name, n in zip(msg.ordered_fieldnames, msg.array_lengths):  # array_lengths the wire order
         value = getattr(msg, name)
+        ftype = types_[name]
         if ftype == "char":
             continue
         if n:

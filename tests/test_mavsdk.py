@@ -1,0 +1,260 @@
+"""MAVSDK (the mavsdk 4.x wheel: the native C++ library in this process) against `tedhr bridge`
+running in a subprocess, over UDP on loopback: what an offboard program sees of the vehicle.
+
+One bridge (in process backend, --speed 8) and one MAVSDK instance serve the module; every
+flight test starts and ends landed and disarmed. All waits are on conditions (telemetry
+polled until it holds) with generous deadlines; nothing sleeps for a fixed time.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+mavsdk = pytest.importorskip("mavsdk", minversion="4")
+from mavsdk import Autopilot, ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
+from mavsdk.plugins.action import Action, ActionError  # noqa: E402
+from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.plugins.offboard import Attitude, Offboard, PositionNedYaw  # noqa: E402
+from mavsdk.plugins.param import Param, ParamError, ParamResult  # noqa: E402
+from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(__file__))
+from test_bridge_helpers import free_port  # noqa: E402
+
+from mavlink_bridge.frames import Home  # noqa: E402
+
+pytestmark = pytest.mark.timeout(300)
+SPEED = 8.0
+HOME = Home()
+
+
+def wait_for(cond, timeout: float, what: str):
+    """Poll ``cond()`` until truthy; fail naming ``what`` after ``timeout`` wall seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.02)  # a polling interval, not a wait for an event
+    pytest.fail(f"timed out after {timeout} s waiting for {what}")
+
+
+class Drone:
+    def __init__(self, system) -> None:
+        self.system = system
+        self.action = Action(system)
+        self.telemetry = Telemetry(system)
+        self.param = Param(system)
+        self.offboard = Offboard(system)
+        self.mission = Mission(system)
+
+    def ned(self):
+        return self.telemetry.position_velocity_ned()
+
+    def at(self, n: float, e: float, d: float, tol: float = 0.05, vtol: float = 0.05) -> bool:
+        pv = self.ned()
+        p, v = pv.position, pv.velocity
+        return (abs(p.north_m - n) < tol and abs(p.east_m - e) < tol and abs(p.down_m - d) < tol
+                and math.sqrt(v.north_m_s ** 2 + v.east_m_s ** 2 + v.down_m_s ** 2) < vtol)
+
+
+@pytest.fixture(scope="module")
+def bridge():
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "mavlink_bridge", "--backend", "inprocess",
+                             "--speed", str(SPEED), "--endpoint", f"udpout:127.0.0.1:{port}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    first = proc.stdout.readline()  # printed once set up (signal handlers installed, loop starting)
+    assert first.startswith("tedhr bridge: sitl mode"), first + proc.stdout.read()
+    yield proc, port
+    proc.terminate()
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out  # SIGTERM: a clean stop with the loop statistics
+    assert "missed" in out
+
+
+@pytest.fixture(scope="module")
+def sdk(bridge):
+    proc, port = bridge
+    t0 = time.monotonic()
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    assert m.add_any_connection(f"udpin://127.0.0.1:{port}") == ConnectionResult.SUCCESS
+    system = m.first_autopilot(60.0)
+    assert system is not None, "no autopilot discovered within 60 s"
+    drone = Drone(system)
+    drone.discovery_s = time.monotonic() - t0
+    yield drone
+    m.destroy()
+
+
+@pytest.fixture
+def drone(sdk):
+    """The vehicle landed and disarmed at the start (and checked so at the end) of a test."""
+    wait_for(lambda: not sdk.telemetry.armed(), 60, "disarmed before the test")
+    yield sdk
+    wait_for(lambda: not sdk.telemetry.armed(), 60, "disarmed after the test")
+
+
+def _takeoff(d: Drone, alt: float = 1.0) -> None:
+    d.action.set_takeoff_altitude(alt)
+    wait_for(lambda: d.telemetry.health().is_armable, 20, "health().is_armable")
+    d.action.arm()
+    d.action.takeoff()
+    wait_for(lambda: d.telemetry.flight_mode() == FlightMode.HOLD and d.at(0.0, 0.0, -alt, 0.05, 0.03), 60,
+             f"hovering at {alt} m in HOLD after take-off")
+    assert d.telemetry.in_air()
+
+
+def _land(d: Drone) -> None:
+    d.action.land()
+    wait_for(lambda: d.telemetry.landed_state() == LandedState.ON_GROUND, 60, "ON_GROUND after landing")
+    assert not d.telemetry.in_air()
+    wait_for(lambda: not d.telemetry.armed(), 30, "auto-disarm")
+
+
+# ---------------------------------------------------------------------------------------------
+def test_discovery_identity_health_telemetry(sdk):
+    d = sdk
+    assert d.discovery_s < 60
+    assert d.system.has_autopilot()
+    assert d.system.autopilot_type() == Autopilot.PX4
+    wait_for(lambda: d.telemetry.health().is_armable, 20, "is_armable (SYS_STATUS pre-arm bit)")
+    h = d.telemetry.health()
+    assert h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
+    wait_for(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 10, "flight mode HOLD")
+    wait_for(lambda: d.telemetry.landed_state() == LandedState.ON_GROUND, 10, "ON_GROUND")
+    wait_for(lambda: d.telemetry.battery().remaining_percent == 100.0, 10, "battery 100 %")
+    pos = wait_for(lambda: (lambda p: p if math.isfinite(p.latitude_deg) else None)(d.telemetry.position()),
+                   10, "a global position")
+    assert pos.latitude_deg == pytest.approx(HOME.lat, abs=2e-7)
+    assert pos.longitude_deg == pytest.approx(HOME.lon, abs=2e-7)
+    assert pos.absolute_altitude_m == pytest.approx(HOME.alt, abs=0.01) and abs(pos.relative_altitude_m) < 0.01
+    home = wait_for(lambda: (lambda p: p if math.isfinite(p.latitude_deg) else None)(d.telemetry.home()),
+                    10, "the home position")
+    assert home.latitude_deg == pytest.approx(HOME.lat, abs=2e-7)
+    q = d.telemetry.attitude_quaternion()
+    assert math.isclose(q.w ** 2 + q.x ** 2 + q.y ** 2 + q.z ** 2, 1.0, abs_tol=1e-5)
+
+
+def test_float_and_int_parameters(sdk):
+    d = sdk
+    assert d.param.get_param_float("HC_K_PP") == pytest.approx(31.5)
+    assert d.param.get_param_int("TEDHR_CTRL") == 1        # INT32, byte-wise
+    assert d.param.get_param_int("TEDHR_SCENARIO") == 0
+    d.param.set_param_int("TEDHR_SCENARIO", 1)
+    assert d.param.get_param_int("TEDHR_SCENARIO") == 1
+    d.param.set_param_int("TEDHR_SCENARIO", 0)
+    d.param.set_param_float("MPC_LAND_SPEED", 0.8)
+    assert d.param.get_param_float("MPC_LAND_SPEED") == pytest.approx(0.8)
+    d.param.set_param_float("MPC_LAND_SPEED", 0.7)
+    with pytest.raises(ParamError) as e:  # types are declared: a float read of an int is refused
+        d.param.get_param_float("TEDHR_CTRL")
+    assert e.value.result == ParamResult.WRONG_TYPE
+    with pytest.raises(ParamError):       # out of range: refused, the old value stays
+        d.param.set_param_int("TEDHR_CTRL", 7)
+    assert d.param.get_param_int("TEDHR_CTRL") == 1
+    allp = d.param.get_all_params()
+    names = {p.name for p in allp.int_params} | {p.name for p in allp.float_params}
+    assert {"TEDHR_CTRL", "WIND_SEED", "HC_K_PP", "MIS_TAKEOFF_ALT"} <= names
+    assert "TEDHR_CTRL" in {p.name for p in allp.int_params}
+
+
+def test_arm_takeoff_hold_land(drone):
+    d = drone
+    _takeoff(d, 1.2)
+    d.action.hold()
+    wait_for(lambda: d.telemetry.flight_mode() == FlightMode.HOLD and d.at(0, 0, -1.2, 0.03, 0.03), 20, "hold")
+    _land(d)
+    assert abs(d.ned().position.down_m) < 0.02
+
+
+def test_goto_and_return_to_launch(drone):
+    d = drone
+    _takeoff(d, 1.0)
+    lat, lon, _ = HOME.enu_to_geodetic([1.0, 2.0, 0.0])  # 1 m East, 2 m North
+    d.action.goto_location(lat, lon, HOME.alt + 1.5, float("nan"))
+    wait_for(lambda: d.at(2.0, 1.0, -1.5, 0.03, 0.03), 60, "at the goto location")
+    with pytest.raises(ActionError):  # outside GF_MAX_HOR_DIST (100 m): refused
+        far = HOME.enu_to_geodetic([0.0, 500.0, 0.0])
+        d.action.goto_location(far[0], far[1], HOME.alt + 1.5, float("nan"))
+    d.action.return_to_launch()
+    wait_for(lambda: d.telemetry.flight_mode() == FlightMode.RETURN_TO_LAUNCH, 10, "RTL mode")
+    wait_for(lambda: not d.telemetry.armed(), 90, "landed at home and disarmed")
+    p = d.ned().position
+    assert math.hypot(p.north_m, p.east_m) < 0.05 and abs(p.down_m) < 0.02
+
+
+def test_offboard_position_and_attitude(drone):
+    d = drone
+    _takeoff(d, 1.0)
+    d.offboard.set_position_ned(PositionNedYaw(1.5, -1.0, -1.0, 0.0))
+    d.offboard.start()
+    wait_for(lambda: d.telemetry.flight_mode() == FlightMode.OFFBOARD, 10, "OFFBOARD")
+    wait_for(lambda: d.at(1.5, -1.0, -1.0, 0.02, 0.02), 60, "the offboard position")
+    # attitude: roll 5, pitch -4, yaw 30 deg (NED) held while the position stays where it was
+    d.offboard.set_attitude(Attitude(5.0, -4.0, 30.0, 0.5))
+
+    def attitude_reached():
+        e = d.telemetry.attitude_euler()
+        return abs(e.roll_deg - 5.0) < 0.3 and abs(e.pitch_deg + 4.0) < 0.3 and abs(e.yaw_deg - 30.0) < 0.3
+    wait_for(attitude_reached, 60, "the offboard attitude")
+    wait_for(lambda: d.at(1.5, -1.0, -1.0, 0.05, 0.05), 30, "the position held under the tilted attitude")
+    # the attitude target stays until replaced (held independently of the position): level it
+    d.offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.5))
+    wait_for(lambda: (lambda e: abs(e.roll_deg) < 0.3 and abs(e.pitch_deg) < 0.3 and abs(e.yaw_deg) < 0.3)(
+        d.telemetry.attitude_euler()), 60, "level again, yaw North")
+    d.offboard.stop()
+    wait_for(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 10, "HOLD after offboard stop")
+    _land(d)
+
+
+def test_mission_upload_download_fly_with_speed_item(drone):
+    d = drone
+    items = []
+    for east, north, alt, speed in ((0.0, 0.0, 1.0, float("nan")), (0.0, 3.0, 1.0, 0.5),
+                                    (2.0, 3.0, 1.5, float("nan"))):
+        lat, lon, _ = HOME.enu_to_geodetic([east, north, 0.0])
+        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=alt, speed_m_s=speed,
+                                 is_fly_through=False, acceptance_radius_m=0.2, yaw_deg=float("nan"),
+                                 loiter_time_s=float("nan"), gimbal_pitch_deg=float("nan"),
+                                 gimbal_yaw_deg=float("nan"), camera_photo_interval_s=float("nan"),
+                                 camera_photo_distance_m=float("nan")))
+    d.mission.upload_mission(MissionPlan(items))
+    back = d.mission.download_mission().mission_items
+    assert len(back) == 3
+    for a, b in zip(items, back):
+        assert b.latitude_deg == pytest.approx(a.latitude_deg, abs=2e-7)
+        assert b.longitude_deg == pytest.approx(a.longitude_deg, abs=2e-7)
+        assert b.relative_altitude_m == pytest.approx(a.relative_altitude_m, abs=1e-3)
+    assert back[1].speed_m_s == pytest.approx(0.5)
+    assert not d.mission.is_mission_finished()
+    vmax = {"north leg": 0.0, "east leg": 0.0}
+
+    def watch(pv, _user_data):  # every POSITION_VELOCITY_NED sample, on MAVSDK's callback thread
+        p, v = pv.position, pv.velocity
+        speed = math.hypot(v.north_m_s, v.east_m_s)
+        if 0.3 < p.north_m < 2.7 and abs(p.east_m) < 0.1:        # before the speed item: 2 m/s bound
+            vmax["north leg"] = max(vmax["north leg"], speed)
+        if abs(p.north_m - 3.0) < 0.1 and 0.3 < p.east_m < 1.7:  # after it (MAVSDK: item 1's speed)
+            vmax["east leg"] = max(vmax["east leg"], speed)
+    handle = d.telemetry.subscribe_position_velocity_ned(watch)
+    try:
+        wait_for(lambda: d.telemetry.health().is_armable, 20, "is_armable")
+        d.action.arm()
+        d.mission.start_mission()
+        wait_for(lambda: d.telemetry.flight_mode() in (FlightMode.MISSION, FlightMode.HOLD), 10, "MISSION mode")
+        wait_for(d.mission.is_mission_finished, 120, "is_mission_finished()")
+    finally:
+        d.telemetry.unsubscribe_position_velocity_ned(handle)
+    assert vmax["north leg"] > 1.0, vmax
+    assert 0.4 < vmax["east leg"] <= 0.5 * 1.03, vmax  # DO_CHANGE_SPEED 0.5 m/s honoured
+    assert d.at(3.0, 2.0, -1.5, 0.2, 0.05)
+    wait_for(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 10, "HOLD after the mission")
+    d.mission.clear_mission()
+    _land(d)

@@ -73,6 +73,26 @@ def test_geodetic_round_trip():
     np.testing.assert_allclose(h.geodetic_to_enu(lat, lon, alt), p, atol=1e-9)
 
 
+@pytest.mark.parametrize("lat0", [0.0, 47.397742, -60.0])
+def test_geodetic_conversion_against_pymap3d(lat0):
+    """WGS-84 local radii (meridional for North, prime vertical for East): against pymap3d's exact
+    ENU <-> geodetic conversion. Before: the equatorial radius on both axes, 190 mm off at 100 m
+    North at 47 deg; now second order in the distance d: within d^2 (1 + |tan lat|) / 2R, 0.8 mm
+    at 100 m at 0 deg, 1.7 mm at 47 deg, in every direction."""
+    pymap3d = pytest.importorskip("pymap3d")
+    h = Home(lat0, 8.5, 488.0)
+    for d in (10.0, 100.0):
+        tol = 1.2 * d ** 2 * (1.0 + abs(math.tan(math.radians(lat0)))) / (2 * 6.35e6) + 1e-6
+        for az in np.radians(np.arange(0, 360, 45)):
+            e, n = d * np.sin(az), d * np.cos(az)
+            lat, lon, alt = h.enu_to_geodetic([e, n, 3.0])
+            E, N, U = pymap3d.geodetic2enu(lat, lon, alt, h.lat, h.lon, h.alt)
+            assert math.hypot(E - e, N - n) < tol, (lat0, d, az, E - e, N - n)
+            assert abs(U - 3.0) < d ** 2 / (2 * 6.35e6) * 1.05 + 1e-6  # the tangent plane's curvature drop
+            back = h.geodetic_to_enu(*pymap3d.enu2geodetic(e, n, 3.0, h.lat, h.lon, h.alt))
+            assert math.hypot(back[0] - e, back[1] - n) < tol
+
+
 # ---------------------------------------------------------------- shaping (core)
 def test_shaping_is_c3_and_bounded():
     s = SmoothTarget([0.0, 0.0, 0.0])

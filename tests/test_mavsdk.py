@@ -258,3 +258,22 @@ def test_mission_upload_download_fly_with_speed_item(drone):
     wait_for(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 10, "HOLD after the mission")
     d.mission.clear_mission()
     _land(d)
+
+
+def test_readme_example_runs_as_written():
+    """mavlink_bridge/examples/mavsdk_offboard.py, the README's MAVSDK 4.x example, unchanged,
+    against its own bridge (run faster than real time)."""
+    example = os.path.join(os.path.dirname(__file__), "..", "mavlink_bridge", "examples", "mavsdk_offboard.py")
+    port = free_port()
+    bridge = subprocess.Popen([sys.executable, "-m", "mavlink_bridge", "--backend", "inprocess", "--speed", "8",
+                               "--endpoint", f"udpout:127.0.0.1:{port}"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        r = subprocess.run([sys.executable, example, f"udpin://127.0.0.1:{port}"], capture_output=True, text=True,
+                           timeout=240)
+    finally:
+        bridge.terminate()
+        bridge.wait(timeout=30)
+    assert r.returncode == 0, r.stdout + r.stderr
+    for line in ("hovering at 1 m", "corner north 1.0 east 1.0", "holding roll 5", "landed and disarmed"):
+        assert line in r.stdout

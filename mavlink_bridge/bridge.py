@@ -216,7 +216,8 @@ class Bridge:
         self._last_rejects = 0
         self._hil_last_t: float | None = None
         self._hil_lpos = None
-        self._hil_ref = make_reference(self.params.scenario())
+        self._hil_scenario = self.params.scenario()
+        self._hil_ref = make_reference(self._hil_scenario)
         self._uid = int.from_bytes(b"TEDHR" + bytes([cfg.sysid, 0, 0]), "little")
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": self._on_heartbeat, "PARAM_REQUEST_LIST": self._on_param_request_list,
@@ -294,7 +295,9 @@ class Bridge:
     def _params_changed(self, groups: set[str]) -> None:
         if "bridge" in groups:
             self.flight.apply_limits()
-            self._hil_ref = make_reference(self.params.scenario())
+            if self.params.scenario() != self._hil_scenario:  # 0.4 ms: only when it changed
+                self._hil_scenario = self.params.scenario()
+                self._hil_ref = make_reference(self._hil_scenario)
 
     # ================================================================ loops
     def run(self, duration: float | None = None, stop: threading.Event | None = None,

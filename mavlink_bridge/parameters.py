@@ -24,7 +24,7 @@ Persistence: ``--params FILE`` (``.json`` or ``.toml``) holds ``{NAME: value}`` 
 values that differ from the defaults; it is read at start-up (unknown names or bad values
 are an error) and rewritten after accepted PARAM_SETs by a writer thread (off the control
 loop; a burst of sets is coalesced into one write). Each write goes to a temporary file in
-the target's folder, fsync, rename: a crash leaves the old or the new file, never half of
+the target's folder, fsync, rename (at most one write per WRITE_INTERVAL = 0.2 s): a crash leaves the old or the new file, never half of
 one. A symlinked FILE is written through (its target is replaced); the file keeps its mode,
 or gets 0666 minus the umask when new.
 """
@@ -38,6 +38,7 @@ import stat
 import struct
 import tempfile
 import threading
+import time
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
@@ -48,6 +49,9 @@ try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: tomli, the package tomllib was made from (a dependency there)
     import tomli as tomllib
+
+WRITE_INTERVAL = 0.2
+"""[s] shortest time between two writes of the parameter file (later sets are coalesced)."""
 
 CONTROLLERS = ("fc", "hc", "hcplus")
 SCENARIOS = ("steps", "ramps", "level")
@@ -329,14 +333,22 @@ class ParamStore:
             self._cond.notify_all()
 
     def _writer_loop(self) -> None:
+        last = -math.inf
         while True:
             with self._cond:
                 while self._written >= self._wanted and not self._closing:
                     self._cond.wait()
                 if self._written >= self._wanted and self._closing:
                     return
+                # at most one write per WRITE_INTERVAL: a flood of sets becomes a few writes (and
+                # this thread does not compete with the control loop for the interpreter)
+                wait = last + WRITE_INTERVAL - time.monotonic()
+                if wait > 0 and not self._closing:
+                    self._cond.wait(wait)
+                    continue
                 gen = self._wanted
                 values = dict(self.values)
+            last = time.monotonic()
             try:
                 self._write(self._text(values))
                 err = None

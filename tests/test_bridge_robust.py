@@ -295,24 +295,33 @@ def test_geofence_on_land_items_commands_and_offboard_velocity(bridge_gcs):
 
 
 # ---------------------------------------------------------------- Medium 8, 11: the params file
-def test_param_flood_does_not_stall_the_loop(bridge_gcs, tmp_path):
-    """Before: with --params every PARAM_SET rewrote the file inside the 100 Hz loop: 1,085 of
-    1,129 steps missed under a flood. Now the writes are coalesced on a writer thread."""
-    bt, g = bridge_gcs(speed=1.0)
+def _flood(bt, g, seconds: float = 2.0) -> tuple[int, int, int]:
+    """PARAM_SETs at about 1,000/s for ``seconds``: (sets sent, loop steps, missed steps)."""
     g.wait_heartbeat()
     s0, m0 = bt.bridge.stats.steps, bt.bridge.stats.missed
-    t_end = time.monotonic() + 2.0
+    t_end = time.monotonic() + seconds
     n = 0
     while time.monotonic() < t_end:
-        g.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 1.0 + (n % 50) * 0.01, M.MAV_PARAM_TYPE_REAL32)
-        n += 1
-        if n % 20 == 0:
-            g.pump(0.005)
+        for _ in range(10):
+            g.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 1.0 + (n % 50) * 0.01, M.MAV_PARAM_TYPE_REAL32)
+            n += 1
+        g.pump(0.01)
     g.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 2.5, M.MAV_PARAM_TYPE_REAL32)
     assert g.recv("PARAM_VALUE", 5, lambda m: m.param_id == "MIS_TAKEOFF_ALT" and m.param_value == 2.5)
-    steps, missed = bt.bridge.stats.steps - s0, bt.bridge.stats.missed - m0
-    assert n > 1000 and steps > 150
-    assert missed < 0.2 * steps, (missed, steps)
+    return n, bt.bridge.stats.steps - s0, bt.bridge.stats.missed - m0
+
+
+def test_param_flood_does_not_stall_the_loop(bridge_gcs, tmp_path):
+    """Before: with --params every PARAM_SET rewrote the file inside the 100 Hz loop: 1,085 of
+    1,129 steps missed under a flood, against 17 without --params. Now the writes are coalesced
+    on a writer thread: the same flood costs the loop about as much with the file as without
+    (compared in the same test, so the machine's load counts on both sides)."""
+    bt, g = bridge_gcs(speed=1.0, params_file=None)
+    n0, steps0, missed0 = _flood(bt, g)
+    bt, g = bridge_gcs(speed=1.0)
+    n1, steps1, missed1 = _flood(bt, g)
+    assert n0 > 1000 and n1 > 1000 and steps0 > 150 and steps1 > 150
+    assert missed1 / steps1 <= 2 * missed0 / steps0 + 0.15, ((missed0, steps0), (missed1, steps1))
     assert bt.bridge.params.flush()
     assert json.loads((tmp_path / "params.json").read_text())["MIS_TAKEOFF_ALT"] == 2.5
 

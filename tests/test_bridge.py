@@ -73,6 +73,26 @@ def test_geodetic_round_trip():
     np.testing.assert_allclose(h.geodetic_to_enu(lat, lon, alt), p, atol=1e-9)
 
 
+@pytest.mark.parametrize("lat0", [0.0, 47.397742, -60.0])
+def test_geodetic_conversion_against_pymap3d(lat0):
+    """WGS-84 local radii (meridional for North, prime vertical for East): against pymap3d's exact
+    ENU <-> geodetic conversion. Before: the equatorial radius on both axes, 190 mm off at 100 m
+    North at 47 deg; now second order in the distance d: within d^2 (1 + |tan lat|) / 2R, 0.8 mm
+    at 100 m at 0 deg, 1.7 mm at 47 deg, in every direction."""
+    pymap3d = pytest.importorskip("pymap3d")
+    h = Home(lat0, 8.5, 488.0)
+    for d in (10.0, 100.0):
+        tol = 1.2 * d ** 2 * (1.0 + abs(math.tan(math.radians(lat0)))) / (2 * 6.35e6) + 1e-6
+        for az in np.radians(np.arange(0, 360, 45)):
+            e, n = d * np.sin(az), d * np.cos(az)
+            lat, lon, alt = h.enu_to_geodetic([e, n, 3.0])
+            E, N, U = pymap3d.geodetic2enu(lat, lon, alt, h.lat, h.lon, h.alt)
+            assert math.hypot(E - e, N - n) < tol, (lat0, d, az, E - e, N - n)
+            assert abs(U - 3.0) < d ** 2 / (2 * 6.35e6) * 1.05 + 1e-6  # the tangent plane's curvature drop
+            back = h.geodetic_to_enu(*pymap3d.enu2geodetic(e, n, 3.0, h.lat, h.lon, h.alt))
+            assert math.hypot(back[0] - e, back[1] - n) < tol
+
+
 # ---------------------------------------------------------------- shaping (core)
 def test_shaping_is_c3_and_bounded():
     s = SmoothTarget([0.0, 0.0, 0.0])
@@ -108,6 +128,7 @@ def test_param_store_validates_through_core(tmp_path):
         st.set("WIND_Z0_FT", 25.0)
     st.set("HC_K_PP", 33.0)
     st.set("TEDHR_CTRL", 0)
+    assert st.flush()  # written by the writer thread, off the caller
     assert ParamStore(path).hc_gains().k_pp == 33.0 and ParamStore(path).controller() == "fc"
 
 
@@ -175,6 +196,7 @@ def test_parameters(bridge_gcs, tmp_path):
     pv = g.recv("PARAM_VALUE", 3, lambda m: m.param_id == "HC_K_PP")
     assert pv.param_value == pytest.approx(35.5)
     assert bt.bridge.controller.gains.k_pp == pytest.approx(35.5)
+    assert bt.bridge.params.flush()
     assert json.loads((tmp_path / "params.json").read_text())["HC_K_PP"] == pytest.approx(35.5)
     g.mav.param_set_send(1, 1, b"TEDHR_CTRL", 0.0, M.MAV_PARAM_TYPE_REAL32)
     assert g.recv("PARAM_VALUE", 3, lambda m: m.param_id == "TEDHR_CTRL").param_value == 0.0
@@ -324,8 +346,9 @@ def test_foreign_and_fuzzed_traffic(bridge_gcs):
     # foreign system: a command addressed to system 42 is ignored (no ack, not armed)
     g.mav.command_long_send(42, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     assert g.recv("COMMAND_ACK", 0.5) is None and not bt.bridge.flight.armed
-    # fuzz: random bytes, truncated and bit-flipped frames at a high rate from another socket
-    src = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # fuzz: random bytes, truncated and bit-flipped frames at a high rate from the GCS's own
+    # socket (the peer the bridge's connected socket hears; other sources never reach it)
+    src = g.conn.port
     bridge_addr = None
     for lk in bt.bridge.links:
         bridge_addr = ("127.0.0.1", lk.conn.port.getsockname()[1])
@@ -369,7 +392,6 @@ def test_foreign_and_fuzzed_traffic(bridge_gcs):
     finally:
         stop.set()
         th.join(2)
-        src.close()
     wall = time.monotonic() - t0
     steps = bt.bridge.stats.steps - k0
     assert sent[0] > 2000

@@ -1,0 +1,341 @@
+"""Measurements of the mechanisms behind the paper's table, with the in-process core.
+
+Each sub-command flies a few short, seeded flights (``tedhr_fmu.loop.simulate``) or solves
+small linear programmes and prints the numbers that docs/reproduction.md quotes:
+
+``splits``
+    FC and HC in scenario A with only the 12 ms delay, only the noise, both, and neither:
+    which non-ideality costs what in e_p, e_a and u_e.
+``wind``
+    Scenario B under the paper's drag law ``f_w = rho A d_w`` and under the quadratic law
+    ``0.5 rho C_d A |d_w| d_w`` (C_d = 1): the wind force magnitudes and what FC and HC do
+    (``diverged_at`` per seed).
+``qd-angle``
+    HC's angle between its desired orientation q_d and the reference q_r, per attitude
+    segment: eq:HC:omega_d_dot_f moves q_d towards q_r only about d*, so any misalignment
+    perpendicular to d* stays (Remark rem:positionpriority).
+``yaw-floor``
+    The time-optimal floor of e_a for the step schedule: every set-point change done as a
+    rest-to-rest bang-bang rotation about its own eigen-axis with the vehicle's torque
+    capacity about that axis (a linear programme over 0 <= u <= u_max at the force the
+    circle needs). No controller can track the steps with a smaller mean angle error
+    under the same actuators, so this bounds e_a from below.
+
+Run ``python scripts/mechanisms.py all`` for everything (about a minute of CPU), or one
+sub-command; ``--profile NAME|FILE`` uses a profile's vehicle and gains (when the profile
+loader is installed), ``--seeds N`` sets the seeds 1..N.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import linprog
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run from a checkout without installing orchestrator
+    sys.path.insert(0, str(ROOT))
+
+from orchestrator.scenarios import load_scenario  # noqa: E402
+from tedhr_fmu.controllers import make_controller  # noqa: E402
+from tedhr_fmu.geometry import allocation  # noqa: E402
+from tedhr_fmu.loop import simulate  # noqa: E402
+from tedhr_fmu.params import FCGains, HCGains, VehicleParams  # noqa: E402
+from tedhr_fmu.rotations import quat_angle, quat_conj, quat_mul, quat_to_rotm  # noqa: E402
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+# --------------------------------------------------------------------------- set-up
+class Setup:
+    """Vehicle and gains of a profile (or today's defaults) and a helper that flies one run."""
+
+    def __init__(self, profile: str | None = None) -> None:
+        self.name = profile or "defaults"
+        self.vehicle, self.fc, self.hc = VehicleParams(), FCGains(), HCGains()
+        self.schedule_sections: dict = {}
+        if profile:
+            try:
+                from tedhr_fmu.profiles import load_profile  # type: ignore[import-not-found]
+            except ImportError:
+                raise SystemExit("--profile needs tedhr_fmu.profiles (not in this checkout yet)") from None
+            prof = load_profile(profile)
+            self.vehicle, self.fc, self.hc = prof.vehicle, prof.fc, prof.hc
+
+    def scenario(self, name: str, seed: int | None = None, **vehicle_changes):
+        sc = load_scenario(name)
+        sc = replace(sc, vehicle=self.vehicle.replace(**vehicle_changes) if vehicle_changes else self.vehicle)
+        return sc.with_seed(seed) if seed is not None else sc
+
+    def fly(self, controller: str, sc, record: bool = False, wrap=None):
+        gains = self.fc if controller == "fc" else self.hc
+        ctrl = make_controller(controller, sc.vehicle, gains, rate=sc.timing.rate)
+        if wrap is not None:
+            ctrl = wrap(ctrl)
+        return simulate(ctrl, sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors,
+                        timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(), record=record)
+
+
+def _fmt(k) -> str:
+    if k.diverged:
+        return f"diverged at {k.diverged_at:5.2f} s"
+    return f"e_p {k.e_p:.4f} m  e_a {k.e_a:.3f} deg  u_n {k.u_n:.0f}  u_e {k.u_e:.4f} Hz"
+
+
+# --------------------------------------------------------------------------- splits
+def cmd_splits(s: Setup, seeds: list[int]) -> None:
+    """Delay-only and noise-only splits of scenario A (mean over the seeds where noise is on)."""
+    print(f"== splits: scenario A, profile {s.name}, seeds {seeds}")
+    cases = (("neither (= ideal)", 0.0, False), ("delay only", 0.012, False),
+             ("noise only", 0.0, True), ("both (= A)", 0.012, True))
+    for ctrl in ("fc", "hc"):
+        base = None
+        for label, delay, noise in cases:
+            runs = []
+            for seed in (seeds if noise else seeds[:1]):
+                sc = s.scenario("A", seed)
+                sc = replace(sc, timing=sc.timing.replace(delay=delay), sensors=sc.sensors.replace(enabled=noise))
+                runs.append(s.fly(ctrl, sc).kpis)
+            ok = [k for k in runs if not k.diverged]
+            if not ok:
+                print(f"  {ctrl} {label:18s} all diverged: {[k.diverged_at for k in runs]}")
+                continue
+            e_p, e_a, u_e = (float(np.mean([getattr(k, a) for k in ok])) for a in ("e_p", "e_a", "u_e"))
+            base = base or (e_p, e_a, u_e)
+            print(f"  {ctrl} {label:18s} e_p {e_p:.4f} m ({e_p / base[0]:.2f}x)  e_a {e_a:.3f} deg "
+                  f"({e_a / base[1]:.2f}x)  u_e {u_e:.4f} Hz  diverged {len(runs) - len(ok)}/{len(runs)}")
+
+
+# --------------------------------------------------------------------------- wind
+WIND_WINDOWS = ((5.0, 10.0), (10.0, 25.0), (27.0, 60.0))
+"""Circle before the first attitude step; steps before the gust; after the gust."""
+
+
+def _window_mean(x: np.ndarray, t: np.ndarray, lo: float, hi: float) -> float:
+    """Mean of x over lo <= t < hi (NaN when the flight ended before lo: it diverged)."""
+    sel = (t >= lo) & (t < hi)
+    return float(x[sel].mean()) if sel.any() else float("nan")
+
+def cmd_wind(s: Setup, seeds: list[int]) -> None:
+    """Scenario B under both drag laws: wind force magnitudes and FC/HC outcomes per seed."""
+    print(f"== wind: scenario B, profile {s.name}, seeds {seeds}")
+    for law in ("paper", "quadratic"):
+        print(f"  drag law {law}" + (" (C_d = 1)" if law == "quadratic" else " (rho A d_w)"))
+        for ctrl in ("fc", "hc"):
+            div, forces = [], []
+            for seed in seeds:
+                sc = s.scenario("B", seed, drag_law=law, drag_coefficient=1.0)
+                r = s.fly(ctrl, sc, record=True)
+                t, f = r.series["t"], np.linalg.norm(r.series["f_aero"], axis=1)
+                w = np.linalg.norm(r.series["wind"], axis=1)
+                forces.append([_window_mean(f, t, lo, hi) for lo, hi in WIND_WINDOWS] + [f.max()])
+                print(f"    {ctrl}-B seed {seed}: {_fmt(r.kpis)}; |wind| 5-10 s {_window_mean(w, t, 5, 10):.2f} m/s; "
+                      f"|f_w| mean 5-10 s {forces[-1][0]:.2f} N, 10-25 s {forces[-1][1]:.2f} N, "
+                      f"27-60 s {forces[-1][2]:.2f} N, max {forces[-1][3]:.2f} N")
+                div.append(r.kpis.diverged_at)
+            n_div = sum(d is not None for d in div)
+            print(f"    {ctrl}-B: diverged {n_div}/{len(seeds)}, diverged_at {[d for d in div if d is not None]}; "
+                  f"mean |f_w| 5-10 s over the seeds {np.nanmean([f[0] for f in forces]):.2f} N")
+
+
+# --------------------------------------------------------------------------- q_d / q_r angle
+class _RecordQd:
+    """Wraps an HC and records, after each step, its q_d, d* and force mismatch f_Delta."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.rate = inner, inner.rate
+        self.q_d: list[np.ndarray] = []
+        self.d_star: list[np.ndarray] = []
+        self.f_delta: list[np.ndarray] = []
+        self.f_c: list[float] = []
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.q_d, self.d_star, self.f_delta, self.f_c = [], [], [], []
+
+    def step(self, t, meas, ref):
+        # the step uses q_d, f_c of the previous step and advances them: record them first
+        started = self.inner.q_d is not None
+        q_d, f_c = (self.inner.q_d, self.inner.f_c) if started else (None, None)
+        u = self.inner.step(t, meas, ref)
+        self.q_d.append(q_d if started else self.inner.q_d)
+        self.f_c.append(f_c if started else self.inner.f_c)
+        self.d_star.append(self.inner.d_star)
+        self.f_delta.append(self.inner.last_f_delta.copy())
+        return u
+
+    def get_state(self):
+        return self.inner.get_state()
+
+    def set_state(self, state) -> None:
+        self.inner.set_state(state)
+
+
+def qd_angles(s: Setup, scenario: str, seed: int = 1, controller: str = "hc") -> dict[str, np.ndarray]:
+    """Series of one HC flight: t, angle(q_d, q_r) and e_a [deg], the q_d/q_r rotation split into
+    its part about d* (k_q removes it) and across d* [deg], |f_Delta| [N], the unmodelled
+    f_c |d*'| / k_Delta [N] (eq:HC:omega_d_dot_f treats d* as constant) and e_p [m]."""
+    box: list[_RecordQd] = []
+
+    def wrap(c):
+        box.append(_RecordQd(c))
+        return box[0]
+
+    r = s.fly(controller, s.scenario(scenario, seed), record=True, wrap=wrap)
+    rec = box[0]
+    t, q_r, q = r.series["t"], r.series["q_r"], r.series["q"]
+    qd, ds = np.array(rec.q_d), np.array(rec.d_star)
+    along, across = np.empty(len(t)), np.empty(len(t))
+    for k in range(len(t)):
+        dq = quat_mul(quat_conj(q_r[k]), qd[k])
+        dq = dq if dq[0] >= 0 else -dq
+        ang = 2.0 * math.atan2(np.linalg.norm(dq[1:]), dq[0])
+        rv = dq[1:] / max(np.linalg.norm(dq[1:]), 1e-15) * ang       # rotation vector in the q_r frame
+        along[k] = abs(rv @ ds[k])
+        across[k] = np.linalg.norm(rv - (rv @ ds[k]) * ds[k])
+    d_dot = np.gradient(ds, t, axis=0)
+    return {"t": t,
+            "a_dr": np.degrees([quat_angle(qd[k], q_r[k]) for k in range(len(t))]),
+            "e_a": np.degrees([quat_angle(q[k], q_r[k]) for k in range(len(t))]),
+            "along": np.degrees(along), "across": np.degrees(across),
+            "f_delta": np.linalg.norm(rec.f_delta, axis=1),
+            "d_dot_term": np.asarray(rec.f_c) * np.linalg.norm(d_dot, axis=1) / s.hc.k_delta,
+            "e_p": np.linalg.norm(r.series["p"] - r.series["p_r"], axis=1)}
+
+
+def cmd_qd_angle(s: Setup, seeds: list[int]) -> None:
+    print(f"== qd-angle: HC angle(q_d, q_r) per attitude segment, profile {s.name}, seed {seeds[0]}")
+    for scen in ("ideal", "A", "B"):
+        r = qd_angles(s, scen, seeds[0])
+        t = r["t"]
+        print(f"  scenario {scen}: mean angle(q_d, q_r) {r['a_dr'].mean():.3f} deg over the flight, "
+              f"mean e_a {r['e_a'].mean():.3f} deg")
+        for t0 in range(10, 60, 10):
+            sel = (t >= t0 + 5) & (t < t0 + 10)  # the last 5 s of every segment: past the step transient
+            if not sel.any():
+                continue
+            print(f"    {t0}-{t0 + 10} s, last 5 s: angle(q_d, q_r) mean {r['a_dr'][sel].mean():.3f} "
+                  f"(about d* {r['along'][sel].mean():.3f}, across {r['across'][sel].mean():.3f}) deg, "
+                  f"e_a {r['e_a'][sel].mean():.3f} deg; |f_D| {r['f_delta'][sel].mean():.3f} N, "
+                  f"f_c|d*'|/k_D {r['d_dot_term'][sel].mean():.3f} N, e_p {r['e_p'][sel].mean():.4f} m")
+
+
+# --------------------------------------------------------------------------- yaw floor
+def torque_capacity(vehicle: VehicleParams, force_body: np.ndarray, axis: np.ndarray) -> float:
+    """Largest s with F u = force_body, M u = s axis, u_min <= u <= u_max (a linear programme)."""
+    al = allocation(vehicle)
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    # variables [u (6), s]; maximise s
+    A_eq = np.zeros((6, 7))
+    A_eq[:3, :6] = al.F
+    A_eq[3:, :6] = al.M
+    A_eq[3:, 6] = -axis
+    b_eq = np.concatenate([force_body, np.zeros(3)])
+    res = linprog(np.r_[np.zeros(6), -1.0], A_eq=A_eq, b_eq=b_eq,
+                  bounds=[(vehicle.u_min, vehicle.u_max)] * 6 + [(None, None)], method="highs")
+    return float(res.x[6]) if res.status == 0 else float("nan")
+
+
+def time_optimal_rotation(theta: float, tau_acc, tau_dec, j_axis: float, n: int = 400) -> tuple[float, float]:
+    """(duration, integral of the remaining angle over the manoeuvre) of the fastest rest-to-rest
+    rotation by ``theta`` about a fixed axis, when the torque available for speeding up and for
+    slowing down depends on how far the rotation has gone (``tau_acc(x)``, ``tau_dec(x)`` [N m],
+    x in [0, theta]): phase-plane construction, w(x) = min(sqrt(2 int_0^x a_acc), sqrt(2 int_x^theta a_dec)),
+    dt = dx / w, integral = int (theta - x) dt (per cell dt = 2 dx / (w_i + w_i+1), exact for piecewise
+    constant acceleration).
+    For constant, equal torques it is theta sqrt(theta / a) (duration 2 sqrt(theta / a))."""
+    x = np.linspace(0.0, theta, n + 1)
+    a_acc = np.array([tau_acc(v) for v in x]) / j_axis
+    a_dec = np.array([tau_dec(v) for v in x]) / j_axis
+    if not (np.all(a_acc > 0) and np.all(a_dec > 0)):  # no torque (or no feasible wrench) somewhere
+        return float("inf"), float("inf")
+    dx = theta / n
+    cum_acc = np.concatenate([[0.0], np.cumsum(0.5 * (a_acc[1:] + a_acc[:-1]) * dx)])
+    cum_dec = np.concatenate([np.cumsum((0.5 * (a_dec[1:] + a_dec[:-1]) * dx)[::-1])[::-1], [0.0]])
+    w = np.sqrt(2.0 * np.minimum(cum_acc, cum_dec))
+    dt = 2.0 * dx / (w[1:] + w[:-1])  # exact when w^2 is linear over the cell (constant acceleration)
+    xm = 0.5 * (x[1:] + x[:-1])
+    return float(np.sum(dt)), float(np.sum((theta - xm) * dt))
+
+
+def step_floor(vehicle: VehicleParams, schedule, position, n_attitudes: int = 9, circle: bool = True) -> list[dict]:
+    """Per set-point change: eigen-axis angle, torque capacities along the way and the time-optimal
+    error integral (:func:`time_optimal_rotation`). The force the capacity leaves room for is
+    m (p_r'' + g e3) of the circle at the step time, in the body frame of the attitude part-way
+    along the eigen-axis rotation (capacities at ``n_attitudes`` points, interpolated); with
+    ``circle = False`` only gravity, m g e3 (the vehicle hovering)."""
+    from tedhr_fmu.rotations import euler_to_quat, quat_exp
+    times, angles = schedule._arrays[0], schedule._arrays[1]
+    rows = []
+    for i in range(1, len(times)):
+        q0, q1 = euler_to_quat(angles[i - 1]), euler_to_quat(angles[i])
+        dq = quat_mul(quat_conj(q0), q1)          # body-frame rotation from q0 to q1
+        dq = dq if dq[0] >= 0 else -dq
+        theta = 2.0 * math.atan2(np.linalg.norm(dq[1:]), dq[0])
+        axis = dq[1:] / np.linalg.norm(dq[1:])
+        _, _, a, _ = position(times[i])
+        f_world = vehicle.mass * ((a if circle else 0.0) + vehicle.gravity * E3)
+        xs = np.linspace(0.0, theta, n_attitudes)
+        cap_p, cap_m = [], []
+        for xv in xs:
+            f_body = quat_to_rotm(quat_mul(q0, quat_exp(axis * xv))).T @ f_world
+            cap_p.append(torque_capacity(vehicle, f_body, axis))
+            cap_m.append(torque_capacity(vehicle, f_body, -axis))
+        j_axis = float(axis @ vehicle.J @ axis)
+        T, integral = time_optimal_rotation(theta, lambda v: np.interp(v, xs, cap_p),
+                                            lambda v: np.interp(v, xs, cap_m), j_axis)
+        rows.append({"t": times[i], "theta_deg": math.degrees(theta), "axis": axis,
+                     "tau_acc": (min(cap_p), max(cap_p)), "tau_dec": (min(cap_m), max(cap_m)),
+                     "J_axis": j_axis, "T": T, "integral_deg_s": math.degrees(integral)})
+    return rows
+
+
+def cmd_yaw_floor(s: Setup, seeds: list[int]) -> None:
+    from tedhr_fmu.references import make_reference
+    ref = make_reference("steps")
+    v = s.vehicle
+    print(f"== yaw-floor: time-optimal e_a floor of the step schedule, profile {s.name}")
+    print(f"  J diag {np.diag(v.J).round(4).tolist()} kg m^2, c_tau/c_f {v.c_tau_ratio} m, arm {v.arm_length} m")
+    hover = v.mass * v.gravity * E3
+    print(f"  hover yaw torque capacity +z {torque_capacity(v, hover, E3):.3f} N m, "
+          f"-z {torque_capacity(v, hover, -E3):.3f} N m")
+    for circle in (False, True):
+        print("  torque left by " + ("the circle's force m (p_r'' + g e3)" if circle else "the hover force m g e3"))
+        rows = step_floor(v, ref.attitude, ref.position, circle=circle)
+        total = 0.0
+        for r in rows:
+            total += r["integral_deg_s"]
+            print(f"    step at {r['t']:4.0f} s: {r['theta_deg']:6.2f} deg about {np.round(r['axis'], 3).tolist()}, "
+                  f"tau+ {r['tau_acc'][0]:.2f}..{r['tau_acc'][1]:.2f}, tau- {r['tau_dec'][0]:.2f}..{r['tau_dec'][1]:.2f}"
+                  f" N m, J_n {r['J_axis']:.4f}, T {r['T']:.3f} s, integral {r['integral_deg_s']:.2f} deg s")
+        first = rows[0]["integral_deg_s"]
+        bad = [f"{r['t']:.0f} s" for r in rows if not math.isfinite(r["integral_deg_s"])]
+        if bad:
+            print(f"    steps at {', '.join(bad)}: no torque about the axis somewhere along the way (the force "
+                  "leaves none, or is itself infeasible): no finite floor")
+        print(f"    floor of e_a over 60 s: {total / 60:.3f} deg  (without the first step: {(total - first) / 60:.3f} deg)")
+
+
+COMMANDS = {"splits": cmd_splits, "wind": cmd_wind, "qd-angle": cmd_qd_angle, "yaw-floor": cmd_yaw_floor}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("command", choices=[*COMMANDS, "all"])
+    p.add_argument("--profile", default=None, help="profile name or TOML file (default: today's parameters)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds 1..N (default 3)")
+    args = p.parse_args(argv)
+    s = Setup(args.profile)
+    seeds = list(range(1, args.seeds + 1))
+    for name in (COMMANDS if args.command == "all" else [args.command]):
+        COMMANDS[name](s, seeds)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

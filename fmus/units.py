@@ -53,7 +53,7 @@ VARIABLE_UNITS: dict[str, str] = {
     "p_start": "m", "v_start": "m/s", "omega_start": "rad/s",
     # VehicleParams
     "mass": "kg", "tilt_alpha": "rad", "tilt_beta": "rad", "arm_length": "m", "inertia": "kg.m2",
-    "c_f": "N/Hz2", "c_tau_ratio": "m", "spin_min": "Hz", "spin_max": "Hz",
+    "c_f": "N/Hz2", "c_tau_ratio": "m", "rotor_azimuth_offset": "rad", "spin_min": "Hz", "spin_max": "Hz",
     "area_lateral": "m2", "area_upper": "m2", "gravity": "m/s2",
     # TimingParams
     "max_step": "s", "rate": "Hz",

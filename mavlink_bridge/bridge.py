@@ -147,17 +147,18 @@ class Bridge:
 
     def __init__(self, config: BridgeConfig | None = None, vehicle: VehicleParams | None = None) -> None:
         self.cfg = cfg = config or BridgeConfig()
-        self.vehicle = vehicle or VehicleParams()
         self.sysid, self.compid = cfg.sysid, cfg.compid
         overrides = dict(cfg.param_overrides)
         if cfg.controller is not None:
             overrides["TEDHR_CTRL"] = CONTROLLERS.index(cfg.controller)
         if cfg.failsafe_timeout is not None:
             overrides["COM_DL_LOSS_T"] = cfg.failsafe_timeout
-        self.params = ParamStore(cfg.params_file, None, None)
+        base = vehicle or VehicleParams()
+        self.params = ParamStore(cfg.params_file, None, None, vehicle=base)
         for k, v in overrides.items():
             self.params.set(k, v, persist=False)
         self.params.on_change = self._params_changed
+        self.vehicle = self.params.vehicle(base)  # the layout parameters apply from the start on
         self.dt = 1.0 / cfg.rate
         self.world, self.controller = make_backends(
             cfg.backend, vehicle=self.vehicle, wind=self.params.wind(altitude_home=cfg.home.alt),

@@ -27,7 +27,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
 
-from tedhr_fmu.params import FCGains, HCGains, ParameterError, WindParams
+from tedhr_fmu.params import FCGains, HCGains, ParameterError, VehicleParams, WindParams
 
 CONTROLLERS = ("fc", "hc", "hcplus")
 SCENARIOS = ("steps", "ramps", "level")
@@ -36,7 +36,7 @@ SCENARIOS = ("steps", "ramps", "level")
 @dataclass(frozen=True)
 class ParamDef:
     name: str
-    group: str          # 'fc', 'hc', 'wind', 'ctrl', 'bridge'
+    group: str          # 'fc', 'hc', 'wind', 'vehicle', 'ctrl', 'bridge'
     field: str          # field of the core dataclass (fc/hc/wind) or bridge key
     default: float
     lo: float = -math.inf
@@ -45,15 +45,16 @@ class ParamDef:
     doc: str = ""
 
 
-def _core_defs() -> list[ParamDef]:
+def _core_defs(fc: FCGains, hc: HCGains, v: VehicleParams) -> list[ParamDef]:
+    """The core-backed parameters; their defaults are the values of ``fc``, ``hc`` and ``v``."""
     defs = []
     for f in fields(FCGains):
-        defs.append(ParamDef(f"FC_{f.name.upper()}", "fc", f.name, float(getattr(FCGains(), f.name)),
+        defs.append(ParamDef(f"FC_{f.name.upper()}", "fc", f.name, float(getattr(fc, f.name)),
                              doc=f"FC LQR weight {f.name}"))
     for f in fields(HCGains):
         if f.name == "rate_feedforward":  # chosen by TEDHR_CTRL (hc / hcplus)
             continue
-        defs.append(ParamDef(f"HC_{f.name.upper()}", "hc", f.name, float(getattr(HCGains(), f.name)),
+        defs.append(ParamDef(f"HC_{f.name.upper()}", "hc", f.name, float(getattr(hc, f.name)),
                              doc=f"HC gain {f.name}"))
     w = WindParams()
     for name, fld, doc in (("WIND_W20", "w20", "wind speed at 20 ft [m/s]"),
@@ -69,6 +70,12 @@ def _core_defs() -> list[ParamDef]:
         hi = 1.0 if fld == "turbulence" else (2.0 ** 24 if fld == "seed" else math.inf)
         defs.append(ParamDef(name, "wind", fld, float(getattr(w, fld)), 0.0 if integer else -math.inf, hi,
                              integer, doc))
+    for name, fld, lo, hi, integer, doc in (
+            ("TEDHR_ROT_AZ", "rotor_azimuth_offset", -math.pi, math.pi, False,
+             "azimuth of rotor 1 from body x [rad] (0 Hexa +, pi/6 Hexa X); applies at the next start"),
+            ("TEDHR_ROT1_DIR", "rotor1_spin", -1.0, 1.0, True,
+             "rotor 1 spin: 1 counter-clockwise, -1 clockwise; applies at the next start")):
+        defs.append(ParamDef(name, "vehicle", fld, float(getattr(v, fld)), lo, hi, integer, doc))
     for i, axis in enumerate("ENU"):
         defs.append(ParamDef(f"WIND_GUST_{axis}", "wind", f"gust_amplitude[{i}]", float(w.gust_amplitude[i]),
                              doc=f"gust amplitude, ENU {axis} [m/s]"))
@@ -101,11 +108,14 @@ class ParamStore:
     """Values by name, with core-backed validation and optional persistence.
 
     ``on_change(changed_groups)`` is called after an accepted set (and after loading the file).
+    ``fc``, ``hc`` and ``vehicle`` give the defaults of the core-backed parameters (a profile's
+    values; the core's defaults when not given).
     """
 
     def __init__(self, path: str | os.PathLike | None = None, overrides: dict[str, float] | None = None,
-                 on_change: Callable[[set[str]], None] | None = None) -> None:
-        self.defs = _core_defs() + BRIDGE_DEFS
+                 on_change: Callable[[set[str]], None] | None = None, fc: FCGains | None = None,
+                 hc: HCGains | None = None, vehicle: VehicleParams | None = None) -> None:
+        self.defs = _core_defs(fc or FCGains(), hc or HCGains(), vehicle or VehicleParams()) + BRIDGE_DEFS
         self.by_name = {d.name: d for d in self.defs}
         for d in self.defs:
             assert len(d.name) <= 16, d.name
@@ -144,6 +154,12 @@ class ParamStore:
                 kw[d.field] = v[d.name]
         return WindParams(gust_amplitude=tuple(gust), altitude_home=altitude_home, **kw)
 
+    def vehicle(self, base: VehicleParams, values: dict[str, float] | None = None) -> VehicleParams:
+        """``base`` with the table's vehicle fields (the rotor layout and spin)."""
+        v = values or self.values
+        return base.replace(**{d.field: int(v[d.name]) if d.integer else v[d.name]
+                               for d in self.defs if d.group == "vehicle"})
+
     def controller(self) -> str:
         return CONTROLLERS[int(self.values["TEDHR_CTRL"])]
 
@@ -178,6 +194,8 @@ class ParamStore:
                 self.hc_gains(trial)
             elif d.group == "wind":
                 self.wind(trial)
+            elif d.group == "vehicle":
+                self.vehicle(VehicleParams(), trial)
         except ParameterError as e:
             raise ParameterError(f"{name}: {e}") from None
         return v

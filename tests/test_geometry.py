@@ -1,8 +1,8 @@
 """Actuation geometry: F, M re-derived from the DESIGN.md section 2 formulas with numpy.
 
-Rotor i = 1..6 at psi_i = (i-1) pi/3, p_i = l Rz(psi_i) e1,
+Rotor i = 1..6 at psi_i = psi_0 + (i-1) pi/3, p_i = l Rz(psi_i) e1,
 z_Pi = Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3, f_i = c_f u_i z_Pi,
-reaction torque (-1)^i c_tau u_i z_Pi; F = [c_f z_Pi], M = [p_i x c_f z_Pi + (-1)^i c_tau z_Pi].
+reaction torque s (-1)^i c_tau u_i z_Pi; F = [c_f z_Pi], M = [p_i x c_f z_Pi + s (-1)^i c_tau z_Pi].
 """
 
 import math
@@ -26,16 +26,16 @@ def _Rz(a):
     return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
 
 
-def design_FM(alpha, beta, l=0.28, c_f=3.9156e-3, c_tau_ratio=0.015):
+def design_FM(alpha, beta, l=0.28, c_f=3.9156e-3, c_tau_ratio=0.015, psi0=0.0, s=1):
     c_tau = c_tau_ratio * c_f
     F = np.zeros((3, 6))
     M = np.zeros((3, 6))
     for i in range(1, 7):
-        psi = (i - 1) * np.pi / 3
+        psi = psi0 + (i - 1) * np.pi / 3
         p = l * _Rz(psi) @ [1.0, 0.0, 0.0]
         z = _Rz(psi) @ _Rx((-1) ** i * alpha) @ _Ry(beta) @ [0.0, 0.0, 1.0]
         F[:, i - 1] = c_f * z
-        M[:, i - 1] = np.cross(p, c_f * z) + (-1) ** i * c_tau * z
+        M[:, i - 1] = np.cross(p, c_f * z) + s * (-1) ** i * c_tau * z
     return F, M
 
 
@@ -63,6 +63,48 @@ def test_rotor_positions_and_axes():
     np.testing.assert_allclose(np.linalg.norm(Z, axis=1), 1.0)
     np.testing.assert_allclose(P[0], [0.28, 0, 0], atol=1e-15)          # rotor 1 on body x
     np.testing.assert_allclose(P[1], [0.28 * 0.5, 0.28 * math.sqrt(3) / 2, 0], atol=1e-15)  # 60 deg, towards y (left)
+
+
+@pytest.mark.parametrize("psi0, s", [(math.pi / 6, 1), (math.pi / 6, -1), (-1.0, -1), (math.pi, 1)])
+def test_layout_offset_and_spin_match_design_formulas(psi0, s):
+    vp = VehicleParams(rotor_azimuth_offset=psi0, rotor1_spin=s)
+    F, M = design_FM(ALPHA, BETA, psi0=psi0, s=s)
+    np.testing.assert_allclose(geometry.force_matrix(vp), F, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(geometry.moment_matrix(vp), M, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(geometry.drag_signs(vp), [s * (-1) ** i for i in range(1, 7)], rtol=0, atol=0)
+
+
+def test_hexa_x_layout_has_no_arm_on_x():
+    """psi_0 = 30 deg is PX4's Hexa X: rotors at +-30, +-90, +-150 deg, x_B between rotors 1 and 6."""
+    P = geometry.rotor_positions(VehicleParams(rotor_azimuth_offset=math.radians(30)))
+    az = np.degrees(np.arctan2(P[:, 1], P[:, 0]))
+    np.testing.assert_allclose(az, [30, 90, 150, -150, -90, -30], atol=1e-12)
+
+
+def test_turning_the_layout_by_120_deg_renumbers_the_rotors():
+    """psi_0 = 2 pi/3 keeps every rotor's tilt and spin parity: rotor i takes the place of rotor i + 2."""
+    F0, M0 = geometry.force_matrix(VP), geometry.moment_matrix(VP)
+    vp = VehicleParams(rotor_azimuth_offset=2 * math.pi / 3)
+    np.testing.assert_allclose(geometry.force_matrix(vp), np.roll(F0, -2, axis=1), atol=1e-15)
+    np.testing.assert_allclose(geometry.moment_matrix(vp), np.roll(M0, -2, axis=1), atol=1e-15)
+
+
+def test_spin_flip_changes_only_the_drag_torque():
+    flipped = VehicleParams(rotor1_spin=-1)
+    np.testing.assert_array_equal(geometry.force_matrix(flipped), geometry.force_matrix(VP))
+    thrust_moment = VP.c_f * np.cross(geometry.rotor_positions(VP), geometry.rotor_axes(VP)).T
+    np.testing.assert_allclose(geometry.moment_matrix(flipped) + geometry.moment_matrix(VP), 2 * thrust_moment,
+                               rtol=0, atol=1e-15)
+    drag = VP.c_tau_ratio * VP.c_f * geometry.rotor_axes(VP).T
+    np.testing.assert_allclose(geometry.moment_matrix(VP) - geometry.moment_matrix(flipped),
+                               2 * drag * [(-1) ** i for i in range(1, 7)], rtol=0, atol=1e-15)
+
+
+def test_default_layout_is_the_first_design():
+    """Defaults psi_0 = 0, s = +1: rotor 1 exactly on x_B and turning counter-clockwise (drag along -z_P1)."""
+    assert VP.rotor_azimuth_offset == 0.0 and VP.rotor1_spin == 1
+    np.testing.assert_array_equal(geometry.rotor_azimuths(VP), [k * np.pi / 3.0 for k in range(6)])
+    np.testing.assert_array_equal(geometry.drag_signs(VP), [-1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
 
 
 def test_full_rank_at_design_tilt():

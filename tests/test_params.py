@@ -29,6 +29,9 @@ VEHICLE_BAD = [
     ("area_lateral", -0.1), ("area_upper", -0.1), ("area_upper", NAN),
     ("drag_coefficient", -1.0),
     ("gravity", 0.0),
+    ("rotor_azimuth_offset", 3.2), ("rotor_azimuth_offset", -3.2), ("rotor_azimuth_offset", NAN),
+    ("rotor1_spin", 0), ("rotor1_spin", 2), ("rotor1_spin", 0.5), ("rotor1_spin", True), ("rotor1_spin", "cw"),
+    ("rotor1_spin", NAN),
 ]
 
 
@@ -191,3 +194,11 @@ def test_params_are_frozen_and_hashable():
     with pytest.raises(Exception):
         vp.mass = 1.0  # type: ignore[misc]
     assert hash(vp) == hash(P.VehicleParams())
+
+
+def test_rotor1_spin_is_a_sign():
+    """+1 and -1 as int or as the float a TOML file, an FMI Real or MAVLink REAL32 gives; stored as int."""
+    for v, want in ((1, 1), (-1, -1), (1.0, 1), (-1.0, -1)):
+        vp = P.VehicleParams(rotor1_spin=v)
+        assert vp.rotor1_spin == want and type(vp.rotor1_spin) is int
+    assert P.VehicleParams(rotor_azimuth_offset=math.pi).rotor_azimuth_offset == math.pi

@@ -1,10 +1,25 @@
 """Actuation geometry of the star-shaped tilted hexarotor: F, M and what follows from them.
 
 ``f_c = F u`` and ``tau_c = M u`` (paper, eq:control_force_moment), F and M in R^{3x6}
-expressed in the body frame, u the squared spin rates [Hz^2]. Rotor i (1-based) sits at
-``p_i = l Rz(psi_i) e1``, psi_i = (i-1) pi/3, spins about
-``z_Pi = Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3`` and adds the drag torque
-``(-1)^i c_tau u_i z_Pi`` (DESIGN.md section 2).
+expressed in the body frame (FLU), u the squared spin rates [Hz^2], as they enter
+eq:dyn_trasl and eq:dyn_rot.
+
+Layout. Rotor i (1-based) sits at ``p_i = l Rz(psi_i) e1`` with
+``psi_i = psi_0 + (i-1) pi/3``, numbered counter-clockwise seen from above; psi_0
+(``VehicleParams.rotor_azimuth_offset``) is the azimuth of rotor 1 from x_B. Its spin axis is
+the paper's ``z_Pi = R_x((-1)^i alpha) R_y(beta) z_B`` (section TRAJECTORY TRACKING) turned to
+the arm: ``z_Pi = Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3``. psi_0 = 0 puts an arm on x_B (PX4's
+"Hexa +" layout); psi_0 = pi/6 puts x_B between two arms (PX4's "Hexa X", whose rotors sit at
+azimuths +-30, +-90, +-150 deg).
+
+Spin. Rotor i adds the drag (reaction) torque ``sigma_i c_tau u_i z_Pi`` with
+``sigma_i = s (-1)^i``, s = ``VehicleParams.rotor1_spin``: s = +1 means rotor 1 turns
+counter-clockwise about +z_P1 seen from above, so the air pushes the body clockwise and
+sigma_1 = -1; the rotors alternate. This is PX4's convention (``CA_ROTORn_KM`` > 0 for a
+counter-clockwise rotor, moment ``ct p x a - ct km a``: here km = -sigma_i c_tau/c_f) and the
+opposite sign of RotorPy's ``rotor_directions`` (+1 there is a positive yaw moment, i.e.
+rotor_directions_i = sigma_i). The defaults psi_0 = 0, s = +1 are the first design of this
+project (DESIGN.md section 2).
 """
 
 from __future__ import annotations
@@ -21,16 +36,27 @@ from .rotations import Rx, Ry, Rz
 E3 = np.array([0.0, 0.0, 1.0])
 
 
+def rotor_azimuths(vp: VehicleParams) -> np.ndarray:
+    """psi_i = psi_0 + (i-1) pi/3, i = 1..6 [rad]."""
+    # psi_0 + k pi/3 with psi_0 = 0.0 is bit for bit the k pi/3 of the first layout
+    return np.array([vp.rotor_azimuth_offset + k * np.pi / 3.0 for k in range(6)])
+
+
+def drag_signs(vp: VehicleParams) -> np.ndarray:
+    """sigma_i = s (-1)^i: the sign of rotor i's drag torque along z_Pi (see the module doc)."""
+    return np.array([vp.rotor1_spin * (-1.0) ** i for i in range(1, 7)])
+
+
 def rotor_positions(vp: VehicleParams) -> np.ndarray:
-    """Rotor hub positions p_i in the body frame (6, 3) [m]."""
-    return np.array([vp.arm_length * Rz(i * np.pi / 3.0) @ np.array([1.0, 0.0, 0.0]) for i in range(6)])
+    """Rotor hub positions p_i = l Rz(psi_i) e1 in the body frame (6, 3) [m]."""
+    return np.array([vp.arm_length * Rz(psi) @ np.array([1.0, 0.0, 0.0]) for psi in rotor_azimuths(vp)])
 
 
 def rotor_axes(vp: VehicleParams) -> np.ndarray:
-    """Unit spin axes z_Pi in the body frame (6, 3)."""
+    """Unit spin axes z_Pi = Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3 in the body frame (6, 3)."""
     axes = []
-    for i in range(1, 7):
-        axes.append(Rz((i - 1) * np.pi / 3.0) @ Rx((-1) ** i * vp.tilt_alpha) @ Ry(vp.tilt_beta) @ E3)
+    for i, psi in enumerate(rotor_azimuths(vp), start=1):
+        axes.append(Rz(psi) @ Rx((-1) ** i * vp.tilt_alpha) @ Ry(vp.tilt_beta) @ E3)
     return np.array(axes)
 
 
@@ -40,9 +66,9 @@ def force_matrix(vp: VehicleParams) -> np.ndarray:
 
 
 def moment_matrix(vp: VehicleParams) -> np.ndarray:
-    """M in R^{3x6}: column i is p_i x c_f z_Pi + (-1)^i c_tau z_Pi [N m/Hz^2]."""
+    """M in R^{3x6}: column i is p_i x c_f z_Pi + sigma_i c_tau z_Pi [N m/Hz^2]."""
     P, Z = rotor_positions(vp), rotor_axes(vp)
-    sigma = np.array([(-1.0) ** i for i in range(1, 7)])
+    sigma = drag_signs(vp)
     c_tau = vp.c_tau_ratio * vp.c_f
     return (vp.c_f * np.cross(P, Z) + (sigma * c_tau)[:, None] * Z).T
 

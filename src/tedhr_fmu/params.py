@@ -41,6 +41,17 @@ def _check_range(name: str, value: float, lo: float = -math.inf, hi: float = mat
         raise ParameterError(f"{name} = {value!r} is out of range; allowed {lb}{lo}, {hi}{rb}")
 
 
+def _check_sign(name: str, value: Any) -> int:
+    """+1 or -1 as an int; 1.0 and -1.0 (a TOML float, an FMI Real, a MAVLink REAL32) are accepted too."""
+    try:
+        ok = not isinstance(value, (bool, str)) and float(value) in (1.0, -1.0)
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise ParameterError(f"{name} = {value!r}; allowed +1 or -1")
+    return int(value)
+
+
 def _as_vec(name: str, value: Any, n: int) -> tuple[float, ...]:
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)
@@ -75,8 +86,11 @@ class _Params:
 class VehicleParams(_Params):
     """Star-shaped tilted hexarotor (DESIGN.md section 2).
 
-    Rotor i = 1..6 at azimuth (i-1) pi/3, arm length ``arm_length``, spin axis
-    Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3, thrust c_f u_i, drag torque (-1)^i c_tau u_i.
+    Rotor i = 1..6 at azimuth psi_i = psi_0 + (i-1) pi/3 (psi_0 = ``rotor_azimuth_offset``),
+    arm length ``arm_length``, spin axis Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3, thrust
+    c_f u_i, drag torque sigma_i c_tau u_i along the spin axis with sigma_i = s (-1)^i,
+    s = ``rotor1_spin`` (+1: rotor 1 turns counter-clockwise about its axis). The layout
+    and spin conventions are spelled out in :mod:`tedhr_fmu.geometry`.
     """
 
     mass: float = 3.5                      # m [kg]
@@ -86,6 +100,8 @@ class VehicleParams(_Params):
     inertia: tuple[float, ...] = (0.06, 0.0, 0.0, 0.0, 0.06, 0.0, 0.0, 0.0, 0.11)  # J row-major [kg m^2]
     c_f: float = 3.9156e-3                 # thrust coefficient [N/Hz^2]
     c_tau_ratio: float = 0.015             # c_tau / c_f [m]
+    rotor_azimuth_offset: float = 0.0      # psi_0 [rad], azimuth of rotor 1 from x_B (0: on x_B; pi/6: Hexa-X)
+    rotor1_spin: int = 1                   # s: +1 rotor 1 counter-clockwise about z_P1 (drag -z_P1), -1 clockwise
     spin_min: float = 0.0                  # rotor spin-rate bounds [Hz]
     spin_max: float = 83.5
     area_lateral: float = 0.111            # A_l [m^2]
@@ -109,6 +125,8 @@ class VehicleParams(_Params):
             raise ParameterError(f"inertia must be positive definite, eigenvalues {np.linalg.eigvalsh(J).tolist()}")
         _check_range("c_f", self.c_f, 0.0, lo_open=True)
         _check_range("c_tau_ratio", self.c_tau_ratio, 0.0)
+        _check_range("rotor_azimuth_offset", self.rotor_azimuth_offset, -math.pi, math.pi)
+        object.__setattr__(self, "rotor1_spin", _check_sign("rotor1_spin", self.rotor1_spin))
         _check_range("spin_min", self.spin_min, 0.0)
         _check_range("spin_max", self.spin_max, self.spin_min, lo_open=True)
         _check_range("area_lateral", self.area_lateral, 0.0)

@@ -153,10 +153,11 @@ class _RecordQd:
         self.d_star: list[np.ndarray] = []
         self.f_delta: list[np.ndarray] = []
         self.f_c: list[float] = []
+        self.f_fb: list[np.ndarray] = []
 
     def reset(self) -> None:
         self.inner.reset()
-        self.q_d, self.d_star, self.f_delta, self.f_c = [], [], [], []
+        self.q_d, self.d_star, self.f_delta, self.f_c, self.f_fb = [], [], [], [], []
 
     def step(self, t, meas, ref):
         # the step uses q_d, f_c of the previous step and advances them: record them first
@@ -167,6 +168,8 @@ class _RecordQd:
         self.f_c.append(f_c if started else self.inner.f_c)
         self.d_star.append(self.inner.d_star)
         self.f_delta.append(self.inner.last_f_delta.copy())
+        g = self.inner.gains  # the position feedback of eq:HC:f_r, from what the controller measured
+        self.f_fb.append(-g.k_pp * (meas.p - ref.p) - g.k_pd * (meas.v - ref.v))
         return u
 
     def get_state(self):
@@ -205,7 +208,11 @@ def qd_angles(s: Setup, scenario: str, seed: int = 1, controller: str = "hc") ->
             "along": np.degrees(along), "across": np.degrees(across),
             "f_delta": np.linalg.norm(rec.f_delta, axis=1),
             "d_dot_term": np.asarray(rec.f_c) * np.linalg.norm(d_dot, axis=1) / s.hc.k_delta,
-            "e_p": np.linalg.norm(r.series["p"] - r.series["p_r"], axis=1)}
+            "e_p": np.linalg.norm(r.series["p"] - r.series["p_r"], axis=1),
+            "f_fb": np.linalg.norm(rec.f_fb, axis=1),
+            # f_r + f_Delta - (m g e3 + m p_r'') = f_fb + f_Delta: the force q_d tilts towards, beyond q_r's
+            "tilt_force_deg": np.degrees(np.linalg.norm(np.asarray(rec.f_fb) + np.asarray(rec.f_delta), axis=1)
+                                         / np.asarray(rec.f_c))}
 
 
 def cmd_qd_angle(s: Setup, seeds: list[int]) -> None:
@@ -222,7 +229,8 @@ def cmd_qd_angle(s: Setup, seeds: list[int]) -> None:
             print(f"    {t0}-{t0 + 10} s, last 5 s: angle(q_d, q_r) mean {r['a_dr'][sel].mean():.3f} "
                   f"(about d* {r['along'][sel].mean():.3f}, across {r['across'][sel].mean():.3f}) deg, "
                   f"e_a {r['e_a'][sel].mean():.3f} deg; |f_D| {r['f_delta'][sel].mean():.3f} N, "
-                  f"f_c|d*'|/k_D {r['d_dot_term'][sel].mean():.3f} N, e_p {r['e_p'][sel].mean():.4f} m")
+                  f"f_c|d*'|/k_D {r['d_dot_term'][sel].mean():.3f} N, |k_pp e_p + k_pd e_v| {r['f_fb'][sel].mean():.3f} N, "
+                  f"|f_fb + f_D|/f_c {r['tilt_force_deg'][sel].mean():.3f} deg, e_p {r['e_p'][sel].mean():.4f} m")
 
 
 # --------------------------------------------------------------------------- yaw floor

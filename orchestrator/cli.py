@@ -26,6 +26,13 @@ def build_parser() -> argparse.ArgumentParser:
         "campaign", help="Monte-Carlo flights on Dask, resumable (default: the paper's table, 500 runs each)",
         description="Run N seeded flights per configuration on a Dask cluster (embedded LocalCluster or "
                     "--scheduler), store each as it finishes, resume on rerun, and write the paper's table."))
+    from . import feasibility
+    feasibility.add_arguments(sub.add_parser(
+        "feasibility", help="the wrench a scenario's reference needs against what the rotors can give, per sample",
+        description="For every 100 Hz sample of the scenario's reference: the body wrench the flat reference needs "
+                    "(eq:diff_input) against {[F; M] u : u_min <= u <= u_max}; prints per attitude segment the "
+                    "smallest margin (the largest scale of the needed wrench about hover that stays feasible; < 1 is "
+                    "infeasible), the binding rotor and bound, and writes the margin over time."))
     p = sub.add_parser("build-fmus", help="build the FMUs (pythonfmu, FMI 2.0 co-simulation) into a folder",
                        description="Build TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC and "
                                    "TedhrHC with pythonfmu, each carrying the tedhr_fmu package, with SI units "
@@ -61,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "campaign":
         from . import campaign
         return campaign.main(args)
+    if args.command == "feasibility":
+        from . import feasibility
+        return feasibility.main(args)
     if args.command == "bridge":
         from mavlink_bridge import cli as bridge_cli
         return bridge_cli.main(args)

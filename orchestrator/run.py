@@ -72,6 +72,8 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
         quiet: bool = False, as_json: bool = False, plots: bool = True, fmu_dir: Path | None = None,
         hil: str | None = None) -> dict:
     scenarios = {c.name: apply_overrides(load_scenario(c.scenario), **overrides) for c in configs}
+    for line in feasibility_warnings({Path(c.scenario).stem: scenarios[c.name] for c in configs}):
+        print(f"tedhr run: warning: {line}", file=sys.stderr)
     results: dict[str, FlightResult] = {}
     for c in configs:
         bar = Progress(c.name, quiet=quiet or as_json)
@@ -92,6 +94,18 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
                                        "scenarios": {n: _scenario_dict(s) for n, s in scenarios.items()}})
         write_json(out / "kpis.json", kpis)
     return kpis
+
+
+def feasibility_warnings(scenarios: dict[str, Scenario]) -> list[str]:
+    """What each distinct scenario asks beyond the rotors' wrenches (time, segment, margin)."""
+    from .feasibility import analyse_scenario, infeasibility_warnings
+    out: list[str] = []
+    for name, sc in scenarios.items():
+        try:
+            out += infeasibility_warnings(name, analyse_scenario(sc))
+        except ValueError as exc:  # e.g. a vehicle that cannot hover inside its spin-rate bounds
+            out.append(f"scenario {name}: no feasibility check ({exc})")
+    return out
 
 
 def _scenario_dict(sc: Scenario) -> dict:

@@ -14,6 +14,9 @@ small linear programmes and prints the numbers that docs/reproduction.md quotes:
     HC's angle between its desired orientation q_d and the reference q_r, per attitude
     segment: eq:HC:omega_d_dot_f moves q_d towards q_r only about d*, so any misalignment
     perpendicular to d* stays (Remark rem:positionpriority).
+``yaw-start``
+    Today's level take-off with the 90 deg yaw step at 10 s against a yaw reference at 90 deg
+    from t = 0 (the paper's yaw "range [90, 270] deg" read literally): what each costs.
 ``yaw-floor``
     The time-optimal floor of e_a for the step schedule: every set-point change done as a
     rest-to-rest bang-bang rotation about its own eigen-axis with the vehicle's torque
@@ -58,27 +61,26 @@ class Setup:
     def __init__(self, profile: str | None = None) -> None:
         self.name = profile or "defaults"
         self.vehicle, self.fc, self.hc = VehicleParams(), FCGains(), HCGains()
-        self.schedule_sections: dict = {}
         if profile:
+            from tedhr_fmu.profiles import ProfileError, load_profile
             try:
-                from tedhr_fmu.profiles import load_profile  # type: ignore[import-not-found]
-            except ImportError:
-                raise SystemExit("--profile needs tedhr_fmu.profiles (not in this checkout yet)") from None
-            prof = load_profile(profile)
-            self.vehicle, self.fc, self.hc = prof.vehicle, prof.fc, prof.hc
+                prof = load_profile(profile)
+            except ProfileError as exc:
+                raise SystemExit(f"error: {exc}") from None
+            self.vehicle, self.fc, self.hc = prof.vehicle_params(), prof.fc_gains(), prof.hc_gains()
 
     def scenario(self, name: str, seed: int | None = None, **vehicle_changes):
         sc = load_scenario(name)
         sc = replace(sc, vehicle=self.vehicle.replace(**vehicle_changes) if vehicle_changes else self.vehicle)
         return sc.with_seed(seed) if seed is not None else sc
 
-    def fly(self, controller: str, sc, record: bool = False, wrap=None):
+    def fly(self, controller: str, sc, record: bool = False, wrap=None, reference=None):
         gains = self.fc if controller == "fc" else self.hc
         ctrl = make_controller(controller, sc.vehicle, gains, rate=sc.timing.rate)
         if wrap is not None:
             ctrl = wrap(ctrl)
-        return simulate(ctrl, sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors,
-                        timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(), record=record)
+        return simulate(ctrl, reference or sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind,
+                        sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(), record=record)
 
 
 def _fmt(k) -> str:
@@ -210,6 +212,7 @@ def qd_angles(s: Setup, scenario: str, seed: int = 1, controller: str = "hc") ->
             "d_dot_term": np.asarray(rec.f_c) * np.linalg.norm(d_dot, axis=1) / s.hc.k_delta,
             "e_p": np.linalg.norm(r.series["p"] - r.series["p_r"], axis=1),
             "f_fb": np.linalg.norm(rec.f_fb, axis=1),
+            "f_aero": np.linalg.norm(r.series["f_aero"], axis=1),
             # f_r + f_Delta - (m g e3 + m p_r'') = f_fb + f_Delta: the force q_d tilts towards, beyond q_r's
             "tilt_force_deg": np.degrees(np.linalg.norm(np.asarray(rec.f_fb) + np.asarray(rec.f_delta), axis=1)
                                          / np.asarray(rec.f_c))}
@@ -230,7 +233,8 @@ def cmd_qd_angle(s: Setup, seeds: list[int]) -> None:
                   f"(about d* {r['along'][sel].mean():.3f}, across {r['across'][sel].mean():.3f}) deg, "
                   f"e_a {r['e_a'][sel].mean():.3f} deg; |f_D| {r['f_delta'][sel].mean():.3f} N, "
                   f"f_c|d*'|/k_D {r['d_dot_term'][sel].mean():.3f} N, |k_pp e_p + k_pd e_v| {r['f_fb'][sel].mean():.3f} N, "
-                  f"|f_fb + f_D|/f_c {r['tilt_force_deg'][sel].mean():.3f} deg, e_p {r['e_p'][sel].mean():.4f} m")
+                  f"|f_fb + f_D|/f_c {r['tilt_force_deg'][sel].mean():.3f} deg, e_p {r['e_p'][sel].mean():.4f} m, "
+                  f"|f_w| (drag of the vehicle's own motion in ideal/A) {r['f_aero'][sel].mean():.3f} N")
 
 
 # --------------------------------------------------------------------------- yaw floor
@@ -329,7 +333,28 @@ def cmd_yaw_floor(s: Setup, seeds: list[int]) -> None:
         print(f"    floor of e_a over 60 s: {total / 60:.3f} deg  (without the first step: {(total - first) / 60:.3f} deg)")
 
 
-COMMANDS = {"splits": cmd_splits, "wind": cmd_wind, "qd-angle": cmd_qd_angle, "yaw-floor": cmd_yaw_floor}
+def cmd_yaw_start(s: Setup, seeds: list[int]) -> None:
+    """Where the schedule's yaw starts: today's level take-off then 90 deg at 10 s, against the
+    yaw at 90 deg from t = 0 (the paper's "range [90, 270] deg" read as the first value)."""
+    from tedhr_fmu.references import CircleWithTakeoff, EulerSchedule, Reference, steps_schedule
+    later = [[-7, 0, 90], [-7, 3.5, 135], [0, 3.5, 180], [0, 7, 225], [7, 7, 270]]
+    schedules = {"level take-off, 90 deg at 10 s (today)": steps_schedule(),
+                 "yaw 90 deg from t = 0, level roll/pitch until 10 s":
+                     EulerSchedule.steps_deg([0, 10, 20, 30, 40, 50], [[0, 0, 90], *later]),
+                 "[-7, 0, 90] deg from t = 0": EulerSchedule.steps_deg([0, 20, 30, 40, 50], later)}
+    print(f"== yaw-start: scenario ideal (no delay, no noise), profile {s.name}")
+    for label, schedule in schedules.items():
+        ref = Reference(CircleWithTakeoff(), schedule)
+        for ctrl in ("fc", "hc"):
+            r = s.fly(ctrl, s.scenario("ideal"), record=True, reference=ref)
+            t = r.series["t"]
+            e_a = np.degrees([quat_angle(a, b) for a, b in zip(r.series["q"], r.series["q_r"])])
+            print(f"  {label}: {ctrl} {_fmt(r.kpis)}; e_a integral 0-2 s {e_a[t < 2].sum() / 100:.1f} deg s, "
+                  f"height at 0.5 s {r.series['p'][50, 2]:.3f} m (reference {r.series['p_r'][50, 2]:.3f} m)")
+
+
+COMMANDS = {"splits": cmd_splits, "wind": cmd_wind, "qd-angle": cmd_qd_angle, "yaw-floor": cmd_yaw_floor,
+            "yaw-start": cmd_yaw_start}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,6 +14,13 @@ small linear programmes and prints the numbers that docs/reproduction.md quotes:
     HC's angle between its desired orientation q_d and the reference q_r, per attitude
     segment: eq:HC:omega_d_dot_f moves q_d towards q_r only about d*, so any misalignment
     perpendicular to d* stays (Remark rem:positionpriority).
+``own-drag``
+    Scenario A with and without the aerodynamic force of the vehicle's own motion: with no
+    wind the paper's law still gives the drag rho A (0 - v) of flying the circle, which HC
+    answers by tilting q_d (position first) and FC by a position error.
+``fc-b``
+    What it takes to make FC diverge in B: stronger wind under the paper's law, or the
+    quadratic law with C_d = 0.25, 0.5, 1 (``diverged_at`` per seed, HC next to it).
 ``yaw-start``
     Today's level take-off with the 90 deg yaw step at 10 s against a yaw reference at 90 deg
     from t = 0 (the paper's yaw "range [90, 270] deg" read literally): what each costs.
@@ -353,8 +360,43 @@ def cmd_yaw_start(s: Setup, seeds: list[int]) -> None:
                   f"height at 0.5 s {r.series['p'][50, 2]:.3f} m (reference {r.series['p_r'][50, 2]:.3f} m)")
 
 
+def cmd_own_drag(s: Setup, seeds: list[int]) -> None:
+    """Scenario A with and without the aerodynamic force of the vehicle's own motion (areas zeroed):
+    no wind, so f_w = rho A (0 - v) is the drag of flying the circle at 1.26 m/s."""
+    print(f"== own-drag: scenario A with the paper's areas and with A_l = A_u = 0, profile {s.name}, seeds {seeds}")
+    for label, changes in (("A_l 0.111, A_u 0.885 m^2", {}), ("A_l = A_u = 0", {"area_lateral": 0.0, "area_upper": 0.0})):
+        for ctrl in ("fc", "hc"):
+            ks = [s.fly(ctrl, s.scenario("A", seed, **changes)).kpis for seed in seeds]
+            ok = [k for k in ks if not k.diverged]
+            print(f"  {label:26s} {ctrl}-A: e_p {np.mean([k.e_p for k in ok]):.4f} m, e_a {np.mean([k.e_a for k in ok]):.3f} deg, "
+                  f"u_e {np.mean([k.u_e for k in ok]):.4f} Hz, diverged {len(ks) - len(ok)}/{len(ks)}")
+
+
+def cmd_fc_b(s: Setup, seeds: list[int]) -> None:
+    """What it takes to make FC diverge in B: the paper's drag law with stronger wind (W20), the
+    quadratic law with C_d from 0.25 to 1; HC next to it."""
+    print(f"== fc-b: FC and HC in B under stronger wind or the quadratic law, profile {s.name}, seeds {seeds}")
+    cases = [("paper law, W20 = 10 m/s (B)", {}, 10.0), ("paper law, W20 = 20 m/s", {}, 20.0),
+             ("paper law, W20 = 30 m/s", {}, 30.0)]
+    cases += [(f"quadratic C_d = {cd:g}, W20 = 10 m/s", {"drag_law": "quadratic", "drag_coefficient": cd}, 10.0)
+              for cd in (0.25, 0.5, 1.0)]
+    for label, changes, w20 in cases:
+        for ctrl in ("fc", "hc"):
+            ks = []
+            for seed in seeds:
+                sc = s.scenario("B", seed, **changes)
+                sc = replace(sc, wind=sc.wind.replace(w20=w20))
+                ks.append(s.fly(ctrl, sc).kpis)
+            ok = [k for k in ks if not k.diverged]
+            div = sorted(round(k.diverged_at, 2) for k in ks if k.diverged)
+            mean = (f"e_p {np.mean([k.e_p for k in ok]):.3f} m, e_a {np.mean([k.e_a for k in ok]):.2f} deg, "
+                    f"u_e {np.mean([k.u_e for k in ok]):.3f} Hz over the others" if ok else "")
+            print(f"  {label:34s} {ctrl}-B: diverged {len(div)}/{len(ks)} at {div} s; {mean}")
+
+
 COMMANDS = {"splits": cmd_splits, "wind": cmd_wind, "qd-angle": cmd_qd_angle, "yaw-floor": cmd_yaw_floor,
-            "yaw-start": cmd_yaw_start}
+            "yaw-start": cmd_yaw_start,
+            "own-drag": cmd_own_drag, "fc-b": cmd_fc_b}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,6 +21,9 @@ small linear programmes and prints the numbers that docs/reproduction.md quotes:
 ``fc-b``
     What it takes to make FC diverge in B: stronger wind under the paper's law, or the
     quadratic law with C_d = 0.25, 0.5, 1 (``diverged_at`` per seed, HC next to it).
+``ramps``
+    Scenario C: the steady yaw error of FC, HC and HC+ per ramp slope, against HC's
+    2 psi_r' / k_q.
 ``yaw-start``
     Today's level take-off with the 90 deg yaw step at 10 s against a yaw reference at 90 deg
     from t = 0 (the paper's yaw "range [90, 270] deg" read literally): what each costs.
@@ -394,9 +397,29 @@ def cmd_fc_b(s: Setup, seeds: list[int]) -> None:
             print(f"  {label:34s} {ctrl}-B: diverged {len(div)}/{len(ks)} at {div} s; {mean}")
 
 
+def cmd_ramps(s: Setup, seeds: list[int]) -> None:
+    """Scenario C: mean |psi - psi_r| over the last 5 s of the 9, 18 and 36 deg/s ramps for FC, HC, HC+,
+    without delay and noise and with them; next to HC's prediction 2 psi_r' / k_q (eq:HC:omega_d_dot_f:
+    q_d follows q_r about d* at the rate k_q sin(theta/2), so a ramp leaves theta = 2 psi_r' / k_q)."""
+    from tedhr_fmu.rotations import wrap_angle
+    windows = ((9.0, 20.0, 25.0), (18.0, 35.0, 40.0), (36.0, 55.0, 60.0))
+    print(f"== ramps: scenario C, profile {s.name}, seed {seeds[0]}; HC's 2 psi_r'/k_q = "
+          + ", ".join(f"{math.degrees(2 * math.radians(w) / s.hc.k_q):.3f}" for w, _, _ in windows) + " deg")
+    for label, delay, noise in (("no delay, no noise", 0.0, False), ("12 ms delay and noise (C)", 0.012, True)):
+        for ctrl in ("fc", "hc", "hcplus"):
+            sc = s.scenario("C", seeds[0])
+            sc = replace(sc, timing=sc.timing.replace(delay=delay), sensors=sc.sensors.replace(enabled=noise))
+            r = s.fly(ctrl, sc, record=True)
+            t, e = r.series["t"], np.degrees(np.abs(wrap_angle(r.series["euler"][:, 2] - r.series["euler_r"][:, 2])))
+            errs = [float(e[(t >= a) & (t < b)].mean()) for _, a, b in windows]
+            print(f"  {label:26s} {ctrl:6s}: |psi - psi_r| " + ", ".join(
+                f"{w:g} deg/s {x:.3f} deg" for (w, _, _), x in zip(windows, errs))
+                  + f"; ratio 36/9 {errs[2] / errs[0]:.2f}" + ("" if not r.kpis.diverged else " (diverged)"))
+
+
 COMMANDS = {"splits": cmd_splits, "wind": cmd_wind, "qd-angle": cmd_qd_angle, "yaw-floor": cmd_yaw_floor,
             "yaw-start": cmd_yaw_start,
-            "own-drag": cmd_own_drag, "fc-b": cmd_fc_b}
+            "own-drag": cmd_own_drag, "fc-b": cmd_fc_b, "ramps": cmd_ramps}
 
 
 def main(argv: list[str] | None = None) -> int:

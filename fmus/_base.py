@@ -47,9 +47,11 @@ import copy
 import ctypes
 import dataclasses
 import inspect
+import json
 import math
 import pickle
 import re
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -98,6 +100,27 @@ def field_descriptions(cls: type) -> dict[str, str]:
     return out
 
 
+START_VALUES_FILE = "tedhr_start_values.json"
+"""In the resources of an FMU built with ``tedhr build-fmus --profile``: ``{class name: {field: value}}``,
+the profile's values, which replace the core's defaults as the parameters' start values."""
+
+
+def read_start_values(resources: str | None) -> dict[str, dict[str, Any]]:
+    """The profile values an FMU was built with, from its own resources folder (the importer passes it to
+    each instance; not from ``__file__``: all pythonfmu FMUs of a process share one ``fmus`` module). The
+    builder instantiates the slave with the staging folder as ``resources``, where the file is too."""
+    if resources is None:
+        return {}
+    path = Path(resources) / START_VALUES_FILE
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def start_values(cls: type, given: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The start values of a params dataclass's fields: the core's defaults, or the profile's ``given``."""
+    mine = {k: tuple(v) if isinstance(v, list) else v for k, v in given.get(cls.__name__, {}).items()}
+    return {**field_defaults(cls), **mine}
+
+
 def field_defaults(cls: type) -> dict[str, Any]:
     """The core's defaults of a params dataclass, by field name."""
     out = {}
@@ -132,6 +155,7 @@ class TedhrSlave(Fmi2Slave):
         self._out: dict[str, np.ndarray] = {}
         self._core: dict[str, Any] = {}
         self._real_slots: list[tuple[int, str, str, int | None, str]] = []
+        self._start_values = read_start_values(self.resources)
         self._define()
         self._index_reals()
         self._build()
@@ -184,9 +208,10 @@ class TedhrSlave(Fmi2Slave):
 
     def add_parameters_from(self, cls: type, skip: tuple[str, ...] = (), only: tuple[str, ...] | None = None,
                             defaults: dict[str, Any] | None = None) -> None:
-        """Every field of a core params dataclass as a parameter, with the core's default."""
+        """Every field of a core params dataclass as a parameter, its start value the core's default (or the
+        profile's value the FMU was built with, :func:`start_values`)."""
         docs = field_descriptions(cls)
-        vals = field_defaults(cls) if defaults is None else defaults
+        vals = start_values(cls, self._start_values) if defaults is None else defaults
         for name, value in vals.items():
             if name in skip or (only is not None and name not in only):
                 continue

@@ -40,6 +40,7 @@ from pythonfmu.builder import FmuBuilder
 import tedhr_fmu
 
 from . import native, stamp
+from ._base import START_VALUES_FILE
 from .units import UNITS, unit_of
 
 HERE = Path(__file__).resolve().parent
@@ -157,6 +158,8 @@ def build_one(cls: type, workdir: Path, out: Path, tag: str, binary: Path | None
     script = workdir / f"{cls.__name__}_{tag}.py"
     script.write_text(_SCRIPT.format(model=cls.__name__, tag=tag))
     project = [workdir / "tedhr_fmu", workdir / "fmus", workdir / stamp.MANIFEST]
+    if (workdir / START_VALUES_FILE).is_file():
+        project.append(workdir / START_VALUES_FILE)
     fmu = FmuBuilder.build_FMU(script, dest=out / f"{cls.__name__}.fmu", project_files=project,
                                canGetAndSetFMUstate=True, canSerializeFMUstate=True)
     # the builder imported the entry script from the staging folder: forget it, or an FMU of this
@@ -166,8 +169,18 @@ def build_one(cls: type, workdir: Path, out: Path, tag: str, binary: Path | None
     return Path(fmu)
 
 
-def build_all(out: str | Path | None = None, names: list[str] | None = None) -> list[Path]:
-    """Build every FMU (or those named) into ``out`` (default ``fmus/build/``); returns the paths."""
+def profile_start_values(profile) -> dict[str, dict]:
+    """A :class:`~tedhr_fmu.profiles.Profile`'s values by parameter class, as the FMUs' start values."""
+    hc = profile.hc_gains().to_dict()
+    hc.pop("rate_feedforward")  # the loop's choice (HC or HC+), not the profile's
+    return {"VehicleParams": profile.vehicle_params().to_dict(), "FCGains": profile.fc_gains().to_dict(),
+            "HCGains": hc}
+
+
+def build_all(out: str | Path | None = None, names: list[str] | None = None, profile=None) -> list[Path]:
+    """Build every FMU (or those named) into ``out`` (default ``fmus/build/``); returns the paths.
+    ``profile`` (a :class:`~tedhr_fmu.profiles.Profile`): its values become the parameters' start values
+    (``resources/tedhr_start_values.json``, read by the slaves)."""
     from .slaves import SLAVES
     out = Path(out) if out is not None else DEFAULT_OUT
     out.mkdir(parents=True, exist_ok=True)
@@ -184,6 +197,8 @@ def build_all(out: str | Path | None = None, names: list[str] | None = None) -> 
             what = f"pythonfmu {pythonfmu.__version__}"
         manifest = stage(workdir, fmi_binary=what)
         tag = manifest["packages"]["tedhr_fmu"]["hash"][:6] + manifest["packages"]["fmus"]["hash"][:6]
+        if profile is not None:  # the builder instantiates each slave with workdir as its resources
+            (workdir / START_VALUES_FILE).write_text(json.dumps(profile_start_values(profile), indent=1))
         return [build_one(cls, workdir, out, tag, binary) for cls in selected]
 
 
@@ -191,10 +206,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help=f"output folder (default {DEFAULT_OUT})")
     parser.add_argument("--only", nargs="*", default=None, metavar="MODEL",
                         help="build only these models (e.g. TedhrPlant TedhrHC)")
+    parser.add_argument("--profile", default=None, metavar="NAME|FILE",
+                        help="a profile (built-in name or TOML file) whose vehicle and gains become the start "
+                             "values of the FMUs' parameters (default: the core's defaults)")
 
 
 def run(args: argparse.Namespace) -> int:
-    for path in build_all(args.out, args.only):
+    from tedhr_fmu.profiles import ProfileError, load_profile
+    try:
+        profile = load_profile(args.profile) if args.profile else None
+        paths = build_all(args.out, args.only, profile)
+    except (ProfileError, ValueError) as exc:
+        print(f"tedhr build-fmus: error: {exc}", file=sys.stderr)
+        return 2
+    for path in paths:
         print(path)
     return 0
 

@@ -302,9 +302,23 @@ def has_validator() -> bool:
     return True
 
 
+def profile_bindings(profile, controller: str) -> dict[str, dict[str, Any]]:
+    """Parameter bindings that give the plant and the controller a profile's vehicle and gains (only the
+    fields the profile sets; vectors in full, e.g. the 9 entries of the inertia)."""
+    vehicle = {k: v for k, v in profile.vehicle_params().to_dict().items() if k in profile.vehicle}
+    gains = ({k: v for k, v in profile.fc_gains().to_dict().items() if k in profile.fc} if controller == "fc" else
+             {k: v for k, v in profile.hc_gains().to_dict().items() if k in profile.hc})
+    return {"plant": vehicle, "controller": {**vehicle, **gains}}
+
+
 def export_ssp(controller: str, out: str | Path | None = None, fmu_dir: str | Path | None = None,
-               parameters: dict[str, dict[str, Any]] | None = None, check: bool | None = None) -> Path:
+               parameters: dict[str, dict[str, Any]] | None = None, check: bool | None = None,
+               profile=None) -> Path:
     """Write the SSP package of the closed loop; the FMUs are built afresh unless ``fmu_dir`` is given.
+
+    ``profile`` (a :class:`~tedhr_fmu.profiles.Profile`): the plant and controller get its vehicle and
+    gains as parameter bindings (under ``parameters``, which win), and FMUs built afresh get them as their
+    start values too.
 
     The SSD is validated against the SSP 1.0 schemas first when ``check`` is true, or, by
     default (None), when lxml is installed; an invalid SSD is not written.
@@ -317,7 +331,11 @@ def export_ssp(controller: str, out: str | Path | None = None, fmu_dir: str | Pa
     with tempfile.TemporaryDirectory(prefix="tedhr_ssp_") as tmp:
         if fmu_dir is None:
             fmu_dir = Path(tmp)
-            build_all(fmu_dir, models)
+            build_all(fmu_dir, models, profile)
+        if profile is not None:
+            base = profile_bindings(profile, controller)
+            parameters = {c: {**base.get(c, {}), **(parameters or {}).get(c, {})}
+                          for c in set(base) | set(parameters or {})}
         ssd = system_structure(controller, fmu_dir, parameters)
         if check:
             problems = validate(ssd)
@@ -430,6 +448,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="take the built FMUs from DIR (default: build them afresh)")
     parser.add_argument("--param", action="append", default=[], type=_parse_param, metavar="COMPONENT.NAME=VALUE",
                         help="an extra parameter binding, e.g. sensors.enabled=false or wind.w20=10 (repeatable)")
+    parser.add_argument("--profile", default=None, metavar="NAME|FILE",
+                        help="bind a profile's vehicle and gains (built-in name or TOML file) to the plant and the "
+                             "controller; FMUs built afresh get them as start values too")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -439,9 +460,11 @@ def run(args: argparse.Namespace) -> int:
     if not has_validator():
         print("tedhr export-ssp: note: lxml is not installed, the SSD is not validated against the SSP 1.0 "
               "schema (pip install lxml)", file=sys.stderr)
+    from tedhr_fmu.profiles import ProfileError, load_profile
     try:
-        print(export_ssp(args.controller, args.out, args.fmus, params))
-    except SspError as e:
+        profile = load_profile(args.profile) if args.profile else None
+        print(export_ssp(args.controller, args.out, args.fmus, params, profile=profile))
+    except (SspError, ProfileError) as e:
         print(f"tedhr export-ssp: error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -43,7 +43,7 @@ from typing import Any, Callable
 import numpy as np
 
 from tedhr_fmu import __version__
-from tedhr_fmu.params import ParameterError, SensorParams, VehicleParams
+from tedhr_fmu.params import FCGains, HCGains, ParameterError, SensorParams, VehicleParams
 from tedhr_fmu.references import make_reference
 from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.sensors import exact_measurement
@@ -145,7 +145,10 @@ class LoopStats:
 class Bridge:
     """One vehicle on one or more MAVLink endpoints. :meth:`run` in the calling thread."""
 
-    def __init__(self, config: BridgeConfig | None = None, vehicle: VehicleParams | None = None) -> None:
+    def __init__(self, config: BridgeConfig | None = None, vehicle: VehicleParams | None = None,
+                 fc_gains: FCGains | None = None, hc_gains: HCGains | None = None) -> None:
+        """``vehicle``, ``fc_gains``, ``hc_gains`` (a profile's): the vehicle flown and the defaults of the
+        TEDHR_ROT*, FC_* and HC_* parameters (the parameter file and overrides still apply on top)."""
         self.cfg = cfg = config or BridgeConfig()
         self.sysid, self.compid = cfg.sysid, cfg.compid
         overrides = dict(cfg.param_overrides)
@@ -154,7 +157,7 @@ class Bridge:
         if cfg.failsafe_timeout is not None:
             overrides["COM_DL_LOSS_T"] = cfg.failsafe_timeout
         base = vehicle or VehicleParams()
-        self.params = ParamStore(cfg.params_file, None, None, vehicle=base)
+        self.params = ParamStore(cfg.params_file, None, None, fc=fc_gains, hc=hc_gains, vehicle=base)
         for k, v in overrides.items():
             self.params.set(k, v, persist=False)
         self.params.on_change = self._params_changed

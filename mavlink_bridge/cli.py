@@ -3,6 +3,7 @@
     tedhr bridge [--controller {fc,hc,hcplus}] [--mode {sitl,hil}] [--endpoint URL]...
                  [--speed X] [--signing-key FILE] [--params FILE] [--home LAT,LON,ALT]
                  [--failsafe-timeout S] [--sysid N] [--noise] [--duration S] [--set NAME=VALUE]...
+                 [--profile NAME|FILE]
 
 Also ``python -m mavlink_bridge ...``.
 """
@@ -15,6 +16,7 @@ import sys
 import threading
 
 from tedhr_fmu.params import ParameterError
+from tedhr_fmu.profiles import DEFAULT_PROFILE, ProfileError, builtin_names, load_profile
 
 from .parameters import CONTROLLERS
 
@@ -45,6 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "inprocess: the same core objects without FMI")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="set a parameter at start (not persisted), repeatable")
+    parser.add_argument("--profile", default=None, metavar="NAME|FILE",
+                        help=f"vehicle and gains ({', '.join(builtin_names())} or a TOML file; default "
+                             f"{DEFAULT_PROFILE}): the vehicle flown, and the defaults of the FC_*, HC_* and "
+                             "TEDHR_ROT* parameters")
 
 
 def build_config(args: argparse.Namespace):
@@ -72,8 +78,9 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         cfg = build_config(args)
-        bridge = Bridge(cfg)
-    except (ValueError, ParameterError, OSError) as e:
+        profile = load_profile(args.profile)
+        bridge = Bridge(cfg, profile.vehicle_params(), profile.fc_gains(), profile.hc_gains())
+    except (ValueError, ParameterError, ProfileError, OSError) as e:
         print(f"tedhr bridge: {e}", file=sys.stderr)
         return 2
     stop = threading.Event()

@@ -23,10 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from tedhr_fmu import __version__
+from tedhr_fmu.profiles import Profile, ProfileError, load_profile
 
 from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
 from .results import atomic_write, write_json
-from .run import BACKENDS, _scenario_dict, apply_overrides, fly
+from .run import BACKENDS, _scenario_dict, add_profile_argument, apply_overrides, fly
 from .scenarios import ScenarioError, load_scenario
 from .store import KPI_NAMES, Store, StoreError
 
@@ -127,18 +128,20 @@ def _client(workers: int | None, scheduler: str | None):
 
 def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers: int | None = None,
                  scheduler: str | None = None, backend: str = "core", overrides: dict | None = None,
-                 fmu_dir: str | None = None, quiet: bool = False) -> dict:
+                 fmu_dir: str | None = None, quiet: bool = False, profile: Profile | None = None) -> dict:
     if runs < 1:
         raise CampaignError(f"--runs {runs}: a campaign needs at least one flight per configuration")
     if workers is not None and workers < 1:
         raise CampaignError(f"--workers {workers}: need at least one worker")
     overrides = overrides or {}
-    scenarios = {c.name: apply_overrides(load_scenario(c.scenario), **overrides) for c in configs}
+    profile = profile or load_profile()
+    scenarios = {c.name: apply_overrides(load_scenario(c.scenario, profile), **overrides) for c in configs}
     store = Store(Path(out) / "store.sqlite")
     try:
         for c in configs:
             store.register(c.name, {"controller": c.controller, "backend": backend, "version": __version__,
-                                    "campaign_seed": seed, "scenario": _scenario_dict(scenarios[c.name])})
+                                    "campaign_seed": seed, "scenario": _scenario_dict(scenarios[c.name]),
+                                    "profile": profile.to_dict()})
         todo = [(c, i) for c in configs for i in sorted(set(range(runs)) - store.done(c.name))]
         if todo:
             _execute(store, todo, scenarios, seed, backend, fmu_dir, workers, scheduler, quiet)
@@ -190,6 +193,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, default=500, help="flights per configuration (default 500)")
     p.add_argument("--configs", default=",".join(PAPER_CONFIGS),
                    help=f"comma-separated <controller>-<scenario> (default {','.join(PAPER_CONFIGS)})")
+    add_profile_argument(p)
     p.add_argument("--seed", type=int, default=1, help="campaign seed (default 1)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: every core)")
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786")
@@ -211,8 +215,9 @@ def main(args: argparse.Namespace) -> int:
         if len({c.name for c in configs}) != len(configs):
             raise CampaignError("--configs names a configuration twice")
         table = run_campaign(configs, args.runs, args.seed, Path(args.out), args.workers, args.scheduler,
-                             args.backend, {"duration": args.duration}, args.fmu_dir, args.quiet or args.json)
-    except (CampaignError, StoreError, ScenarioError, ValueError) as exc:
+                             args.backend, {"duration": args.duration}, args.fmu_dir, args.quiet or args.json,
+                             load_profile(args.profile))
+    except (CampaignError, StoreError, ScenarioError, ProfileError, ValueError) as exc:
         print(f"tedhr campaign: error: {exc}", file=sys.stderr)
         return 2
     if args.json:

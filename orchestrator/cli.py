@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default fmus/build/)")
     p.add_argument("--only", nargs="*", default=None, metavar="MODEL",
                    help="build only these models (e.g. TedhrPlant TedhrHC)")
+    p.add_argument("--profile", default=None, metavar="NAME|FILE",
+                   help="a profile whose vehicle and gains become the FMUs' start values (default: the core's "
+                        "defaults)")
     from fmus import ssp
     ssp.add_arguments(sub.add_parser(
         "export-ssp", help="write the closed loop as an SSP 1.0 package (SystemStructure.ssd + the FMUs)",

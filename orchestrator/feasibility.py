@@ -19,6 +19,7 @@ import numpy as np
 
 from tedhr_fmu.feasibility import FeasibilityReport, analyse
 from tedhr_fmu.params import ParameterError
+from tedhr_fmu.profiles import ProfileError, load_profile
 from tedhr_fmu.scenarios import Scenario
 
 from .results import atomic_write, write_json
@@ -101,6 +102,8 @@ def plot_margins(report: FeasibilityReport, path: Path, title: str = "") -> None
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="A", help=f"built-in scenario ({', '.join(builtin_names())}) or a TOML "
                                                    "file (default A)")
+    from .run import add_profile_argument
+    add_profile_argument(p)
     p.add_argument("--duration", type=float, default=None, help="analysed duration [s] (default: the scenario's)")
     p.add_argument("--method", default="exact", choices=("exact", "lp"),
                    help="'exact': the closed-form ratio test (default); 'lp': scipy.optimize.linprog per sample "
@@ -112,16 +115,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from .run import apply_overrides
     try:
-        sc = apply_overrides(load_scenario(args.scenario), duration=args.duration)
+        profile = load_profile(args.profile)
+        sc = apply_overrides(load_scenario(args.scenario, profile), duration=args.duration)
         report = analyse_scenario(sc, args.method)
         out = Path(args.out) if args.out else Path("results") / (time.strftime("%Y%m%d-%H%M%S") + "-feasibility")
         name = Path(args.scenario).stem
-        write_results(out, name, report, {})
-    except (ScenarioError, ParameterError, ValueError, OSError) as exc:
+        write_results(out, name, report, {"profile": profile.to_dict()})
+    except (ScenarioError, ProfileError, ParameterError, ValueError, OSError) as exc:
         print(f"tedhr feasibility: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps({"scenario": name, **report.to_dict()}))
+        print(json.dumps({"scenario": name, "profile": profile.name, **report.to_dict()}))
     else:
         print(summary_table(report))
         print(f"results in {out}/ (feasibility.json, feasibility.csv, feasibility.png)")

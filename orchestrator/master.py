@@ -372,8 +372,7 @@ class FmuSystem:
         self.ref.start({"scenario": list(SCHEDULES).index(ref.attitude), "radius": ref.radius,
                         "height": ref.height, "period": ref.period, "t_takeoff": ref.t_takeoff})
         self.sens.start(sc.sensors.to_dict())
-        self.ctrl.start({**sc.vehicle.to_dict(), "rate": sc.timing.rate,
-                         **({"rate_feedforward": self.controller == "hcplus"} if self.controller != "fc" else {})})
+        self.ctrl.start({**sc.vehicle.to_dict(), "rate": sc.timing.rate, **sc.gains(self.controller).to_dict()})
 
     def fly(self, sc: Scenario, progress: Callable[[float], None] | None = None, record: bool = True) -> FlightResult:
         from fmpy.fmi1 import FMICallException

@@ -21,6 +21,8 @@ from typing import Any
 from tedhr_fmu.controllers import make_controller
 from tedhr_fmu.loop import FlightResult, simulate
 from tedhr_fmu.params import ParameterError
+from tedhr_fmu.profiles import DEFAULT_PROFILE, Profile, ProfileError, load_profile
+from tedhr_fmu.profiles import builtin_names as profile_names
 from tedhr_fmu.scenarios import Scenario
 
 from .configs import DEFAULT_RUN, PAPER_TABLE, Config, parse_config
@@ -59,7 +61,8 @@ def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu
     if hil is not None and backend != "fmu":
         raise RunError("--hil-bridge replaces the controller FMU: use it with --backend fmu")
     if backend == "core":
-        return simulate(make_controller(controller, sc.vehicle, rate=sc.timing.rate), sc.reference.build(),
+        return simulate(make_controller(controller, sc.vehicle, sc.gains(controller), sc.timing.rate),
+                        sc.reference.build(),
                         vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
                         x0=sc.initial.state(), progress=progress)
     if backend == "fmu":
@@ -70,8 +73,9 @@ def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu
 
 def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, backend: str = "core",
         quiet: bool = False, as_json: bool = False, plots: bool = True, fmu_dir: Path | None = None,
-        hil: str | None = None) -> dict:
-    scenarios = {c.name: apply_overrides(load_scenario(c.scenario), **overrides) for c in configs}
+        hil: str | None = None, profile: Profile | None = None) -> dict:
+    profile = profile or load_profile()
+    scenarios = {c.name: apply_overrides(load_scenario(c.scenario, profile), **overrides) for c in configs}
     for line in feasibility_warnings({Path(c.scenario).stem: scenarios[c.name] for c in configs}):
         print(f"tedhr run: warning: {line}", file=sys.stderr)
     results: dict[str, FlightResult] = {}
@@ -90,7 +94,7 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
             plot_flights({n: r.series for n, r in results.items() if len(r.series.get("t", []))}, out,
                          title=", ".join(results))
         write_json(out / "run.json", {"configs": [c.name for c in configs], "backend": backend,
-                                       "overrides": overrides,
+                                       "overrides": overrides, "profile": profile.to_dict(),
                                        "scenarios": {n: _scenario_dict(s) for n, s in scenarios.items()}})
         write_json(out / "kpis.json", kpis)
     return kpis
@@ -114,10 +118,18 @@ def _scenario_dict(sc: Scenario) -> dict:
             "sensors": sc.sensors.to_dict(), "timing": sc.timing.to_dict(), "kpi": sc.kpi.to_dict()}
 
 
+def add_profile_argument(p: argparse.ArgumentParser) -> None:
+    """``--profile NAME|FILE``, the same on every command that builds a vehicle."""
+    p.add_argument("--profile", default=None, metavar="NAME|FILE",
+                   help=f"vehicle and gains: a built-in profile ({', '.join(profile_names())}) or a TOML file "
+                        f"(default {DEFAULT_PROFILE})")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default=None,
                    help=f"built-in scenario ({', '.join(builtin_names())}) or a TOML file; "
                         "default: the paper's scenario A comparison fc-ideal, fc-A, hc-A")
+    add_profile_argument(p)
     p.add_argument("--controller", default=None, choices=("fc", "hc", "hcplus"),
                    help="controller (default: fc and hc; with --scenario A and no --controller the default set)")
     p.add_argument("--config", action="append", default=None, metavar="NAME",
@@ -158,8 +170,8 @@ def main(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         kpis = run(configs, overrides, out, backend=args.backend, quiet=args.quiet, as_json=args.json,
                    plots=not args.no_plots, fmu_dir=Path(args.fmu_dir) if args.fmu_dir else None,
-                   hil=args.hil_bridge)
-    except (ScenarioError, ParameterError, RunError, ValueError, RuntimeError, OSError) as exc:
+                   hil=args.hil_bridge, profile=load_profile(args.profile))
+    except (ScenarioError, ProfileError, ParameterError, RunError, ValueError, RuntimeError, OSError) as exc:
         # FmuMissing and FMU errors are RuntimeErrors with a message naming the FMU and what to do
         print(f"tedhr run: error: {exc}", file=sys.stderr)
         return 2

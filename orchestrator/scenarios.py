@@ -1,22 +1,18 @@
 """Scenario files: the built-in TOML files next to this module, or a user's own file.
 
 A scenario file holds only what differs from the defaults of ``tedhr_fmu.params``, in
-sections ``[reference]``, ``[wind]``, ``[sensors]``, ``[timing]``, ``[vehicle]``, ``[kpi]``
+sections ``[reference]``, ``[wind]``, ``[sensors]``, ``[timing]``, ``[vehicle]``, ``[kpi]``, ``[fc]``, ``[hc]``
 (see ``orchestrator/scenarios/B.toml`` for an example).
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
 from tedhr_fmu.params import ParameterError
+from tedhr_fmu.profiles import Profile
 from tedhr_fmu.scenarios import Scenario
+from tedhr_fmu.tomlfiles import read_table
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
@@ -29,21 +25,17 @@ def builtin_names() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def load_scenario(name_or_path: str) -> Scenario:
-    """A built-in scenario by name (hover, A, B, C, ideal) or a TOML file by path."""
+def load_scenario(name_or_path: str, profile: Profile | None = None) -> Scenario:
+    """A built-in scenario by name (hover, A, B, C, ideal) or a TOML file by path, on the vehicle and
+    gains of ``profile`` (:mod:`tedhr_fmu.profiles`; the scenario file's own keys win)."""
     path = SCENARIO_DIR / f"{name_or_path}.toml"
     if not path.is_file():
         path = Path(name_or_path)
         if not path.is_file():
             raise ScenarioError(f"unknown scenario {name_or_path!r}: not a built-in "
                                 f"({', '.join(builtin_names())}) and no such file")
+    data = read_table(path, "scenario", ScenarioError)
     try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"bad TOML in scenario file {path}: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"cannot read scenario file {path}: {exc}") from None
-    try:
-        return Scenario.from_dict(data, name=path.stem)
+        return Scenario.from_dict(data, name=path.stem, profile=profile)
     except ParameterError as exc:
         raise ScenarioError(f"scenario file {path}: {exc}") from None

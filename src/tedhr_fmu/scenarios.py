@@ -1,9 +1,10 @@
-"""Scenarios as plain data (DESIGN.md section 6): reference, wind, sensing, timing, vehicle.
+"""Scenarios as plain data (DESIGN.md section 6): reference, wind, sensing, timing, vehicle, gains.
 
 A scenario is built from a nested dict whose sections override the defaults of
 :mod:`tedhr_fmu.params`; only what differs from the defaults needs to be written. The
 built-in scenarios are the TOML files in ``orchestrator/scenarios/`` (one source). Unknown sections or keys are refused with a
-message that names them.
+message that names them. A :class:`~tedhr_fmu.profiles.Profile` given to :meth:`Scenario.from_dict`
+replaces the defaults of ``[vehicle]``, ``[fc]`` and ``[hc]``; the scenario's own keys still win.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from .params import SEED_MAX, KpiParams, ParameterError, SensorParams, TimingParams, VehicleParams, WindParams
+from .params import (SEED_MAX, FCGains, HCGains, KpiParams, ParameterError, SensorParams, TimingParams,
+                     VehicleParams, WindParams)
 from .references import SCHEDULES, Reference, make_reference
 
 
@@ -65,7 +67,7 @@ def _vector(name: str, value: Any, n: int) -> tuple[float, ...]:
 
 
 _SECTIONS = {"reference": ReferenceSpec, "initial": InitialState, "wind": WindParams, "sensors": SensorParams,
-             "timing": TimingParams, "vehicle": VehicleParams, "kpi": KpiParams}
+             "timing": TimingParams, "vehicle": VehicleParams, "kpi": KpiParams, "fc": FCGains, "hc": HCGains}
 
 
 @dataclass(frozen=True)
@@ -79,10 +81,18 @@ class Scenario:
     timing: TimingParams = field(default_factory=TimingParams)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     kpi: KpiParams = field(default_factory=KpiParams)
+    fc: FCGains = field(default_factory=FCGains)   # gains of the FC (a profile's or a scenario file's)
+    hc: HCGains = field(default_factory=HCGains)   # gains of HC and HC+ (rate_feedforward: the controller's)
+
+    def gains(self, controller: str) -> FCGains | HCGains:
+        """The gains this scenario flies ``controller`` ('fc', 'hc', 'hcplus') with."""
+        return self.fc if controller == "fc" else self.hc.replace(rate_feedforward=(controller == "hcplus"))
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], name: str | None = None) -> "Scenario":
+    def from_dict(cls, data: dict[str, Any], name: str | None = None, profile=None) -> "Scenario":
+        """``profile`` (a :class:`~tedhr_fmu.profiles.Profile`): its sections under the file's."""
         data = dict(data)
+        base = profile.sections() if profile is not None else {}
         top = {"name": data.pop("name", name or "custom"), "description": data.pop("description", "")}
         unknown = sorted(set(data) - set(_SECTIONS))
         if unknown:
@@ -92,6 +102,7 @@ class Scenario:
             section = data.get(key, {})
             if not isinstance(section, dict):
                 raise ParameterError(f"scenario section [{key}] must be a table of parameters")
+            section = {**base.get(key, {}), **section}
             try:
                 parts[key] = _from_section(kind, section)
             except TypeError as exc:  # wrong keyword from a dataclass constructor

@@ -7,19 +7,19 @@ eq:dyn_trasl and eq:dyn_rot.
 Layout. Rotor i (1-based) sits at ``p_i = l Rz(psi_i) e1`` with
 ``psi_i = psi_0 + (i-1) pi/3``, numbered counter-clockwise seen from above; psi_0
 (``VehicleParams.rotor_azimuth_offset``) is the azimuth of rotor 1 from x_B. Its spin axis is
-the paper's ``z_Pi = R_x((-1)^i alpha) R_y(beta) z_B`` (section TRAJECTORY TRACKING) turned to
+the paper's ``z_Pi = R_x((-1)^i alpha) R_y(beta) z_B`` (paper, section sec:scenario) turned to
 the arm: ``z_Pi = Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3``. psi_0 = 0 puts an arm on x_B (PX4's
 "Hexa +" layout); psi_0 = pi/6 puts x_B between two arms (PX4's "Hexa X", whose rotors sit at
 azimuths +-30, +-90, +-150 deg).
 
 Spin. Rotor i adds the drag (reaction) torque ``sigma_i c_tau u_i z_Pi`` with
 ``sigma_i = s (-1)^i``, s = ``VehicleParams.rotor1_spin``: s = +1 means rotor 1 turns
-counter-clockwise about +z_P1 seen from above, so the air pushes the body clockwise and
-sigma_1 = -1; the rotors alternate. This is PX4's convention (``CA_ROTORn_KM`` > 0 for a
-counter-clockwise rotor, moment ``ct p x a - ct km a``: here km = -sigma_i c_tau/c_f) and the
-opposite sign of RotorPy's ``rotor_directions`` (+1 there is a positive yaw moment, i.e.
-rotor_directions_i = sigma_i). The defaults psi_0 = 0, s = +1 are the first design of this
-project (DESIGN.md section 2).
+counter-clockwise about +z_P1 seen from above, so its reaction torque on the body is clockwise
+and sigma_1 = -1; the rotors alternate (the paper says only "in alternate directions"). In PX4's terms (``CA_ROTORn_KM`` > 0 for a counter-clockwise
+rotor, moment ``ct p x a - ct km a`` with a the thrust axis) km_i = -sigma_i c_tau/c_f; RotorPy's
+``rotor_directions`` are the sigma_i themselves (the sign of each rotor's yaw moment), so a
+counter-clockwise rotor is KM > 0 in PX4 and -1 in RotorPy. The defaults psi_0 = 0, s = +1 are the
+first design of this project (the `legacy-design` profile).
 """
 
 from __future__ import annotations

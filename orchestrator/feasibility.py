@@ -42,10 +42,11 @@ def infeasibility_warnings(name: str, report: FeasibilityReport) -> list[str]:
 
 
 def summary_table(report: FeasibilityReport) -> str:
-    lines = [f"{'segment':<44} {'min margin':>10} {'at t [s]':>9} {'rotor':>6} {'bound':>6} "
+    w = max([len("segment")] + [len(s.label) for s in report.segments])
+    lines = [f"{'segment':<{w}} {'min margin':>10} {'at t [s]':>9} {'rotor':>6} {'bound':>6} "
              f"{'f_lat [N]':>9} {'az [deg]':>8}"]
     for s in report.segments:
-        lines.append(f"{s.label:<44} {s.margin_min:>10.4f} {s.t_min:>9.2f} {s.rotor:>6d} {s.bound:>6} "
+        lines.append(f"{s.label:<{w}} {s.margin_min:>10.4f} {s.t_min:>9.2f} {s.rotor:>6d} {s.bound:>6} "
                      f"{s.lateral_force_N:>9.3f} {s.lateral_azimuth_deg:>8.1f}")
     c = report.capacities
     lines.append(f"overall: min margin {report.margin_min:.4f} ({'feasible' if report.feasible else 'INFEASIBLE'}); "

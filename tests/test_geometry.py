@@ -107,6 +107,19 @@ def test_default_layout_is_the_first_design():
     np.testing.assert_array_equal(geometry.drag_signs(VP), [-1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
 
 
+def test_default_layout_is_bit_identical_to_the_code_before_the_layout_parameters():
+    """The F and M of the defaults, with the arithmetic (same operations, same order) the geometry had
+    before psi_0 and s existed: every flight of the first design stays the same bit for bit."""
+    from tedhr_fmu.rotations import Rx, Ry, Rz
+    P = np.array([VP.arm_length * Rz(i * np.pi / 3.0) @ np.array([1.0, 0.0, 0.0]) for i in range(6)])
+    Z = np.array([Rz((i - 1) * np.pi / 3.0) @ Rx((-1) ** i * VP.tilt_alpha) @ Ry(VP.tilt_beta) @ geometry.E3
+                  for i in range(1, 7)])
+    sigma = np.array([(-1.0) ** i for i in range(1, 7)])
+    M = (VP.c_f * np.cross(P, Z) + (sigma * VP.c_tau_ratio * VP.c_f)[:, None] * Z).T
+    np.testing.assert_array_equal(geometry.force_matrix(VP), VP.c_f * Z.T)
+    np.testing.assert_array_equal(geometry.moment_matrix(VP), M)
+
+
 def test_full_rank_at_design_tilt():
     G = np.vstack([geometry.force_matrix(VP), geometry.moment_matrix(VP)])
     assert np.linalg.matrix_rank(G) == 6

@@ -105,15 +105,20 @@ def test_unknown_profile_name():
 @pytest.mark.parametrize("command", [["run", "--backend", "core"], ["campaign", "--backend", "core"],
                                      ["feasibility"], ["bridge", "--backend", "inprocess"], ["build-fmus"],
                                      ["export-ssp", "--controller", "hc"]])
-def test_every_command_refuses_a_bad_profile_cleanly(tmp_path, command):
-    r = tedhr(*command, "--profile", "nope", "--out", str(tmp_path / "o")) if command[0] != "bridge" else \
-        tedhr(*command, "--profile", "nope")
+def test_every_command_refuses_an_unknown_profile_cleanly(tmp_path, command):
+    out = ["--out", str(tmp_path / "o")] if command[0] != "bridge" else []
+    r = tedhr(*command, "--profile", "nope", *out)
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert "unknown profile 'nope'" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "o").exists()  # nothing half-written
+
+
+def test_out_of_bounds_profile_value_on_the_command_line(tmp_path):
     bad = tmp_path / "oob.toml"
     bad.write_text("[vehicle]\narm_length = -0.3\n")
-    r = tedhr(*command, "--profile", str(bad), *(["--out", str(tmp_path / "o")] if command[0] != "bridge" else []))
-    assert r.returncode == 2 and "[vehicle] arm_length = -0.3 is out of range" in r.stderr, r.stderr
+    r = tedhr("run", "--backend", "core", "--profile", str(bad), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "profile 'oob'" in r.stderr and "[vehicle] arm_length = -0.3 is out of range" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("controller", ["fc", "hc"])

@@ -27,7 +27,7 @@ from tedhr_fmu.profiles import Profile, ProfileError, load_profile
 
 from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
 from .results import atomic_write, write_json
-from .run import BACKENDS, _scenario_dict, add_profile_argument, apply_overrides, fly
+from .run import BACKENDS, _scenario_dict, add_profile_argument, apply_overrides, feasibility_warnings, fly
 from .scenarios import ScenarioError, load_scenario
 from .store import KPI_NAMES, Store, StoreError
 
@@ -136,6 +136,9 @@ def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers
     overrides = overrides or {}
     profile = profile or load_profile()
     scenarios = {c.name: apply_overrides(load_scenario(c.scenario, profile), **overrides) for c in configs}
+    if not quiet:
+        for line in feasibility_warnings({Path(c.scenario).stem: scenarios[c.name] for c in configs}):
+            print(f"tedhr campaign: warning: {line}", file=sys.stderr)
     store = Store(Path(out) / "store.sqlite")
     try:
         for c in configs:

@@ -146,11 +146,13 @@ def test_run_json_records_the_profile(profile_file, tmp_path):
     assert rec["vehicle"]["inertia"] == [0.0624, 0.0, 0.0, 0.0, 0.0624, 0.0, 0.0, 0.0, 0.0546]
 
 
-def test_campaign_fingerprint_holds_the_profile(profile_file, tmp_path):
+def test_campaign_fingerprint_holds_the_profile(profile_file, tmp_path, capsys):
     from orchestrator.campaign import run_campaign
     from orchestrator.configs import parse_config
     from orchestrator.store import StoreError
     cfg = [parse_config("hc-A")]
+    run_campaign(cfg, 1, 3, tmp_path / "legacy", workers=1, overrides={"duration": 51.0}, quiet=False)
+    assert "warning: scenario A asks for an infeasible wrench at t = 50.87 s in segment 6" in capsys.readouterr().err
     run_campaign(cfg, 1, 3, tmp_path, workers=1, overrides={"duration": 0.5}, quiet=True,
                  profile=load_profile(str(profile_file)))
     with pytest.raises(StoreError, match=r"'hc-A' .* different settings \(.*profile.* changed\)"):

@@ -162,18 +162,22 @@ class LoopStats:
 class Bridge:
     """One vehicle on one or more MAVLink endpoints. :meth:`run` in the calling thread."""
 
-    def __init__(self, config: BridgeConfig | None = None, vehicle: VehicleParams | None = None) -> None:
+    def __init__(self, config: BridgeConfig | None = None, vehicle: VehicleParams | None = None,
+                 fc_gains: FCGains | None = None, hc_gains: HCGains | None = None) -> None:
+        """``vehicle``, ``fc_gains``, ``hc_gains`` (a profile's): the vehicle flown and the defaults of the
+        TEDHR_ROT*, FC_* and HC_* parameters (the parameter file and overrides still apply on top)."""
         self.cfg = cfg = config or BridgeConfig()
-        self.vehicle = vehicle or VehicleParams()
         self.sysid, self.compid = cfg.sysid, cfg.compid
         overrides = dict(cfg.param_overrides)
         if cfg.controller is not None:
             overrides["TEDHR_CTRL"] = CONTROLLERS.index(cfg.controller)
         if cfg.failsafe_timeout is not None:
             overrides["COM_DL_LOSS_T"] = cfg.failsafe_timeout
-        self.params = ParamStore(cfg.params_file, None, None)
+        base = vehicle or VehicleParams()
+        self.params = ParamStore(cfg.params_file, None, None, fc=fc_gains, hc=hc_gains, vehicle=base)
         for k, v in overrides.items():
             self.params.set(k, v, persist=False)
+        self.vehicle = self.params.vehicle(base)  # the layout parameters apply from the start on
         self.dt = 1.0 / cfg.rate
         self.flight = None
         try:  # the core decides first whether the stored gains make a controller at all

@@ -201,8 +201,11 @@ class _Params:
 class VehicleParams(_Params):
     """Star-shaped tilted hexarotor (DESIGN.md section 2).
 
-    Rotor i = 1..6 at azimuth (i-1) pi/3, arm length ``arm_length``, spin axis
-    Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3, thrust c_f u_i, drag torque (-1)^i c_tau u_i.
+    Rotor i = 1..6 at azimuth psi_i = psi_0 + (i-1) pi/3 (psi_0 = ``rotor_azimuth_offset``),
+    arm length ``arm_length``, spin axis Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3, thrust
+    c_f u_i, drag torque sigma_i c_tau u_i along the spin axis with sigma_i = s (-1)^i,
+    s = ``rotor1_spin`` (+1: rotor 1 turns counter-clockwise about its axis). The layout
+    and spin conventions are spelled out in :mod:`tedhr_fmu.geometry`.
     """
 
     mass: float = 3.5                      # m [kg]
@@ -212,6 +215,8 @@ class VehicleParams(_Params):
     inertia: tuple[float, ...] = (0.06, 0.0, 0.0, 0.0, 0.06, 0.0, 0.0, 0.0, 0.11)  # J row-major [kg m^2]
     c_f: float = 3.9156e-3                 # thrust coefficient [N/Hz^2]
     c_tau_ratio: float = 0.015             # c_tau / c_f [m]
+    rotor_azimuth_offset: float = 0.0      # psi_0 [rad], azimuth of rotor 1 from x_B (0: on x_B; pi/6: Hexa-X)
+    rotor1_spin: int = 1                   # s: +1 rotor 1 counter-clockwise about z_P1 (drag -z_P1), -1 clockwise
     spin_min: float = 0.0                  # rotor spin-rate bounds [Hz]
     spin_max: float = 83.5
     area_lateral: float = 0.111            # A_l [m^2]
@@ -378,6 +383,10 @@ BOUNDS: dict[str, dict[str, Bound]] = {
                           lo_open=True, unit="Hz"),
         "area_lateral": Bound(0.0, 10.0, "a frontal area >= 0 of a vehicle at most 10 m wide", unit="m^2"),
         "area_upper": Bound(0.0, 10.0, "a frontal area >= 0 of a vehicle at most 10 m wide", unit="m^2"),
+        "rotor_azimuth_offset": Bound(-math.pi, math.pi, "an angle about z_B; +-pi covers every layout",
+                                      unit="rad"),
+        "rotor1_spin": Bound(why="the sign s of rotor 1's drag torque: +1 counter-clockwise, -1 clockwise",
+                             choices=(1, -1)),
         "drag_law": Bound(why="the two aerodynamic laws of the plant", choices=("paper", "quadratic")),
         "drag_coefficient": Bound(0.0, 5.0, "bluff bodies have C_d <= 2"),
         "gravity": Bound(0.0, 30.0, "positive, at most Jupiter's 24.8 m/s^2", lo_open=True, unit="m/s^2"),

@@ -1,4 +1,4 @@
-"""Scenarios as plain data (DESIGN.md section 6): reference, wind, sensing, timing, vehicle.
+"""Scenarios as plain data (DESIGN.md section 6): reference, wind, sensing, timing, vehicle, gains.
 
 A scenario is built from a nested dict whose sections override the defaults of
 :mod:`tedhr_fmu.params`; only what differs from the defaults needs to be written. The
@@ -8,6 +8,8 @@ bounded by :data:`tedhr_fmu.params.BOUNDS` (a string for a number, ``"false"`` f
 ``true`` for a mass are refused, naming the key, the type given and the allowed values).
 Every section is a parameter dataclass, so :meth:`Scenario.to_dict` (and with it a campaign's
 fingerprint) covers a new section without a list to keep.
+A :class:`~tedhr_fmu.profiles.Profile` given to :meth:`Scenario.from_dict`
+replaces the defaults of ``[vehicle]``, ``[fc]`` and ``[hc]``; the scenario's own keys still win.
 """
 
 from __future__ import annotations
@@ -16,8 +18,8 @@ import math
 from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from typing import Any
 
-from .params import (SEED_MAX, KpiParams, ParameterError, SensorParams, TimingParams, VehicleParams, WindParams,
-                     _kind, _Params)
+from .params import (SEED_MAX, FCGains, HCGains, KpiParams, ParameterError, SensorParams, TimingParams,
+                     VehicleParams, WindParams, _kind, _Params)
 from .references import SCHEDULES, Reference, make_reference
 
 
@@ -78,10 +80,18 @@ class Scenario:
     timing: TimingParams = field(default_factory=TimingParams)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     kpi: KpiParams = field(default_factory=KpiParams)
+    fc: FCGains = field(default_factory=FCGains)   # gains of the FC (a profile's or a scenario file's)
+    hc: HCGains = field(default_factory=HCGains)   # gains of HC and HC+ (rate_feedforward: the controller's)
+
+    def gains(self, controller: str) -> FCGains | HCGains:
+        """The gains this scenario flies ``controller`` ('fc', 'hc', 'hcplus') with."""
+        return self.fc if controller == "fc" else self.hc.replace(rate_feedforward=(controller == "hcplus"))
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], name: str | None = None) -> "Scenario":
+    def from_dict(cls, data: dict[str, Any], name: str | None = None, profile=None) -> "Scenario":
+        """``profile`` (a :class:`~tedhr_fmu.profiles.Profile`): its sections under the file's."""
         data = dict(data)
+        base = profile.sections() if profile is not None else {}
         top = {"name": data.pop("name", name or "custom"), "description": data.pop("description", "")}
         for key, value in top.items():
             if not isinstance(value, str):
@@ -94,6 +104,7 @@ class Scenario:
             section = data.get(key, {})
             if not isinstance(section, dict):
                 raise ParameterError(f"scenario section [{key}] must be a table of parameters")
+            section = {**base.get(key, {}), **section}
             try:
                 parts[key] = kind.from_dict(section)
             except ParameterError as exc:

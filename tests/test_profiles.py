@@ -30,7 +30,7 @@ rotor_azimuth_offset = 0.5235987755982988
 rotor1_spin = -1
 inertia = [0.0624, 0.0624, 0.0546]
 [fc]
-q_att = 3581.0
+q_att = 358.1
 q_omega = 14.93
 [hc]
 k_att = 760.8
@@ -64,7 +64,7 @@ def test_profile_values_and_layering_under_a_scenario(profile_file, tmp_path):
     sc = load_scenario("B", p)
     assert sc.vehicle.rotor_azimuth_offset == math.radians(30.0) and sc.vehicle.rotor1_spin == -1
     assert np.array_equal(sc.vehicle.J, np.diag([0.0624, 0.0624, 0.0546]))
-    assert sc.fc.q_att == 3581.0 and sc.fc.q_p == FCGains().q_p and sc.hc.k_rate == 74.14
+    assert sc.fc.q_att == 358.1 and sc.fc.q_p == FCGains().q_p and sc.hc.k_rate == 74.14
     assert sc.wind.w20 == 10.0  # the scenario's own settings stay
     assert sc.gains("hcplus").rate_feedforward and not sc.gains("hc").rate_feedforward
     # a scenario file's own [vehicle] / [fc] keys win over the profile's
@@ -82,7 +82,7 @@ def test_profile_values_and_layering_under_a_scenario(profile_file, tmp_path):
     ("[fc]\nq_att = -1.0\n", r"\[fc\] q_att = -1.0 is out of range"),
     ("[vehicle]\nrotor_azimuth_offset = 4.0\n", r"\[vehicle\] rotor_azimuth_offset = 4.0 is out of range; allowed "
                                                 r"\[-3.14"),
-    ("[vehicle]\nrotor1_spin = 0\n", r"\[vehicle\] rotor1_spin = 0; allowed \+1 or -1"),
+    ("[vehicle]\nrotor1_spin = 0\n", r"\[vehicle\] rotor1_spin = 0; allowed one of 1, -1"),
     ("[hc]\nrate_feedforward = true\n", r"rate_feedforward is chosen by the controller"),
     ("[wind]\nw20 = 3.0\n", r"unknown section\(s\) \['wind'\]; a profile has \[vehicle\], \[fc\] and \[hc\]"),
     ("[vehicle\n", r"bad TOML in profile file"),
@@ -142,7 +142,7 @@ def test_run_json_records_the_profile(profile_file, tmp_path):
               "--profile", str(profile_file), "--out", str(out))
     assert r.returncode == 0, r.stderr
     rec = json.loads((out / "run.json").read_text())["profile"]
-    assert rec["name"] == "turned" and rec["vehicle"]["rotor1_spin"] == -1 and rec["fc"]["q_att"] == 3581.0
+    assert rec["name"] == "turned" and rec["vehicle"]["rotor1_spin"] == -1 and rec["fc"]["q_att"] == 358.1
     assert rec["vehicle"]["inertia"] == [0.0624, 0.0, 0.0, 0.0, 0.0624, 0.0, 0.0, 0.0, 0.0546]
 
 
@@ -155,7 +155,7 @@ def test_campaign_fingerprint_holds_the_profile(profile_file, tmp_path, capsys):
     assert "warning: scenario A asks for an infeasible wrench at t = 50.87 s in segment 6" in capsys.readouterr().err
     run_campaign(cfg, 1, 3, tmp_path, workers=1, overrides={"duration": 0.5}, quiet=True,
                  profile=load_profile(str(profile_file)))
-    with pytest.raises(StoreError, match=r"'hc-A' .* different settings \(.*profile.* changed\)"):
+    with pytest.raises(StoreError, match=r"'hc-A' .* different settings \(.*profile\.vehicle\.rotor1_spin: -1 -> 1"):
         run_campaign(cfg, 1, 3, tmp_path, workers=1, overrides={"duration": 0.5}, quiet=True,
                      profile=load_profile("legacy-design"))
 
@@ -198,7 +198,7 @@ def test_export_ssp_binds_the_profile(profile_file, tmp_path):
     assert r.returncode == 0, r.stderr
     got = ssp.read_parameters(out)
     assert got["plant"]["rotor1_spin"] == -1 and got["plant"]["inertia[9]"] == 0.0546
-    assert got["controller"]["q_att"] == 3581.0 and got["controller"]["q_p"] == 50.0  # --param wins
+    assert got["controller"]["q_att"] == 358.1 and got["controller"]["q_p"] == 50.0  # --param wins
     assert "k_att" not in got["controller"] and "q_att" not in got["plant"]
 
 
@@ -209,7 +209,7 @@ def test_bridge_takes_the_profile(profile_file):
                     p.fc_gains(), p.hc_gains())
     try:
         assert bridge.vehicle == p.vehicle_params()
-        assert bridge.params["FC_Q_ATT"] == 3581.0 and bridge.params.by_name["FC_Q_ATT"].default == 3581.0
+        assert bridge.params["FC_Q_ATT"] == 358.1 and bridge.params.by_name["FC_Q_ATT"].default == 358.1
         assert bridge.params["HC_K_ATT"] == 760.8 and bridge.params["TEDHR_ROT1_DIR"] == -1.0
         assert bridge.controller.impl.gains == p.fc_gains()
     finally:

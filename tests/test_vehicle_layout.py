@@ -76,6 +76,8 @@ def test_bridge_layout_parameters(tmp_path):
         st.set("TEDHR_ROT_AZ", 4.0)
     st.set("TEDHR_ROT_AZ", LAYOUT["rotor_azimuth_offset"])
     st.set("TEDHR_ROT1_DIR", -1)
+    assert st.flush()  # the writer thread has written the file
+    st.close()
     assert json.loads(path.read_text()) == {"TEDHR_ROT1_DIR": -1.0, "TEDHR_ROT_AZ": LAYOUT["rotor_azimuth_offset"]}
     bridge = Bridge(BridgeConfig(endpoints=("udpout:127.0.0.1:9",), params_file=str(path)))
     try:

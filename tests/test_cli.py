@@ -184,15 +184,17 @@ def test_bad_scenario_values_are_messages(tmp_path, capsys, text, words):
     assert not (tmp_path / "x").exists()
 
 
-def test_out_that_is_not_a_results_folder(tmp_path):
+def test_out_that_is_not_a_results_folder(tmp_path, capsys):
+    from orchestrator.cli import main
     f = tmp_path / "file"
     f.write_text("x")
-    r = tedhr("run", "--config", "hc-hover", *CORE, "--out", str(f))
-    assert r.returncode == 2 and "is a file" in r.stderr and "Traceback" not in r.stderr
+    assert main(["run", "--config", "hc-hover", *CORE, "--out", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "is a file" in err and "Traceback" not in err
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "notes.txt").write_text("keep")
-    r = tedhr("run", "--config", "hc-hover", *CORE, "--out", str(tmp_path / "mine"))
-    assert r.returncode == 2 and "folder of other files" in r.stderr
+    assert main(["run", "--config", "hc-hover", *CORE, "--out", str(tmp_path / "mine")]) == 2
+    assert "folder of other files" in capsys.readouterr().err
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
 
 

@@ -99,6 +99,18 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def check_results_folder(out: Path, marker: str) -> Path:
+    """``out`` as an absolute path if :func:`staged_folder` may replace it (missing, empty or holding
+    ``marker``), else :class:`ResultsFolderError`: checked before the flights, not after them."""
+    out = Path(os.path.abspath(out))
+    if out.exists() and not out.is_dir():
+        raise ResultsFolderError(f"--out {out} is a file, not a folder; choose a folder path")
+    if out.is_dir() and any(out.iterdir()) and not (out / marker).is_file():
+        raise ResultsFolderError(f"--out {out} is a folder of other files (no {marker}); results replace the "
+                                 "folder as a whole, so choose a new or empty folder")
+    return out
+
+
 @contextmanager
 def staged_folder(out: Path, marker: str) -> Iterator[Path]:
     """A fresh hidden folder to write results into; on success it replaces ``out`` as a whole.
@@ -107,12 +119,7 @@ def staged_folder(out: Path, marker: str) -> Iterator[Path]:
     else (a file, a folder of other files) is refused, never replaced. On an exception the
     staged folder is removed and ``out`` stays as it was.
     """
-    out = Path(os.path.abspath(out))
-    if out.exists() and not out.is_dir():
-        raise ResultsFolderError(f"--out {out} is a file, not a folder; choose a folder path")
-    if out.is_dir() and any(out.iterdir()) and not (out / marker).is_file():
-        raise ResultsFolderError(f"--out {out} is a folder of other files (no {marker}); results replace the "
-                                 "folder as a whole, so choose a new or empty folder")
+    out = check_results_folder(out, marker)
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)

@@ -30,7 +30,7 @@ from tedhr_fmu.scenarios import Scenario
 
 from .configs import DEFAULT_RUN, PAPER_TABLE, Config, parse_config
 from .progress import Progress
-from .results import file_name, kpi_table, staged_folder, write_json, write_series_csv
+from .results import check_results_folder, file_name, kpi_table, staged_folder, write_json, write_series_csv
 from .scenarios import ScenarioError, builtin_names, load_scenario
 
 BACKENDS = ("fmu", "core")
@@ -77,6 +77,8 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
         quiet: bool = False, as_json: bool = False, plots: bool = True, fmu_dir: Path | None = None,
         hil: str | None = None) -> dict:
     scenarios = {c.name: apply_overrides(load_scenario(c.scenario), **overrides) for c in configs}
+    if out is not None:
+        check_results_folder(Path(out), "run.json")  # before the flights, not after them
     results: dict[str, FlightResult] = {}
     for c in configs:
         bar = Progress(c.name, quiet=quiet or as_json)

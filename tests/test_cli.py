@@ -127,10 +127,10 @@ CORE = ["--backend", "core", "--duration", "1", "--no-plots", "--quiet"]
 
 def test_reused_out_holds_only_the_last_run(tmp_path):
     """Before: a reused --out kept the CSVs of the earlier run's other configurations."""
+    from orchestrator.cli import main
     out = tmp_path / "o"
-    assert tedhr("run", "--config", "fc-A", *CORE, "--out", str(out)).returncode == 0
-    r = tedhr("run", "--config", "hc-hover", *CORE, "--out", str(out))
-    assert r.returncode == 0, r.stderr
+    assert main(["run", "--config", "fc-A", *CORE, "--out", str(out)]) == 0
+    assert main(["run", "--config", "hc-hover", *CORE, "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["hc-hover.csv", "kpis.json", "run.json"]
     assert list(json.loads((out / "kpis.json").read_text())) == ["hc-hover"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]  # no staging folder left
@@ -141,9 +141,9 @@ def test_config_with_a_path_writes_only_inside_out(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     (elsewhere / "s.toml").write_text('[reference]\nattitude = "level"\nradius = 0.0\n')
+    from orchestrator.cli import main
     out = tmp_path / "o"
-    r = tedhr("run", "--config", f"hc-{elsewhere / 's.toml'}", *CORE, "--out", str(out))
-    assert r.returncode == 0, r.stderr
+    assert main(["run", "--config", f"hc-{elsewhere / 's.toml'}", *CORE, "--out", str(out)]) == 0
     assert sorted(p.name for p in elsewhere.iterdir()) == ["s.toml"]
     csvs = list(out.glob("*.csv"))
     assert len(csvs) == 1 and csvs[0].parent == out
@@ -155,8 +155,9 @@ def test_run_json_records_the_whole_scenario(tmp_path):
     """Before: run.json had no [vehicle] (nor anything not listed by hand)."""
     toml = tmp_path / "heavy.toml"
     toml.write_text("[vehicle]\nmass = 3.7\n[timing]\nmax_step = 0.0025\n")
+    from orchestrator.cli import main
     out = tmp_path / "o"
-    assert tedhr("run", "--scenario", str(toml), "--controller", "hc", *CORE, "--out", str(out)).returncode == 0
+    assert main(["run", "--scenario", str(toml), "--controller", "hc", *CORE, "--out", str(out)]) == 0
     sc = json.loads((out / "run.json").read_text())["scenarios"]["hc-heavy"]
     assert sc["vehicle"]["mass"] == 3.7 and sc["timing"]["max_step"] == 0.0025
     from tedhr_fmu.scenarios import Scenario

@@ -32,7 +32,7 @@ from tedhr_fmu.scenarios import Scenario
 
 from .configs import DEFAULT_RUN, PAPER_TABLE, Config, parse_config
 from .progress import Progress
-from .results import file_name, kpi_table, staged_folder, write_json, write_series_csv
+from .results import check_results_folder, file_name, kpi_table, staged_folder, write_json, write_series_csv
 from .scenarios import ScenarioError, builtin_names, load_scenario
 
 BACKENDS = ("fmu", "core")
@@ -83,6 +83,8 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
     scenarios = {c.name: apply_overrides(load_scenario(c.scenario, profile), **overrides) for c in configs}
     for line in feasibility_warnings({Path(c.scenario).stem: scenarios[c.name] for c in configs}):
         print(f"tedhr run: warning: {line}", file=sys.stderr)
+    if out is not None:
+        check_results_folder(Path(out), "run.json")  # before the flights, not after them
     results: dict[str, FlightResult] = {}
     for c in configs:
         bar = Progress(c.name, quiet=quiet or as_json)

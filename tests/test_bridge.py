@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_bridge_helpers import HOME_ALT, BridgeThread, Gcs, M, free_port, mode_of  # noqa: E402
+from test_bridge_helpers import HOME_ALT, Gcs, M, bridge_gcs, free_port, mode_of  # noqa: E402,F401
 
 from mavlink_bridge import flight as fl  # noqa: E402
 from mavlink_bridge.frames import (Home, enu_to_ned, euler_ned, flu_to_frd, ned_to_enu, quat_enu_to_ned,  # noqa: E402
@@ -133,23 +133,6 @@ def test_param_store_validates_through_core(tmp_path):
 
 
 # ---------------------------------------------------------------- over UDP
-@pytest.fixture
-def bridge_gcs(tmp_path):
-    made = []
-
-    def make(speed=5.0, key=None, gcs_key=None, **cfg):
-        cfg.setdefault("params_file", str(tmp_path / "params.json"))
-        bt = BridgeThread(speed=speed, signing_key=key, **cfg).__enter__()
-        g = Gcs(bt.gcs_port, key=gcs_key)
-        made.append((bt, g))
-        return bt, g
-
-    yield make
-    for bt, g in made:
-        g.close()
-        bt.__exit__(None, None, None)
-
-
 def test_discovery_and_identity(bridge_gcs):
     bt, g = bridge_gcs()
     hb = g.wait_heartbeat()

@@ -16,28 +16,12 @@ import sys
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_bridge_helpers import HOME_ALT, BridgeThread, Gcs, M  # noqa: E402
+from test_bridge_helpers import HOME_ALT, M, bridge_gcs  # noqa: E402,F401 (bridge_gcs: a fixture)
 
 from mavlink_bridge import flight as fl  # noqa: E402
 from mavlink_bridge.frames import Home  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
-
-
-@pytest.fixture
-def bridge_gcs():
-    made = []
-
-    def make(speed=5.0, **cfg):
-        bt = BridgeThread(speed=speed, **cfg).__enter__()
-        g = Gcs(bt.gcs_port)
-        made.append((bt, g))
-        return bt, g
-
-    yield make
-    for bt, g in made:
-        g.close()
-        bt.__exit__(None, None, None)
 
 
 def _as_int32(wire: float) -> int:
@@ -97,29 +81,8 @@ def _upload(g, items, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
 
 
 def test_mission_complete_and_speed_item(bridge_gcs):
-    bt, g = bridge_gcs()
-    g.wait_heartbeat()
-    lat, lon, _ = Home().enu_to_geodetic([0.0, 2.0, 0.0])
-    nan = math.nan
-    items = [(None, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, 0, 0, 1.0),
-             (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.4, -1, 0, 0, 0, 0),
-             (None, M.MAV_CMD_NAV_WAYPOINT, 0, 0.2, 0, nan, int(lat * 1e7), int(lon * 1e7), 1.0)]
-    ack = _upload(g, items)
-    assert ack.type == M.MAV_MISSION_ACCEPTED
-    assert [it.kind for it in bt.bridge.flight.mission] == ["takeoff", "speed", "waypoint"]
-    assert g.recv("MISSION_CURRENT", 3).mission_state == M.MISSION_STATE_NOT_STARTED
-    assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-    assert g.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
-    done = g.recv("MISSION_CURRENT", 40, lambda m: m.mission_state == M.MISSION_STATE_COMPLETE)
-    assert done is not None and done.seq == 2 and done.total == 3  # PX4: COMPLETE after the last item
-    assert abs(g.last["LOCAL_POSITION_NED"].x - 2.0) < 0.25
-    assert bt.bridge.flight.mode == fl.HOLD and bt.bridge.flight.mission_done
-    # the mission's speed ends with it: the shaping bound is the parameter again
-    assert bt.bridge.flight.ref.position.limits.v_max[0] == bt.bridge.params["MPC_XY_VEL_MAX"]
-    assert g.recv("MISSION_CURRENT", 3).mission_state == M.MISSION_STATE_COMPLETE  # and stays so
-
-
-def test_speed_item_bounds_the_leg(bridge_gcs):
+    """DO_CHANGE_SPEED in MAV_FRAME_MISSION accepted and honoured on the next leg; MISSION_CURRENT
+    goes NOT_STARTED -> ACTIVE -> COMPLETE (PX4), and stays COMPLETE."""
     bt, g = bridge_gcs()
     g.wait_heartbeat()
     lat, lon, _ = Home().enu_to_geodetic([0.0, 3.0, 0.0])
@@ -128,17 +91,27 @@ def test_speed_item_bounds_the_leg(bridge_gcs):
              (M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.4, -1, 0, 0, 0, 0),
              (None, M.MAV_CMD_NAV_WAYPOINT, 0, 0.2, 0, nan, int(lat * 1e7), int(lon * 1e7), 1.0)]
     assert _upload(g, items).type == M.MAV_MISSION_ACCEPTED
+    assert [it.kind for it in bt.bridge.flight.mission] == ["takeoff", "speed", "waypoint"]
+    assert g.recv("MISSION_CURRENT", 3).mission_state == M.MISSION_STATE_NOT_STARTED
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert g.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
-    vmax = 0.0
+    vmax, states = 0.0, []
     while True:
         m = g.recv(["LOCAL_POSITION_NED", "MISSION_CURRENT"], 40)
         assert m is not None
         if m.get_type() == "LOCAL_POSITION_NED":
             vmax = max(vmax, math.hypot(m.vx, m.vy))
-        elif m.mission_state == M.MISSION_STATE_COMPLETE:
-            break
+        else:
+            states.append(m.mission_state)
+            if m.mission_state == M.MISSION_STATE_COMPLETE:
+                break
+    assert M.MISSION_STATE_ACTIVE in states and m.seq == 2 and m.total == 3
     assert 0.35 < vmax <= 0.4 * 1.03, vmax
+    assert abs(g.last["LOCAL_POSITION_NED"].x - 3.0) < 0.25
+    assert bt.bridge.flight.mode == fl.HOLD and bt.bridge.flight.mission_done
+    # the mission's speed ends with it: the shaping bound is the parameter again
+    assert bt.bridge.flight.ref.position.limits.v_max[0] == bt.bridge.params["MPC_XY_VEL_MAX"]
+    assert g.recv("MISSION_CURRENT", 3).mission_state == M.MISSION_STATE_COMPLETE  # and stays so
 
 
 def test_wpl_file_with_home_row_uploads_and_flies(bridge_gcs, tmp_path):

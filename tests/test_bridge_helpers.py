@@ -11,6 +11,8 @@ import socket
 import threading
 import time
 
+import pytest
+
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
@@ -153,4 +155,24 @@ def mode_of(hb) -> tuple[int, int]:
     return decode_custom_mode(hb.custom_mode)
 
 
-__all__ = ["BridgeThread", "Gcs", "free_port", "mode_of", "M", "HOME_ALT"]
+@pytest.fixture
+def bridge_gcs(tmp_path):
+    """``make(speed=5, key=None, gcs_key=None, **BridgeConfig fields) -> (BridgeThread, Gcs)``: a
+    running bridge (parameter file in tmp_path unless given) and a GCS on its endpoint, both
+    closed after the test. Test modules import this fixture."""
+    made = []
+
+    def make(speed=5.0, key=None, gcs_key=None, **cfg):
+        cfg.setdefault("params_file", str(tmp_path / "params.json"))
+        bt = BridgeThread(speed=speed, signing_key=key, **cfg).__enter__()
+        g = Gcs(bt.gcs_port, key=gcs_key)
+        made.append((bt, g))
+        return bt, g
+
+    yield make
+    for bt, g in made:
+        g.close()
+        bt.__exit__(None, None, None)
+
+
+__all__ = ["BridgeThread", "Gcs", "free_port", "mode_of", "M", "HOME_ALT", "bridge_gcs"]

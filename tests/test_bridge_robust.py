@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_bridge_helpers import HOME_ALT, BridgeThread, Gcs, M, free_port  # noqa: E402
+from test_bridge_helpers import HOME_ALT, BridgeThread, Gcs, M, bridge_gcs, free_port  # noqa: E402,F401
 
 from mavlink_bridge import flight as fl  # noqa: E402
 from mavlink_bridge.bridge import Bridge, BridgeConfig  # noqa: E402
@@ -29,23 +29,6 @@ from mavlink_bridge.parameters import ParamStore  # noqa: E402
 from tedhr_fmu.params import FCGains, HCGains  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
-
-
-@pytest.fixture
-def bridge_gcs(tmp_path):
-    made = []
-
-    def make(speed=5.0, **cfg):
-        cfg.setdefault("params_file", str(tmp_path / "params.json"))
-        bt = BridgeThread(speed=speed, **cfg).__enter__()
-        g = Gcs(bt.gcs_port)
-        made.append((bt, g))
-        return bt, g
-
-    yield make
-    for bt, g in made:
-        g.close()
-        bt.__exit__(None, None, None)
 
 
 def _takeoff(g, alt=1.0):

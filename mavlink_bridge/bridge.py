@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import gc
 import math
-import select
 import threading
 import time
 from dataclasses import dataclass, field

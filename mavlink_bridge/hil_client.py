@@ -20,7 +20,6 @@ increase; the client also remembers to restart the clock).
 from __future__ import annotations
 
 import os
-import select
 import sys
 import time
 

@@ -111,9 +111,8 @@ def test_controller_failure_in_flight_fails_safe(bridge_gcs):
     _takeoff(g)
     bad = HCGains()
     object.__setattr__(bad, "k_pp", 1e300)  # fault injection: a frozen dataclass, validation bypassed
-    with bt.bridge._lock:
+    with bt.bridge._lock:  # the next control step runs the bad controller
         bt.bridge.controller.configure("hc", FCGains(), bad)
-        bt.bridge.x = bt.bridge.x  # (no-op; the next step runs the bad controller)
     fs = g.recv("STATUSTEXT", 10, lambda m: "Failsafe: controller failure" in m.text)
     assert fs is not None and any("controller failed" in t for t in g.texts)
     assert bt.bridge.controller.gains.k_pp == HCGains().k_pp  # restored from the parameter store
@@ -121,8 +120,8 @@ def test_controller_failure_in_flight_fails_safe(bridge_gcs):
     assert g.wait_position(lambda m: abs(m.z + 1.0) < 0.05, 5) is not None  # holding, not falling
     assert g.wait_mode(fl.MAIN_AUTO, fl.SUB_LAND, 15) is not None
     assert g.wait_armed(False, 30) is not None
-    vz = [m.vz for m in [g.last["LOCAL_POSITION_NED"]]]
-    assert abs(vz[0]) < 0.1 and bt.thread.is_alive()
+    lp = g.recv("LOCAL_POSITION_NED", 3)
+    assert abs(lp.z) < 0.02 and abs(lp.vz) < 0.05 and bt.thread.is_alive()  # landed, not crashed
 
 
 def test_gain_that_would_destabilise_is_refused_in_flight(bridge_gcs):
@@ -139,8 +138,8 @@ def test_gain_that_would_destabilise_is_refused_in_flight(bridge_gcs):
         g.pump(0.3)
         assert any(f"{name} refused" in t for t in g.texts), (name, g.texts)
     assert g.wait_position(lambda m: abs(m.z + 1.0) < 0.03, 5) is not None
-    assert bt.bridge.params.flush()
-    assert "HC_K_PP" not in bt.bridge.params.path.read_text() if bt.bridge.params.path.exists() else True
+    assert bt.bridge.params["HC_K_PP"] == HCGains().k_pp and bt.bridge.controller.gains.k_att == HCGains().k_att
+    assert bt.bridge.params.flush() and not bt.bridge.params.path.exists()  # nothing was saved
 
 
 # ---------------------------------------------------------------- High 2: clamped packing

@@ -654,6 +654,9 @@ class Bridge:
         except Refused as e:
             self._statustext(M.MAV_SEVERITY_WARNING, str(e)[:50], link)
             result = M.MAV_RESULT_DENIED
+        except (ValueError, OverflowError) as e:  # a NaN or huge param where an integer is needed
+            self._statustext(M.MAV_SEVERITY_WARNING, f"command {cmd}: bad parameter ({e})"[:50], link)
+            result = M.MAV_RESULT_DENIED
         except _AlreadyAcked:
             return
         self._ack(link, m, cmd, result)

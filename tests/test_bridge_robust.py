@@ -386,3 +386,14 @@ def test_nan_mission_item_is_refused_with_invalid(bridge_gcs):
                                 0, 0, 0, math.nan, vals["x"], vals["y"], vals["z"])
         ack = g.recv("MISSION_ACK", 3)
         assert ack is not None and ack.type == M.MAV_MISSION_INVALID, field
+
+
+def test_command_with_nan_integer_parameter_is_denied(bridge_gcs):
+    """Same class as the NaN mission item: a NaN where a command needs an integer (a message id,
+    a base mode) raised inside the handler, so no COMMAND_ACK came and the client timed out."""
+    bt, g = bridge_gcs()
+    g.wait_heartbeat()
+    for cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL,
+                M.MAV_CMD_DO_SET_MODE):
+        assert g.command(cmd, math.nan, 1e6, 0) == M.MAV_RESULT_DENIED, cmd
+    assert g.command(M.MAV_CMD_DO_SET_MODE, 1e30, 4, 3) == M.MAV_RESULT_DENIED

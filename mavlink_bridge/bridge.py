@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import gc
 import math
-import select
 import threading
 import time
 from dataclasses import dataclass, field
@@ -658,6 +657,9 @@ class Bridge:
             result = self._execute(link, m, cmd, p, frame, wall)
         except Refused as e:
             self._statustext(M.MAV_SEVERITY_WARNING, str(e)[:50], link)
+            result = M.MAV_RESULT_DENIED
+        except (ValueError, OverflowError) as e:  # a NaN or huge param where an integer is needed
+            self._statustext(M.MAV_SEVERITY_WARNING, f"command {cmd}: bad parameter ({e})"[:50], link)
             result = M.MAV_RESULT_DENIED
         except _AlreadyAcked:
             return

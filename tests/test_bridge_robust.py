@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_bridge_helpers import HOME_ALT, BridgeThread, Gcs, M, free_port  # noqa: E402
+from test_bridge_helpers import HOME_ALT, BridgeThread, Gcs, M, bridge_gcs, free_port  # noqa: E402,F401
 
 from mavlink_bridge import flight as fl  # noqa: E402
 from mavlink_bridge.bridge import Bridge, BridgeConfig  # noqa: E402
@@ -29,23 +29,6 @@ from mavlink_bridge.parameters import ParamStore  # noqa: E402
 from tedhr_fmu.params import FCGains, HCGains  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
-
-
-@pytest.fixture
-def bridge_gcs(tmp_path):
-    made = []
-
-    def make(speed=5.0, **cfg):
-        cfg.setdefault("params_file", str(tmp_path / "params.json"))
-        bt = BridgeThread(speed=speed, **cfg).__enter__()
-        g = Gcs(bt.gcs_port)
-        made.append((bt, g))
-        return bt, g
-
-    yield make
-    for bt, g in made:
-        g.close()
-        bt.__exit__(None, None, None)
 
 
 def _takeoff(g, alt=1.0):
@@ -128,9 +111,8 @@ def test_controller_failure_in_flight_fails_safe(bridge_gcs):
     _takeoff(g)
     bad = HCGains()
     object.__setattr__(bad, "k_pp", 1e300)  # fault injection: a frozen dataclass, validation bypassed
-    with bt.bridge._lock:
+    with bt.bridge._lock:  # the next control step runs the bad controller
         bt.bridge.controller.configure("hc", FCGains(), bad)
-        bt.bridge.x = bt.bridge.x  # (no-op; the next step runs the bad controller)
     fs = g.recv("STATUSTEXT", 10, lambda m: "Failsafe: controller failure" in m.text)
     assert fs is not None and any("controller failed" in t for t in g.texts)
     assert bt.bridge.controller.gains.k_pp == HCGains().k_pp  # restored from the parameter store
@@ -138,8 +120,8 @@ def test_controller_failure_in_flight_fails_safe(bridge_gcs):
     assert g.wait_position(lambda m: abs(m.z + 1.0) < 0.05, 5) is not None  # holding, not falling
     assert g.wait_mode(fl.MAIN_AUTO, fl.SUB_LAND, 15) is not None
     assert g.wait_armed(False, 30) is not None
-    vz = [m.vz for m in [g.last["LOCAL_POSITION_NED"]]]
-    assert abs(vz[0]) < 0.1 and bt.thread.is_alive()
+    lp = g.recv("LOCAL_POSITION_NED", 3)
+    assert abs(lp.z) < 0.02 and abs(lp.vz) < 0.05 and bt.thread.is_alive()  # landed, not crashed
 
 
 def test_gain_that_would_destabilise_is_refused_in_flight(bridge_gcs):
@@ -156,8 +138,8 @@ def test_gain_that_would_destabilise_is_refused_in_flight(bridge_gcs):
         g.pump(0.3)
         assert any(f"{name} refused" in t for t in g.texts), (name, g.texts)
     assert g.wait_position(lambda m: abs(m.z + 1.0) < 0.03, 5) is not None
-    assert bt.bridge.params.flush()
-    assert "HC_K_PP" not in bt.bridge.params.path.read_text() if bt.bridge.params.path.exists() else True
+    assert bt.bridge.params["HC_K_PP"] == HCGains().k_pp and bt.bridge.controller.gains.k_att == HCGains().k_att
+    assert bt.bridge.params.flush() and not bt.bridge.params.path.exists()  # nothing was saved
 
 
 # ---------------------------------------------------------------- High 2: clamped packing
@@ -404,3 +386,14 @@ def test_nan_mission_item_is_refused_with_invalid(bridge_gcs):
                                 0, 0, 0, math.nan, vals["x"], vals["y"], vals["z"])
         ack = g.recv("MISSION_ACK", 3)
         assert ack is not None and ack.type == M.MAV_MISSION_INVALID, field
+
+
+def test_command_with_nan_integer_parameter_is_denied(bridge_gcs):
+    """Same class as the NaN mission item: a NaN where a command needs an integer (a message id,
+    a base mode) raised inside the handler, so no COMMAND_ACK came and the client timed out."""
+    bt, g = bridge_gcs()
+    g.wait_heartbeat()
+    for cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL,
+                M.MAV_CMD_DO_SET_MODE):
+        assert g.command(cmd, math.nan, 1e6, 0) == M.MAV_RESULT_DENIED, cmd
+    assert g.command(M.MAV_CMD_DO_SET_MODE, 1e30, 4, 3) == M.MAV_RESULT_DENIED

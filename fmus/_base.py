@@ -70,6 +70,7 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 
 import tedhr_fmu
 
+from tedhr_fmu._checks import all_finite
 from tedhr_fmu.params import TimingParams
 
 from . import fmu_state
@@ -416,8 +417,7 @@ class TedhrSlave(Fmi2Slave):
 
     def _check_outputs(self, when: str) -> None:
         """No output that is not finite leaves the FMU with fmi2OK (e.g. a start velocity of 1e308)."""
-        block = self._out_block
-        if block.size and not np.isfinite(block).all():
+        if not all_finite(self._out_block):  # jitted: a numpy reduction per step costs more
             for name, arr in self._out.items():
                 bad = np.flatnonzero(~np.isfinite(arr))
                 if bad.size:

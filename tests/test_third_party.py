@@ -34,7 +34,7 @@ def packages(tmp_path_factory):
     fmus_dir = tmp_path_factory.mktemp("fmus")
     build_all(fmus_dir)
     out = tmp_path_factory.mktemp("ssp")
-    return {c: ssp.export_ssp(c, out / f"{c}.ssp", fmu_dir=fmus_dir) for c in ("hc", "hcplus")}
+    return {c: ssp.export_ssp(c, out / f"{c}.ssp", fmu_dir=fmus_dir) for c in ("hc", "hcplus", "fc")}
 
 
 def _load(path):
@@ -102,3 +102,32 @@ def test_reinstantiation_after_the_importer_deleted_its_unzip_folder(packages, t
     ''')
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert "THREE RUNS OK" in proc.stdout, proc.stdout[-2000:] + proc.stderr[-3000:]
+
+
+_MISSING = r"""
+import os, sys
+sys.modules["control"] = None  # as if python-control were not installed
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+log_output_level(CosimLogLevel.WARNING)
+try:
+    CosimExecution.from_ssp_file(sys.argv[1])
+    print("LOADED")
+except Exception as e:
+    print("FAILED", e)
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+def test_libcosim_names_a_missing_requirement(packages, tmp_path):
+    """Without python-control, libcosim's own error is still "Unable to create execution from path",
+    but the FMU's log message, which libcosim prints, names the package and how to install it."""
+    import os
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-c", _MISSING, str(packages["fc"])], capture_output=True, text=True,
+                          timeout=300, cwd=str(tmp_path), env=dict(os.environ, TEDHR_FMU_CACHE=str(tmp_path / "c")))
+    text = proc.stdout + proc.stderr
+    assert "FAILED" in proc.stdout, text[-2000:]
+    assert "TedhrFC needs the Python package(s) 'control'" in text and "pip install control" in text, text[-2000:]

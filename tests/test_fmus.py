@@ -823,7 +823,7 @@ def test_each_fmu_imports_only_what_its_manifest_requires(built, model, tmp_path
 
 def test_a_missing_requirement_is_named_in_the_log(built, tmp_path):
     """Without python-control, TedhrReference and TedhrHC still run; TedhrFC refuses to instantiate
-    with a log message naming the package (libcosim shows no more than that it failed)."""
+    with a log message naming the package (what libcosim prints, tests/test_third_party.py)."""
     for model in ("TedhrReference", "TedhrHC"):
         assert _fresh_host(built[model], tmp_path, blocked=("control",))["ok"]
     got = _fresh_host(built["TedhrFC"], tmp_path, blocked=("control",))

@@ -554,12 +554,12 @@ class TedhrSlave(Fmi2Slave):
                 "time": float(self.time), "phase": self._phase, "initialized": bool(self._initialized),
                 "warned": sorted(self._warned), "core": _copy_tree(self._core_state())}
 
-    def _restore(self, tree: dict[str, Any]) -> None:
+    def _restore(self, tree: dict[str, Any], rollback: bool = True) -> None:
         """Apply a state tree of this FMU's structure: parameters, a rebuild of the core objects, their
         states, then inputs, outputs and time; on any failure the previous state is put back."""
         if tree.get("phase") not in ("instantiated", "init", "step", "terminated"):
             raise FmuError(f"FMU state with an unknown phase {tree.get('phase')!r}")
-        before = self._state_tree()
+        before = self._state_tree() if rollback else None
         try:
             for k, v in tree["params"].items():
                 kind = self._param_kind[k]
@@ -574,8 +574,8 @@ class TedhrSlave(Fmi2Slave):
             self._phase, self._initialized = tree["phase"], bool(tree["initialized"])
             self._warned = set(tree["warned"])
         except Exception:
-            if tree is not before:
-                self._restore(before)
+            if before is not None:
+                self._restore(before, rollback=False)
             raise
 
     def _get_fmu_state(self):

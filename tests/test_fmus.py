@@ -848,3 +848,27 @@ def test_numba_cache_survives_new_extractions(built, tmp_path):
     first, second = run(), run()
     assert "[cache] data saved" in first  # compiled once ...
     assert "[cache] data loaded" in second and "[cache] data saved" not in second  # ... and reused
+
+
+def test_a_state_with_a_bad_value_is_refused_and_the_fmu_keeps_its_own(built):
+    """Well-formed state bytes with a value the model refuses (mass = -1): fmi2SetFMUstate fails
+    naming it, and the instance goes on from the state it had (same step result as an untouched one)."""
+    from fmus import fmu_state
+    f = Loaded(built["TedhrPlant"])
+    try:
+        f.init(p_start=[0.0, 0.0, 2.0])
+        f.step(0.01)
+        blob = f.fmu.serializeFMUstate(f.fmu.getFMUstate())
+        tree, guid, model = fmu_state.decode(blob, None, None)
+        tree["params"]["mass"] = -1.0
+        tree["time"] = 123.0
+        bad = f.fmu.deSerializeFMUstate(fmu_state.encode(tree, guid, model))
+        with pytest.raises(FMICallException):
+            f.fmu.setFMUstate(bad)
+        assert "mass" in _errors(f), f.logs
+        before = f.get("p", 3)
+        f.step(0.01)  # at the FMU's own time 0.01, not the state's 123 s
+        after = f.get("p", 3)
+        assert after[2] < before[2] < 2.0
+    finally:
+        f.close()

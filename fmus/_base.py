@@ -70,6 +70,7 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 
 import tedhr_fmu
 
+from tedhr_fmu._checks import all_finite
 from tedhr_fmu.params import TimingParams
 
 from . import fmu_state
@@ -439,8 +440,7 @@ class TedhrSlave(Fmi2Slave):
 
     def _check_outputs(self, when: str) -> None:
         """No output that is not finite leaves the FMU with fmi2OK (e.g. a start velocity of 1e308)."""
-        block = self._out_block
-        if block.size and not np.isfinite(block).all():
+        if not all_finite(self._out_block):  # jitted: a numpy reduction per step costs more
             for name, arr in self._out.items():
                 bad = np.flatnonzero(~np.isfinite(arr))
                 if bad.size:
@@ -577,12 +577,12 @@ class TedhrSlave(Fmi2Slave):
                 "time": float(self.time), "phase": self._phase, "initialized": bool(self._initialized),
                 "warned": sorted(self._warned), "core": _copy_tree(self._core_state())}
 
-    def _restore(self, tree: dict[str, Any]) -> None:
+    def _restore(self, tree: dict[str, Any], rollback: bool = True) -> None:
         """Apply a state tree of this FMU's structure: parameters, a rebuild of the core objects, their
         states, then inputs, outputs and time; on any failure the previous state is put back."""
         if tree.get("phase") not in ("instantiated", "init", "step", "terminated"):
             raise FmuError(f"FMU state with an unknown phase {tree.get('phase')!r}")
-        before = self._state_tree()
+        before = self._state_tree() if rollback else None
         try:
             for k, v in tree["params"].items():
                 kind = self._param_kind[k]
@@ -597,8 +597,8 @@ class TedhrSlave(Fmi2Slave):
             self._phase, self._initialized = tree["phase"], bool(tree["initialized"])
             self._warned = set(tree["warned"])
         except Exception:
-            if tree is not before:
-                self._restore(before)
+            if before is not None:
+                self._restore(before, rollback=False)
             raise
 
     def _get_fmu_state(self):

@@ -19,12 +19,15 @@ import sqlite3
 import sys
 import time
 import zlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from tedhr_fmu import __version__
+from tedhr_fmu.params import VehicleParams
 from tedhr_fmu.profiles import Profile, ProfileError, load_profile
+from tedhr_fmu.scenarios import Scenario
 
 from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
 from .progress import Progress
@@ -45,10 +48,34 @@ def flight_seed(campaign_seed: int, config: str, index: int) -> int:
     return int(ss.generate_state(1, np.uint32)[0] >> np.uint32(2))
 
 
-def fly_one(controller: str, scenario, seed: int, backend: str, fmu_dir: str | None) -> tuple[dict, float]:
+@dataclass(frozen=True)
+class Flights:
+    """The flights of one configuration: stored under ``name``, flight i seeded with
+    ``flight_seed(campaign seed, seed_name, i)``, ``controller`` on ``scenario``; ``model`` is the vehicle
+    the controller is built for when it differs from the plant's. A campaign's seed_name is its name; a
+    sweep's cells share their controller-scenario's (common random numbers: cells differ only in the
+    swept values, and the cell of the campaign's values is the campaign's)."""
+
+    name: str
+    controller: str
+    scenario: Scenario
+    seed_name: str
+    model: VehicleParams | None = None
+
+
+def check_counts(runs: int, workers: int | None) -> None:
+    if runs < 1:
+        raise CampaignError(f"--runs {runs}: a campaign needs at least one flight per configuration")
+    if workers is not None and workers < 1:
+        raise CampaignError(f"--workers {workers}: need at least one worker")
+
+
+def fly_one(controller: str, scenario, seed: int, backend: str, fmu_dir: str | None,
+            model: VehicleParams | None = None) -> tuple[dict, float]:
     """Task run on a worker: one seeded flight, its KPIs and its wall time."""
     t0 = time.perf_counter()
-    result = fly(controller, scenario.with_seed(seed), backend, None, Path(fmu_dir) if fmu_dir else None)
+    result = fly(controller, scenario.with_seed(seed), backend, None, Path(fmu_dir) if fmu_dir else None,
+                 model=model)
     return result.kpis.to_dict(), time.perf_counter() - t0
 
 
@@ -131,10 +158,7 @@ def _client(workers: int | None, scheduler: str | None):
 def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers: int | None = None,
                  scheduler: str | None = None, backend: str = "core", overrides: dict | None = None,
                  fmu_dir: str | None = None, quiet: bool = False, profile: Profile | None = None) -> dict:
-    if runs < 1:
-        raise CampaignError(f"--runs {runs}: a campaign needs at least one flight per configuration")
-    if workers is not None and workers < 1:
-        raise CampaignError(f"--workers {workers}: need at least one worker")
+    check_counts(runs, workers)
     overrides = overrides or {}
     profile = profile or load_profile()
     scenarios = {c.name: apply_overrides(load_scenario(c.scenario, profile), **overrides) for c in configs}
@@ -144,13 +168,8 @@ def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers
     store = Store(Path(out) / "store.sqlite")
     sweep_temporaries(Path(out))  # half-written tables of a killed campaign
     try:
-        for c in configs:
-            store.register(c.name, {"controller": c.controller, "backend": backend, "version": __version__,
-                                    "campaign_seed": seed, "scenario": _scenario_dict(scenarios[c.name]),
-                                    "profile": profile.to_dict()})
-        todo = [(c, i) for c in configs for i in sorted(set(range(runs)) - store.done(c.name))]
-        if todo:
-            _execute(store, todo, scenarios, seed, backend, fmu_dir, workers, scheduler, quiet)
+        fly_missing(store, [Flights(c.name, c.controller, scenarios[c.name], c.name) for c in configs], runs, seed,
+                    backend, profile, fmu_dir, workers, scheduler, quiet)
         table = {c.name: summarise(store.rows(c.name, runs)) for c in configs}
         out = Path(out)
         atomic_write(out / "table.md", lambda f: f.write(table_markdown(table)))
@@ -162,23 +181,41 @@ def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers
         store.close()
 
 
-def _execute(store, todo, scenarios, seed, backend, fmu_dir, workers, scheduler, quiet) -> None:
+def fly_missing(store: Store, groups: list[Flights], runs: int, seed: int, backend: str, profile: Profile,
+                fmu_dir: str | None, workers: int | None, scheduler: str | None, quiet: bool,
+                label: str = "campaign") -> None:
+    """Register every configuration (refused if the store holds it with other settings), then fly
+    the flights among the first ``runs`` of each that the store does not hold yet."""
+    for g in groups:
+        fingerprint = {"controller": g.controller, "backend": backend, "version": __version__,
+                       "campaign_seed": seed, "scenario": _scenario_dict(g.scenario), "profile": profile.to_dict()}
+        if g.seed_name != g.name:
+            fingerprint["seed_name"] = g.seed_name
+        if g.model is not None:
+            fingerprint["controller_model"] = g.model.to_dict()
+        store.register(g.name, fingerprint)
+    todo = [(g, i) for g in groups for i in sorted(set(range(runs)) - store.done(g.name))]
+    if todo:
+        _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, label)
+
+
+def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, label) -> None:
     from dask.distributed import as_completed
     from .worker_plugin import FreeFmusAtClose
     client, cluster = _client(workers, scheduler)
     client.register_plugin(FreeFmusAtClose())
-    bar = Progress("campaign", quiet=quiet, delay=0.0, total=len(todo))
+    bar = Progress(label, quiet=quiet, delay=0.0, total=len(todo))
     left = {}  # flights still to come per configuration: a line when one is complete
-    for c, _ in todo:
-        left[c.name] = left.get(c.name, 0) + 1
+    for g, _ in todo:
+        left[g.name] = left.get(g.name, 0) + 1
     n_done = 0
     try:
         futures = {}
-        for c, i in todo:
-            s = flight_seed(seed, c.name, i)
-            f = client.submit(fly_one, c.controller, scenarios[c.name], s, backend, fmu_dir,
-                              key=f"flight-{c.name}-{i}-{s}", pure=False)
-            futures[f] = (c.name, i, s)
+        for g, i in todo:
+            s = flight_seed(seed, g.seed_name, i)
+            f = client.submit(fly_one, g.controller, g.scenario, s, backend, fmu_dir, g.model,
+                              key=f"flight-{g.name}-{i}-{s}", pure=False)
+            futures[f] = (g.name, i, s)
         for f in as_completed(futures):
             name, i, s = futures[f]
             kpis, wall = f.result()
@@ -190,7 +227,7 @@ def _execute(store, todo, scenarios, seed, backend, fmu_dir, workers, scheduler,
             if left[name] == 0:
                 bar.line(f"{name}: complete, {len(store.done(name))} flights stored "
                          f"({n_done}/{len(todo)} flights of this run after {bar.elapsed():.0f} s)")
-        bar.done(f"campaign: {n_done} flights in {bar.elapsed():.1f} s")
+        bar.done(f"{label}: {n_done} flights in {bar.elapsed():.1f} s")
     finally:
         client.close()
         if cluster is not None:
@@ -244,4 +281,5 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["run_campaign", "flight_seed", "summarise", "main", "add_arguments"]
+__all__ = ["run_campaign", "flight_seed", "summarise", "main", "add_arguments", "Flights", "fly_missing",
+           "check_counts"]

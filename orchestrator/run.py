@@ -25,7 +25,7 @@ from typing import Any
 
 from tedhr_fmu.controllers import make_controller
 from tedhr_fmu.loop import FlightResult, simulate
-from tedhr_fmu.params import ParameterError
+from tedhr_fmu.params import ParameterError, VehicleParams
 from tedhr_fmu.profiles import DEFAULT_PROFILE, Profile, ProfileError, load_profile
 from tedhr_fmu.profiles import builtin_names as profile_names
 from tedhr_fmu.scenarios import Scenario
@@ -60,13 +60,16 @@ def apply_overrides(sc: Scenario, seed: int | None = None, delay: float | None =
 
 
 def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu_dir: Path | None = None,
-        hil: str | None = None) -> FlightResult:
+        hil: str | None = None, model: VehicleParams | None = None) -> FlightResult:
     """One flight of a controller in a scenario, through the FMUs or in process; ``hil`` replaces the
-    controller FMU by a ``tedhr bridge --mode hil`` at that pymavlink URL (FMU backend)."""
+    controller FMU by a ``tedhr bridge --mode hil`` at that pymavlink URL (FMU backend); ``model``: the
+    vehicle the controller is built for when it is not the plant's (model mismatch, core backend)."""
     if hil is not None and backend != "fmu":
         raise RunError("--hil-bridge replaces the controller FMU: use it with --backend fmu")
+    if model is not None and backend != "core":
+        raise RunError("a controller model that differs from the plant (model mismatch) needs --backend core")
     if backend == "core":
-        return simulate(make_controller(controller, sc.vehicle, sc.gains(controller), sc.timing.rate),
+        return simulate(make_controller(controller, model or sc.vehicle, sc.gains(controller), sc.timing.rate),
                         sc.reference.build(),
                         vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
                         x0=sc.initial.state(), progress=progress)

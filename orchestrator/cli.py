@@ -26,6 +26,12 @@ def build_parser() -> argparse.ArgumentParser:
         "campaign", help="Monte-Carlo flights on Dask, resumable (default: the paper's table, 500 runs each)",
         description="Run N seeded flights per configuration on a Dask cluster (embedded LocalCluster or "
                     "--scheduler), store each as it finishes, resume on rerun, and write the paper's table."))
+    from . import sweep
+    sweep.add_arguments(sub.add_parser(
+        "sweep", help="a robustness atlas: parameter sweeps (grids) flown as a campaign",
+        description="Sweep scenario or profile keys (--param KEY=SPEC, repeat for a grid), fly every cell "
+                    "and controller --runs times as a resumable campaign, write atlas.json, atlas.csv and "
+                    "heat maps or line plots (docs/sweeps.md)."))
     from . import feasibility
     feasibility.add_arguments(sub.add_parser(
         "feasibility", help="the wrench a scenario's reference needs against what the rotors can give, per sample",
@@ -71,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "campaign":
         from . import campaign
         return campaign.main(args)
+    if args.command == "sweep":
+        from . import sweep
+        return sweep.main(args)
     if args.command == "feasibility":
         from . import feasibility
         return feasibility.main(args)

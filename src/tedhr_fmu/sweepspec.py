@@ -222,9 +222,20 @@ def cell(base: Scenario, assignment: dict[str, Any]) -> tuple[Scenario, VehicleP
             else:
                 sc = _apply_field(sc, key, value)
         except ParameterError as exc:
-            raise SweepError(f"--param {key}: {exc}") from None
+            raise SweepError(_message(key, str(exc))) from None
     mismatch = any(k.startswith("mismatch.") for k in assignment)
     return sc, (_model_of(sc, base, assignment) if mismatch else None)
+
+
+def _message(key: str, text: str) -> str:
+    """``--param wind.w20 = 'ten' is a string; ...``: the bound's message with the full key; a
+    message about another parameter (the plant mass of a mismatch) keeps its own name after the key."""
+    field = key.partition(".")[2]
+    if text.startswith(key + " "):
+        return f"--param {text}"
+    if key not in DERIVED and text.startswith(field + " "):
+        return f"--param {key}{text[len(field):]}"
+    return f"--param {key}: {text}"
 
 
 def _model_of(sc: Scenario, base: Scenario, assignment: dict[str, Any]) -> VehicleParams:

@@ -1,0 +1,240 @@
+"""``tedhr sweep``: the grammar, the Wilson interval against scipy, a 1-D sweep against the
+campaign, resume after SIGKILL of a real process, a changed spec refused, the figures written.
+Flights run on a real Dask LocalCluster (one worker process, shared through --scheduler)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from orchestrator.campaign import flight_seed, run_campaign
+from orchestrator.configs import parse_config
+from orchestrator.run import fly
+from orchestrator.scenarios import load_scenario
+from orchestrator.store import StoreError
+from orchestrator.sweep import STUDIES, run_sweep, wilson_interval
+from tedhr_fmu.sweepspec import SweepError, cell, cell_label, check_axes, grid, parse_param, parse_values
+
+BIN = Path(sys.executable).parent
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def tedhr(*args, timeout=300):
+    return subprocess.run([str(BIN / "tedhr"), *args], capture_output=True, text=True, timeout=timeout)
+
+
+def rows(path: Path, config: str | None = None) -> list[tuple]:
+    with sqlite3.connect(path / "store.sqlite") as db:
+        q = "SELECT config, idx, seed, e_p, e_a, u_n, u_e, diverged, diverged_at FROM flights"
+        args: tuple = ()
+        if config is not None:
+            q += " WHERE config = ?"
+            args = (config,)
+        return db.execute(q + " ORDER BY config, idx", args).fetchall()
+
+
+@pytest.fixture(scope="module")
+def scheduler():
+    """One real LocalCluster (a worker process) that every in-process sweep and campaign here uses."""
+    from dask.distributed import LocalCluster
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None)
+    yield cluster.scheduler_address
+    cluster.close()
+
+
+# ---- grammar -----------------------------------------------------------------------------------
+
+def test_grammar_ranges_lists_and_grid():
+    assert parse_values("wind.w20", "0:10:3") == (0.0, 5.0, 10.0)
+    assert parse_values("wind.w20", "0:1:11")[3] == 0.3  # no last-bit noise in the names
+    assert parse_values("wind.w20", "4:4:1") == (4.0,)
+    assert parse_values("x", "log:0.1:10:3") == pytest.approx((0.1, 1.0, 10.0), rel=1e-12)
+    assert parse_values("x", "1,2.5,-3e-2") == (1, 2.5, -0.03)
+    assert parse_values("x", "paper,quadratic") == ("paper", "quadratic")
+    assert parse_values("x", "true,false") == (True, False)
+    axes = [parse_param("wind.w20=0:10:2"), parse_param("wind.gust_scale=0,1,2")]
+    cells = grid(axes)
+    assert len(cells) == 6 and cells[1] == {"wind.w20": 0.0, "wind.gust_scale": 1}
+    assert cell_label(cells[-1]) == "wind.w20=10,wind.gust_scale=2"
+    check_axes(axes, load_scenario("B"))  # all within bounds: no error
+
+
+@pytest.mark.parametrize("param, message", [
+    ("wind.w20=ten", "--param wind.w20 = 'ten' is a string; allowed a number in [0, 30] m/s"),
+    ("wind.w20=0:40:3", "--param wind.w20 = 40.0 is out of range; allowed [0, 30] m/s"),
+    ("wind.w20=0:10", "a range is lo:hi:n"),
+    ("wind.w20=0:10:0", "allowed an integer in [1, 200]"),
+    ("wind.w20=0:ten:3", "hi 'ten' is not a number"),
+    ("wind.w20=log:0:10:3", "a log range needs lo > 0"),
+    ("wind.w20=1,1", "a value appears twice"),
+    ("wind.w20=", "no values"),
+    ("wind.w20=1,,2", "an empty item"),
+    ("w20=1", "unknown key; allowed <section>.<field>"),
+    ("wind.speed=1", "wind has no parameter 'speed'"),
+    ("wind.gust_amplitude=1,2", "a vector; sweep one component (wind.gust_amplitude[0]) or its scale wind.gust_scale"),
+    ("vehicle.drag_law=paper,cubic", "drag_law = 'cubic'; allowed one of 'paper', 'quadratic'"),
+    ("timing.delay=-0.01,0", "delay = -0.01 is out of range; allowed [0, 10] s"),
+    ("wind.gust_scale=20", "out of range; allowed components in [-30, 30] m/s"),  # B's gust x 20 = 40 m/s
+    ("mismatch.mass=0,1", "mismatch.mass = 0 is not allowed; allowed a number in (0, 10]"),
+    ("sensors.noise_scale=fast", "sensors.noise_scale = 'fast' is not allowed"),
+    ("fc.q_att=1", "q_att = 1 is out of range; allowed [6, 600]"),
+])
+def test_grammar_bad_specs_are_refused_naming_key_and_allowed_values(param, message):
+    with pytest.raises(SweepError) as exc:
+        check_axes([parse_param(param)], load_scenario("B"))
+    assert message in str(exc.value)
+    assert str(exc.value).startswith("--param ")
+
+
+def test_grammar_repeated_key_and_combined_bounds():
+    with pytest.raises(SweepError, match="more than once"):
+        check_axes([parse_param("wind.w20=1"), parse_param("wind.w20=2")], load_scenario("B"))
+    # each value alone is fine, the combination (plant mass 90 kg x 1.2 = 108 kg) is not
+    with pytest.raises(SweepError, match=r"mismatch.mass: mass = 108.0 is out of range; allowed \(0, 100\] kg"):
+        check_axes([parse_param("vehicle.mass=90"), parse_param("mismatch.mass=1.2")], load_scenario("B"))
+
+
+def test_derived_keys_change_plant_and_model_as_documented():
+    b = load_scenario("B")
+    sc, model = cell(b, {"wind.gust_scale": 2.0, "sensors.noise_scale": 3.0})
+    assert model is None and sc.wind.gust_amplitude == (4.0, 4.0, 2.0)
+    assert sc.sensors.var_p == pytest.approx(tuple(9 * v for v in b.sensors.var_p), rel=1e-12)
+    assert sc.sensors.std() == pytest.approx(3 * b.sensors.std(), rel=1e-12)
+    sc, model = cell(b, {"mismatch.mass": 1.1, "vehicle.mass": 4.0, "mismatch.inertia": 0.5})
+    assert model.mass == 4.0 and sc.vehicle.mass == pytest.approx(4.4)
+    assert model.inertia == b.vehicle.inertia and sc.vehicle.inertia[0] == pytest.approx(0.5 * b.vehicle.inertia[0])
+    sc, _ = cell(b, {"vehicle.drag_law": "quadratic", "vehicle.drag_coefficient": 1.5, "wind.gust_amplitude[2]": -1})
+    assert (sc.vehicle.drag_law, sc.vehicle.drag_coefficient, sc.wind.gust_amplitude) == ("quadratic", 1.5, (2, 2, -1))
+    # the controller really flies on its model: a heavier plant changes the flight, k = 1 does not
+    short = replace(b, timing=b.timing.replace(duration=3.0)).with_seed(7)
+    plain = fly("hc", short).kpis.to_dict()
+    same, m1 = cell(short, {"mismatch.mass": 1.0})
+    assert fly("hc", same, model=m1).kpis.to_dict() == plain
+    heavy, m2 = cell(short, {"mismatch.mass": 1.3})
+    assert fly("hc", heavy, model=m2).kpis.e_p != plain["e_p"]
+
+
+def test_builtin_study_is_valid():
+    for part in STUDIES["paper-robustness"]["parts"].values():
+        check_axes([parse_param(p) for p in part["params"]], load_scenario(part["scenario"]))
+
+
+# ---- confidence interval -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("k, n", [(0, 2), (0, 10), (3, 10), (7, 20), (20, 20), (1, 500), (250, 500)])
+def test_wilson_interval_matches_scipy(k, n):
+    from scipy.stats import binomtest
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    assert wilson_interval(k, n) == pytest.approx((ci.low, ci.high), abs=1e-12)
+
+
+def test_wilson_interval_refuses_impossible_counts():
+    with pytest.raises(ValueError, match="0 <= k <= n"):
+        wilson_interval(3, 2)
+
+
+# ---- runner --------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def one_d(scheduler, tmp_path_factory):
+    """A 1-D sweep over w20 through scenario B's 10 m/s, and the campaign of fc-B and hc-B."""
+    sweep_dir, camp_dir = tmp_path_factory.mktemp("sweep1d"), tmp_path_factory.mktemp("campaign")
+    common = dict(scheduler=scheduler, backend="core", quiet=True)
+    atlas = run_sweep("B", ["fc", "hc"], [parse_param("wind.w20=5,10")], 3, 5, sweep_dir, duration=3.0, **common)
+    table = run_campaign([parse_config("fc-B"), parse_config("hc-B")], 3, 5, camp_dir, overrides={"duration": 3.0},
+                         **common)
+    return atlas, sweep_dir, table, camp_dir
+
+
+def test_one_d_sweep_reproduces_the_campaign_cell_exactly(one_d):
+    atlas, sweep_dir, table, camp_dir = one_d
+    cell_b = next(c for c in atlas["cells"] if c["cell"] == {"wind.w20": 10.0})
+    for ctrl in ("fc", "hc"):
+        stats = cell_b["controllers"][ctrl]
+        assert stats["campaign"] == table[f"{ctrl}-B"]  # the campaign's numbers, bit for bit
+        swept = [r[1:] for r in rows(sweep_dir, stats["config"])]
+        assert swept == [r[1:] for r in rows(camp_dir, f"{ctrl}-B")] and len(swept) == 3
+        assert [r[1] for r in swept] == [flight_seed(5, f"{ctrl}-B", i) for i in range(3)]
+        # the other cell flies the same seeds (common random numbers) in another wind: other numbers
+        other = next(c for c in atlas["cells"] if c["cell"] == {"wind.w20": 5.0})["controllers"][ctrl]
+        assert [r[2] for r in rows(sweep_dir, other["config"])] == [r[1] for r in swept]
+        assert other["e_p"]["median"] != stats["e_p"]["median"]
+    assert cell_b["feasibility_margin_min"] > 0 and atlas["base"] == {"wind.w20": 10.0}
+    with open(sweep_dir / "atlas.csv") as f:
+        lines = f.read().splitlines()
+    assert lines[0].startswith("wind.w20,controller,runs,diverged,divergence_rate,ci_low,ci_high") and len(lines) == 5
+    assert json.loads((sweep_dir / "atlas.json").read_text()) == json.loads(json.dumps(atlas))
+    png = sweep_dir / "atlas_lines.png"
+    assert png.read_bytes()[:8] == PNG and png.stat().st_size > 10_000
+
+
+def test_a_changed_spec_under_the_same_folder_is_refused(one_d, scheduler):
+    _, sweep_dir, _, _ = one_d
+    before = rows(sweep_dir)
+    with pytest.raises(StoreError, match=r"configuration 'sweep' .* axes\.0\.values.*use a new --out folder"):
+        run_sweep("B", ["fc", "hc"], [parse_param("wind.w20=5,10,15")], 3, 5, sweep_dir, duration=3.0,
+                  scheduler=scheduler, backend="core", quiet=True)
+    with pytest.raises(StoreError, match="controllers"):
+        run_sweep("B", ["hc"], [parse_param("wind.w20=5,10")], 3, 5, sweep_dir, duration=3.0,
+                  scheduler=scheduler, backend="core", quiet=True)
+    assert rows(sweep_dir) == before  # nothing flown, nothing changed
+    r = tedhr("sweep", "--scenario", "B", "--param", "wind.w20=5,10,15", "--runs", "3", "--seed", "5",
+              "--duration", "3", "--backend", "core", "--scheduler", scheduler, "--out", str(sweep_dir))
+    assert r.returncode == 2 and "tedhr sweep: error:" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_bad_param_on_the_command_line_is_a_message_before_anything(tmp_path):
+    out = tmp_path / "never"
+    r = tedhr("sweep", "--scenario", "B", "--controllers", "fc,hc", "--param", "wind.w20=ten", "--runs", "2",
+              "--backend", "core", "--workers", "2", "--out", str(out), "--json")
+    assert r.returncode == 2 and r.stdout == ""
+    assert "tedhr sweep: error: --param wind.w20 = 'ten' is a string; allowed a number in [0, 30] m/s" \
+        in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_resume_after_sigkill_gives_the_same_atlas(scheduler, tmp_path):
+    """Kill a real `tedhr sweep` (its own LocalCluster) with SIGKILL mid-way, rerun: the uninterrupted atlas."""
+    params = ["--param", "wind.w20=5,10", "--param", "wind.gust_scale=0,1"]
+    args = ["sweep", "--scenario", "B", "--controllers", "hc", *params, "--runs", "5", "--seed", "2",
+            "--duration", "30", "--backend", "core", "--quiet"]
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([str(BIN / "tedhr"), *args, "--workers", "1", "--out", str(killed)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        n = 0
+        while time.time() < deadline and proc.poll() is None:
+            if (killed / "store.sqlite").exists():
+                try:
+                    n = len(rows(killed))
+                except sqlite3.OperationalError:  # the store being created
+                    n = 0
+                if n >= 1:
+                    break
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    partial = rows(killed)
+    assert 1 <= len(partial) < 20, len(partial)
+    assert not (killed / "atlas.json").exists()
+    axes = [parse_param("wind.w20=5,10"), parse_param("wind.gust_scale=0,1")]
+    common = dict(duration=30.0, scheduler=scheduler, backend="core", quiet=True)
+    resumed = run_sweep("B", ["hc"], axes, 5, 2, killed, **common)
+    full = run_sweep("B", ["hc"], axes, 5, 2, tmp_path / "full", **common)
+    assert resumed == full
+    assert json.loads((killed / "atlas.json").read_text()) == json.loads((tmp_path / "full" / "atlas.json").read_text())
+    assert rows(killed) == rows(tmp_path / "full") and len(rows(killed)) == 20
+    assert set(partial) <= set(rows(killed))  # nothing stored before the kill was changed
+    png = killed / "atlas_heatmaps.png"
+    assert png.read_bytes()[:8] == PNG and png.stat().st_size > 20_000

@@ -125,7 +125,7 @@ def run_sweep(scenario: str, controllers: list[str], axes: list[Axis], runs: int
         raise SweepError(f"--controllers {','.join(controllers)}: give distinct names among {', '.join(CONTROLLERS)}")
     profile = profile or load_profile()
     base = apply_overrides(load_scenario(scenario, profile), duration=duration)
-    check_axes(axes, base)
+    axes = check_axes(axes, base)
     if backend != "core" and any(a.key.startswith("mismatch.") for a in axes):
         raise SweepError("a mismatch key flies the controller on a model other than the plant: use --backend core")
     stem = Path(scenario).stem
@@ -138,8 +138,8 @@ def run_sweep(scenario: str, controllers: list[str], axes: list[Axis], runs: int
     store = Store(out / "store.sqlite")
     sweep_temporaries(out)  # half-written atlas files of a killed sweep
     try:
-        store.register(SPEC_NAME, {"scenario": stem, "base": base.to_dict(), "axes": [a.to_dict() for a in axes],
-                                   "controllers": list(controllers), "campaign_seed": seed, "backend": backend,
+        store.register(SPEC_NAME, {"scenario": stem, "base": base.to_dict(), "axes": {a.key: list(a.values) for a in axes},
+                                   "axis_order": [a.key for a in axes], "controllers": list(controllers), "campaign_seed": seed, "backend": backend,
                                    "profile": profile.to_dict(), "version": __version__})
         fly_missing(store, [g for _, _, groups in cells for g in groups], runs, seed, backend, profile, fmu_dir,
                     workers, scheduler, quiet, label="sweep")

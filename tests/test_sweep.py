@@ -65,7 +65,11 @@ def test_grammar_ranges_lists_and_grid():
     cells = grid(axes)
     assert len(cells) == 6 and cells[1] == {"wind.w20": 0.0, "wind.gust_scale": 1}
     assert cell_label(cells[-1]) == "wind.w20=10,wind.gust_scale=2"
-    check_axes(axes, load_scenario("B"))  # all within bounds: no error
+    # within bounds; each value as the scenario holds it, so 5 and 5.0 are one spec
+    assert check_axes([parse_param("wind.w20=5,10"), parse_param("vehicle.drag_law=paper")], load_scenario("B")) \
+        == check_axes([parse_param("wind.w20=5.0,10.0"), parse_param("vehicle.drag_law=paper")], load_scenario("B"))
+    with pytest.raises(SweepError, match="two values are the same number"):
+        check_axes([parse_param("wind.w20=5,5.0")], load_scenario("B"))
 
 
 @pytest.mark.parametrize("param, message", [
@@ -180,7 +184,7 @@ def test_one_d_sweep_reproduces_the_campaign_cell_exactly(one_d):
 def test_a_changed_spec_under_the_same_folder_is_refused(one_d, scheduler):
     _, sweep_dir, _, _ = one_d
     before = rows(sweep_dir)
-    with pytest.raises(StoreError, match=r"configuration 'sweep' .* axes\.0\.values.*use a new --out folder"):
+    with pytest.raises(StoreError, match=r"configuration 'sweep' .*axes\.wind\.w20: \[5\.0, 10\.0\] -> \[5\.0, 10\.0, 15\.0\]\); use a new --out folder"):
         run_sweep("B", ["fc", "hc"], [parse_param("wind.w20=5,10,15")], 3, 5, sweep_dir, duration=3.0,
                   scheduler=scheduler, backend="core", quiet=True)
     with pytest.raises(StoreError, match="controllers"):

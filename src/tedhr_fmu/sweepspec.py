@@ -252,8 +252,10 @@ def grid(axes: list[Axis]) -> list[dict[str, Any]]:
     return [dict(zip([a.key for a in axes], combo)) for combo in itertools.product(*[a.values for a in axes])]
 
 
-def check_axes(axes: list[Axis], base: Scenario) -> None:
-    """Refuse a repeated key, a grid too large, or any value out of bounds (each applied to ``base``)."""
+def check_axes(axes: list[Axis], base: Scenario) -> list[Axis]:
+    """Refuse a repeated key, a grid too large, or any value out of bounds (each applied to ``base``);
+    returns the axes with each value as the scenario holds it (``5`` for a speed is 5.0), so that
+    ``5`` and ``5.0`` are one spec."""
     keys = [a.key for a in axes]
     if not axes:
         raise SweepError("no --param given; e.g. --param wind.w20=0:20:11 (or choose a --study)")
@@ -262,11 +264,16 @@ def check_axes(axes: list[Axis], base: Scenario) -> None:
     n = math.prod(len(a.values) for a in axes)
     if n > MAX_CELLS:
         raise SweepError(f"the grid has {n} cells; allowed at most {MAX_CELLS}: use fewer values")
+    out = []
     for a in axes:
-        for v in a.values:
-            cell(base, {a.key: v})
-    for c in grid(axes):  # combinations too (a mismatch on a swept mass must stay within the mass bound)
+        applied = [cell(base, {a.key: v})[0] for v in a.values]  # refuses a value out of bounds
+        values = tuple(float(v) if a.key in DERIVED else base_value(sc, a.key) for v, sc in zip(a.values, applied))
+        if len(set(map(repr, values))) != len(values):
+            raise SweepError(f"--param {a.key}: two values are the same number ({', '.join(map(repr, a.values))})")
+        out.append(Axis(a.key, values))
+    for c in grid(out):  # combinations too (a mismatch on a swept mass must stay within the mass bound)
         cell(base, c)
+    return out
 
 
 def base_value(sc: Scenario, key: str) -> Any:

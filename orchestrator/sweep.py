@@ -252,16 +252,24 @@ def plot_heatmaps(atlas: dict, path: Path) -> Path:
             im = ax.imshow(np.ma.masked_invalid(grids[c]), origin="lower", aspect="auto", cmap=cmap,
                            vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1e-12)
             for (i, j), v in np.ndenumerate(grids[c]):
+                # white on the dark end of each map (magma_r: high; viridis: low)
+                dark = math.isfinite(v) and ((v > (vmin + vmax) / 2) == (metric == "divergence_rate"))
                 ax.text(j, i, "all div." if not math.isfinite(v) else f"{v:.2g}", ha="center", va="center",
-                        fontsize=7, color="black" if not math.isfinite(v) or v < (vmin + vmax) / 2 else "white")
+                        fontsize=7, color="white" if dark else "black")
             ax.set_xticks(range(nx), [format_value(v) for v in ax_x["values"]])
             ax.set_yticks(range(ny), [format_value(v) for v in ax_y["values"]])
             ax.set_xlabel(ax_x["key"])
             ax.set_ylabel(ax_y["key"])
             ax.set_title(f"{c.upper()}: {label}")
-            if bx is not None and byy is not None:
-                ax.plot([bx], [byy], marker="*", markersize=16, color="cyan", markeredgecolor="black",
-                        label=f"scenario {atlas['scenario']}")
+            if bx is not None and byy is not None:  # a frame round the base cell, a star between cells
+                label = f"scenario {atlas['scenario']}"
+                if bx.is_integer() and byy.is_integer():
+                    from matplotlib.patches import Rectangle
+                    ax.add_patch(Rectangle((bx - 0.5, byy - 0.5), 1, 1, fill=False, edgecolor="cyan", lw=3,
+                                           label=label))
+                else:
+                    ax.plot([bx], [byy], marker="*", markersize=14, color="cyan", markeredgecolor="black",
+                            linestyle="none", label=label)
                 ax.legend(loc="upper left", fontsize=7, framealpha=0.7)
             fig.colorbar(im, ax=ax, fraction=0.046)
     fig.suptitle(f"tedhr sweep on scenario {atlas['scenario']}: {atlas['runs']} flights per cell and controller")

@@ -42,6 +42,25 @@ def rows(path: Path, config: str | None = None) -> list[tuple]:
         return db.execute(q + " ORDER BY config, idx", args).fetchall()
 
 
+def stored(path: Path) -> int:
+    """Flights in a store another process is writing (0 while it is being created)."""
+    if not (path / "store.sqlite").exists():
+        return 0
+    try:
+        return len(rows(path))
+    except sqlite3.OperationalError:
+        return 0
+
+
+def wait_until(condition, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.05)
+    return True
+
+
 @pytest.fixture(scope="module")
 def scheduler():
     """One real LocalCluster (a worker process) that every in-process sweep and campaign here uses."""
@@ -214,18 +233,8 @@ def test_resume_after_sigkill_gives_the_same_atlas(scheduler, tmp_path):
     killed = tmp_path / "killed"
     proc = subprocess.Popen([str(BIN / "tedhr"), *args, "--workers", "1", "--out", str(killed)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        deadline = time.time() + 240
-        n = 0
-        while time.time() < deadline and proc.poll() is None:
-            if (killed / "store.sqlite").exists():
-                try:
-                    n = len(rows(killed))
-                except sqlite3.OperationalError:  # the store being created
-                    n = 0
-                if n >= 1:
-                    break
-            time.sleep(0.05)
+    try:  # a condition with a generous deadline, never a fixed sleep: the first flight stored
+        assert wait_until(lambda: proc.poll() is not None or stored(killed) >= 1, 240), "no flight in 240 s"
         os.killpg(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=60)

@@ -56,10 +56,11 @@ STUDIES: dict[str, dict[str, Any]] = {
     "paper-robustness": {
         "description": "the paper's claim, HC holds in wind and FC does not, mapped: wind speed x gust amplitude "
                        "on scenario B, feedback delay x sensor noise on scenario A, FC against HC",
-        "runs": 4,
+        "runs": 3,
         "parts": {
-            "wind-gust": {"scenario": "B", "params": ["wind.w20=0:20:5", "wind.gust_scale=0:3:4"]},
-            "delay-noise": {"scenario": "A", "params": ["timing.delay=0:0.04:5", "sensors.noise_scale=0:4:3"]},
+            "wind-gust": {"scenario": "B", "params": ["wind.w20=0,10,20,30", "wind.gust_scale=0,1,2,4"]},
+            "delay-noise": {"scenario": "A", "params": ["timing.delay=0,0.012,0.02,0.03,0.04",
+                                                        "sensors.noise_scale=0,1,3,10"]},
         },
     },
 }
@@ -262,14 +263,14 @@ def plot_heatmaps(atlas: dict, path: Path) -> Path:
             ax.set_ylabel(ax_y["key"])
             ax.set_title(f"{c.upper()}: {label}")
             if bx is not None and byy is not None:  # a frame round the base cell, a star between cells
-                label = f"scenario {atlas['scenario']}"
+                mark = f"scenario {atlas['scenario']}"
                 if bx.is_integer() and byy.is_integer():
                     from matplotlib.patches import Rectangle
                     ax.add_patch(Rectangle((bx - 0.5, byy - 0.5), 1, 1, fill=False, edgecolor="cyan", lw=3,
-                                           label=label))
+                                           label=mark))
                 else:
                     ax.plot([bx], [byy], marker="*", markersize=14, color="cyan", markeredgecolor="black",
-                            linestyle="none", label=label)
+                            linestyle="none", label=mark)
                 ax.legend(loc="upper left", fontsize=7, framealpha=0.7)
             fig.colorbar(im, ax=ax, fraction=0.046)
     fig.suptitle(f"tedhr sweep on scenario {atlas['scenario']}: {atlas['runs']} flights per cell and controller")
@@ -283,12 +284,15 @@ def plot_lines(atlas: dict, path: Path) -> Path:
     values = axis["values"]
     x, numeric = _positions(values)
     plt, fig, axes = _figure(1, 2, (11, 4))
-    for c in atlas["controllers"]:
+    # the controllers' error bars side by side, not on top of each other
+    step = 0.015 * (float(np.ptp(x)) or 1.0)
+    for n, c in enumerate(atlas["controllers"]):
+        dodge = (n - (len(atlas["controllers"]) - 1) / 2) * step
         st = [cl["controllers"][c] for cl in atlas["cells"]]
         rate = np.array([s["divergence_rate"] for s in st])
         lo = np.array([s["divergence_ci"][0] for s in st])
         hi = np.array([s["divergence_ci"][1] for s in st])
-        line = axes[0, 0].errorbar(x, rate, yerr=[rate - lo, hi - rate], marker="o", capsize=3, label=c.upper())
+        line = axes[0, 0].errorbar(x + dodge, rate, yerr=[rate - lo, hi - rate], marker="o", capsize=3, label=c.upper())
         med = np.array([_value(s, "e_p") for s in st])
         q25 = np.array([math.nan if s["e_p"]["q25"] is None else s["e_p"]["q25"] for s in st])
         q75 = np.array([math.nan if s["e_p"]["q75"] is None else s["e_p"]["q75"] for s in st])

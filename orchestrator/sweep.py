@@ -326,8 +326,8 @@ def run_study(name: str, out: Path, runs: int | None = None, **kwargs: Any) -> d
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="B", help="built-in scenario or a TOML file, the grid's base (default B)")
-    p.add_argument("--controllers", default="fc,hc", help=f"comma-separated, among {', '.join(CONTROLLERS)} "
+    p.add_argument("--scenario", default=None, help="built-in scenario or a TOML file, the grid's base (default B)")
+    p.add_argument("--controllers", default=None, help=f"comma-separated, among {', '.join(CONTROLLERS)} "
                    "(default fc,hc)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=SPEC",
                    help="a swept key and its values: lo:hi:n, log:lo:hi:n or a comma list (repeat for a grid), "
@@ -373,14 +373,15 @@ def main(args: argparse.Namespace) -> int:
                       duration=args.duration, fmu_dir=args.fmu_dir, quiet=args.quiet or args.json,
                       profile=load_profile(args.profile))
         if args.study:
-            if args.param:
-                raise SweepError("--study chooses its own parameters: give either --study or --param")
+            if args.param or args.scenario or args.controllers:
+                raise SweepError("--study chooses its own scenarios, parameters and controllers: give either "
+                                 "--study or --scenario/--controllers/--param")
             result: dict = run_study(args.study, out, args.runs, **common)
             atlases = {f"{out}/{part}": a for part, a in result.items()}
         else:
             axes = [parse_param(p) for p in args.param]
-            controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
-            result = run_sweep(args.scenario, controllers, axes, 20 if args.runs is None else args.runs,
+            controllers = [c.strip() for c in (args.controllers or "fc,hc").split(",") if c.strip()]
+            result = run_sweep(args.scenario or "B", controllers, axes, 20 if args.runs is None else args.runs,
                                out=out, **common)
             atlases = {str(out): result}
     except (SweepError, CampaignError, StoreError, ScenarioError, ProfileError, ValueError) as exc:

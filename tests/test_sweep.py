@@ -215,6 +215,37 @@ def test_a_changed_spec_under_the_same_folder_is_refused(one_d, scheduler):
     assert r.returncode == 2 and "tedhr sweep: error:" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_mismatch_and_words_on_a_grid_fly_what_the_cell_says(scheduler, tmp_path):
+    """A grid of a word axis (drag law) and a model mismatch, flown on the Dask worker: each stored
+    flight equals the same cell flown here in process (plant scaled, controller on its model)."""
+    axes = [parse_param("vehicle.drag_law=paper,quadratic"), parse_param("mismatch.mass=1,1.3")]
+    atlas = run_sweep("B", ["hc"], axes, 1, 4, tmp_path, scheduler=scheduler, backend="core", duration=2.0,
+                      quiet=True)
+    base = replace(load_scenario("B"), timing=load_scenario("B").timing.replace(duration=2.0))
+    seed = flight_seed(4, "hc-B", 0)
+    e_p = {}
+    for c in atlas["cells"]:
+        plant, model = cell(base, c["cell"])
+        here = fly("hc", plant.with_seed(seed), model=model).kpis.to_dict()
+        stored = rows(tmp_path, c["controllers"]["hc"]["config"])
+        assert stored[0][2] == seed and stored[0][3] == here["e_p"]
+        e_p[tuple(c["cell"].values())] = here["e_p"]
+    assert len(set(e_p.values())) == 4  # drag law and mismatch each change the flight
+    assert (tmp_path / "atlas_heatmaps.png").read_bytes()[:8] == PNG
+
+
+def test_option_conflicts_are_refused_before_any_flight(tmp_path, capsys):
+    from orchestrator.cli import main
+    assert main(["sweep", "--study", "paper-robustness", "--param", "wind.w20=1", "--out", str(tmp_path / "s")]) == 2
+    assert "give either --study or --scenario/--controllers/--param" in capsys.readouterr().err
+    assert main(["sweep", "--param", "mismatch.mass=1.1", "--backend", "fmu", "--out", str(tmp_path / "m")]) == 2
+    assert "a mismatch key flies the controller on a model other than the plant: use --backend core" \
+        in capsys.readouterr().err
+    assert main(["sweep", "--controllers", "fc,lqr", "--param", "wind.w20=1", "--out", str(tmp_path / "c")]) == 2
+    assert "give distinct names among fc, hc, hcplus" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
 def test_bad_param_on_the_command_line_is_a_message_before_anything(tmp_path):
     out = tmp_path / "never"
     r = tedhr("sweep", "--scenario", "B", "--controllers", "fc,hc", "--param", "wind.w20=ten", "--runs", "2",

@@ -22,10 +22,12 @@ from orchestrator.run import fly
 from orchestrator.scenarios import load_scenario
 from orchestrator.store import StoreError
 from orchestrator.sweep import STUDIES, run_sweep, wilson_interval
+from tedhr_fmu.params import parameter_bound
 from tedhr_fmu.sweepspec import SweepError, cell, cell_label, check_axes, grid, parse_param, parse_values
 
 BIN = Path(sys.executable).parent
 PNG = b"\x89PNG\r\n\x1a\n"
+W20 = parameter_bound("WindParams", "w20").text()  # "[0, 30] m/s": the message quotes the bounds table
 
 
 def tedhr(*args, timeout=300):
@@ -92,8 +94,8 @@ def test_grammar_ranges_lists_and_grid():
 
 
 @pytest.mark.parametrize("param, message", [
-    ("wind.w20=ten", "--param wind.w20 = 'ten' is a string; allowed a number in [0, 30] m/s"),
-    ("wind.w20=0:40:3", "--param wind.w20 = 40.0 is out of range; allowed [0, 30] m/s"),
+    ("wind.w20=ten", f"--param wind.w20 = 'ten' is a string; allowed a number in {W20}"),
+    ("wind.w20=0:40:3", f"--param wind.w20 = 40.0 is out of range; allowed {W20}"),
     ("wind.w20=0:10", "a range is lo:hi:n"),
     ("wind.w20=0:10:0", "allowed an integer in [1, 200]"),
     ("wind.w20=0:ten:3", "hi 'ten' is not a number"),
@@ -105,11 +107,11 @@ def test_grammar_ranges_lists_and_grid():
     ("wind.speed=1", "wind has no parameter 'speed'"),
     ("wind.gust_amplitude=1,2", "a vector; sweep one component (wind.gust_amplitude[0]) or its scale wind.gust_scale"),
     ("vehicle.drag_law=paper,cubic", "drag_law = 'cubic'; allowed one of 'paper', 'quadratic'"),
-    ("timing.delay=-0.01,0", "delay = -0.01 is out of range; allowed [0, 10] s"),
+    ("timing.delay=-0.01,0", f"delay = -0.01 is out of range; allowed {parameter_bound('TimingParams', 'delay').text()}"),
     ("wind.gust_scale=20", "out of range; allowed components in [-30, 30] m/s"),  # B's gust x 20 = 40 m/s
     ("mismatch.mass=0,1", "mismatch.mass = 0 is not allowed; allowed a number in (0, 10]"),
     ("sensors.noise_scale=fast", "sensors.noise_scale = 'fast' is not allowed"),
-    ("fc.q_att=1", "q_att = 1 is out of range; allowed [6, 600]"),
+    ("fc.q_att=1", f"--param fc.q_att = 1 is out of range; allowed {parameter_bound('FCGains', 'q_att').text()}"),
 ])
 def test_grammar_bad_specs_are_refused_naming_key_and_allowed_values(param, message):
     with pytest.raises(SweepError) as exc:
@@ -251,8 +253,7 @@ def test_bad_param_on_the_command_line_is_a_message_before_anything(tmp_path):
     r = tedhr("sweep", "--scenario", "B", "--controllers", "fc,hc", "--param", "wind.w20=ten", "--runs", "2",
               "--backend", "core", "--workers", "2", "--out", str(out), "--json")
     assert r.returncode == 2 and r.stdout == ""
-    assert "tedhr sweep: error: --param wind.w20 = 'ten' is a string; allowed a number in [0, 30] m/s" \
-        in r.stderr and "Traceback" not in r.stderr
+    assert f"tedhr sweep: error: --param wind.w20 = 'ten' is a string; allowed a number in {W20}" in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()
 
 

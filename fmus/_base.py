@@ -467,13 +467,14 @@ class TedhrSlave(Fmi2Slave):
                 if self._phase == "terminated":
                     raise FmuError("fmi2DoStep after fmi2Terminate; call fmi2Reset to start again")
                 raise FmuError("fmi2DoStep before fmi2ExitInitializationMode")
-            if t < self.time - _TIME_TOL * max(1.0, abs(self.time)):
+            if t < self.time and self.time - t > _TIME_TOL * max(1.0, abs(self.time)):  # rounding passes
                 raise FmuError(f"fmi2DoStep at t = {t!r}, behind the FMU's time {self.time!r}: time cannot go "
                                "backwards (restore an earlier state with fmi2SetFMUstate first)")
             self._step(t, h)
             self.time = t + h
             self._update_outputs()
-            self._check_outputs(f"at t = {self.time!r}")
+            if not all_finite(self._out_block):  # the message is made only when needed: this runs every step
+                self._check_outputs(f"at t = {self.time!r}")
             return True
         except Exception as e:  # noqa: BLE001 - every failure becomes a logged, named FMI error
             raise self._fail(e) from None

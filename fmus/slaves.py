@@ -30,6 +30,7 @@ import numpy as np
 # imports the rest of the core where it builds its objects, so an FMU needs only the packages it
 # uses (REQUIRES, measured in tests/test_fmus.py): TedhrReference does not import scipy or control.
 from tedhr_fmu._checks import all_finite
+from tedhr_fmu._jit import jit
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, TimingParams, VehicleParams, WindParams
 from tedhr_fmu.references import SCHEDULES, CircleWithTakeoff, RefSample, make_reference
 from tedhr_fmu.sensors import MEASUREMENT_OUTPUTS, Measurement
@@ -216,6 +217,14 @@ class TedhrSensors(TedhrSlave):
         self._core["sensors"].measure_into(i["p"], i["v"], i["q"], i["omega"], self._out_block)
 
 
+@jit
+def _unit_quaternions(q: np.ndarray, q_r: np.ndarray, tol: float) -> bool:
+    """Both of norm 1 within ``tol`` (one compiled call per control step: numpy's norm costs more)."""
+    a = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    b = math.sqrt(q_r[0] * q_r[0] + q_r[1] * q_r[1] + q_r[2] * q_r[2] + q_r[3] * q_r[3])
+    return abs(a - 1.0) <= tol and abs(b - 1.0) <= tol
+
+
 class _ControllerSlave(TedhrSlave):
     """Common part of TedhrFC and TedhrHC: measured state and reference in, u out."""
 
@@ -269,9 +278,9 @@ class _ControllerSlave(TedhrSlave):
         if h > 0 and abs(h * ctrl.rate - 1.0) > 1e-6:
             self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / ctrl.rate} s: the "
                                    "controller's internal states advance by 1/rate per doStep")
-        bad = [(name, float(np.linalg.norm(self._in[name]))) for name in ("q", "q_r")
-               if abs(float(np.linalg.norm(self._in[name])) - 1.0) > self.QUAT_TOL]
-        if bad:
+        if not _unit_quaternions(self._meas.q, self._ref.q, self.QUAT_TOL):
+            bad = [(name, float(np.linalg.norm(self._in[name]))) for name in ("q", "q_r")
+                   if not abs(float(np.linalg.norm(self._in[name])) - 1.0) <= self.QUAT_TOL]
             self._hold(t, bad)
             return
         self._holding = False

@@ -98,15 +98,18 @@ def stable_copy(resources: str | os.PathLike, manifest: dict) -> Path | None:
     FMU to a new folder, so from the extraction folder each new host process would compile again
     (some 6-7 s of CPU per FMU); from this folder it compiles once per user and code version. The
     copy is checked against the manifest's hashes on every load; None (use ``resources``) when the
-    cache is off, not writable or its content differs."""
+    cache is off, not writable, not this user's own (or writable by others) or its content differs."""
     root = cache_root()
     if root is None:
         return None
     tag = "-".join(manifest["packages"][name]["hash"][:16] for name in PACKAGES)
     dest = root / tag
     try:
+        root.mkdir(parents=True, exist_ok=True, mode=0o700)
+        st = root.stat()
+        if hasattr(os, "getuid") and (st.st_uid != os.getuid() or st.st_mode & 0o022):
+            return None  # another user's folder, or writable by others: not a place to import code from
         if not dest.is_dir():
-            root.mkdir(parents=True, exist_ok=True, mode=0o700)
             import shutil
             import tempfile
             tmp = Path(tempfile.mkdtemp(prefix=".part-", dir=root))

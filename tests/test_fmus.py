@@ -872,3 +872,30 @@ def test_a_state_with_a_bad_value_is_refused_and_the_fmu_keeps_its_own(built):
         assert after[2] < before[2] < 2.0
     finally:
         f.close()
+
+
+def test_code_cache_is_used_only_when_private(built, tmp_path):
+    """The per-user code cache: filled once and checked (a changed file there is not imported),
+    and a cache folder writable by others is not used at all."""
+    from fmus import stamp
+    with zipfile.ZipFile(built["TedhrWind"]) as z:
+        z.extractall(tmp_path / "x")
+    res = tmp_path / "x" / "resources"
+    manifest = stamp.read_manifest(res)
+    cache = tmp_path / "cache"
+    old = os.environ.get(stamp.CACHE_ENV)
+    os.environ[stamp.CACHE_ENV] = str(cache)
+    try:
+        dest = stamp.stable_copy(res, manifest)
+        assert dest is not None and dest.parent == cache and (dest / "tedhr_fmu" / "wind.py").is_file()
+        assert stamp.stable_copy(res, manifest) == dest
+        (dest / "tedhr_fmu" / "wind.py").write_text("raise SystemExit('tampered')\n")
+        assert stamp.stable_copy(res, manifest) is None  # content differs from the manifest: not used
+        shutil.rmtree(dest)
+        cache.chmod(0o777)
+        assert stamp.stable_copy(res, manifest) is None  # writable by others: not used
+    finally:
+        if old is None:
+            os.environ.pop(stamp.CACHE_ENV, None)
+        else:
+            os.environ[stamp.CACHE_ENV] = old

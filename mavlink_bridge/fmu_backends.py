@@ -70,8 +70,14 @@ class FmuWorld:
         return Measurement(m[0:3], m[3:6], m[6:10], m[10:13], m[13:16])
 
     def set_wind(self, wind: WindParams) -> None:
+        """Restart the wind FMU with new parameters; on failure it is started again with the
+        previous ones (never left uninitialised) and the error is raised."""
+        try:
+            self.wind.start(wind.to_dict(), self.t_wind)
+        except Exception:
+            self.wind.start(self.wind_params.to_dict(), self.t_wind)
+            raise
         self.wind_params = wind
-        self.wind.start(wind.to_dict(), self.t_wind)
         self.wind_rho = self._get_wind()
 
     def applied(self, u: np.ndarray) -> np.ndarray:

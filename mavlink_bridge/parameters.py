@@ -181,6 +181,7 @@ class ParamStore:
         self.save_error: str | None = None  # the last failed background write, for the bridge to report
         self._cond = threading.Condition()
         self._wanted = self._written = 0     # persist generations: requested, done
+        self.writes = 0                      # files written by the writer thread
         self._writer: threading.Thread | None = None
         self._closing = False
         self._umask = _current_umask()
@@ -306,7 +307,10 @@ class ParamStore:
                 raise ParameterError(f"{self.path}: unknown parameter {name!r}")
             if isinstance(value, bool):
                 value = float(value)
-            self.values[name] = self.validate(name, value)
+            try:
+                self.values[name] = self.validate(name, value)
+            except ParameterError as e:  # e.g. a file written before the bounds existed
+                raise ParameterError(f"{self.path}: {e}; fix or remove the value") from None
 
     def _text(self, values: dict[str, float]) -> str:
         data: dict[str, float | int] = {d.name: (int(values[d.name]) if d.integer else values[d.name])
@@ -344,11 +348,13 @@ class ParamStore:
     def persist(self) -> None:
         """Ask the writer thread to write the current values (coalesced, never blocks the caller)."""
         with self._cond:
+            idle = self._written >= self._wanted
             self._wanted += 1
             if self._writer is None:
                 self._writer = threading.Thread(target=self._writer_loop, name="tedhr-params-writer", daemon=True)
                 self._writer.start()
-            self._cond.notify_all()
+            if idle:  # a writer with a write pending sleeps out its interval: a flood does not wake it
+                self._cond.notify_all()
 
     def _writer_loop(self) -> None:
         last = -math.inf
@@ -369,6 +375,7 @@ class ParamStore:
             last = time.monotonic()
             try:
                 self._write(self._text(values))
+                self.writes += 1
                 err = None
             except OSError as e:
                 err = f"cannot write {self.path}: {e.strerror or e}"

@@ -345,20 +345,31 @@ def _gain_ends():
 @pytest.mark.parametrize("cls, name, value", list(_gain_ends()),
                          ids=lambda x: getattr(x, "__name__", str(x)))
 def test_gain_bounds_are_stable_ranges(cls, name, value):
-    """Each gain at either end of its documented range (the others at their defaults) still flies
-    scenario A's take-off, circle and first attitude step: a change within the range does not
-    destabilise the vehicle (independent truth: the closed loop itself, core physics, delay, noise)."""
+    """Each gain at either end of its documented range, the others at a built-in profile's values,
+    still flies scenario A's take-off, circle and first attitude step: a change within the range
+    does not destabilise the vehicle of that profile (independent truth: the closed loop itself,
+    core physics, delay, noise). The legacy-design profile first; where the bound's reason names
+    the paper profile, that one (its lighter vehicle takes a stiffer attitude loop)."""
     from orchestrator.run import apply_overrides
     from orchestrator.scenarios import load_scenario
     from tedhr_fmu.controllers.fc import FlatnessController
     from tedhr_fmu.controllers.hc import HierarchicalController
     from tedhr_fmu.loop import simulate
-    sc = apply_overrides(load_scenario("A"), seed=1, duration=12.0)
-    kind = FlatnessController if cls is P.FCGains else HierarchicalController
-    ctrl = kind(sc.vehicle, cls(**{name: value}), sc.timing.rate)
-    k = simulate(ctrl, sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors,
-                 timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(), record=False).kpis
-    assert not k.diverged and k.e_p < 0.3 and k.e_a < 10.0, k
+    from tedhr_fmu.profiles import load_profile
+    b = P.parameter_bound(cls, name)
+    names = ["legacy-design"] + (["paper"] if "paper" in b.why else [])
+    flown = []
+    for prof in names:
+        sc = apply_overrides(load_scenario("A", load_profile(prof)), seed=1, duration=12.0)
+        kind = FlatnessController if cls is P.FCGains else HierarchicalController
+        base = sc.fc if cls is P.FCGains else sc.hc
+        ctrl = kind(sc.vehicle, base.replace(**{name: value}), sc.timing.rate)
+        k = simulate(ctrl, sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors,
+                     timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(), record=False).kpis
+        flown.append((prof, k))
+        if not k.diverged and k.e_p < 0.3 and k.e_a < 10.0:
+            return
+    pytest.fail(f"{cls.__name__}.{name} = {value} is unstable on every profile tried: {flown}")
 
 
 @pytest.mark.parametrize("cls, name, value", [(P.HCGains, "k_att", 4000.0), (P.HCGains, "k_rate", 300.0),

@@ -363,7 +363,8 @@ class HCGains(_Params):
 
 _PI2 = math.pi / 2
 _SEED = Bound(0, SEED_MAX, "seeds are FMU parameters, and an FMI 2.0 Integer is 32-bit")
-_GAIN = "stable in scenario A from end to end of the range, the others at their defaults"
+_GAIN = ("stable in scenario A at either end of the range, the others at the values of a built-in profile "
+         "(legacy-design, or paper where noted)")
 _VAR = "a noise standard deviation above 10 (m, deg, m/s, deg/s) swamps any feedback; a variance is >= 0"
 
 BOUNDS: dict[str, dict[str, Bound]] = {
@@ -432,7 +433,7 @@ BOUNDS: dict[str, dict[str, Bound]] = {
     "FCGains": {
         "q_p": Bound(1.0, 1e5, _GAIN, unit="1/m^2"),
         "q_v": Bound(0.1, 2000.0, _GAIN, unit="s^2/m^2"),
-        "q_att": Bound(6.0, 600.0, _GAIN, unit="1/rad^2"),
+        "q_att": Bound(6.0, 2000.0, _GAIN + " (paper: the upper end)", unit="1/rad^2"),
         "q_omega": Bound(0.01, 30.0, _GAIN, unit="s^2/rad^2"),
         "r_f": Bound(1e-4, 10.0, _GAIN + "; R must stay invertible", unit="1/N^2"),
         "r_tau": Bound(0.3, 1000.0, _GAIN + "; R must stay invertible", unit="1/(N m)^2"),

@@ -1,4 +1,4 @@
-"""FMI 2.0 co-simulation FMUs of the TedHR suite (pythonfmu slaves), DESIGN.md section 8.
+"""FMI 2.0 co-simulation FMUs of the TedHR suite (pythonfmu slaves), docs/design.md §9.
 
 Thin adapters over :mod:`tedhr_fmu`: each slave builds core objects from its parameters
 at exitInitializationMode and calls them in doStep; no equation lives here.

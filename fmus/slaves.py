@@ -1,4 +1,4 @@
-"""The six TedHR FMU slaves (DESIGN.md section 8). Thin adapters: core objects do all the work.
+"""The six TedHR FMU slaves (docs/design.md §9). Thin adapters: core objects do all the work.
 
 Timing conventions (co-simulation, doStep(t, h) with any h >= 0):
 

@@ -1,7 +1,7 @@
-"""U.S. Standard Atmosphere 1976 against the standard's own tables (DESIGN.md section 3).
+"""U.S. Standard Atmosphere 1976 against the standard's own tables (docs/design.md §4).
 
 Independent truth: the tabulated values of the 1976 standard (NOAA/NASA/USAF,
-NOAA-S/T 76-1562) and the closed-form troposphere law of DESIGN.md. Note on the
+NOAA-S/T 76-1562) and the closed-form troposphere law of docs/design.md. Note on the
 11 000 m density: the standard tabulates 0.36480 kg/m^3 at *geometric* altitude
 Z = 11 000 m (H = 10 981 m); at *geopotential* H = 11 000 m (the tropopause, T =
 216.65 K, p = 22 632 Pa) the density is 22632.06 / (287.053 * 216.65) = 0.36392 kg/m^3.
@@ -15,7 +15,7 @@ import pytest
 
 from tedhr_fmu import atmosphere
 
-# 1976 table, geopotential altitude H [m] -> density [kg/m^3]. DESIGN.md's values; up to 5000 m
+# 1976 table, geopotential altitude H [m] -> density [kg/m^3]. docs/design.md's values; up to 5000 m
 # the geometric/geopotential difference is below 0.05 % (within the 0.1 % tolerance); at
 # 11000 m it is 0.24 %, so the geopotential (tropopause) value is used there.
 GEOPOTENTIAL_DENSITY = {0.0: 1.2250, 1000.0: 1.1117, 2000.0: 1.0066, 5000.0: 0.73643, 11000.0: 0.36392}
@@ -58,7 +58,7 @@ def test_layer_base_pressure_and_temperature(H, pT):
 
 @pytest.mark.parametrize("H", [0.0, 500.0, 3000.0, 7777.0, 10999.0])
 def test_troposphere_closed_form_of_design_md(H):
-    """DESIGN.md: T = 288.15 - 0.0065 H, p = 101325 (T/288.15)^5.2559, rho = p / (287.053 T)."""
+    """docs/design.md: T = 288.15 - 0.0065 H, p = 101325 (T/288.15)^5.2559, rho = p / (287.053 T)."""
     T = 288.15 - 0.0065 * H
     p = 101325.0 * (T / 288.15) ** 5.2559
     rho = p / (287.053 * T)

@@ -86,7 +86,7 @@ def test_ideal_scenario_a_fc_attitude_steps_settle(ideal_a):
 
     The last step ([0, 7, 225] -> [7, 7, 270] deg at t = 50 s) needs, on the circle, a body
     lateral force up to m g sin(9.9 deg) + m w^2 r = 5.9 + 2.8 N, above the 8.0 N that the
-    DESIGN.md vehicle can give in its weakest direction at hover thrust (tilt 25/10 deg), so
+    docs/design.md vehicle can give in its weakest direction at hover thrust (tilt 25/10 deg), so
     rotors saturate during the step and it settles in about 4.8 s (measured). We keep it at
     that measured value.
     """

@@ -136,7 +136,7 @@ def test_validates_and_declares_units(built, model):
     assert missing == []
     assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canHandleVariableCommunicationStepSize
     names = {v.name for v in md.modelVariables}
-    # DESIGN.md section 8 names
+    # docs/design.md §9 names
     expect = {"TedhrPlant": ["u[6]", "wind[3]", "rho", "p[3]", "v[3]", "q[4]", "omega[3]", "euler[3]",
                              "f_aero[3]", "u_applied[6]", "mass", "tilt_alpha", "c_f", "inertia[9]"],
               "TedhrWind": ["p[3]", "v[3]", "wind[3]", "rho", "seed", "w20"],

@@ -1,4 +1,4 @@
-"""Actuation geometry: F, M re-derived from the DESIGN.md section 2 formulas with numpy.
+"""Actuation geometry: F, M re-derived from the docs/design.md §3 formulas with numpy.
 
 Rotor i = 1..6 at psi_i = psi_0 + (i-1) pi/3, p_i = l Rz(psi_i) e1,
 z_Pi = Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3, f_i = c_f u_i z_Pi,

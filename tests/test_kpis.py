@@ -1,4 +1,4 @@
-"""Performance indexes (DESIGN.md section 7) on small hand-computed examples."""
+"""Performance indexes (docs/design.md §8) on small hand-computed examples."""
 
 import math
 

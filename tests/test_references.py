@@ -1,5 +1,5 @@
 """References: analytic derivatives vs central finite differences, C^3 take-off, schedules
-of DESIGN.md section 6 (values in deg), quaternion vs scipy."""
+of docs/design.md §6 (values in deg), quaternion vs scipy."""
 
 import math
 

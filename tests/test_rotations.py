@@ -1,6 +1,6 @@
 """Rotations against scipy.spatial.transform.Rotation and finite differences.
 
-Conventions (DESIGN.md section 1): q = [eta, eps] scalar first, Hamilton, R(q) body -> world;
+Conventions (docs/design.md §2): q = [eta, eps] scalar first, Hamilton, R(q) body -> world;
 delta = [phi, theta, psi] with R = Rz(psi) Ry(theta) Rx(phi), i.e. scipy's intrinsic 'ZYX'
 with angles [psi, theta, phi]; scipy quaternions are scalar last.
 """

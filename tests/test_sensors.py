@@ -1,4 +1,4 @@
-"""Feedback noise: seeded, Table sim_params variances (DESIGN.md section 4), q_m of euler_m."""
+"""Feedback noise: seeded, Table sim_params variances (docs/design.md §5), q_m of euler_m."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""The SSP 1.0 package of the closed loop: schema-valid, the DESIGN.md wiring, read back by the orchestrator.
+"""The SSP 1.0 package of the closed loop: schema-valid, the docs/design.md wiring, read back by the orchestrator.
 
 Truth is independent of the exporter: the official SSP 1.0 XML schemas (vendored unchanged,
 checked by hash), a test-side list of the loop's connections, and the FMUs' own model
@@ -37,7 +37,7 @@ def _vec(name: str, n: int) -> list[str]:
 
 
 def expected_connections() -> set[tuple[str, str, str, str]]:
-    """DESIGN.md section 8 / the issue's loop, written out independently of fmus.ssp.WIRING."""
+    """docs/design.md §9 / the issue's loop, written out independently of fmus.ssp.WIRING."""
     out = set()
 
     def link(a, sa, b, sb, n):

@@ -1,4 +1,4 @@
-"""Wind: MIL-F-8785C shear and Dryden turbulence, 1 - cos gust, WindField (DESIGN.md section 3).
+"""Wind: MIL-F-8785C shear and Dryden turbulence, 1 - cos gust, WindField (docs/design.md §4).
 
 Independent truth: the MIL-F-8785C formulas written out here (log law, low-altitude
 Dryden scales and spectra), and the statistics of long seeded series: sample standard
@@ -22,7 +22,7 @@ V = 10.0
 
 # ---------------------------------------------------------------- independent formulas
 def mil_scales(h_m, w20, h_min_ft=10.0):
-    """MIL-F-8785C low altitude (DESIGN.md section 3): L_u, L_w [m], sigma_u, sigma_w [m/s]."""
+    """MIL-F-8785C low altitude (docs/design.md §4): L_u, L_w [m], sigma_u, sigma_w [m/s]."""
     h = max(h_m / FT, h_min_ft)
     L_w = h
     L_u = h / (0.177 + 0.000823 * h) ** 1.2

@@ -10,7 +10,7 @@ clamp). In each layer with base b:
     p = p_b exp(-g0 M0 (H - H_b) / (R* T_b))      (L_b == 0)
     rho = p M0 / (R* T)
 
-In the troposphere this is DESIGN.md's T = 288.15 - 0.0065 H, p = 101325 (T/288.15)^5.2559.
+In the troposphere this is docs/design.md's T = 288.15 - 0.0065 H, p = 101325 (T/288.15)^5.2559.
 """
 
 from __future__ import annotations

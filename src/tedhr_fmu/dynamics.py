@@ -9,7 +9,7 @@ frame W (ENU), unit quaternion body->world, body angular velocity.
     J omega' = -omega x J omega + M sat(u)                   (eq:dyn_rot)
 
 ``sat`` clips every u_i to [spin_min^2, spin_max^2] = [0, 83.5^2] Hz^2. The wind force
-is the paper's ``f_w = rho A d_w`` (DESIGN.md section 2) or, as an option, the quadratic
+is the paper's ``f_w = rho A d_w`` (docs/design.md §3) or, as an option, the quadratic
 law ``0.5 rho C_d A |d_w| d_w``, with ``d_w`` = wind - v and
 ``A = (1 - |d_v|) A_l + |d_v| A_u``, ``d_v = d_w/|d_w| . z_B``.
 
@@ -73,7 +73,7 @@ def saturate(u: np.ndarray, c: np.ndarray) -> np.ndarray:
 
 @jit
 def aero_force(x: np.ndarray, wind: np.ndarray, rho: float, c: np.ndarray) -> np.ndarray:
-    """World-frame wind force f_w (paper, VALIDATION; DESIGN.md section 2)."""
+    """World-frame wind force f_w (paper, VALIDATION; docs/design.md §3)."""
     dw = np.empty(3)
     for i in range(3):
         dw[i] = wind[i] - x[3 + i]
@@ -179,7 +179,7 @@ PLANT_OUTPUTS = ("p", "v", "q", "omega", "euler", "f_aero", "u_applied")
 @jit
 def plant_outputs(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, c: np.ndarray,
                   out: np.ndarray) -> None:
-    """The plant's outputs (DESIGN.md section 8) into ``out`` (25,), in one call: the state x
+    """The plant's outputs (docs/design.md §9) into ``out`` (25,), in one call: the state x
     [p, v, q, omega], its ZYX Euler angles, the aerodynamic force at x for the given wind and
     rho (eq:dyn's f_a) and the saturated input u_sat (eq:sat)."""
     out[0:13] = x
@@ -190,7 +190,7 @@ def plant_outputs(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, c:
 
 def initial_state(p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0),
                   omega=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """A state vector; default parked at the origin, level, at rest (DESIGN.md section 6)."""
+    """A state vector; default parked at the origin, level, at rest (docs/design.md §6)."""
     x = np.concatenate([p, v, q, omega]).astype(float)
     if x.shape != (NX,) or not np.all(np.isfinite(x)):
         raise ValueError(f"initial state must be 13 finite numbers [p, v, q, omega], got {x.tolist()}")
@@ -253,7 +253,7 @@ class Plant:
         """All outputs into ``out`` (25,): see :func:`plant_outputs`."""
         plant_outputs(self.x, u, wind, rho, self.consts, out)
 
-    # -- outputs (DESIGN.md section 8 names) --
+    # -- outputs (docs/design.md §9 names) --
     @property
     def p(self) -> np.ndarray:
         return self.x[P]

@@ -1,4 +1,4 @@
-"""Performance indexes of the paper (VALIDATION) as fixed by DESIGN.md section 7.
+"""Performance indexes of the paper (VALIDATION) as fixed by docs/design.md §8.
 
 Per run, averaged over the 100 Hz samples:
     e_p = mean ||p - p_r||                               [m]   (true state)

@@ -1,6 +1,6 @@
 """The closed loop in one process, without FMI: the truth the FMU co-simulation must match.
 
-Timing (DESIGN.md section 4): the controller runs at t_k = k / rate with zero-order hold
+Timing (docs/design.md §5): the controller runs at t_k = k / rate with zero-order hold
 on u over [t_k, t_k+1). Its sample at t_k is the true plant state at exactly t_k - t_f
 (the initial state while t_k - t_f < 0), plus the sensor noise. The delay is exact for
 any t_f >= 0: the plant interval is split at the instants t_k - t_f
@@ -78,7 +78,7 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
              x0: np.ndarray | None = None, record: bool = True,
              disturbance: Callable[[float], np.ndarray] | None = None,
              progress: Callable[[float], None] | None = None) -> FlightResult:
-    """Fly one run; stops early when the run diverges (DESIGN.md section 7).
+    """Fly one run; stops early when the run diverges (docs/design.md §8).
 
     ``disturbance(t)`` is an optional external world force [N], held over each plant interval;
     ``progress(fraction)`` is called once per simulated second.

@@ -1,4 +1,4 @@
-"""Every parameter of the project and its default, in one place (DESIGN.md sections 2-7).
+"""Every parameter of the project and its default, in one place (docs/design.md §3-§8).
 
 Plain frozen dataclasses, validated on construction: a bad value raises
 :class:`ParameterError` naming the parameter, the type given and the allowed values. FMUs,
@@ -20,7 +20,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 G = 9.81
-"""Gravitational acceleration [m/s^2] (DESIGN.md section 1)."""
+"""Gravitational acceleration [m/s^2] (docs/design.md §2)."""
 
 FT = 0.3048
 """One foot in metres (MIL-F-8785C works in feet)."""
@@ -199,7 +199,7 @@ class _Params:
 
 @dataclass(frozen=True)
 class VehicleParams(_Params):
-    """Star-shaped tilted hexarotor (DESIGN.md section 2).
+    """Star-shaped tilted hexarotor (docs/design.md §3).
 
     Rotor i = 1..6 at azimuth psi_i = psi_0 + (i-1) pi/3 (psi_0 = ``rotor_azimuth_offset``),
     arm length ``arm_length``, spin axis Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3, thrust
@@ -255,7 +255,7 @@ class VehicleParams(_Params):
 
 @dataclass(frozen=True)
 class WindParams(_Params):
-    """Wind environment (DESIGN.md section 3, MIL-F-8785C as in MATLAB's Aerospace Blockset).
+    """Wind environment (docs/design.md §4, MIL-F-8785C as in MATLAB's Aerospace Blockset).
 
     ``w20 = 0`` switches off shear and turbulence (sigma_w = 0.1 W20); a zero
     ``gust_amplitude`` switches off the gust.
@@ -298,7 +298,7 @@ class SensorParams(_Params):
 
 @dataclass(frozen=True)
 class TimingParams(_Params):
-    """Sampling and feedback delay (DESIGN.md section 4)."""
+    """Sampling and feedback delay (docs/design.md §5)."""
 
     rate: float = 100.0        # controller rate [Hz], zero-order hold on u
     delay: float = 0.012       # feedback delay t_f [s], exact (not rounded to 1/rate)
@@ -325,7 +325,7 @@ class TimingParams(_Params):
 
 @dataclass(frozen=True)
 class KpiParams(_Params):
-    """Divergence rule of DESIGN.md section 7."""
+    """Divergence rule of docs/design.md §8."""
 
     diverge_distance: float = 5.0   # ||p - p_r|| beyond which a run has diverged [m]
 

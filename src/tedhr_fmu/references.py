@@ -1,4 +1,4 @@
-"""Reference trajectories of the scenarios (DESIGN.md section 6), with analytic derivatives.
+"""Reference trajectories of the scenarios (docs/design.md §6), with analytic derivatives.
 
 Position: a C^3 take-off, a 7th-order polynomial per axis from rest at the origin to the
 circle state (position, velocity, acceleration, jerk) at ``t_takeoff``, then the circle
@@ -69,7 +69,7 @@ def _position(t: float, r: float, h: float, period: float, t0: float, coef: np.n
 
 @dataclass(frozen=True)
 class CircleWithTakeoff:
-    """Take-off (C^3 polynomial) then circle; DESIGN.md defaults."""
+    """Take-off (C^3 polynomial) then circle; docs/design.md defaults."""
 
     radius: float = 2.0
     height: float = 1.0

@@ -1,6 +1,6 @@
 """Rotations: unit quaternions (scalar first, Hamilton), ZYX Euler angles, matrices.
 
-Conventions of DESIGN.md section 1: ``q = [eta, eps1, eps2, eps3]``, ``R(q)`` maps body
+Conventions of docs/design.md §2: ``q = [eta, eps1, eps2, eps3]``, ``R(q)`` maps body
 vectors to world, ``R = Rz(psi) Ry(theta) Rx(phi)`` for ``delta = [phi, theta, psi]``,
 angular velocity in the body frame, ``omega = W(delta) delta_dot`` (paper, section
 FLATNESS-BASED CONTROLLER). All functions take and return numpy arrays of floats and are
@@ -214,7 +214,7 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def wrap_angle(a):
-    """Wrap angles to (-pi, pi] (FC angle errors, DESIGN.md section 5)."""
+    """Wrap angles to (-pi, pi] (FC angle errors, docs/design.md §7)."""
     a = np.asarray(a, dtype=float)
     w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
     return np.where(w == -np.pi, np.pi, w)

@@ -1,4 +1,4 @@
-"""Scenarios as plain data (DESIGN.md section 6): reference, wind, sensing, timing, vehicle, gains.
+"""Scenarios as plain data (docs/design.md §6): reference, wind, sensing, timing, vehicle, gains.
 
 A scenario is built from a nested dict whose sections override the defaults of
 :mod:`tedhr_fmu.params`; only what differs from the defaults needs to be written. The
@@ -49,7 +49,7 @@ class ReferenceSpec(_Params):
 
 @dataclass(frozen=True)
 class InitialState(_Params):
-    """Start state (DESIGN.md section 6: parked at the origin, level, at rest)."""
+    """Start state (docs/design.md §6: parked at the origin, level, at rest)."""
 
     p: tuple[float, ...] = (0.0, 0.0, 0.0)            # [m], world ENU
     v: tuple[float, ...] = (0.0, 0.0, 0.0)            # [m/s]

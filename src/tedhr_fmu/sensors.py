@@ -1,7 +1,7 @@
 """Feedback noise: additive zero-mean Gaussian noise with the paper's variances.
 
 Table sim_params gives the variances of p, delta (Euler angles), v and omega; the measured
-quaternion is the one of the noisy Euler angles (DESIGN.md section 4). Seeded, reproducible:
+quaternion is the one of the noisy Euler angles (docs/design.md §5). Seeded, reproducible:
 draws come from one PCG64 stream in the fixed order [p, delta, v, omega] per sample.
 """
 

@@ -1,4 +1,4 @@
-"""Wind environment: MIL-F-8785C shear, Dryden turbulence, 1 - cos gust (DESIGN.md section 3).
+"""Wind environment: MIL-F-8785C shear, Dryden turbulence, 1 - cos gust (docs/design.md §4).
 
 All speeds are world-frame ENU [m/s]; the mean wind blows along ``direction_deg``
 (0 = x_W, the paper's direction). Altitudes enter the MIL-F-8785C formulas in feet.

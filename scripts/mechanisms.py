@@ -20,7 +20,7 @@ small linear programmes and prints the numbers that docs/reproduction.md quotes:
     answers by tilting q_d (position first) and FC by a position error.
 ``fc-b``
     What it takes to make FC diverge in B: stronger wind under the paper's law, or the
-    quadratic law with C_d = 0.25, 0.5, 1 (``diverged_at`` per seed, HC next to it).
+    quadratic law with C_d = 0.25, 0.5, 0.75, 1 (``diverged_at`` per seed, HC next to it).
 ``ramps``
     Scenario C: the steady yaw error of FC, HC and HC+ per ramp slope, against HC's
     2 psi_r' / k_q.
@@ -382,7 +382,7 @@ def cmd_fc_b(s: Setup, seeds: list[int]) -> None:
     cases = [("paper law, W20 = 10 m/s (B)", {}, 10.0), ("paper law, W20 = 20 m/s", {}, 20.0),
              ("paper law, W20 = 30 m/s", {}, 30.0)]
     cases += [(f"quadratic C_d = {cd:g}, W20 = 10 m/s", {"drag_law": "quadratic", "drag_coefficient": cd}, 10.0)
-              for cd in (0.25, 0.5, 1.0)]
+              for cd in (0.25, 0.5, 0.75, 1.0)]
     for label, changes, w20 in cases:
         for ctrl in ("fc", "hc"):
             ks = []

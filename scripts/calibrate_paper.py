@@ -39,9 +39,9 @@ second term pulls towards the paper's value inside it. With n_div diverged fligh
 
 means over the seeds (``--seeds``, default 1 2; FC-ideal has no noise and no wind: one flight).
 "FC-A, omega_n x 1.1" is FC-A with the attitude loop 10 % faster: with the 12 ms delay FC's e_a
-in A jumps from ~0.6 to ~2 deg within a few percent of omega_n (a first search found the edge at
-omega_n ~ 37.5 rad/s for J_z = 0.036 kg m^2), and a tuning on that edge would not survive 500
-noisy flights; the term keeps the optimum 10 % away from it.
+in A jumps from ~0.7 to ~2 deg within a few percent of omega_n (``python scripts/mechanisms.py
+fc-edge --profile paper``: between 37.0 and 38.7 rad/s for J_z = 0.036 kg m^2), and a tuning on
+that edge would not survive 500 noisy flights; the term keeps the optimum 10 % away from it.
 A vehicle whose reference of scenario A has a segment with feasibility margin < 1.1 is
 refused before any flight.
 
@@ -92,9 +92,10 @@ FIXED_VEHICLE = {"rotor_azimuth_offset": math.radians(30.0), "rotor1_spin": -1, 
 """Vehicle parameters fixed by mechanism (module docstring)."""
 
 INERTIA_GRID = ((0.03, 0.036), (0.03, 0.045), (0.04, 0.05), (0.05, 0.06))
-"""(J_x = J_y, J_z) [kg m^2], J_z/J_x from 1.2 to 1.5. Below J_z ~ 0.03 FC-ideal's e_a stays under the
-band whatever the gains (0.29 deg at J_z = 0.024: the steps are torque-limited, not gain-limited);
-HC-A's e_a grows with J_z (docs/reproduction.md)."""
+"""(J_x = J_y, J_z) [kg m^2], J_z/J_x from 1.2 to 1.5. FC-ideal's e_a is torque-limited, not
+gain-limited (flat in omega_n: ``mechanisms.py fc-edge``), and scales with sqrt(J_z): below
+J_z ~ 0.03 it falls under its band whatever the gains; HC-A's e_a grows with J_z
+(docs/reproduction.md)."""
 
 FC_KEYS = ("q_p", "q_v", "omega_n", "zeta_excess")
 FC_START = {"q_p": 36.28, "q_v": 6.718, "omega_n": 35.0, "zeta_excess": 0.9 - 0.7072}

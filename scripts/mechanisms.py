@@ -21,6 +21,9 @@ small linear programmes and prints the numbers that docs/reproduction.md quotes:
 ``fc-b``
     What it takes to make FC diverge in B: stronger wind under the paper's law, or the
     quadratic law with C_d = 0.25, 0.5, 0.75, 1 (``diverged_at`` per seed, HC next to it).
+``fc-edge``
+    FC-A's e_a and u_e as its yaw loop's omega_n grows: where the 12 ms delay makes the FC
+    attitude loop break away.
 ``ramps``
     Scenario C: the steady yaw error of FC, HC and HC+ per ramp slope, against HC's
     2 psi_r' / k_q.
@@ -417,9 +420,29 @@ def cmd_ramps(s: Setup, seeds: list[int]) -> None:
                   + f"; ratio 36/9 {errs[2] / errs[0]:.2f}" + ("" if not r.kpis.diverged else " (diverged)"))
 
 
+def cmd_fc_edge(s: Setup, seeds: list[int]) -> None:
+    """FC-A's e_a and u_e as the yaw loop's omega_n grows (zeta kept): where the 12 ms delay makes
+    the FC attitude loop break away, and how much u_e there is before it does."""
+    from calibrate_paper import fc_gains, fc_loop
+    loop = fc_loop(s.vehicle, s.fc)
+    print(f"== fc-edge: FC-A with omega_n scaled, profile {s.name} (omega_n {loop['omega_n']:.2f} rad/s, "
+          f"zeta {loop['zeta_excess'] + 0.7072:.3f}), seeds {seeds}")
+    fc = s.fc
+    for scale in (0.9, 1.0, 1.05, 1.1, 1.15, 1.2):
+        s.fc = fc_gains(s.vehicle, **{**loop, "omega_n": scale * loop["omega_n"]})
+        ks = [s.fly("fc", s.scenario("A", seed)).kpis for seed in seeds]
+        ideal = s.fly("fc", s.scenario("ideal")).kpis
+        ok = [k for k in ks if not k.diverged]
+        print(f"  omega_n x {scale:4.2f} = {scale * loop['omega_n']:6.2f} rad/s: FC-ideal e_a {ideal.e_a:.3f} deg, "
+              f"FC-A e_a {np.mean([k.e_a for k in ok]) if ok else float('nan'):.3f} deg, "
+              f"u_e {np.mean([k.u_e for k in ok]) if ok else float('nan'):.3f} Hz, diverged {len(ks) - len(ok)}/{len(ks)}")
+    s.fc = fc
+
+
 COMMANDS = {"splits": cmd_splits, "wind": cmd_wind, "qd-angle": cmd_qd_angle, "yaw-floor": cmd_yaw_floor,
             "yaw-start": cmd_yaw_start,
-            "own-drag": cmd_own_drag, "fc-b": cmd_fc_b, "ramps": cmd_ramps}
+            "own-drag": cmd_own_drag, "fc-b": cmd_fc_b, "ramps": cmd_ramps,
+            "fc-edge": cmd_fc_edge}
 
 
 def main(argv: list[str] | None = None) -> int:

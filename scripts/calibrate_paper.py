@@ -51,7 +51,7 @@ logarithms of the HC gains on C_HC + C_ratio (with that FC's u_e). Each stage st
 as its targets hold (``targets_fc``: the FC targets and FC-A u_e >= 0.3 Hz, so that the ratio
 target leaves HC-A room; ``targets_hc``) or after ``--maxfev`` evaluations. The
 inertia with the smallest C wins. A flight takes ~0.2-0.3 s in process; the default search
-takes a few minutes of one core.
+takes about 11 minutes of one core.
 
 Usage::
 
@@ -164,6 +164,21 @@ def targets_hc(k: dict, u_e_fc_a: float) -> bool:
     u = k["hc-A"]["u_e"]
     return (k["hc-A"]["n_div"] == 0 and k["hc-B"]["n_div"] == 0 and within(k["hc-A"]["e_a"], 0.439, 0.5)
             and within(k["hc-B"]["e_p"], 0.064, 0.3) and 0.05 <= u <= 0.25 and u_e_fc_a >= 3 * u)
+
+
+def issue_targets(k: dict) -> list[tuple[str, bool, str]]:
+    """The issue's targets for the ``paper`` profile: (target, met, measured)."""
+    fi, fa, ha, hb = k["fc-ideal"], k["fc-A"], k["hc-A"], k["hc-B"]
+    return [
+        ("FC-ideal e_a within 25 % of 0.466 deg", within(fi["e_a"], 0.466, 0.25), f"{fi['e_a']:.3f}"),
+        ("FC-A e_a within 25 % of 0.556 deg", within(fa["e_a"], 0.556, 0.25), f"{fa['e_a']:.3f}"),
+        ("HC-A e_a within 50 % of 0.439 deg", within(ha["e_a"], 0.439, 0.5), f"{ha['e_a']:.3f}"),
+        ("HC-B e_p within 30 % of 0.064 m", within(hb["e_p"], 0.064, 0.3), f"{hb['e_p']:.4f}"),
+        ("HC-A u_e in [0.05, 0.25] Hz", 0.05 <= ha["u_e"] <= 0.25, f"{ha['u_e']:.4f}"),
+        ("FC-A u_e >= 3 x HC-A u_e", fa["u_e"] >= 3 * ha["u_e"], f"{fa['u_e']:.4f} = {fa['u_e'] / ha['u_e']:.2f} x"),
+        ("no divergence in ideal or A", fi["n_div"] + fa["n_div"] + ha["n_div"] == 0,
+         f"{fi['n_div'] + fa['n_div'] + ha['n_div']}/{fi['n'] + fa['n'] + ha['n']}"),
+    ]
 
 
 # --------------------------------------------------------------------------- flights
@@ -399,10 +414,13 @@ def main(argv: list[str] | None = None) -> int:
         loop = fc_loop(cand.vehicle, cand.fc)
         print(f"FC yaw loop: omega_n {loop['omega_n']:.3f} rad/s, zeta {loop['zeta_excess'] + 0.7072:.3f}")
         k = {**fc_kpis(cand.vehicle, loop, seeds), **kpis(("hc-A", "hc-B"), cand, seeds)}
-        print(f"profile {args.check}, seeds {list(seeds)}: C = {cost_fc(k) + cost_hc(k, k['fc-A']['u_e']):.3f}, "
-              f"targets FC {'met' if targets_fc(k) else 'missed'}, HC {'met' if targets_hc(k, k['fc-A']['u_e']) else 'missed'}")
+        print(f"profile {args.check}, seeds {list(seeds)}: C = {cost_fc(k) + cost_hc(k, k['fc-A']['u_e']):.3f}")
         print(table(k))
-        print("  feasibility margins per segment of A:", np.round(feasibility_margins(cand.vehicle), 3).tolist())
+        margins = feasibility_margins(cand.vehicle)
+        print("  feasibility margins per segment of A:", np.round(margins, 3).tolist())
+        for name, met, value in issue_targets(k) + [("every segment of A: margin >= 1.1", min(margins) >= MARGIN_MIN,
+                                                     f"{min(margins):.3f}")]:
+            print(f"  {'met   ' if met else 'MISSED'} {name}: {value}")
         return 0
     grid = tuple(tuple(j) for j in args.inertia) if args.inertia else INERTIA_GRID
     for jx, jz in grid:  # the issue's bounds

@@ -39,9 +39,9 @@ second term pulls towards the paper's value inside it. With n_div diverged fligh
 
 means over the seeds (``--seeds``, default 1 2; FC-ideal has no noise and no wind: one flight).
 "FC-A, omega_n x 1.1" is FC-A with the attitude loop 10 % faster: with the 12 ms delay FC's e_a
-in A jumps from ~0.6 to ~2 deg within a few percent of omega_n (a first search found the edge at
-omega_n ~ 37.5 rad/s for J_z = 0.036 kg m^2), and a tuning on that edge would not survive 500
-noisy flights; the term keeps the optimum 10 % away from it.
+in A jumps from ~0.7 to ~2 deg within a few percent of omega_n (``python scripts/mechanisms.py
+fc-edge --profile paper``: between 37.0 and 38.7 rad/s for J_z = 0.036 kg m^2), and a tuning on
+that edge would not survive 500 noisy flights; the term keeps the optimum 10 % away from it.
 A vehicle whose reference of scenario A has a segment with feasibility margin < 1.1 is
 refused before any flight.
 
@@ -51,7 +51,7 @@ logarithms of the HC gains on C_HC + C_ratio (with that FC's u_e). Each stage st
 as its targets hold (``targets_fc``: the FC targets and FC-A u_e >= 0.3 Hz, so that the ratio
 target leaves HC-A room; ``targets_hc``) or after ``--maxfev`` evaluations. The
 inertia with the smallest C wins. A flight takes ~0.2-0.3 s in process; the default search
-takes a few minutes of one core.
+takes about 11 minutes of one core.
 
 Usage::
 
@@ -92,9 +92,10 @@ FIXED_VEHICLE = {"rotor_azimuth_offset": math.radians(30.0), "rotor1_spin": -1, 
 """Vehicle parameters fixed by mechanism (module docstring)."""
 
 INERTIA_GRID = ((0.03, 0.036), (0.03, 0.045), (0.04, 0.05), (0.05, 0.06))
-"""(J_x = J_y, J_z) [kg m^2], J_z/J_x from 1.2 to 1.5. Below J_z ~ 0.03 FC-ideal's e_a stays under the
-band whatever the gains (0.29 deg at J_z = 0.024: the steps are torque-limited, not gain-limited);
-HC-A's e_a grows with J_z (docs/reproduction.md)."""
+"""(J_x = J_y, J_z) [kg m^2], J_z/J_x from 1.2 to 1.5. FC-ideal's e_a is torque-limited, not
+gain-limited (flat in omega_n: ``mechanisms.py fc-edge``), and scales with sqrt(J_z): below
+J_z ~ 0.03 it falls under its band whatever the gains; HC-A's e_a grows with J_z
+(docs/reproduction.md)."""
 
 FC_KEYS = ("q_p", "q_v", "omega_n", "zeta_excess")
 FC_START = {"q_p": 36.28, "q_v": 6.718, "omega_n": 35.0, "zeta_excess": 0.9 - 0.7072}
@@ -163,6 +164,21 @@ def targets_hc(k: dict, u_e_fc_a: float) -> bool:
     u = k["hc-A"]["u_e"]
     return (k["hc-A"]["n_div"] == 0 and k["hc-B"]["n_div"] == 0 and within(k["hc-A"]["e_a"], 0.439, 0.5)
             and within(k["hc-B"]["e_p"], 0.064, 0.3) and 0.05 <= u <= 0.25 and u_e_fc_a >= 3 * u)
+
+
+def issue_targets(k: dict) -> list[tuple[str, bool, str]]:
+    """The issue's targets for the ``paper`` profile: (target, met, measured)."""
+    fi, fa, ha, hb = k["fc-ideal"], k["fc-A"], k["hc-A"], k["hc-B"]
+    return [
+        ("FC-ideal e_a within 25 % of 0.466 deg", within(fi["e_a"], 0.466, 0.25), f"{fi['e_a']:.3f}"),
+        ("FC-A e_a within 25 % of 0.556 deg", within(fa["e_a"], 0.556, 0.25), f"{fa['e_a']:.3f}"),
+        ("HC-A e_a within 50 % of 0.439 deg", within(ha["e_a"], 0.439, 0.5), f"{ha['e_a']:.3f}"),
+        ("HC-B e_p within 30 % of 0.064 m", within(hb["e_p"], 0.064, 0.3), f"{hb['e_p']:.4f}"),
+        ("HC-A u_e in [0.05, 0.25] Hz", 0.05 <= ha["u_e"] <= 0.25, f"{ha['u_e']:.4f}"),
+        ("FC-A u_e >= 3 x HC-A u_e", fa["u_e"] >= 3 * ha["u_e"], f"{fa['u_e']:.4f} = {fa['u_e'] / ha['u_e']:.2f} x"),
+        ("no divergence in ideal or A", fi["n_div"] + fa["n_div"] + ha["n_div"] == 0,
+         f"{fi['n_div'] + fa['n_div'] + ha['n_div']}/{fi['n'] + fa['n'] + ha['n']}"),
+    ]
 
 
 # --------------------------------------------------------------------------- flights
@@ -398,10 +414,13 @@ def main(argv: list[str] | None = None) -> int:
         loop = fc_loop(cand.vehicle, cand.fc)
         print(f"FC yaw loop: omega_n {loop['omega_n']:.3f} rad/s, zeta {loop['zeta_excess'] + 0.7072:.3f}")
         k = {**fc_kpis(cand.vehicle, loop, seeds), **kpis(("hc-A", "hc-B"), cand, seeds)}
-        print(f"profile {args.check}, seeds {list(seeds)}: C = {cost_fc(k) + cost_hc(k, k['fc-A']['u_e']):.3f}, "
-              f"targets FC {'met' if targets_fc(k) else 'missed'}, HC {'met' if targets_hc(k, k['fc-A']['u_e']) else 'missed'}")
+        print(f"profile {args.check}, seeds {list(seeds)}: C = {cost_fc(k) + cost_hc(k, k['fc-A']['u_e']):.3f}")
         print(table(k))
-        print("  feasibility margins per segment of A:", np.round(feasibility_margins(cand.vehicle), 3).tolist())
+        margins = feasibility_margins(cand.vehicle)
+        print("  feasibility margins per segment of A:", np.round(margins, 3).tolist())
+        for name, met, value in issue_targets(k) + [("every segment of A: margin >= 1.1", min(margins) >= MARGIN_MIN,
+                                                     f"{min(margins):.3f}")]:
+            print(f"  {'met   ' if met else 'MISSED'} {name}: {value}")
         return 0
     grid = tuple(tuple(j) for j in args.inertia) if args.inertia else INERTIA_GRID
     for jx, jz in grid:  # the issue's bounds

@@ -81,7 +81,7 @@ from orchestrator.scenarios import load_scenario  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402
 from tedhr_fmu.feasibility import analyse  # noqa: E402
 from tedhr_fmu.loop import simulate  # noqa: E402
-from tedhr_fmu.params import FCGains, HCGains, VehicleParams  # noqa: E402
+from tedhr_fmu.params import FCGains, HCGains, ParameterError, VehicleParams  # noqa: E402
 
 PAPER = {"fc-ideal": {"e_a": 0.466, "u_e": 0.722}, "fc-A": {"e_a": 0.556, "u_e": 2.052},
          "hc-A": {"e_a": 0.439, "u_e": 0.118}, "hc-B": {"e_p": 0.064}}
@@ -265,8 +265,11 @@ def _search(evaluate, keys: tuple[str, ...], start: dict, maxfev: int):
 
     def f(x: np.ndarray) -> float:
         values = dict(zip(keys, (float(v) for v in np.exp(x))))
-        c, k, met = evaluate(values)
         best["n"] += 1
+        try:
+            c, k, met = evaluate(values)
+        except ParameterError:  # a gain outside params.BOUNDS: not a candidate the suite would accept
+            return math.inf
         if met or c < best["c"]:
             best.update(c=c, values=values, k=k)
         if met:

@@ -25,7 +25,7 @@ from tedhr_fmu.profiles import load_profile  # noqa: E402
 from tedhr_fmu.references import make_reference  # noqa: E402
 
 
-@pytest.mark.parametrize("omega_n, zeta", [(33.66, 0.873), (20.0, 0.75), (35.0, 1.3)])  # q_att <= 2000: inside its bound
+@pytest.mark.parametrize("omega_n, zeta", [(33.66, 0.873), (20.0, 0.75), (35.0, 1.3)])  # q_att <= 3000: inside its bound
 def test_fc_gains_give_the_requested_yaw_loop(omega_n, zeta):
     """The LQR of the flat model with fc_gains' weights closes the yaw loop J_z s^2 + K_w s + K_a
     with natural frequency omega_n and damping zeta, and fc_loop inverts fc_gains."""

@@ -433,7 +433,7 @@ BOUNDS: dict[str, dict[str, Bound]] = {
     "FCGains": {
         "q_p": Bound(1.0, 1e5, _GAIN, unit="1/m^2"),
         "q_v": Bound(0.1, 2000.0, _GAIN, unit="s^2/m^2"),
-        "q_att": Bound(6.0, 2000.0, _GAIN + " (paper: the upper end)", unit="1/rad^2"),
+        "q_att": Bound(6.0, 3000.0, _GAIN + " (paper: the upper end)", unit="1/rad^2"),
         "q_omega": Bound(0.01, 30.0, _GAIN, unit="s^2/rad^2"),
         "r_f": Bound(1e-4, 10.0, _GAIN + "; R must stay invertible", unit="1/N^2"),
         "r_tau": Bound(0.3, 1000.0, _GAIN + "; R must stay invertible", unit="1/(N m)^2"),

@@ -1,4 +1,4 @@
-"""Every parameter of the project and its default, in one place (DESIGN.md sections 2-7).
+"""Every parameter of the project and its default, in one place (docs/design.md §3-§8).
 
 Plain frozen dataclasses, validated on construction: a bad value raises
 :class:`ParameterError` naming the parameter, the type given and the allowed values. FMUs,
@@ -20,7 +20,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 G = 9.81
-"""Gravitational acceleration [m/s^2] (DESIGN.md section 1)."""
+"""Gravitational acceleration [m/s^2] (docs/design.md §2)."""
 
 FT = 0.3048
 """One foot in metres (MIL-F-8785C works in feet)."""
@@ -199,7 +199,7 @@ class _Params:
 
 @dataclass(frozen=True)
 class VehicleParams(_Params):
-    """Star-shaped tilted hexarotor (DESIGN.md section 2).
+    """Star-shaped tilted hexarotor (docs/design.md §3).
 
     Rotor i = 1..6 at azimuth psi_i = psi_0 + (i-1) pi/3 (psi_0 = ``rotor_azimuth_offset``),
     arm length ``arm_length``, spin axis Rz(psi_i) Rx((-1)^i alpha) Ry(beta) e3, thrust
@@ -255,7 +255,7 @@ class VehicleParams(_Params):
 
 @dataclass(frozen=True)
 class WindParams(_Params):
-    """Wind environment (DESIGN.md section 3, MIL-F-8785C as in MATLAB's Aerospace Blockset).
+    """Wind environment (docs/design.md §4, MIL-F-8785C as in MATLAB's Aerospace Blockset).
 
     ``w20 = 0`` switches off shear and turbulence (sigma_w = 0.1 W20); a zero
     ``gust_amplitude`` switches off the gust.
@@ -298,7 +298,7 @@ class SensorParams(_Params):
 
 @dataclass(frozen=True)
 class TimingParams(_Params):
-    """Sampling and feedback delay (DESIGN.md section 4)."""
+    """Sampling and feedback delay (docs/design.md §5)."""
 
     rate: float = 100.0        # controller rate [Hz], zero-order hold on u
     delay: float = 0.012       # feedback delay t_f [s], exact (not rounded to 1/rate)
@@ -325,7 +325,7 @@ class TimingParams(_Params):
 
 @dataclass(frozen=True)
 class KpiParams(_Params):
-    """Divergence rule of DESIGN.md section 7."""
+    """Divergence rule of docs/design.md §8."""
 
     diverge_distance: float = 5.0   # ||p - p_r|| beyond which a run has diverged [m]
 
@@ -363,7 +363,8 @@ class HCGains(_Params):
 
 _PI2 = math.pi / 2
 _SEED = Bound(0, SEED_MAX, "seeds are FMU parameters, and an FMI 2.0 Integer is 32-bit")
-_GAIN = "stable in scenario A from end to end of the range, the others at their defaults"
+_GAIN = ("stable in scenario A at either end of the range, the others at the values of a built-in profile "
+         "(legacy-design, or paper where noted)")
 _VAR = "a noise standard deviation above 10 (m, deg, m/s, deg/s) swamps any feedback; a variance is >= 0"
 
 BOUNDS: dict[str, dict[str, Bound]] = {
@@ -432,7 +433,7 @@ BOUNDS: dict[str, dict[str, Bound]] = {
     "FCGains": {
         "q_p": Bound(1.0, 1e5, _GAIN, unit="1/m^2"),
         "q_v": Bound(0.1, 2000.0, _GAIN, unit="s^2/m^2"),
-        "q_att": Bound(6.0, 600.0, _GAIN, unit="1/rad^2"),
+        "q_att": Bound(6.0, 3000.0, _GAIN + " (paper: the upper end)", unit="1/rad^2"),
         "q_omega": Bound(0.01, 30.0, _GAIN, unit="s^2/rad^2"),
         "r_f": Bound(1e-4, 10.0, _GAIN + "; R must stay invertible", unit="1/N^2"),
         "r_tau": Bound(0.3, 1000.0, _GAIN + "; R must stay invertible", unit="1/(N m)^2"),

@@ -39,7 +39,8 @@ from tedhr_fmu import __version__
 from tedhr_fmu.controllers import NAMES as CONTROLLERS
 from tedhr_fmu.profiles import Profile, ProfileError, load_profile
 from tedhr_fmu.scenarios import Scenario
-from tedhr_fmu.sweepspec import Axis, SweepError, base_value, cell, cell_label, check_axes, format_value, grid, parse_param
+from tedhr_fmu.sweepspec import (Axis, SweepError, base_value, cell, cell_label, check_axes, format_value, grid,
+                                 parse_param)
 
 from .campaign import CampaignError, Flights, check_counts, fly_missing, summarise
 from .feasibility import analyse_scenario
@@ -139,8 +140,9 @@ def run_sweep(scenario: str, controllers: list[str], axes: list[Axis], runs: int
     store = Store(out / "store.sqlite")
     sweep_temporaries(out)  # half-written atlas files of a killed sweep
     try:
-        store.register(SPEC_NAME, {"scenario": stem, "base": base.to_dict(), "axes": {a.key: list(a.values) for a in axes},
-                                   "axis_order": [a.key for a in axes], "controllers": list(controllers), "campaign_seed": seed, "backend": backend,
+        store.register(SPEC_NAME, {"scenario": stem, "base": base.to_dict(),
+                                   "axes": {a.key: list(a.values) for a in axes}, "axis_order": [a.key for a in axes],
+                                   "controllers": list(controllers), "campaign_seed": seed, "backend": backend,
                                    "profile": profile.to_dict(), "version": __version__})
         fly_missing(store, [g for _, _, groups in cells for g in groups], runs, seed, backend, profile, fmu_dir,
                     workers, scheduler, quiet, label="sweep")
@@ -344,7 +346,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--out", default=None, help="sweep folder (default ./sweep, or ./sweep-<study>); rerun to resume")
     p.add_argument("--backend", default="fmu", choices=BACKENDS,
-                   help="'fmu': through the FMUs (default); 'core': the same loop in process (needed for mismatch keys)")
+                   help="'fmu': through the FMUs (default); 'core': the same loop in process (mismatch keys need it)")
     p.add_argument("--fmu-dir", default=None, help="folder of built FMUs for --backend fmu")
     p.add_argument("--duration", type=float, default=None, help="flight duration [s] (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the atlas as one JSON object")

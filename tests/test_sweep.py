@@ -28,6 +28,7 @@ from tedhr_fmu.sweepspec import SweepError, cell, cell_label, check_axes, grid, 
 BIN = Path(sys.executable).parent
 PNG = b"\x89PNG\r\n\x1a\n"
 W20 = parameter_bound("WindParams", "w20").text()  # "[0, 30] m/s": the message quotes the bounds table
+DELAY = parameter_bound("TimingParams", "delay").text()
 
 
 def tedhr(*args, timeout=300):
@@ -107,7 +108,7 @@ def test_grammar_ranges_lists_and_grid():
     ("wind.speed=1", "wind has no parameter 'speed'"),
     ("wind.gust_amplitude=1,2", "a vector; sweep one component (wind.gust_amplitude[0]) or its scale wind.gust_scale"),
     ("vehicle.drag_law=paper,cubic", "drag_law = 'cubic'; allowed one of 'paper', 'quadratic'"),
-    ("timing.delay=-0.01,0", f"delay = -0.01 is out of range; allowed {parameter_bound('TimingParams', 'delay').text()}"),
+    ("timing.delay=-0.01,0", f"delay = -0.01 is out of range; allowed {DELAY}"),
     ("wind.gust_scale=20", "out of range; allowed components in [-30, 30] m/s"),  # B's gust x 20 = 40 m/s
     ("mismatch.mass=0,1", "mismatch.mass = 0 is not allowed; allowed a number in (0, 10]"),
     ("sensors.noise_scale=fast", "sensors.noise_scale = 'fast' is not allowed"),
@@ -205,7 +206,8 @@ def test_one_d_sweep_reproduces_the_campaign_cell_exactly(one_d):
 def test_a_changed_spec_under_the_same_folder_is_refused(one_d, scheduler):
     _, sweep_dir, _, _ = one_d
     before = rows(sweep_dir)
-    with pytest.raises(StoreError, match=r"configuration 'sweep' .*axes\.wind\.w20: \[5\.0, 10\.0\] -> \[5\.0, 10\.0, 15\.0\]\); use a new --out folder"):
+    changed = r"axes\.wind\.w20: \[5\.0, 10\.0\] -> \[5\.0, 10\.0, 15\.0\]\); use a new --out folder"
+    with pytest.raises(StoreError, match=r"configuration 'sweep' .*" + changed):
         run_sweep("B", ["fc", "hc"], [parse_param("wind.w20=5,10,15")], 3, 5, sweep_dir, duration=3.0,
                   scheduler=scheduler, backend="core", quiet=True)
     with pytest.raises(StoreError, match="controllers"):
@@ -253,7 +255,8 @@ def test_bad_param_on_the_command_line_is_a_message_before_anything(tmp_path):
     r = tedhr("sweep", "--scenario", "B", "--controllers", "fc,hc", "--param", "wind.w20=ten", "--runs", "2",
               "--backend", "core", "--workers", "2", "--out", str(out), "--json")
     assert r.returncode == 2 and r.stdout == ""
-    assert f"tedhr sweep: error: --param wind.w20 = 'ten' is a string; allowed a number in {W20}" in r.stderr and "Traceback" not in r.stderr
+    assert f"tedhr sweep: error: --param wind.w20 = 'ten' is a string; allowed a number in {W20}" in r.stderr
+    assert "Traceback" not in r.stderr
     assert not out.exists()
 
 

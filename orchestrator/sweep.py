@@ -43,6 +43,7 @@ from tedhr_fmu.sweepspec import (Axis, SweepError, base_value, cell, cell_label,
                                  parse_param)
 
 from .campaign import CampaignError, Flights, check_counts, fly_missing, summarise
+from .configs import parse_config
 from .feasibility import analyse_scenario
 from .results import atomic_write, sweep_temporaries, write_json
 from .run import BACKENDS, add_profile_argument, apply_overrides
@@ -134,8 +135,9 @@ def run_sweep(scenario: str, controllers: list[str], axes: list[Axis], runs: int
     cells = []
     for assignment in grid(axes):
         plant, model = cell(base, assignment)
-        cells.append((assignment, plant, [Flights(f"{c}-{stem}@{cell_label(assignment)}", c, plant, f"{c}-{stem}",
-                                                  model) for c in controllers]))
+        # seeded as the campaign's configuration of the same controller and scenario argument
+        cells.append((assignment, plant, [Flights(f"{c}-{stem}@{cell_label(assignment)}", c, plant,
+                                                  parse_config(f"{c}-{scenario}").name, model) for c in controllers]))
     out = Path(out)
     store = Store(out / "store.sqlite")
     sweep_temporaries(out)  # half-written atlas files of a killed sweep

@@ -195,6 +195,15 @@ def test_one_d_sweep_reproduces_the_campaign_cell_exactly(one_d):
         assert [r[2] for r in rows(sweep_dir, other["config"])] == [r[1] for r in swept]
         assert other["e_p"]["median"] != stats["e_p"]["median"]
     assert cell_b["feasibility_margin_min"] > 0 and atlas["base"] == {"wind.w20": 10.0}
+    # the campaign's fingerprint is the one it had before it shared its machinery (old stores resume);
+    # a cell's adds the name its seeds come from
+    with sqlite3.connect(camp_dir / "store.sqlite") as db:
+        fp = json.loads(db.execute("SELECT fingerprint FROM configs WHERE name = 'hc-B'").fetchone()[0])
+    assert set(fp) == {"controller", "backend", "version", "campaign_seed", "scenario", "profile"}
+    with sqlite3.connect(sweep_dir / "store.sqlite") as db:
+        fp_cell = json.loads(db.execute("SELECT fingerprint FROM configs WHERE name = ?",
+                                        (cell_b["controllers"]["hc"]["config"],)).fetchone()[0])
+    assert fp_cell == {**fp, "seed_name": "hc-B"}
     with open(sweep_dir / "atlas.csv") as f:
         lines = f.read().splitlines()
     assert lines[0].startswith("wind.w20,controller,runs,diverged,divergence_rate,ci_low,ci_high") and len(lines) == 5

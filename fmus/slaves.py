@@ -90,7 +90,12 @@ class TedhrPlant(TedhrSlave):
             x0 = initial_state(*(self.param(n) for n in ("p_start", "v_start", "q_start", "omega_start")))
         except ValueError as e:
             raise FmuError(f"parameters p_start, v_start, q_start, omega_start: {e}") from None
-        self._core["plant"] = Plant(VehicleParams(**self.params_for(VehicleParams)), self.param("max_step"), x0)
+        from tedhr_fmu.params import ParameterError
+        try:  # the core's bound on max_step (1e-9 would hang, 1e-300 silently become one step)
+            max_step = TimingParams(max_step=self.param("max_step")).max_step
+        except ParameterError as e:
+            raise FmuError(f"parameter {e}") from None
+        self._core["plant"] = Plant(VehicleParams(**self.params_for(VehicleParams)), max_step, x0)
 
     def _step(self, t: float, h: float) -> None:
         plant = self._core["plant"]

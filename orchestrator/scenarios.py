@@ -27,7 +27,9 @@ def builtin_names() -> list[str]:
 
 def load_scenario(name_or_path: str, profile: Profile | None = None) -> Scenario:
     """A built-in scenario by name (hover, A, B, C, ideal) or a TOML file by path, on the vehicle and
-    gains of ``profile`` (:mod:`tedhr_fmu.profiles`; the scenario file's own keys win)."""
+    gains of ``profile`` (:mod:`tedhr_fmu.profiles`; the scenario file's own keys win). Without a
+    profile the parameter classes' defaults apply (the legacy-design values); the commands pass
+    the default profile (``load_profile()``, ``paper``)."""
     path = SCENARIO_DIR / f"{name_or_path}.toml"
     if not path.is_file():
         path = Path(name_or_path)

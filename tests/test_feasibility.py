@@ -158,7 +158,8 @@ def _margin_values(node, under=False):
 
 def test_cli_json_and_results(tmp_path):
     out = tmp_path / "f"
-    r = subprocess.run([str(BIN), "feasibility", "--scenario", "A", "--json", "--out", str(out)],
+    r = subprocess.run([str(BIN), "feasibility", "--scenario", "A", "--profile", "legacy-design", "--json",
+                        "--out", str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout)
@@ -175,12 +176,12 @@ def test_cli_json_and_results(tmp_path):
 
 def test_run_warns_about_an_infeasible_set_point(tmp_path):
     r = subprocess.run([str(BIN), "run", "--config", "hc-A", "--backend", "core", "--duration", "51.5",
-                        "--no-plots", "--quiet", "--out", str(tmp_path / "r")], capture_output=True, text=True,
+                        "--profile", "legacy-design", "--no-plots", "--quiet", "--out", str(tmp_path / "r")], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr
     assert "warning: scenario A asks for an infeasible wrench at t = 50.87 s in segment 6 (50-51.5 s, " \
            "[7, 7, 270] deg)" in r.stderr
     r = subprocess.run([str(BIN), "run", "--config", "hc-A", "--backend", "core", "--duration", "45",
-                        "--no-plots", "--quiet", "--out", str(tmp_path / "r2")], capture_output=True, text=True,
+                        "--profile", "legacy-design", "--no-plots", "--quiet", "--out", str(tmp_path / "r2")], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0 and "infeasible" not in r.stderr

@@ -723,6 +723,19 @@ def test_plant_refuses_a_step_it_could_not_finish(built):
         f.close()
 
 
+@pytest.mark.parametrize("max_step", [1e-9, 1e-300])
+def test_plant_refuses_a_max_step_outside_the_core_bound(built, max_step):
+    """Before: max_step = 1e-9 hung the plant and 1e-300 silently became one RK4 step; now the
+    core's bound (params.BOUNDS, TimingParams.max_step) refuses it when the FMU initialises."""
+    f = Loaded(built["TedhrPlant"])
+    try:
+        with pytest.raises(FMICallException):
+            f.init(max_step=max_step)
+        assert "max_step" in _errors(f) and "allowed" in _errors(f), _errors(f)
+    finally:
+        f.close()
+
+
 def test_instantiate_refuses_another_guid(built):
     md = read_model_description(str(built["TedhrSensors"]))
     d = extract(str(built["TedhrSensors"]))

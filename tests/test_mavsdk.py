@@ -16,6 +16,8 @@ import time
 
 import pytest
 
+from tedhr_fmu.profiles import load_profile
+
 mavsdk = pytest.importorskip("mavsdk", minversion="4")
 from mavsdk import Autopilot, ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action, ActionError  # noqa: E402
@@ -144,7 +146,7 @@ def test_discovery_identity_health_telemetry(sdk):
 
 def test_float_and_int_parameters(sdk):
     d = sdk
-    assert d.param.get_param_float("HC_K_PP") == pytest.approx(31.5)
+    assert d.param.get_param_float("HC_K_PP") == pytest.approx(load_profile().hc_gains().k_pp, rel=1e-6)  # the default profile's
     assert d.param.get_param_int("TEDHR_CTRL") == 1        # INT32, byte-wise
     assert d.param.get_param_int("TEDHR_SCENARIO") == 0
     d.param.set_param_int("TEDHR_SCENARIO", 1)

@@ -53,7 +53,7 @@ def test_builtins_and_legacy_design_is_todays_vehicle():
     assert {"legacy-design", "paper"} <= set(builtin_names())
     p = load_profile("legacy-design")
     assert p.vehicle_params() == VehicleParams() and p.fc_gains() == FCGains() and p.hc_gains() == HCGains()
-    assert load_profile(None).name == "legacy-design"  # the default
+    assert load_profile(None).name == "paper"  # the default: the calibrated vehicle (docs/reproduction.md)
     paper = load_profile("paper")
     assert paper.description and isinstance(paper.vehicle_params(), VehicleParams)
 
@@ -151,7 +151,8 @@ def test_campaign_fingerprint_holds_the_profile(profile_file, tmp_path, capsys):
     from orchestrator.configs import parse_config
     from orchestrator.store import StoreError
     cfg = [parse_config("hc-A")]
-    run_campaign(cfg, 1, 3, tmp_path / "legacy", workers=1, overrides={"duration": 51.0}, quiet=False)
+    run_campaign(cfg, 1, 3, tmp_path / "legacy", workers=1, overrides={"duration": 51.0}, quiet=False,
+                 profile=load_profile("legacy-design"))
     assert "warning: scenario A asks for an infeasible wrench at t = 50.87 s in segment 6" in capsys.readouterr().err
     run_campaign(cfg, 1, 3, tmp_path, workers=1, overrides={"duration": 0.5}, quiet=True,
                  profile=load_profile(str(profile_file)))

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from tedhr_fmu.profiles import load_profile  # noqa: E402
+
 from orchestrator.campaign import flight_seed, run_campaign
 from orchestrator.configs import parse_config
 from orchestrator.run import fly
@@ -234,7 +236,8 @@ def test_mismatch_and_words_on_a_grid_fly_what_the_cell_says(scheduler, tmp_path
     axes = [parse_param("vehicle.drag_law=paper,quadratic"), parse_param("mismatch.mass=1,1.3")]
     atlas = run_sweep("B", ["hc"], axes, 1, 4, tmp_path, scheduler=scheduler, backend="core", duration=2.0,
                       quiet=True)
-    base = replace(load_scenario("B"), timing=load_scenario("B").timing.replace(duration=2.0))
+    sc_b = load_scenario("B", load_profile())  # the sweep's default profile
+    base = replace(sc_b, timing=sc_b.timing.replace(duration=2.0))
     seed = flight_seed(4, "hc-B", 0)
     e_p = {}
     for c in atlas["cells"]:

@@ -32,7 +32,7 @@ from .params import FCGains, HCGains, ParameterError, VehicleParams
 from .tomlfiles import read_table
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
-DEFAULT_PROFILE = "legacy-design"
+DEFAULT_PROFILE = "paper"
 """The profile a command uses without ``--profile``."""
 
 SECTIONS = {"vehicle": VehicleParams, "fc": FCGains, "hc": HCGains}

@@ -216,6 +216,16 @@ def test_listen_any_hears_other_hosts(bridge_gcs):
     assert bt.bridge.params["MIS_TAKEOFF_ALT"] == 3.0
 
 
+def _eventually(pred, timeout: float = 10.0) -> bool:
+    """``pred()`` became true before ``timeout`` (a condition with a generous deadline, not a sleep)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return pred()
+
+
 def test_hil_second_client_cannot_reset_the_lockstep_controller():
     """Before: any local socket sending a HIL_STATE_QUATERNION with an earlier time_usec reset
     the lockstep controller of the running simulation. Now an udpin endpoint stays with its peer."""
@@ -231,12 +241,14 @@ def test_hil_second_client_cannot_reset_the_lockstep_controller():
             m = exact_measurement(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3))
             for k in range(20):
                 ctrl.step(k * 0.01, m, ref.sample(k * 0.01))
-            steps = bt.bridge.stats.hil_steps
+            # the bridge counts a step after it has answered it: wait for the count, do not race it
+            assert _eventually(lambda: bt.bridge.stats.hil_steps == 20), bt.bridge.stats
             for _ in range(10):  # time 0 again: would start a new run (controller reset)
                 intruder.mav.hil_state_quaternion_send(0, [1.0, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
             assert intruder.recv("HIL_ACTUATOR_CONTROLS", 1.0) is None
             ctrl.step(0.20, m, ref.sample(0.20))  # the peer's run goes on: no reset in between
-            assert bt.bridge.stats.hil_steps == steps + 1 and bt.bridge._hil_last_t == pytest.approx(0.20)
+            assert _eventually(lambda: bt.bridge.stats.hil_steps == 21), bt.bridge.stats
+            assert bt.bridge._hil_last_t == pytest.approx(0.20)
             assert bt.bridge.links[0].foreign >= 10
         finally:
             intruder.close()

@@ -22,10 +22,12 @@ def _sections() -> set[str]:
 
 
 def test_no_reference_to_the_external_design_notes():
-    """Before: 45 docstrings and comments pointed to a DESIGN.md that is not in the repository."""
-    bad = [f"{p.relative_to(ROOT)}:{i}" for p in _tracked() if p.name != "test_docs.py"
-           for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1)
-           if re.search(r"(?<![/\w])DESIGN\.md", line)]
+    """Before: 45 docstrings and comments pointed to the upper-case design notes file of an earlier
+    workspace, which is not in the repository (its name is spelled in pieces here so that this
+    file passes its own check)."""
+    pattern = re.compile(r"(?<![/\w])" + "DESIGN" + r"\.md")
+    bad = [f"{p.relative_to(ROOT)}:{i}" for p in _tracked()
+           for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1) if pattern.search(line)]
     assert not bad, bad
 
 

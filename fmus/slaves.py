@@ -284,9 +284,8 @@ class _ControllerSlave(TedhrSlave):
             self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / ctrl.rate} s: the "
                                    "controller's internal states advance by 1/rate per doStep")
         if not _unit_quaternions(self._meas.q, self._ref.q, self.QUAT_TOL):
-            bad = [(name, float(np.linalg.norm(self._in[name]))) for name in ("q", "q_r")
-                   if not abs(float(np.linalg.norm(self._in[name])) - 1.0) <= self.QUAT_TOL]
-            self._hold(t, bad)
+            if not self._holding:  # u is set and the message logged once per episode of bad inputs
+                self._hold(t)
             return
         self._holding = False
         u = np.asarray(ctrl.step(t, self._meas, self._ref), dtype=float)
@@ -295,25 +294,24 @@ class _ControllerSlave(TedhrSlave):
         self._out["u"][:] = u  # held until the next doStep
         self._u_valid = True
 
-    def _hold(self, t: float, bad: list[tuple[str, float]]) -> None:
+    def _hold(self, t: float) -> None:
         """Inputs that are no attitude: keep a safe u (the last valid one, else the hover input) and
-        say so once per episode of bad inputs; the controller is not stepped (its states wait)."""
-        if not getattr(self, "_u_valid", False):
-            from tedhr_fmu.geometry import hover_input
-            self._out["u"][:] = hover_input(VehicleParams(**self.params_for(VehicleParams)))
-            what = "the hover input"
+        say so; the controller is not stepped (its states wait) until the inputs are attitudes again."""
+        self._holding = True
+        if self._u_valid:
+            what = "the last valid u"  # still in the output buffer
         else:
-            what = "the last valid u"
-        if not getattr(self, "_holding", False):
-            self._holding = True
-            names = ", ".join(f"{n}[1..4] (norm {norm:.3g})" for n, norm in bad)
-            self.log(f"{type(self).__name__} '{self.instance_name}': at t = {t}, input {names} is not a unit "
-                     f"quaternion; u holds {what} until it is (check the connections: an SSP master may feed "
-                     "0.0 before the first exchange)", Fmi2Status.warning)
+            from tedhr_fmu.geometry import hover_input
+            self._out["u"][:] = hover_input(self._core["ctrl"].vehicle)
+            what = "the hover input"
+        norms = {name: float(np.linalg.norm(self._in[name])) for name in ("q", "q_r")}
+        names = ", ".join(f"{n}[1..4] (norm {v:.3g})" for n, v in norms.items() if not abs(v - 1.0) <= self.QUAT_TOL)
+        self.log(f"{type(self).__name__} '{self.instance_name}': at t = {t}, input {names} is not a unit "
+                 f"quaternion; u holds {what} until it is (check the connections: an SSP master may feed "
+                 "0.0 before the first exchange)", Fmi2Status.warning)
 
     def _core_state(self) -> dict:
-        return {"ctrl": self._core["ctrl"].get_state(), "u_valid": bool(getattr(self, "_u_valid", False)),
-                "holding": bool(getattr(self, "_holding", False))}
+        return {"ctrl": self._core["ctrl"].get_state(), "u_valid": self._u_valid, "holding": self._holding}
 
     def _set_core_state(self, states: dict) -> None:
         self._core["ctrl"].set_state(states["ctrl"])

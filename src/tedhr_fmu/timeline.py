@@ -1,0 +1,241 @@
+"""The one timeline of a flight, for every driver: in process, through the FMUs, over MAVLink.
+
+Timing (docs/design.md §5): the controller runs at t_k = k / rate with zero-order hold on u
+over [t_k, t_k+1). Its sample at t_k is the true plant state at exactly t_k - t_f (the initial
+state while t_k - t_f < 0). The delay is exact for any t_f >= 0: the plant's intervals end at
+every control instant t_k and at every sampling instant t_k - t_f (:func:`event_stream`). The
+wind is sampled at the start of each plant interval with the state there and held over it.
+
+A driver is two sides, matching the co-simulation master's two stages:
+
+- a :class:`PlantSide` integrates the world over one interval [t0, t1] with u held
+  (``advance(t0, t1, u)``, wind sampled at t0) and returns its outputs (:data:`signals.PLANT_SIDE`);
+- a :class:`ControlSide` turns the delayed sample of the state at t_k into a measurement, a
+  reference and the input u (``step(t_k, sample)``).
+
+:class:`Timeline` owns the schedule and the delay buffer; :func:`fly` adds recording, KPIs and the
+divergence rule (docs/design.md §8). The in-process core (:mod:`tedhr_fmu.loop`), the FMU master,
+the bridge's world and controller backends and the HIL client are implementations of the sides.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Callable, Iterator, Protocol
+
+import numpy as np
+
+from ._checks import all_finite
+from .kpis import KpiAccumulator, RunKpis
+from .signals import MEASUREMENT, PLANT_SIDE, REFERENCE, SERIES, STATE
+
+SAMPLE, CONTROL = 0, 1
+_EPS = 1e-12
+
+# slices of a plant side's outputs used in the loop
+_X = STATE["p"].start, STATE["omega"].stop
+_P, _Q = PLANT_SIDE["p"], PLANT_SIDE["q"]
+_U_APPLIED = PLANT_SIDE["u_applied"]
+
+
+class PlantSide(Protocol):
+    """The world: plant and wind (and, in process, an external disturbance)."""
+
+    def start(self) -> np.ndarray:
+        """Outputs at t = 0 (:data:`~tedhr_fmu.signals.PLANT_SIDE`), the state at its start values."""
+
+    def advance(self, t0: float, t1: float, u: np.ndarray) -> np.ndarray:
+        """Integrate over [t0, t1] with ``u`` held and the wind sampled at t0 with the state at t0;
+        the outputs at t1 (may be a buffer the next call rewrites)."""
+
+
+class ControlSide(Protocol):
+    """The flight software: sensors, reference and controller."""
+
+    def start(self) -> None:
+        """Ready for a new flight at t = 0."""
+
+    def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(u, measurement, reference)`` at the control instant t from the delayed true state
+        ``sample`` (:data:`~tedhr_fmu.signals.STATE`); measurement and reference as
+        :data:`~tedhr_fmu.signals.MEASUREMENT` and :data:`~tedhr_fmu.signals.REFERENCE` vectors
+        (buffers valid until the next call)."""
+
+
+def _key(event: tuple[float, int, int]) -> tuple[float, int]:
+    # at equal times (to 1e-12 s) the sample comes first, so a zero delay samples the state the
+    # control acts on
+    return round(event[0], 12), event[1]
+
+
+def event_stream(rate: float, delay: float, steps: int | None = None) -> Iterator[tuple[float, int, int]]:
+    """``(time, kind, k)`` in time order: SAMPLE k at t_k - delay (when >= 0), CONTROL k at t_k,
+    for k = 0 .. steps - 1, or without end when ``steps`` is None (the bridge)."""
+    ks = range(steps) if steps is not None else itertools.count()
+    controls = ((k / rate, CONTROL, k) for k in ks)
+    ks = range(steps) if steps is not None else itertools.count()
+    samples = ((k / rate - delay, SAMPLE, k) for k in ks)
+    samples = ((t, kind, k) for t, kind, k in samples if t >= -_EPS)
+    for t, kind, k in heapq.merge(controls, samples, key=_key):
+        yield max(t, 0.0), kind, k
+
+
+def event_schedule(rate: float, delay: float, duration: float) -> tuple[tuple[float, int, int], ...]:
+    """:func:`event_stream` of a flight of ``duration`` (N = round(duration * rate) control steps)
+    as an immutable tuple, cached: a campaign's flights share a few timelines."""
+    return _schedule(float(rate), float(delay), int(round(duration * rate)))
+
+
+@lru_cache(maxsize=32)
+def _schedule(rate: float, delay: float, steps: int) -> tuple[tuple[float, int, int], ...]:
+    return tuple(event_stream(rate, delay, steps))
+
+
+class Timeline:
+    """The schedule of one flight over a plant side and a control side.
+
+    :meth:`start` brings the plant to the first control instant; each :meth:`control` runs the
+    control step k on the delayed sample and returns u; :meth:`advance` then integrates the plant
+    to the next control instant (through the sampling instants in between), or to the end of the
+    flight after the last one. ``steps=None``: no end (the bridge)."""
+
+    def __init__(self, plant: PlantSide, control: ControlSide, rate: float, delay: float,
+                 steps: int | None = None) -> None:
+        self.plant_side, self.control_side = plant, control
+        self.rate = float(rate)
+        self.delay = float(delay)
+        self.steps = steps
+
+    def start(self) -> np.ndarray:
+        """Start both sides and run the events before the first control instant; the outputs."""
+        self._events = iter(_schedule(self.rate, self.delay, self.steps) if self.steps is not None
+                            else event_stream(self.rate, self.delay))
+        self.y = self.plant_side.start()
+        self.x_init = self.y[_X[0]:_X[1]].copy()
+        self.control_side.start()
+        self._buffer: dict[int, np.ndarray] = {}
+        self.t = 0.0          # the plant's time
+        self.k = -1           # the last control step taken
+        self.u = np.zeros(6)
+        self._next = self._run_events()
+        return self.y
+
+    def _run_events(self) -> int | None:
+        """Advance the plant through the events up to the next CONTROL; its k, or None at the end."""
+        for te, kind, k in self._events:
+            if te > self.t + _EPS:
+                self.y = self.plant_side.advance(self.t, te, self.u)
+                self.t = te
+            if kind == SAMPLE:
+                self._buffer[k] = self.y[_X[0]:_X[1]].copy()
+            else:
+                return k
+        if self.steps is not None:
+            end = self.steps / self.rate
+            if end > self.t + _EPS:
+                self.y = self.plant_side.advance(self.t, end, self.u)
+                self.t = end
+        return None
+
+    @property
+    def done(self) -> bool:
+        return self._next is None
+
+    def control(self) -> tuple[int, float, np.ndarray, np.ndarray, np.ndarray]:
+        """The next control step: ``(k, t_k, u, measurement, reference)``; the plant stays at t_k
+        (``self.y``) until :meth:`advance`."""
+        k = self._next
+        t_k = k / self.rate
+        u, meas, ref = self.control_side.step(t_k, self._buffer.pop(k, self.x_init))
+        self.u = u
+        self.k = k
+        return k, t_k, u, meas, ref
+
+    def advance(self) -> np.ndarray:
+        """Hold u to the next control instant (or the end); the plant's outputs there."""
+        self._next = self._run_events()
+        return self.y
+
+
+@dataclass
+class FlightResult:
+    kpis: RunKpis
+    series: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def column_names(self) -> list[str]:
+        """Flat column names with units, e.g. ``p[1] [m]``."""
+        return [f"{s.name} [{s.unit}]" if s.size == 1 else f"{s.name}[{i + 1}] [{s.unit}]"
+                for s in SERIES for i in range(s.size)]
+
+    def table(self) -> np.ndarray:
+        """The series as one 2-D array, columns as :meth:`column_names`."""
+        n = len(self.series["t"])
+        return np.hstack([self.series[s.name].reshape(n, -1) for s in SERIES])
+
+
+# where each recorded column comes from at t_k: the plant side's outputs, the measurement, the
+# reference, the input
+_FROM_PLANT = ("p", "v", "q", "euler", "omega", "wind", "rho", "f_aero")
+_FROM_MEAS = ("p_m", "v_m", "euler_m", "omega_m")
+_FROM_REF = ("p_r", "euler_r", "q_r")
+
+
+def _indices(slices: dict[str, slice], names: tuple[str, ...]) -> np.ndarray:
+    return np.concatenate([np.arange(slices[n].start, slices[n].stop) for n in names])
+
+
+def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, duration: float,
+        spin_max: float, diverge_distance: float, record: bool = True,
+        progress: Callable[[float], None] | None = None) -> FlightResult:
+    """Fly one run on the timeline; stop early when it diverges (docs/design.md §8) or u is not
+    finite. KPIs use the true state at t_k and the input the plant applied over [t_k, t_k+1).
+    ``progress(fraction)`` is called once per simulated second."""
+    n = int(round(duration * rate))
+    tl = Timeline(plant, control, rate, delay, n)
+    acc = KpiAccumulator(spin_max, diverge_distance)
+    rec = np.full((n, SERIES.size), np.nan) if record else None
+    cols = SERIES.slices
+    gather = {src: (_indices(cols, names), _indices(src.slices, names))
+              for src, names in ((PLANT_SIDE, _FROM_PLANT), (MEASUREMENT, _FROM_MEAS), (REFERENCE, _FROM_REF))}
+    (c_y, i_y), (c_m, i_m), (c_r, i_r) = gather[PLANT_SIDE], gather[MEASUREMENT], gather[REFERENCE]
+    c_t, c_u, c_uapp = cols["t"].start, cols["u"], cols["u_applied"]
+    p_r_at, q_r_at = REFERENCE["p_r"], REFERENCE["q_r"]
+    per_second = int(rate)
+    y = tl.start()
+    last = -1
+    while not tl.done:
+        k, t_k, u, meas, ref = tl.control()
+        last = k
+        if progress is not None and k % per_second == 0:
+            progress(k / n)
+        if rec is not None:
+            row = rec[k]
+            row[c_t] = t_k
+            row[c_y] = y[i_y]
+            row[c_m] = meas[i_m]
+            row[c_r] = ref[i_r]
+            row[c_u] = u
+        # what the KPIs need of t_k until the plant says which input it applied: the plant side's
+        # buffer is rewritten by the next interval, the reference and u are not until t_k+1
+        p_k, q_k = y[_P].copy(), y[_Q].copy()
+        if not all_finite(u):  # never handed to the plant; counted with u as applied
+            acc.add(t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u)
+            break
+        y = tl.advance()
+        u_app = y[_U_APPLIED]
+        if rec is not None:
+            rec[k, c_uapp] = u_app
+        if acc.add(t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u_app):
+            break
+    series = {}
+    if rec is not None:
+        rec = rec[: last + 1]
+        series = {s.name: rec[:, cols[s.name]] if s.size > 1 else rec[:, cols[s.name].start] for s in SERIES}
+    return FlightResult(acc.result(), series)
+
+
+__all__ = ["PlantSide", "ControlSide", "Timeline", "event_stream", "event_schedule", "fly", "FlightResult",
+           "SAMPLE", "CONTROL"]

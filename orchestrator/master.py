@@ -37,12 +37,11 @@ from typing import Callable
 
 import numpy as np
 
-from tedhr_fmu._checks import all_finite
-from tedhr_fmu.kpis import KpiAccumulator
-from tedhr_fmu.loop import SAMPLE, SERIES_COLUMNS, FlightResult, event_schedule
-from tedhr_fmu.references import SCHEDULES, RefSample
+from tedhr_fmu.references import SCHEDULES, _split
 from tedhr_fmu.scenarios import Scenario
-from tedhr_fmu.sensors import Measurement
+from tedhr_fmu.sensors import _as_measurement
+from tedhr_fmu.signals import INPUT, MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, STATE, WIND
+from tedhr_fmu.timeline import FlightResult, fly
 
 from .program import ENV, Link, Stage, StageFailed, copy, exchange, get, kernel
 
@@ -356,8 +355,8 @@ class Fmu:
             shutil.rmtree(self.unzip, ignore_errors=True)
 
 
-REF_OUTPUTS = ["p_r", "v_r", "a_r", "j_r", "euler_r", "euler_r_dot", "euler_r_ddot", "q_r", "omega_r", "omega_r_dot"]
-REF_SIZES = [3, 3, 3, 3, 3, 3, 3, 4, 3, 3]
+REF_OUTPUTS = list(REFERENCE.names)
+REF_SIZES = [s.size for s in REFERENCE]
 
 
 def names(pairs) -> list[str]:
@@ -366,6 +365,93 @@ def names(pairs) -> list[str]:
     for name, n in pairs:
         out += indexed(name, n)
     return out
+
+
+class FmuPlantSide:
+    """The plant side (:class:`tedhr_fmu.timeline.PlantSide`) through the plant and wind FMUs.
+    Per plant interval [t0, t1], one stage (Gauss-Seidel): wind.doStep(t_w, t0 - t_w) with the
+    plant's p, v at t0, then plant.doStep(t0, t1 - t0) with u and the wind held (the first interval
+    uses the wind's start values), and the outputs of both copied into :attr:`y`."""
+
+    def __init__(self, plant: Fmu, wind: Fmu, wiring, fused_u: np.ndarray | None) -> None:
+        state, wind_out = STATE.scalars(), WIND.scalars()
+        plant_in = wiring.inputs("controller", INPUT.scalars(), "plant") + wiring.inputs("wind", wind_out, "plant")
+        lp = plant.link(plant_in, PLANT_OUTPUTS.scalars())
+        lw = wind.link(wiring.inputs("plant", state[0:6], "wind"), wind_out)
+        self.links = lp, lw
+        self.u_in = lp.ain[:6]
+        self.fused_u = fused_u  # the controller's output buffer, copied to u_in inside its stage
+        self.y = np.empty(PLANT_SIDE.size)
+        n = PLANT_OUTPUTS.size
+        out = [copy(lp.aout, self.y[:n]), copy(lw.aout, self.y[n:])]
+        stage = plant.stage
+        self.start_stage = stage([get(lp), get(lw)] + out)
+        self.first_interval = stage([copy(lw.aout, lp.ain[6:]), exchange(lp, 1)] + out)  # slots: wind 0, plant 1
+        self.interval = stage([copy(lp.aout[0:6], lw.ain), exchange(lw, 0), copy(lw.aout, lp.ain[6:]),
+                               exchange(lp, 1)] + out)
+
+    def start(self) -> np.ndarray:
+        self.start_stage()
+        self.t_wind = 0.0
+        return self.y
+
+    def advance(self, t0: float, t1: float, u: np.ndarray) -> np.ndarray:
+        if u is not self.fused_u:
+            self.u_in[:] = u
+        if t0 > self.t_wind + _EPS:
+            self.interval(self.t_wind, t0 - self.t_wind, t0, t1 - t0)
+            self.t_wind = t0
+        else:
+            self.first_interval(0.0, 0.0, t0, t1 - t0)
+        return self.y
+
+
+class FmuControlSide:
+    """The control side (:class:`tedhr_fmu.timeline.ControlSide`) through the sensors, reference
+    and controller FMUs. Per control instant t_k, one stage: sensors.doStep with the delayed state
+    (one noise draw), reference (its outputs at t_k; at the first instant its start outputs),
+    controller.doStep, and u copied on to the plant's input. ``external``: an object with the core
+    controller interface (a :class:`mavlink_bridge.hil_client.HilController`) in place of the
+    controller FMU, given the same measurement and reference."""
+
+    def __init__(self, sens: Fmu, ref: Fmu, ctrl: Fmu, wiring, plant_u: np.ndarray, rate_of, external=None) -> None:
+        meas = MEASUREMENT.scalars()
+        ref_out = REFERENCE.scalars()
+        ctrl_in = wiring.inputs("sensors", meas, "controller") + wiring.inputs("reference", ref_out, "controller")
+        ls = sens.link(wiring.inputs("plant", STATE.scalars(), "sensors"), meas)
+        lr = ref.link([], ref_out)
+        lc = ctrl.link(ctrl_in, INPUT.scalars())
+        self.links = ls, lr, lc
+        self.sample_in, self.meas, self.r, self.u = ls.ain, ls.aout, lr.aout, lc.aout
+        self.external = external
+        self.rate_of = rate_of
+        m, nr = len(meas), len(ref_out)
+        to_ctrl = [copy(ls.aout, lc.ain[:m]), copy(lr.aout, lc.ain[m:m + nr]), exchange(lc, 2),
+                   copy(lc.aout, plant_u)]
+        if external is not None:  # the controller is outside: u comes back through Python
+            to_ctrl = []
+        stage = sens.stage
+        self.first_control = stage([exchange(ls, 0), get(lr)] + to_ctrl, slots=3)
+        self.control = stage([exchange(ls, 0), exchange(lr, 1)] + to_ctrl, slots=3)
+
+    def start(self) -> None:
+        self.dt = 1.0 / self.rate_of()
+        self.t_prev = None
+        if self.external is not None:
+            self.external.reset()
+
+    def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self.sample_in[:] = sample
+        dt = self.dt
+        if self.t_prev is None:
+            self.first_control(t, dt, 0.0, 0.0, t, dt)
+        else:
+            self.control(t, dt, self.t_prev, t - self.t_prev, t, dt)
+        self.t_prev = t
+        if self.external is None:
+            return self.u, self.meas, self.r
+        u = np.asarray(self.external.step(t, _as_measurement(self.meas), _split(self.r)), dtype=float)
+        return u, self.meas, self.r
 
 
 class FmuSystem:
@@ -393,36 +479,16 @@ class FmuSystem:
         self.ref = Fmu(d / "TedhrReference.fmu", "reference")
         self.sens = Fmu(d / "TedhrSensors.fmu", "sensors")
         self.ctrl = Fmu(d / f"{ctrl_model}.fmu", "controller")
-        state = names([("p", 3), ("v", 3), ("q", 4), ("omega", 3)])
-        wind_out = names([("wind", 3), ("rho", 1)])
-        meas = names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3), ("omega_m", 3)])
-        ref_out = names(zip(REF_OUTPUTS, REF_SIZES))
-        u = indexed("u", 6)
-        # one read per plant step: state (13), then euler, f_aero, u_applied (12)
-        plant_out = state + names([("euler", 3), ("f_aero", 3), ("u_applied", 6)])
-        plant_in = wiring.inputs("controller", u, "plant") + wiring.inputs("wind", wind_out, "plant")
-        ctrl_in = wiring.inputs("sensors", meas, "controller") + wiring.inputs("reference", ref_out, "controller")
-        lp, lw = self.plant.link(plant_in, plant_out), self.wind.link(wiring.inputs("plant", state[0:6], "wind"), wind_out)
-        ls, lr = self.sens.link(wiring.inputs("plant", state, "sensors"), meas), self.ref.link([], ref_out)
-        lc = self.ctrl.link(ctrl_in, u)
+        self._rate = 100.0
+        self.plant_side = FmuPlantSide(self.plant, self.wind, wiring, None)
+        self.control_side = FmuControlSide(self.sens, self.ref, self.ctrl, wiring, self.plant_side.u_in,
+                                           lambda: self._rate, external)
+        if external is None:
+            self.plant_side.fused_u = self.control_side.u
         wiring.check_complete()
+        lp, lw = self.plant_side.links
+        ls, lr, lc = self.control_side.links
         self.links = {"plant": lp, "wind": lw, "sensors": ls, "reference": lr, "controller": lc}
-        stage = self.plant.stage
-        m, nr = len(meas), len(ref_out)
-        # Gauss-Seidel per plant interval [t, t']: wind.doStep(t_w, t - t_w) with the plant's p, v at t,
-        # then plant.doStep(t, t' - t) with u and the wind held (slots: wind 0, plant 1)
-        self.start_stage = stage([get(lp), get(lw)])
-        self.first_interval = stage([copy(lw.aout, lp.ain[6:]), exchange(lp, 1)])  # wind at its start values
-        self.interval = stage([copy(lp.aout[0:6], lw.ain), exchange(lw, 0), copy(lw.aout, lp.ain[6:]),
-                               exchange(lp, 1)])
-        # per control instant t_k (the delayed state already in the sensors' input buffer): sensors (slot 0),
-        # reference (slot 1; at the first instant its start outputs), controller (slot 2), u on to the plant
-        to_ctrl = [copy(ls.aout, lc.ain[:m]), copy(lr.aout, lc.ain[m:m + nr]), exchange(lc, 2),
-                   copy(lc.aout, lp.ain[:6])]
-        if external is not None:  # the controller is outside: u comes back through Python
-            to_ctrl = []
-        self.first_control = stage([exchange(ls, 0), get(lr)] + to_ctrl, slots=3)
-        self.control = stage([exchange(ls, 0), exchange(lr, 1)] + to_ctrl, slots=3)
         lib, why = kernel(d)
         self.kernel = "C" if lib is not None else f"Python ({why})"
         if lib is None and not why.startswith(ENV):
@@ -435,10 +501,9 @@ class FmuSystem:
             f.close()
 
     def _start(self, sc: Scenario) -> None:
-        if self.external is not None:
-            self.external.reset()
         ref = sc.reference
         ini = sc.initial
+        self._rate = sc.timing.rate
         self.plant.start({**sc.vehicle.to_dict(), "max_step": sc.timing.max_step, "p_start": ini.p,
                           "v_start": ini.v, "q_start": ini.q, "omega_start": ini.omega})
         self.wind.start({**sc.wind.to_dict(), "p": ini.p, "v": ini.v})  # first sample at the start state
@@ -452,97 +517,13 @@ class FmuSystem:
         for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl):
             f.messages.clear()
         try:
-            return self._fly(sc, progress, record)
+            self._start(sc)
+            t = sc.timing
+            return fly(self.plant_side, self.control_side, t.rate, t.delay, t.duration, sc.vehicle.spin_max,
+                       sc.kpi.diverge_distance, record, progress)
         except (FMICallException, StageFailed) as exc:
             log = "; ".join(m for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl) for m in f.messages)
             raise RuntimeError(f"an FMU reported an error ({exc}): {log}") from None
-
-    def _fly(self, sc: Scenario, progress, record: bool) -> FlightResult:
-        timing = sc.timing
-        rate, dt = timing.rate, 1.0 / timing.rate
-        self._start(sc)
-        acc = KpiAccumulator(sc.vehicle.spin_max, sc.kpi.diverge_distance)
-        n = int(round(timing.duration * rate))
-        rec = {k: np.full((n, w), np.nan) for k, (_, w) in SERIES_COLUMNS.items()} if record else None
-        lk = self.links
-        # views of the link buffers, rewritten in place by every stage: what must outlive one is copied
-        y, wind_rho = lk["plant"].aout, lk["wind"].aout
-        x, extra = y[:13], y[13:]
-        sens_in, meas, r = lk["sensors"].ain, lk["sensors"].aout, lk["reference"].aout
-        u = lk["controller"].aout
-        self.start_stage()
-        x_init = x.copy()
-        buffer: dict[int, np.ndarray] = {}
-        t_wind = 0.0
-        t_cur = 0.0
-        pending = None  # (k, t, p, p_r, q, q_r, u) waiting for u_applied from the next plant step
-        last = -1
-        diverged = False
-
-        def advance(t_to: float) -> None:
-            nonlocal t_cur, t_wind, pending, diverged
-            if t_cur > t_wind + _EPS:
-                self.interval(t_wind, t_cur - t_wind, t_cur, t_to - t_cur)
-                t_wind = t_cur
-            else:
-                self.first_interval(0.0, 0.0, t_cur, t_to - t_cur)
-            t_cur = t_to
-            if pending is not None:  # u_applied of the input just held over this step
-                u_app = extra[6:12]
-                k = pending[0]
-                if rec is not None:
-                    rec["u_applied"][k] = u_app
-                diverged = acc.add(*pending[1:], u_app)
-                pending = None
-
-        t_prev_ctrl = None
-        for te, kind, k in event_schedule(rate, timing.delay, timing.duration):
-            if te > t_cur + _EPS:
-                advance(te)
-                if diverged:
-                    break
-            if kind == SAMPLE:
-                buffer[k] = x.copy()
-                continue
-            t_k = k / rate  # the same float as the in-process loop
-            sens_in[:] = buffer.pop(k, x_init)
-            if t_prev_ctrl is None:
-                self.first_control(t_k, dt, 0.0, 0.0, t_k, dt)
-            else:
-                self.control(t_k, dt, t_prev_ctrl, t_k - t_prev_ctrl, t_k, dt)
-            if self.external is not None:
-                u = np.asarray(self.external.step(
-                    t_k, Measurement(meas[0:3], meas[3:6], meas[6:10], meas[10:13], meas[13:16]),
-                    RefSample(r[0:3], r[3:6], r[6:9], r[9:12], r[12:15], r[15:18], r[18:21], r[21:25],
-                              r[25:28], r[28:31])), dtype=float)
-                lk["plant"].ain[:6] = u
-            t_prev_ctrl = t_k
-            last = k
-            if progress is not None and k % int(rate) == 0:
-                progress(k / n)
-            if rec is not None:
-                row = {"t": t_k, "p": x[0:3], "v": x[3:6], "q": x[6:10], "euler": extra[0:3], "omega": x[10:13],
-                       "p_r": r[0:3], "euler_r": r[12:15], "q_r": r[21:25], "u": u, "wind": wind_rho[0:3],
-                       "rho": wind_rho[3], "f_aero": extra[3:6],
-                       "p_m": meas[0:3], "v_m": meas[3:6], "euler_m": meas[10:13], "omega_m": meas[13:16]}
-                for key, val in row.items():
-                    rec[key][k] = val
-            # what the KPIs need of this instant (t, p, p_r, q, q_r, u), until u_applied comes back: the
-            # plant's buffer is rewritten by that step, so the state is copied; r and u stay until the next
-            # control instant, which comes after that step
-            xk = x.copy()
-            pending = (k, t_k, xk[0:3], r[0:3], xk[6:10], r[21:25], u)
-            if not all_finite(u):
-                break
-        else:
-            end = n * dt
-            if end > t_cur + _EPS:
-                advance(end)
-        if pending is not None:  # run cut short before the plant applied the last u
-            acc.add(*pending[1:], pending[-1])
-        series = ({k: v[: last + 1, 0] if v.shape[1] == 1 else v[: last + 1] for k, v in rec.items()}
-                  if rec is not None else {})
-        return FlightResult(acc.result(), series)
 
 
 _SYSTEMS: dict[tuple, FmuSystem] = {}

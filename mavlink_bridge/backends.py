@@ -7,9 +7,11 @@ same methods and registering a factory in :data:`BACKENDS` -- nothing else in th
 changes.
 
 ``WorldBackend`` (sitl mode only)
-    ``reset()``; ``advance(t, dt, u)`` integrates the world over [t, t + dt) with u [Hz^2]
-    held (the plant saturates); ``x`` the true state [p, v, q, omega] (ENU/FLU);
-    ``measure()`` the measurement the controller sees; ``set_wind(WindParams)``;
+    the core timeline's plant side (:class:`tedhr_fmu.timeline.PlantSide`): ``start()`` and
+    ``advance(t0, t1, u)`` integrate the world over [t0, t1] with u [Hz^2] held (the plant
+    saturates), the wind sampled at t0, and return the outputs (:data:`tedhr_fmu.signals.PLANT_SIDE`);
+    besides, ``x`` the true state [p, v, q, omega] (ENU/FLU); ``measure(t, sample)`` the
+    vehicle's sensors on a true state, as the controller sees it; ``set_wind(WindParams)``;
     ``applied(u)`` the saturated input.
 
 ``ControllerBackend`` (both modes)
@@ -25,21 +27,18 @@ from typing import Callable, Protocol
 import numpy as np
 
 from tedhr_fmu.controllers import NAMES, make_controller
-from tedhr_fmu.dynamics import Plant
+from tedhr_fmu.loop import CorePlant
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, VehicleParams, WindParams
 from tedhr_fmu.references import RefSample
 from tedhr_fmu.sensors import Measurement, Sensors
+from tedhr_fmu.timeline import PlantSide
 from tedhr_fmu.wind import WindField
 
 
-class WorldBackend(Protocol):
+class WorldBackend(PlantSide, Protocol):
     x: np.ndarray
 
-    def reset(self) -> None: ...
-
-    def advance(self, t: float, dt: float, u: np.ndarray) -> None: ...
-
-    def measure(self) -> Measurement: ...
+    def measure(self, t: float, sample: np.ndarray) -> Measurement: ...
 
     def set_wind(self, wind: WindParams) -> None: ...
 
@@ -57,34 +56,26 @@ class ControllerBackend(Protocol):
     def configure(self, name: str, fc_gains: FCGains, hc_gains: HCGains) -> None: ...
 
 
-class InProcessWorld:
-    """Core Plant + WindField (+ optional Sensors noise); wind sampled at the start of each step."""
+class InProcessWorld(CorePlant):
+    """The core's plant side (Plant + WindField, wind sampled at the start of each interval) with
+    the vehicle's sensors (optional noise)."""
 
     def __init__(self, vehicle: VehicleParams | None = None, wind: WindParams | None = None,
                  sensors: SensorParams | None = None, max_step: float = 0.005) -> None:
         self.vehicle = vehicle or VehicleParams()
-        self.plant = Plant(self.vehicle, max_step)
-        self.wind = WindField(wind or WindParams())
+        super().__init__(self.vehicle, wind or WindParams(), max_step)
         self.sensors = Sensors(sensors or SensorParams(enabled=False))
-        self.last_wind = np.zeros(3)
-        self.last_rho = 1.225
 
     @property
     def x(self) -> np.ndarray:
         return self.plant.x
 
-    def reset(self) -> None:
-        self.plant.reset()
-        self.wind.reset()
+    def start(self) -> np.ndarray:
         self.sensors.reset()
+        return super().start()
 
-    def advance(self, t: float, dt: float, u: np.ndarray) -> None:
-        self.last_wind, self.last_rho = self.wind.sample(t, self.plant.p, self.plant.v)
-        self.plant.advance(dt, u, self.last_wind, self.last_rho)
-
-    def measure(self) -> Measurement:
-        x = self.plant.x
-        return self.sensors.measure(x[0:3], x[3:6], x[6:10], x[10:13])
+    def measure(self, t: float, sample: np.ndarray) -> Measurement:
+        return self.sensors.measure(sample[0:3], sample[3:6], sample[6:10], sample[10:13])
 
     def set_wind(self, wind: WindParams) -> None:
         # a new field: shear/gust follow the new settings at once, turbulence restarts from rest

@@ -47,9 +47,11 @@ from tedhr_fmu.params import FCGains, HCGains, ParameterError, SensorParams, Veh
 from tedhr_fmu.references import make_reference
 from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.sensors import exact_measurement
+from tedhr_fmu.timeline import Timeline
 
 from . import flight as fl
 from .backends import make_backends
+from .control_sides import CTRL_FAILURES_MAX, HilControl, SitlControl  # noqa: F401 - CTRL_FAILURES_MAX re-exported
 from .frames import Home, enu_to_ned, euler_ned, flu_to_frd, ned_to_enu, quat_enu_to_ned, quat_ned_to_enu, \
     frd_to_flu, yaw_enu_to_ned, yaw_ned_to_enu
 from .link import Link, mavlink, wait_readable
@@ -83,8 +85,6 @@ STATE_HEALTH = M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK
 U_PROBE_MAX = 10.0
 """A controller change in flight is refused when the new controller, stepped once at the current
 state, commands more than this many times u_max (or a non-finite value)."""
-CTRL_FAILURES_MAX = 3
-"""Consecutive failed controller steps (after recovery attempts) before the motors are stopped."""
 
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
@@ -201,7 +201,6 @@ class Bridge:
         except ValueError:
             self.close()
             raise
-        self._ctrl_failures = 0
         self._last_step_error = 0.0
         self.stats = LoopStats()
         self.k = 0
@@ -217,10 +216,15 @@ class Bridge:
         self._lock = threading.RLock()
         self._last_reject_note = 0.0
         self._last_rejects = 0
-        self._hil_last_t: float | None = None
         self._hil_lpos = None
         self._hil_scenario = self.params.scenario()
         self._hil_ref = make_reference(self._hil_scenario)
+        # the flight software on the core timeline: sitl, the world backend is its plant side; hil, the
+        # simulator outside owns the timeline and each state received is one step of the hil side
+        self.wall = 0.0
+        self.sitl = SitlControl(self)
+        self.hil = HilControl(self.controller, lambda: self._hil_ref)
+        self.timeline = Timeline(self.world, self.sitl, cfg.rate, 0.0)
         self._uid = int.from_bytes(b"TEDHR" + bytes([cfg.sysid, 0, 0]), "little")
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": self._on_heartbeat, "PARAM_REQUEST_LIST": self._on_param_request_list,
@@ -249,8 +253,9 @@ class Bridge:
         self.flight.ref.position.set_target(0.0, self.x[0:3])
         self.flight.ref.reset(0.0, self.x[0:3], quat_to_euler(self.x[6:10]) * np.array([0, 0, 1.0]))
         if self.cfg.mode == "sitl":
-            self.world.advance(0.0, 0.0, np.zeros(6))  # dt = 0: compiles, changes nothing
-            self.world.measure()
+            self.world.advance(0.0, 0.0, np.zeros(6))  # an empty interval: compiles, changes nothing
+            self.world.measure(0.0, self.world.x.copy())
+        self.timeline.start()  # the world at its start state, the first control instant next
         for mid in list(self.intervals) + [M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION]:
             msg = self._build(mid, 0.0)
             if msg is not None:
@@ -404,63 +409,24 @@ class Bridge:
             self._statustext(M.MAV_SEVERITY_WARNING, f"ignored {m.get_type()}: {type(e).__name__}", link)
 
     def _control_step(self) -> None:
+        """One control step on the timeline (the flight software at t_k, then the world to t_k+1)."""
         wall = time.monotonic()
         with self._lock:
-            t = self.k * self.dt
+            self.wall = wall
+            tl = self.timeline
             try:
-                self._step_world(t, wall)
+                _, _, self.u, _, _ = tl.control()
+                tl.advance()
             except Exception as e:  # noqa: BLE001 - the loop never exits on a failing backend
                 if wall - self._last_step_error > 1.0:
                     self._last_step_error = wall
                     self._statustext(M.MAV_SEVERITY_CRITICAL, f"step failed: {type(e).__name__}: {e}"[:50])
-            self.k += 1
+            self.k += 1  # the loop's pace; a failed step leaves the world where it is
             self.stats.steps += 1
-            self.t = self.k * self.dt
+            self.t = tl.t
             self.x = np.asarray(self.world.x, dtype=float).copy()
             self._telemetry(self.t)
             self._periodic(wall)
-
-    def _step_world(self, t: float, wall: float) -> None:
-        self.flight.update(t, wall, self.world.x)
-        if self.flight.armed and self.flight.need_controller_reset:
-            self.controller.reset()
-            self.flight.need_controller_reset = False
-        ref = self.flight.reference(t)
-        if self.flight.armed:
-            meas = self.world.measure()
-            try:
-                u = np.asarray(self.controller.step(t, meas, ref), dtype=float)
-                error = None if np.all(np.isfinite(u)) else "output not finite"
-            except Exception as e:  # noqa: BLE001 - an FMU error status, a singular matrix, ...
-                u, error = None, f"{type(e).__name__}: {e}"
-            if error is None:
-                self._ctrl_failures = 0
-            else:
-                u = self._controller_failed(t, error)
-        else:
-            u = np.zeros(6)
-        self.u = u
-        self.world.advance(t, self.dt, u)
-
-    def _controller_failed(self, t: float, error: str) -> np.ndarray:
-        """A failed controller step in flight: re-configure the controller from the stored (last
-        accepted) parameters and fail safe -- hold, then land, as on link loss -- holding the last
-        command for this step; after CTRL_FAILURES_MAX failures in a row, stop the motors."""
-        self._ctrl_failures += 1
-        if self._ctrl_failures >= CTRL_FAILURES_MAX:
-            self.flight.disarm(t, force=True)
-            self._statustext(M.MAV_SEVERITY_EMERGENCY, f"controller failed {self._ctrl_failures}x: motors stopped")
-            self._ctrl_failures = 0
-            return np.zeros(6)
-        self._statustext(M.MAV_SEVERITY_CRITICAL, f"controller failed: {error}"[:50])
-        try:  # fresh internal states too: the failed ones may be non-finite
-            self.controller.configure(self.params.controller(), self.params.fc_gains(), self.params.hc_gains())
-            self.controller.reset()
-        except Exception:  # noqa: BLE001 - counted: the next failure stops the motors
-            pass
-        self.flight.fail_safe(t, "controller failure")
-        u = np.asarray(self.u, dtype=float)
-        return u if np.all(np.isfinite(u)) else np.zeros(6)
 
     # ================================================================ outgoing
     def _send(self, msg, link: Link | None = None) -> None:
@@ -1045,19 +1011,15 @@ class Bridge:
             self._statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: not finite", link)
             return
         t = t_us * 1e-6
-        if self._hil_last_t is None or t <= self._hil_last_t:
-            self.controller.reset()
-        self._hil_last_t = t
-        meas = exact_measurement(p, v, q, w)
-        ref = self._hil_ref.sample(t)
-        u = self.controller.step(t, meas, ref)
+        x = np.concatenate([p, v, q, w])
+        u, _, _ = self.hil.step(t, x)
         c = u / self.u_max
         hi = c.astype(np.float32)
         lo = (c - hi.astype(np.float64)).astype(np.float32)
         controls = [float(x) for x in hi] + [float(x) for x in lo] + [0.0] * 4
         self._send(M.MAVLink_hil_actuator_controls_message(t_us, controls, self.base_mode(), 1), link)
         self.u = u
-        self.x = np.concatenate([p, v, q, w])
+        self.x = x
         self.t = t
         self.stats.hil_steps += 1
         self._telemetry(wall)  # hil: telemetry on the wall clock, whatever the lockstep pace

@@ -14,20 +14,21 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.master import REF_OUTPUTS, REF_SIZES, Fmu, ensure_fmus, indexed, names
+from orchestrator.master import Fmu, FmuPlantSide, ensure_fmus
 from tedhr_fmu.controllers import NAMES
 from tedhr_fmu.dynamics import pack_constants, saturate
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, VehicleParams, WindParams
 from tedhr_fmu.references import RefSample
-from tedhr_fmu.sensors import Measurement
-
-_STATE = indexed("p", 3) + indexed("v", 3) + indexed("q", 4) + indexed("omega", 3)
-_REF = list(zip(REF_OUTPUTS, REF_SIZES))
+from tedhr_fmu.sensors import Measurement, _as_measurement
+from tedhr_fmu.signals import CONTROLLER_INPUTS, INPUT, MEASUREMENT, STATE, WIND
 
 
-class FmuWorld:
+class FmuWorld(FmuPlantSide):
+    """The plant and wind FMUs as the master's plant side (the same stages), and the sensors FMU."""
+
     def __init__(self, vehicle: VehicleParams | None = None, wind: WindParams | None = None,
                  sensors: SensorParams | None = None, max_step: float = 0.005, fmu_dir: Path | None = None) -> None:
+        from fmus import ssp as sspmod
         d = ensure_fmus(fmu_dir)
         self.vehicle = vehicle or VehicleParams()
         self.wind_params = wind or WindParams()
@@ -37,48 +38,38 @@ class FmuWorld:
         self.plant = Fmu(d / "TedhrPlant.fmu", "bridge-plant")
         self.wind = Fmu(d / "TedhrWind.fmu", "bridge-wind")
         self.sens = Fmu(d / "TedhrSensors.fmu", "bridge-sensors")
-        wind_out = indexed("wind", 3) + ["rho"]
-        self._get_x = self.plant.getter(_STATE)
-        self._x_plant = self.plant.exchanger(indexed("u", 6) + wind_out, _STATE)
-        self._get_wind = self.wind.getter(wind_out)
-        self._x_wind = self.wind.exchanger(indexed("p", 3) + indexed("v", 3), wind_out)
-        self._x_sens = self.sens.exchanger(_STATE, names([("p_m", 3), ("v_m", 3), ("q_m", 4), ("euler_m", 3),
-                                                          ("omega_m", 3)]))
-        self.reset()
+        super().__init__(self.plant, self.wind, sspmod.Wiring.of(sspmod.system_structure("hc", d)), None)
+        self._get_wind = self.wind.getter(WIND.scalars())
+        self._x_sens = self.sens.exchanger(STATE.scalars(), MEASUREMENT.scalars())
+        self.start()
 
-    def reset(self) -> None:
+    @property
+    def x(self) -> np.ndarray:
+        return self.y[:STATE.size]
+
+    def start(self) -> np.ndarray:
         self.plant.start({**self.vehicle.to_dict(), "max_step": self.max_step}, 0.0)
         self.wind.start(self.wind_params.to_dict(), 0.0)
         self.sens.start(self.sensor_params.to_dict(), 0.0)
-        self.x = self._get_x()
-        self.t = self.t_wind = self.t_sens = 0.0
-        self.wind_rho = self._get_wind()
+        self.t_sens = 0.0
+        return super().start()
 
-    def advance(self, t: float, dt: float, u: np.ndarray) -> None:
-        if dt <= 0.0:
-            return
-        if t > self.t_wind:
-            self.wind_rho = self._x_wind(self.t_wind, t - self.t_wind, self.x[0:6])
-            self.t_wind = t
-        self.x = self._x_plant(t, dt, np.asarray(u, float), self.wind_rho)
-        self.t = t + dt
-
-    def measure(self) -> Measurement:
-        h = max(self.t - self.t_sens, 0.0)
-        m = self._x_sens(self.t_sens, h, self.x)
+    def measure(self, t: float, sample: np.ndarray) -> Measurement:
+        h = max(t - self.t_sens, 0.0)
+        m = self._x_sens(self.t_sens, h, sample)
         self.t_sens += h
-        return Measurement(m[0:3], m[3:6], m[6:10], m[10:13], m[13:16])
+        return _as_measurement(m)
 
     def set_wind(self, wind: WindParams) -> None:
-        """Restart the wind FMU with new parameters; on failure it is started again with the
-        previous ones (never left uninitialised) and the error is raised."""
+        """Restart the wind FMU with new parameters at the time it has reached; on failure it is
+        started again with the previous ones (never left uninitialised) and the error is raised."""
         try:
             self.wind.start(wind.to_dict(), self.t_wind)
         except Exception:
             self.wind.start(self.wind_params.to_dict(), self.t_wind)
             raise
         self.wind_params = wind
-        self.wind_rho = self._get_wind()
+        self.links[1].aout[:] = self._get_wind()  # the interval stage reads the wind from its link
 
     def applied(self, u: np.ndarray) -> np.ndarray:
         return saturate(np.asarray(u, float), self._consts)
@@ -95,8 +86,7 @@ class FmuController:
         self.vehicle = vehicle or VehicleParams()
         self.rate = float(rate)
         self._fmus = {"fc": Fmu(d / "TedhrFC.fmu", "bridge-fc"), "hc": Fmu(d / "TedhrHC.fmu", "bridge-hc")}
-        ins = names([("p", 3), ("v", 3), ("q", 4), ("euler", 3), ("omega", 3)] + _REF)
-        self._io = {k: f.exchanger(ins, indexed("u", 6)) for k, f in self._fmus.items()}
+        self._io = {k: f.exchanger(CONTROLLER_INPUTS.scalars(), INPUT.scalars()) for k, f in self._fmus.items()}
         self.name = ""
         self.configure(name, fc_gains or FCGains(), hc_gains or HCGains())
 
@@ -128,7 +118,7 @@ class FmuController:
         self._start(0.0)
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
-        u = self._io[self._kind](t, 1.0 / self.rate, np.concatenate([meas.p, meas.v, meas.q, meas.euler, meas.omega,
+        u = self._io[self._kind](t, 1.0 / self.rate, np.concatenate([meas.p, meas.v, meas.euler, meas.q, meas.omega,
                                                                       *ref]))
         self._t = t + 1.0 / self.rate
         return u

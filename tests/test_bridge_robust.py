@@ -248,7 +248,7 @@ def test_hil_second_client_cannot_reset_the_lockstep_controller():
             assert intruder.recv("HIL_ACTUATOR_CONTROLS", 1.0) is None
             ctrl.step(0.20, m, ref.sample(0.20))  # the peer's run goes on: no reset in between
             assert _eventually(lambda: bt.bridge.stats.hil_steps == 21), bt.bridge.stats
-            assert bt.bridge._hil_last_t == pytest.approx(0.20)
+            assert bt.bridge.hil.t_last == pytest.approx(0.20)
             assert bt.bridge.links[0].foreign >= 10
         finally:
             intruder.close()

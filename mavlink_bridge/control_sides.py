@@ -1,0 +1,113 @@
+"""The bridge's flight software as control sides of the core timeline (:mod:`tedhr_fmu.timeline`).
+
+``sitl``: the bridge's world backend is the plant side; :class:`SitlControl` is the control side:
+per control instant t_k it updates the flight logic (arming, modes, missions, fail-safes) with the
+true state, takes the flight logic's reference, measures the state through the world's sensors
+and steps the controller backend (motors off while disarmed). A failing controller step fails
+safe (:meth:`SitlControl.failed`). ``hil``: the simulator outside owns the timeline; every
+HIL_STATE_QUATERNION is one step of :class:`HilControl` on the state it carries, with the
+scenario's reference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tedhr_fmu.sensors import exact_measurement
+from tedhr_fmu.signals import STATE
+
+from .link import mavlink as M
+
+CTRL_FAILURES_MAX = 3
+"""Consecutive failed controller steps (after recovery attempts) before the motors are stopped."""
+
+_P, _V, _Q, _OMEGA = (STATE[n] for n in ("p", "v", "q", "omega"))
+
+
+def _vector(sample) -> np.ndarray:
+    return np.concatenate(sample)
+
+
+class SitlControl:
+    """The control side in sitl mode; ``bridge`` gives the flight logic, the world, the controller
+    backend, the parameters and the status text channel; ``bridge.wall`` is the wall time of the
+    step (the flight logic's link-loss clock)."""
+
+    def __init__(self, bridge) -> None:
+        self.bridge = bridge
+        self.failures = 0
+        self.u = np.zeros(6)
+
+    def start(self) -> None:
+        self.failures = 0
+        self.u = np.zeros(6)
+
+    def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        b = self.bridge
+        flight = b.flight
+        flight.update(t, b.wall, b.world.x)
+        if flight.armed and flight.need_controller_reset:
+            b.controller.reset()
+            flight.need_controller_reset = False
+        ref = flight.reference(t)
+        meas = None
+        if flight.armed:
+            meas = b.world.measure(t, sample)
+            try:
+                u = np.asarray(b.controller.step(t, meas, ref), dtype=float)
+                error = None if np.all(np.isfinite(u)) else "output not finite"
+            except Exception as e:  # noqa: BLE001 - an FMU error status, a singular matrix, ...
+                u, error = None, f"{type(e).__name__}: {e}"
+            if error is None:
+                self.failures = 0
+            else:
+                u = self.failed(t, error)
+        else:
+            u = np.zeros(6)
+        self.u = u
+        m = (np.concatenate([meas.p, meas.v, meas.euler, meas.q, meas.omega]) if meas is not None
+             else np.full(16, np.nan))  # disarmed: nothing measured (no noise drawn)
+        return u, m, _vector(ref)
+
+    def failed(self, t: float, error: str) -> np.ndarray:
+        """A failed controller step in flight: re-configure the controller from the stored (last
+        accepted) parameters and fail safe -- hold, then land, as on link loss -- holding the last
+        command for this step; after CTRL_FAILURES_MAX failures in a row, stop the motors."""
+        b = self.bridge
+        self.failures += 1
+        if self.failures >= CTRL_FAILURES_MAX:
+            b.flight.disarm(t, force=True)
+            b._statustext(M.MAV_SEVERITY_EMERGENCY, f"controller failed {self.failures}x: motors stopped")
+            self.failures = 0
+            return np.zeros(6)
+        b._statustext(M.MAV_SEVERITY_CRITICAL, f"controller failed: {error}"[:50])
+        try:  # fresh internal states too: the failed ones may be non-finite
+            b.controller.configure(b.params.controller(), b.params.fc_gains(), b.params.hc_gains())
+            b.controller.reset()
+        except Exception:  # noqa: BLE001 - counted: the next failure stops the motors
+            pass
+        b.flight.fail_safe(t, "controller failure")
+        u = np.asarray(self.u, dtype=float)
+        return u if np.all(np.isfinite(u)) else np.zeros(6)
+
+
+class HilControl:
+    """The control side in hil mode: the exact measurement of the state received, the scenario's
+    reference (``reference()`` gives the current one), the controller backend."""
+
+    def __init__(self, controller, reference) -> None:
+        self.controller = controller
+        self.reference = reference
+        self.t_last: float | None = None
+
+    def start(self) -> None:
+        self.controller.reset()
+
+    def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.t_last is None or t <= self.t_last:  # a time that does not move on starts a new run
+            self.start()
+        self.t_last = t
+        meas = exact_measurement(sample[_P], sample[_V], sample[_Q], sample[_OMEGA])
+        ref = self.reference().sample(t)
+        u = np.asarray(self.controller.step(t, meas, ref), dtype=float)
+        return u, np.concatenate([meas.p, meas.v, meas.euler, meas.q, meas.omega]), _vector(ref)

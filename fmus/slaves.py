@@ -34,6 +34,7 @@ from tedhr_fmu._jit import jit
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, TimingParams, VehicleParams, WindParams
 from tedhr_fmu.references import SCHEDULES, CircleWithTakeoff, RefSample, make_reference
 from tedhr_fmu.sensors import MEASUREMENT_OUTPUTS, Measurement
+from tedhr_fmu.signals import CONTROLLER_INPUTS, INPUT, MEASUREMENT, PLANT_OUTPUTS, REFERENCE, STATE, WIND, Layout
 
 from pythonfmu.enums import Fmi2Status
 
@@ -51,6 +52,16 @@ _X0_PARTS = {"p_start": (0.0, 0.0, 0.0), "v_start": (0.0, 0.0, 0.0), "q_start": 
 MAX_SUBSTEPS = 200_000
 """Most RK4 steps one TedhrPlant doStep may take (1000 s at the default max_step of 5 ms): a
 longer communication step is refused rather than left to run for minutes."""
+
+def _declare(add, layout: Layout, **starts: tuple[float, ...]) -> None:
+    """Declare the signals of ``layout`` in its order (:mod:`tedhr_fmu.signals`) with ``add``, a
+    slave's add_input or add_output; ``starts``: start values of inputs by name."""
+    for s in layout:
+        if s.name in starts:
+            add(s.name, s.size, s.description, start=starts[s.name])
+        else:
+            add(s.name, s.size, s.description)
+
 
 class TedhrPlant(TedhrSlave):
     """Rigid-body TedHR with rotor saturation, aerodynamic force and ground contact."""
@@ -71,18 +82,10 @@ class TedhrPlant(TedhrSlave):
                               ("q_start", 4, "initial attitude quaternion (normalised)"),
                               ("omega_start", 3, "initial body angular velocity [rad/s]")):
             self.add_parameter(name, tuple(float(x) for x in _X0_PARTS[name]), desc)
-        self.add_input("u", 6, "squared rotor spin rates (unbounded; saturated here)")
-        self.add_input("wind", 3, "wind velocity, world ENU")
-        self.add_input("rho", 1, "air density", start=(density(0.0),))
-        self.add_output("p", 3, "position, world ENU")
-        self.add_output("v", 3, "velocity, world ENU")
-        self.add_output("q", 4, "attitude quaternion body->world [eta, eps1, eps2, eps3]")
-        self.add_output("omega", 3, "angular velocity, body FLU")
-        self.add_output("euler", 3, "ZYX Euler angles [phi, theta, psi]")
-        self.add_output("f_aero", 3, "aerodynamic force at the current state and wind, world ENU")
-        self.add_output("u_applied", 6, "saturated input acting on the vehicle")
-        from tedhr_fmu.dynamics import PLANT_OUTPUTS
-        assert list(self._out) == list(PLANT_OUTPUTS)  # the order dynamics.plant_outputs writes
+        _declare(self.add_input, INPUT + WIND, rho=(density(0.0),))
+        _declare(self.add_output, PLANT_OUTPUTS)
+        from tedhr_fmu import dynamics
+        assert PLANT_OUTPUTS.names == dynamics.PLANT_OUTPUTS  # the order dynamics.plant_outputs writes
 
     def _build(self) -> None:
         from tedhr_fmu.dynamics import Plant, initial_state
@@ -131,11 +134,8 @@ class TedhrWind(TedhrSlave):
 
     def _define(self) -> None:
         self.add_parameters_from(WindParams)
-        self.add_input("p", 3, "vehicle position, world ENU")
-        self.add_input("v", 3, "vehicle velocity, world ENU")
-        self.add_output("wind", 3, "wind velocity, world ENU")
-        self.add_output("rho", 1, "air density")
-        assert list(self._out) == ["wind", "rho"]  # the order _sample writes
+        _declare(self.add_input, Layout(*STATE.signals[:2]))  # p, v
+        _declare(self.add_output, WIND)  # in the order _sample writes
 
     def _build(self) -> None:
         from tedhr_fmu.wind import WindField
@@ -164,15 +164,7 @@ class TedhrReference(TedhrSlave):
     def _define(self) -> None:
         self.add_parameter("scenario", 0, "attitude schedule: 0 steps (scenarios A, B), 1 ramps (C), 2 level")
         self.add_parameters_from(CircleWithTakeoff)
-        for name, desc in (("p_r", "reference position"), ("v_r", "reference velocity"),
-                           ("a_r", "reference acceleration"), ("j_r", "reference jerk"),
-                           ("euler_r", "reference ZYX Euler angles"),
-                           ("euler_r_dot", "reference Euler-angle rates"),
-                           ("euler_r_ddot", "reference Euler-angle accelerations")):
-            self.add_output(name, 3, desc)
-        self.add_output("q_r", 4, "reference quaternion")
-        self.add_output("omega_r", 3, "reference body rate W(euler_r) euler_r_dot")
-        self.add_output("omega_r_dot", 3, "reference body angular acceleration")
+        _declare(self.add_output, REFERENCE)
         assert [n.replace("_r", "", 1) for n in self._out] == list(RefSample._fields)  # _update_outputs relies on it
 
     def _build(self) -> None:
@@ -200,16 +192,9 @@ class TedhrSensors(TedhrSlave):
 
     def _define(self) -> None:
         self.add_parameters_from(SensorParams)
-        self.add_input("p", 3, "true position, world ENU")
-        self.add_input("v", 3, "true velocity, world ENU")
-        self.add_input("q", 4, "true attitude quaternion", start=Q_IDENTITY)
-        self.add_input("omega", 3, "true body angular velocity")
-        self.add_output("p_m", 3, "measured position")
-        self.add_output("v_m", 3, "measured velocity")
-        self.add_output("euler_m", 3, "measured ZYX Euler angles")
-        self.add_output("q_m", 4, "measured quaternion (of euler_m)")
-        self.add_output("omega_m", 3, "measured body angular velocity")
-        assert tuple(self._out) == MEASUREMENT_OUTPUTS  # the order measure_into writes
+        _declare(self.add_input, STATE, q=Q_IDENTITY)
+        _declare(self.add_output, MEASUREMENT)
+        assert MEASUREMENT.names == MEASUREMENT_OUTPUTS  # the order measure_into writes
 
     def _build(self) -> None:
         from tedhr_fmu.sensors import Sensors
@@ -240,21 +225,8 @@ class _ControllerSlave(TedhrSlave):
         self.add_parameters_from(self.GAINS)
         self.add_parameter("rate", float(_TIMING["rate"]),
                            "TimingParams.rate: controller rate [Hz]; the communication step should be 1/rate")
-        self.add_input("p", 3, "measured position, world ENU")
-        self.add_input("v", 3, "measured velocity, world ENU")
-        self.add_input("q", 4, "measured attitude quaternion", start=Q_IDENTITY)
-        self.add_input("euler", 3, "measured ZYX Euler angles")
-        self.add_input("omega", 3, "measured body angular velocity")
-        for name, desc in (("p_r", "reference position"), ("v_r", "reference velocity"),
-                           ("a_r", "reference acceleration"), ("j_r", "reference jerk"),
-                           ("euler_r", "reference ZYX Euler angles"),
-                           ("euler_r_dot", "reference Euler-angle rates"),
-                           ("euler_r_ddot", "reference Euler-angle accelerations")):
-            self.add_input(name, 3, desc)
-        self.add_input("q_r", 4, "reference quaternion", start=Q_IDENTITY)
-        self.add_input("omega_r", 3, "reference body rate")
-        self.add_input("omega_r_dot", 3, "reference body angular acceleration")
-        self.add_output("u", 6, "squared rotor spin rates, unbounded (the plant saturates)")
+        _declare(self.add_input, CONTROLLER_INPUTS, q=Q_IDENTITY, q_r=Q_IDENTITY)
+        _declare(self.add_output, INPUT)
 
     def _controller_name(self) -> str:
         raise NotImplementedError

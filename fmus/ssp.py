@@ -42,6 +42,7 @@ import zipfile
 from pathlib import Path
 from typing import Any, NamedTuple
 from xml.etree import ElementTree as ET
+from tedhr_fmu.signals import CONTROLLER_INPUTS, INPUT, MEASUREMENT, REFERENCE, STATE, WIND
 
 import tedhr_fmu
 
@@ -69,26 +70,17 @@ _LABEL = {"fc": "FC", "hc": "HC", "hcplus": "HC+"}
 COMPONENTS = ("reference", "sensors", "controller", "plant", "wind")
 _MODELS = {"reference": "TedhrReference", "sensors": "TedhrSensors", "plant": "TedhrPlant", "wind": "TedhrWind"}
 
-_REFERENCE = ("p_r", "v_r", "a_r", "j_r", "euler_r", "euler_r_dot", "euler_r_ddot", "q_r", "omega_r", "omega_r_dot")
 FEEDBACK = ("plant", "sensors")
 """The connections between these two components carry the delayed feedback (see the module doc)."""
 
+_MEASURED_AS = dict(zip(MEASUREMENT.names, CONTROLLER_INPUTS.names))
 WIRING: tuple[tuple[str, str, str, str], ...] = (
-    *(("reference", s, "controller", s) for s in _REFERENCE),
-    ("sensors", "p_m", "controller", "p"),
-    ("sensors", "v_m", "controller", "v"),
-    ("sensors", "q_m", "controller", "q"),
-    ("sensors", "euler_m", "controller", "euler"),
-    ("sensors", "omega_m", "controller", "omega"),
-    ("controller", "u", "plant", "u"),
-    ("plant", "p", "sensors", "p"),
-    ("plant", "v", "sensors", "v"),
-    ("plant", "q", "sensors", "q"),
-    ("plant", "omega", "sensors", "omega"),
-    ("plant", "p", "wind", "p"),
-    ("plant", "v", "wind", "v"),
-    ("wind", "wind", "plant", "wind"),
-    ("wind", "rho", "plant", "rho"),
+    *(("reference", s, "controller", s) for s in REFERENCE.names),
+    *(("sensors", s, "controller", _MEASURED_AS[s]) for s in MEASUREMENT.names),
+    *(("controller", s, "plant", s) for s in INPUT.names),
+    *(("plant", s, "sensors", s) for s in STATE.names),
+    *(("plant", s, "wind", s) for s in STATE.names[:2]),
+    *(("wind", s, "plant", s) for s in WIND.names),
 )
 """The closed loop signal by signal: (start component, output, end component, input)."""
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 import re
 
+from tedhr_fmu import signals
+
 D2R = math.pi / 180.0
 
 # unit -> (BaseUnit attributes, {display unit: factor}); display value = factor * value
@@ -44,12 +46,8 @@ UNITS: dict[str, tuple[dict[str, float], dict[str, float]]] = {
 }
 
 VARIABLE_UNITS: dict[str, str] = {
-    # signals
-    "p": "m", "v": "m/s", "omega": "rad/s", "euler": "rad", "f_aero": "N",
-    "u": "Hz2", "u_applied": "Hz2", "wind": "m/s", "rho": "kg/m3",
-    "p_r": "m", "v_r": "m/s", "a_r": "m/s2", "j_r": "m/s3", "euler_r": "rad",
-    "euler_r_dot": "rad/s", "euler_r_ddot": "rad/s2", "omega_r": "rad/s", "omega_r_dot": "rad/s2",
-    "p_m": "m", "v_m": "m/s", "euler_m": "rad", "omega_m": "rad/s",
+    # signals: their units are defined with them (tedhr_fmu.signals); quaternions are dimensionless
+    **{name: unit for name, unit in signals.units().items() if unit != "1"},
     "p_start": "m", "v_start": "m/s", "omega_start": "rad/s",
     # VehicleParams
     "mass": "kg", "tilt_alpha": "rad", "tilt_beta": "rad", "arm_length": "m", "inertia": "kg.m2",

@@ -19,6 +19,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from .signals import SERIES
+
 G = 9.81
 """Gravitational acceleration [m/s^2] (docs/design.md §2)."""
 
@@ -35,8 +37,8 @@ MAX_SAMPLES = 360_000
 """Most control steps of one flight (an hour at 100 Hz): the recorded series of
 :data:`RECORD_COLUMNS` float64 columns then take about 170 MB."""
 
-RECORD_COLUMNS = 58
-"""Width of a flight's recorded series (``tedhr_fmu.loop.SERIES_COLUMNS``; a test keeps them equal)."""
+RECORD_COLUMNS = SERIES.size
+"""Width of a flight's recorded series (:data:`tedhr_fmu.signals.SERIES`)."""
 
 
 class ParameterError(ValueError):

@@ -92,19 +92,24 @@ def bench_hil(seconds: float) -> dict:
     from tedhr_fmu.params import TimingParams
     from tedhr_fmu.references import make_reference
 
+    from tedhr_fmu.profiles import DEFAULT_PROFILE, load_profile
+
+    # the bridge flies its default profile's vehicle and gains: so does the plant here
+    profile = load_profile(DEFAULT_PROFILE)
+    vehicle, gains = profile.vehicle_params(), profile.hc_gains()
     port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "mavlink_bridge", "--mode", "hil", "--endpoint",
-                             f"udpin:127.0.0.1:{port}"], stdout=subprocess.DEVNULL)
+                             f"udpin:127.0.0.1:{port}", "--profile", DEFAULT_PROFILE], stdout=subprocess.DEVNULL)
     try:
-        ctrl = HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", timeout=10.0)
+        ctrl = HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", vehicle=vehicle, timeout=10.0)
         ref = make_reference("steps")
-        simulate(ctrl, ref, timing=TimingParams(duration=1.0))  # warm-up
+        simulate(ctrl, ref, vehicle=vehicle, timing=TimingParams(duration=1.0))  # warm-up
         timing = TimingParams(duration=seconds)
         t0 = time.perf_counter()
-        r_hil = simulate(ctrl, ref, timing=timing)
+        r_hil = simulate(ctrl, ref, vehicle=vehicle, timing=timing)
         wall = time.perf_counter() - t0
         t0 = time.perf_counter()
-        r_in = simulate(make_controller("hc"), ref, timing=timing)
+        r_in = simulate(make_controller("hc", vehicle, gains), ref, vehicle=vehicle, timing=timing)
         wall_in = time.perf_counter() - t0
         ctrl.close()
     finally:

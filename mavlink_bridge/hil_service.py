@@ -1,0 +1,98 @@
+"""HIL lockstep (``--mode hil``): one controller step per HIL_STATE_QUATERNION, answered at once.
+
+As in PX4's lockstep simulation, the simulator owns time: every
+HIL_STATE_QUATERNION received is one controller step, answered on the same link by
+HIL_ACTUATOR_CONTROLS with the same time_usec. The reference is the scenario's
+(``TEDHR_SCENARIO``, core ``make_reference``). A state whose time_usec is not after the
+previous one starts a new run (controller reset).
+
+Wire format (both directions NED/FRD, converted here):
+
+- in: HIL_STATE_QUATERNION (attitude_quaternion FRD->NED, body rates FRD, lat/lon degE7,
+  alt mm AMSL, velocity cm/s NED). Its integer position (1e-7 deg ~ 1.1 cm) and velocity
+  (1 cm/s) are coarse, so a client may send, just before it, a LOCAL_POSITION_NED with
+  time_boot_ms = time_usec // 1000 (float32 NED position and velocity about home); when
+  present it replaces the integer fields.
+- out: HIL_ACTUATOR_CONTROLS.controls[i] = float32(u_i / u_max) for rotor i = 0..5 (u the
+  unbounded squared spin rate [Hz^2], u_max = spin_max^2 = 6972.25 Hz^2 by default: 1.0 is
+  full speed; values outside [0, 1] are sent as they are, the plant saturates), and
+  controls[6 + i] = float32(u_i / u_max - controls[i]) the rounding residual, so
+  u_i = (controls[i] + controls[6 + i]) u_max to ~1e-14 relative (lossless for practical
+  purposes); controls[12..15] = 0. ``mode`` carries the MAV_MODE flags, ``flags`` = 1 (lockstep).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from tedhr_fmu.references import make_reference
+from tedhr_fmu.sensors import exact_measurement
+
+from .frames import frd_to_flu, ned_to_enu, quat_ned_to_enu
+from .link import mavlink as M
+
+if TYPE_CHECKING:  # annotations only: the bridge imports this module
+    from .bridge import Bridge
+
+
+class HilLockstep:
+    """Steps ``bridge``'s controller on each received state (hil mode; in sitl the messages are ignored)."""
+
+    def __init__(self, bridge: Bridge) -> None:
+        self.bridge = bridge
+        self.last_t: float | None = None   # [s] time of the last state: a state not after it resets
+        self.lpos = None                   # the LOCAL_POSITION_NED that may refine the next state
+        self.scenario = bridge.params.scenario()
+        self.ref = make_reference(self.scenario)
+
+    def follow_scenario(self) -> None:
+        """A changed TEDHR_SCENARIO: the reference of the new one (0.4 ms: only when it changed)."""
+        if self.bridge.params.scenario() != self.scenario:
+            self.scenario = self.bridge.params.scenario()
+            self.ref = make_reference(self.scenario)
+
+    def on_local_position(self, link, m, wall) -> None:
+        if self.bridge.cfg.mode == "hil":
+            self.lpos = m
+
+    def on_state(self, link, m, wall) -> None:
+        b = self.bridge
+        if b.cfg.mode != "hil":
+            return
+        t_us = int(m.time_usec)
+        q_ned = np.asarray(m.attitude_quaternion, dtype=float)
+        nq = float(np.linalg.norm(q_ned))
+        if not (np.all(np.isfinite(q_ned)) and 0.5 < nq < 1.5):
+            b.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: bad quaternion", link)
+            return
+        lp = self.lpos
+        if lp is not None and lp.time_boot_ms == (t_us // 1000) & 0xFFFFFFFF:
+            p = ned_to_enu((lp.x, lp.y, lp.z))
+            v = ned_to_enu((lp.vx, lp.vy, lp.vz))
+        else:
+            p = b.cfg.home.geodetic_to_enu(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
+            v = ned_to_enu((m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
+        q = quat_ned_to_enu(q_ned / nq)
+        w = frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed))
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
+            b.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: not finite", link)
+            return
+        t = t_us * 1e-6
+        if self.last_t is None or t <= self.last_t:
+            b.controller.reset()
+        self.last_t = t
+        meas = exact_measurement(p, v, q, w)
+        ref = self.ref.sample(t)
+        u = b.controller.step(t, meas, ref)
+        c = u / b.u_max
+        hi = c.astype(np.float32)
+        lo = (c - hi.astype(np.float64)).astype(np.float32)
+        controls = [float(x) for x in hi] + [float(x) for x in lo] + [0.0] * 4
+        b.out.send(M.MAVLink_hil_actuator_controls_message(t_us, controls, b.telemetry.base_mode(), 1), link)
+        b.u = u
+        b.x = np.concatenate([p, v, q, w])
+        b.t = t
+        b.stats.hil_steps += 1
+        b.telemetry.send_due(wall)  # hil: telemetry on the wall clock, whatever the lockstep pace

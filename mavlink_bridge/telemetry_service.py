@@ -1,0 +1,208 @@
+"""Telemetry: the messages the vehicle streams, their intervals, HEARTBEAT and AUTOPILOT_VERSION.
+
+Streams run on sim time (``send_due(t)`` after each control step; in hil on the wall clock) at
+PX4-like default rates (:data:`DEFAULT_INTERVALS`), changed per message with
+MAV_CMD_SET_MESSAGE_INTERVAL (mavlink.io "Message Interval": interval_us 0 = the default rate,
+-1 = off; below one control period it is one control period) and read back with
+MAV_CMD_GET_MESSAGE_INTERVAL (MESSAGE_INTERVAL: -1 off, 0 not streamed). HEARTBEAT goes out
+once a second of wall time (a GCS's link-loss timer runs on wall time whatever ``--speed`` is).
+
+Frames: the state is ENU/FLU; every message is NED/FRD on the wire (:mod:`.frames`). Values
+beyond a field's wire type are rounded here (:func:`_r`) and clamped by the link.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from tedhr_fmu import __version__
+from tedhr_fmu.rotations import quat_to_euler
+
+from . import flight as fl
+from .frames import enu_to_ned, euler_ned, flu_to_frd, quat_enu_to_ned, yaw_enu_to_ned
+from .link import Link, mavlink as M
+from .validation import Refused, finite
+
+if TYPE_CHECKING:  # annotations only: the bridge imports this module
+    from .bridge import Bridge
+
+# default telemetry intervals [s of sim time] (HEARTBEAT: 1 s of wall time)
+DEFAULT_INTERVALS = {
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 0.02,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.02,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.03,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.5,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 0.1,
+    M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 0.1,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+}
+
+SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+           | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK)
+# health bits that depend on the state: pre-arm checks pass / geofence not breached (as PX4)
+STATE_HEALTH = M.MAV_SYS_STATUS_GEOFENCE | M.MAV_SYS_STATUS_PREARM_CHECK
+
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+
+class Telemetry:
+    """Builds and paces the outgoing telemetry of ``bridge`` (its state x, u, flight logic, stats)."""
+
+    def __init__(self, bridge: Bridge) -> None:
+        self.bridge = bridge
+        self.intervals = dict(DEFAULT_INTERVALS)     # [s]; 0 = off
+        self.next_due = {mid: 0.0 for mid in self.intervals}
+        self.next_heartbeat = 0.0                    # [s wall]
+        self.last_rejects = 0                        # signing refusals already reported
+        self.uid = int.from_bytes(b"TEDHR" + bytes([bridge.cfg.sysid, 0, 0]), "little")
+
+    # ---------------------------------------------------------------- HEARTBEAT
+    def base_mode(self) -> int:
+        """MAV_MODE_FLAG bits as PX4 sets them: custom mode and stabilize always, guided in AUTO and
+        OFFBOARD, auto in AUTO, safety-armed when armed (always in hil), HIL in hil."""
+        b = self.bridge
+        bm = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        main = b.flight.mode[0]
+        if main in (fl.MAIN_AUTO, fl.MAIN_OFFBOARD):
+            bm |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if main == fl.MAIN_AUTO:
+            bm |= M.MAV_MODE_FLAG_AUTO_ENABLED
+        if b.flight.armed or b.cfg.mode == "hil":
+            bm |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        if b.cfg.mode == "hil":
+            bm |= M.MAV_MODE_FLAG_HIL_ENABLED
+        return bm
+
+    def heartbeat(self):
+        """HEARTBEAT: hexarotor, PX4, PX4's custom mode; standby, active when armed, critical in failsafe."""
+        f = self.bridge.flight
+        status = M.MAV_STATE_CRITICAL if f.failsafe else (M.MAV_STATE_ACTIVE if f.armed else M.MAV_STATE_STANDBY)
+        return M.MAVLink_heartbeat_message(M.MAV_TYPE_HEXAROTOR, M.MAV_AUTOPILOT_PX4, self.base_mode(),
+                                           fl.custom_mode(*f.mode), status, 3)
+
+    def send_heartbeat(self, wall: float) -> None:
+        """HEARTBEAT once a wall second on every link, with a STATUSTEXT when signing refused frames since."""
+        b = self.bridge
+        if wall >= self.next_heartbeat:
+            self.next_heartbeat = wall + 1.0
+            b.out.send(self.heartbeat())
+            rejects = sum(lk.signing.reject_count + lk.signing.badsig_count for lk in b.links)
+            if rejects > self.last_rejects:
+                b.out.statustext(M.MAV_SEVERITY_WARNING, f"signing: refused {rejects - self.last_rejects} frame(s)")
+                self.last_rejects = rejects
+
+    # ---------------------------------------------------------------- streams
+    def build(self, mid: int, t: float):
+        """Message ``mid`` from the current state, stamped with sim time ``t``; None if not built here."""
+        b = self.bridge
+        x = b.x
+        ms = int(round(t * 1000.0)) & 0xFFFFFFFF  # time_boot_ms
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            e = euler_ned(x[6:10])
+            w = flu_to_frd(x[10:13])
+            return M.MAVLink_attitude_message(ms, e[0], e[1], e[2], w[0], w[1], w[2])
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            q = quat_enu_to_ned(x[6:10])
+            w = flu_to_frd(x[10:13])
+            return M.MAVLink_attitude_quaternion_message(ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0] * 4)
+        if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            p, v = enu_to_ned(x[0:3]), enu_to_ned(x[3:6])
+            return M.MAVLink_local_position_ned_message(ms, p[0], p[1], p[2], v[0], v[1], v[2])
+        if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = b.cfg.home.enu_to_geodetic(x[0:3])
+            v = enu_to_ned(x[3:6])
+            hdg = math.degrees(yaw_enu_to_ned(quat_to_euler(x[6:10])[2])) % 360.0
+            return M.MAVLink_global_position_int_message(
+                ms, _r(lat * 1e7), _r(lon * 1e7), _r(alt * 1e3), _r(x[2] * 1e3),
+                _r(v[0] * 100), _r(v[1] * 100), _r(v[2] * 100), _r(hdg * 100) % 36000)
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            h = b.cfg.home
+            return M.MAVLink_home_position_message(int(round(h.lat * 1e7)), int(round(h.lon * 1e7)),
+                                                   int(round(h.alt * 1e3)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                                   0.0, 0.0, 0.0, int(t * 1e6))
+        if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, b.flight.landed_state)
+        if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            lat = b.stats.lateness[-100:]
+            load = int(min(1000, 1000 * (np.mean(lat) if lat else 0.0) / b.dt))
+            f = b.flight
+            health = SENSORS & ~STATE_HEALTH
+            if f.armed or f.can_arm():        # PX4: the pre-arm bit is healthy when arming would pass
+                health |= M.MAV_SYS_STATUS_PREARM_CHECK
+            if not f.fence_breached:
+                health |= M.MAV_SYS_STATUS_GEOFENCE
+            # no battery model: a full pack (16.8 V, 4S) that does not drain
+            return M.MAVLink_sys_status_message(SENSORS, SENSORS, health, load, 16800, -1, 100, 0,
+                                                min(65535, b.stats.bad_frames + sum(lk.bad for lk in b.links)),
+                                                0, 0, 0, 0)
+        if mid == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            ua = b.world.applied(b.u) if b.cfg.mode == "sitl" else np.clip(b.u, 0, b.u_max)
+            pwm = [int(round(1000 + 1000 * math.sqrt(max(ui, 0.0) / b.u_max))) if b.flight.armed or
+                   b.cfg.mode == "hil" else 900 for ui in ua]
+            return M.MAVLink_servo_output_raw_message(int(t * 1e6) & 0xFFFFFFFF, 0, *pwm, 0, 0)
+        if mid == M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
+            ua = b.world.applied(b.u) if b.cfg.mode == "sitl" else b.u
+            return M.MAVLink_actuator_output_status_message(int(t * 1e6), 6, list(map(float, ua)) + [0.0] * 26)
+        if mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
+            f = b.flight
+            state = (M.MISSION_STATE_NO_MISSION if not f.mission else
+                     M.MISSION_STATE_COMPLETE if f.mission_done else  # PX4: after the last item
+                     M.MISSION_STATE_ACTIVE if f.mode == (fl.MAIN_AUTO, fl.SUB_MISSION) else M.MISSION_STATE_NOT_STARTED)
+            return M.MAVLink_mission_current_message(f.mission_seq, len(f.mission), state, 0)
+        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            # flight_sw_version as PX4: major.minor.patch in bytes 3..1, byte 0 the type (0xFF: release)
+            major, minor, patch = (int(s) for s in (__version__.split(".") + ["0", "0"])[:3])
+            sw = (major << 24) | (minor << 16) | (patch << 8) | 0xFF
+            return M.MAVLink_autopilot_version_message(CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                                       0, 0, self.uid)
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat()
+        return None
+
+    def send_due(self, t: float) -> None:
+        """Every stream whose interval has come round by time ``t``, on every link."""
+        for mid, interval in self.intervals.items():
+            if interval > 0 and t + 1e-9 >= self.next_due.get(mid, 0.0):
+                msg = self.build(mid, t)
+                if msg is not None:
+                    self.bridge.out.send(msg)
+                self.next_due[mid] = max(self.next_due.get(mid, 0.0) + interval, t)
+
+    # ---------------------------------------------------------------- MAV_CMD_*_MESSAGE_INTERVAL
+    def set_interval(self, mid: int, us: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: ``us`` 0 the default, < 0 off, else us [us], at least one
+        control period; the stream restarts now. Refused for a message not streamed here."""
+        b = self.bridge
+        if not finite(us) or mid not in DEFAULT_INTERVALS:
+            raise Refused(f"message interval: message {mid} not streamed here")
+        self.intervals[mid] = (DEFAULT_INTERVALS[mid] if us == 0 else (0.0 if us < 0 else us * 1e-6))
+        if 0 < self.intervals[mid] < b.dt:
+            self.intervals[mid] = b.dt
+        self.next_due[mid] = b.t
+
+    def send_interval(self, mid: int, link: Link) -> None:
+        """MAV_CMD_GET_MESSAGE_INTERVAL's answer, MESSAGE_INTERVAL: -1 off, 0 not streamed, else [us]."""
+        iv = self.intervals.get(mid)
+        us = -1 if iv == 0 else (0 if iv is None else int(iv * 1e6))
+        self.bridge.out.send(M.MAVLink_message_interval_message(mid, us), link)
+
+
+def _r(v: float) -> int | float:
+    """Rounded to an int (NaN and inf stay floats); Link.send clamps to the wire type's range
+    (inf saturates, NaN becomes 0) when a value does not pack."""
+    v = float(v)
+    return int(round(v)) if math.isfinite(v) else v

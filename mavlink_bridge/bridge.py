@@ -197,6 +197,7 @@ class Bridge:
             "FILE_TRANSFER_PROTOCOL": ftp.on_request,
         }
         self._warm_up()
+        self._warm_up_controllers()
 
     # ================================================================ set-up
     def _warm_up(self) -> None:
@@ -214,6 +215,17 @@ class Bridge:
             msg = self._build(mid, 0.0)
             if msg is not None:
                 msg.pack(self.links[0].mav)
+
+    def _warm_up_controllers(self) -> None:
+        """Build every other controller once before real time starts. The first FC build imports
+        python-control and computes the LQR gain (1.6-3.2 s measured on this 2-core machine): a
+        TEDHR_CTRL change in flight would otherwise spend that inside the 100 Hz loop."""
+        for name in CONTROLLERS:
+            if name != self.controller.name:
+                try:
+                    self._probe_controller(name, self.params.fc_gains(), self.params.hc_gains())
+                except (ParameterError, ImportError):
+                    pass  # no such controller here (these gains, no python-control): refused when selected
 
     def _probe_controller(self, name: str, fc: FCGains, hc: HCGains) -> None:
         """ParameterError unless the core builds this controller and, in flight, its first step at

@@ -432,6 +432,7 @@ class Bridge:
         return u if np.all(np.isfinite(u)) else np.zeros(6)
 
     # ================================================================ outgoing
+    # (the loop's own STATUSTEXTs and telemetry; the services send through self.out)
     def _statustext(self, severity: int, text: str, link: Link | None = None) -> None:
         self.out.statustext(severity, text, link)
 
@@ -449,7 +450,7 @@ class Bridge:
 
     @property
     def _hil_last_t(self) -> float | None:
-        """hil: the time of the last state stepped (None before the first)."""
+        """hil: the time of the last state stepped (None before the first; tests read it)."""
         return self.hil.last_t
 
     def _periodic(self, wall: float) -> None:

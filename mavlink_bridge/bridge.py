@@ -179,7 +179,7 @@ class Bridge:
         self.commands = CommandService(self)
         self.missions = MissionService(self)
         self.offboard = OffboardService(self)
-        self.hil = HilLockstep(self)
+        self.hil_lockstep = HilLockstep(self)
         ftp, timesync = FtpNak(self.out), Timesync(self)
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": _ignore, "PARAM_REQUEST_LIST": self.param_service.on_request_list,
@@ -192,8 +192,8 @@ class Bridge:
             "MISSION_REQUEST_INT": self.missions.on_request, "MISSION_REQUEST": self.missions.on_request,
             "MISSION_CLEAR_ALL": self.missions.on_clear, "MISSION_SET_CURRENT": self.missions.on_set_current,
             "MISSION_ACK": _ignore,
-            "TIMESYNC": timesync.on_timesync, "HIL_STATE_QUATERNION": self.hil.on_state,
-            "LOCAL_POSITION_NED": self.hil.on_local_position,
+            "TIMESYNC": timesync.on_timesync, "HIL_STATE_QUATERNION": self.hil_lockstep.on_state,
+            "LOCAL_POSITION_NED": self.hil_lockstep.on_local_position,
             "FILE_TRANSFER_PROTOCOL": ftp.on_request,
         }
         self._warm_up()
@@ -269,7 +269,7 @@ class Bridge:
     def _params_changed(self, groups: set[str]) -> None:
         if "bridge" in groups:
             self.flight.apply_limits()
-            self.hil.follow_scenario()
+            self.hil_lockstep.follow_scenario()
 
     # ================================================================ loops
     def run(self, duration: float | None = None, stop: threading.Event | None = None,
@@ -451,7 +451,7 @@ class Bridge:
     @property
     def _hil_last_t(self) -> float | None:
         """hil: the time of the last state stepped (None before the first; tests read it)."""
-        return self.hil.last_t
+        return self.hil_lockstep.last_t
 
     def _periodic(self, wall: float) -> None:
         """After each step (hil: each read): HEARTBEAT when due, the parameter writer's error, the

@@ -298,7 +298,10 @@ def wait_readable(fds, timeout: float, spin: float = 0.0) -> list:
     """``select`` for reading, polling without sleeping for the first ``spin`` seconds.
 
     Lockstep (hil) peers answer within tens of microseconds; a sleeping ``select`` costs a
-    scheduler wake-up (50-200 us on a loaded machine) on every step, a short spin does not.
+    scheduler wake-up (50-200 us on a loaded machine) on every step, a short spin does not. The
+    spin yields the core between polls: where the peer waits to run on this core, a plain spin
+    burnt its whole length every step (HIL lockstep 1.5-2.9x real time with the machine's two
+    cores loaded, 5-19x yielding).
     """
     if spin > 0.0:
         end = time.perf_counter() + min(spin, timeout)
@@ -306,6 +309,9 @@ def wait_readable(fds, timeout: float, spin: float = 0.0) -> list:
             ready = select.select(fds, [], [], 0.0)[0]
             if ready or time.perf_counter() >= end:
                 break
+            # the peer may be waiting for this very core: a loaded machine (more runnable processes
+            # than cores) otherwise spends the spin instead of the answer
+            os.sched_yield()
         if ready:
             return ready
         timeout = max(timeout - spin, 0.0)

@@ -107,4 +107,4 @@ SERIES_COLUMNS = {s.name: (s.unit, s.size) for s in SERIES}
 """Recorded columns (name -> (unit, size)), from :data:`tedhr_fmu.signals.SERIES`."""
 
 __all__ = ["simulate", "CorePlant", "CoreControl", "event_schedule", "FlightResult", "SERIES_COLUMNS",
-           "SAMPLE", "CONTROL", "WIND"]
+           "SAMPLE", "CONTROL"]

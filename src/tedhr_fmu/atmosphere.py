@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from ._jit import jit
+
 G0 = 9.80665            # m/s^2
 R_STAR = 8314.32        # J/(kmol K), 1976 value
 M0 = 28.9644            # kg/kmol
@@ -70,9 +72,42 @@ def standard_atmosphere(H: float) -> tuple[float, float, float]:
     return T, p, p / (R_AIR * T)
 
 
+_H_BASE_A = np.array(_H_BASE)
+_LAPSE_A = np.array(_LAPSE)
+_T_BASE_A = np.array(_T_BASE)
+_P_BASE_A = np.array(_P_BASE)
+
+
+@jit
+def _density_at(h_geometric: float, H_base: np.ndarray, lapse: np.ndarray, T_base: np.ndarray,
+                p_base: np.ndarray) -> float:
+    H = EARTH_RADIUS * h_geometric / (EARTH_RADIUS + h_geometric)
+    if not (H_MIN <= H <= H_MAX):
+        return -1.0
+    i = 0
+    while i + 1 < len(H_base) and H >= H_base[i + 1]:
+        i += 1
+    Tb, pb, Lb, Hb = T_base[i], p_base[i], lapse[i], H_base[i]
+    T = Tb + Lb * (H - Hb)
+    if Lb == 0.0:
+        p = pb * math.exp(-G0 * M0 * (H - Hb) / (R_STAR * Tb))
+    else:
+        p = pb * (Tb / T) ** (G0 * M0 / (R_STAR * Lb))
+    return p / (R_AIR * T)
+
+
+@jit
+def density_kernel(h_geometric: float) -> float:
+    """:func:`density` compiled, for the compiled wind sample: the same operations as
+    :func:`standard_atmosphere` (module docstring); -1 when the altitude is outside the range
+    (the caller raises :func:`density`'s error)."""
+    return _density_at(h_geometric, _H_BASE_A, _LAPSE_A, _T_BASE_A, _P_BASE_A)
+
+
 def density(h_geometric: float) -> float:
     """Air density [kg/m^3] at a geometric altitude [m] (the plant's ``rho`` input)."""
-    return standard_atmosphere(geopotential(h_geometric))[2]
+    rho = density_kernel(float(h_geometric))
+    return rho if rho >= 0.0 else standard_atmosphere(geopotential(h_geometric))[2]
 
 
 def density_table(H: np.ndarray) -> np.ndarray:

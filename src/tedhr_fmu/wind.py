@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from ._jit import jit
-from .atmosphere import density
+from .atmosphere import density, density_kernel
 from .params import FT, WindParams
 
 SQRT3 = math.sqrt(3.0)
@@ -70,16 +70,9 @@ def dryden_psd(omega: np.ndarray, sigma: float, L: float, V: float, component: s
 
 
 @jit
-def dryden_step(state: np.ndarray, L_u: float, L_w: float, sigma_u: float, sigma_w: float,
-                V: float, dt: float, xi: np.ndarray) -> np.ndarray:
-    """Advance the three forming filters by dt with 5 unit normals ``xi``; returns [u, v, w].
-
-    ``state`` = [x_u, x_v1, x_v2, x_w1, x_w2] in unit-noise coordinates, updated in place.
-    First order: x_u is the output, x <- e^{-a dt} x + sigma_u sqrt(1 - e^{-2 a dt}) xi.
-    Second order (a = V/L): x2' = -a x2 + n, x1' = -a x1 + x2, y = K a (a (1 - sqrt3) x1 + sqrt3 x2),
-    K = sigma sqrt(L / (pi V)), n of intensity pi.
-    """
-    out = np.empty(3)
+def _dryden_advance(state: np.ndarray, L_u: float, L_w: float, sigma_u: float, sigma_w: float,
+                    V: float, dt: float, xi: np.ndarray, out: np.ndarray) -> None:
+    """:func:`dryden_step` into ``out`` (3,), without allocating (the one implementation)."""
     a = V / L_u
     phi = math.exp(-a * dt)
     state[0] = phi * state[0] + math.sqrt(max(0.0, 1.0 - phi * phi)) * xi[0]
@@ -109,31 +102,202 @@ def dryden_step(state: np.ndarray, L_u: float, L_w: float, sigma_u: float, sigma
         state[k + 1] = e * x2 + l21 * n1 + l22 * n2
         K = sigma * math.sqrt(L / (math.pi * V))
         out[1 + j] = K * a * (a * (1.0 - SQRT3) * state[k] + SQRT3 * state[k + 1])
+
+
+@jit
+def dryden_step(state: np.ndarray, L_u: float, L_w: float, sigma_u: float, sigma_w: float,
+                V: float, dt: float, xi: np.ndarray) -> np.ndarray:
+    """Advance the three forming filters by dt with 5 unit normals ``xi``; returns [u, v, w].
+
+    ``state`` = [x_u, x_v1, x_v2, x_w1, x_w2] in unit-noise coordinates, updated in place.
+    First order: x_u is the output, x <- e^{-a dt} x + sigma_u sqrt(1 - e^{-2 a dt}) xi.
+    Second order (a = V/L): x2' = -a x2 + n, x1' = -a x1 + x2, y = K a (a (1 - sqrt3) x1 + sqrt3 x2),
+    K = sigma sqrt(L / (pi V)), n of intensity pi.
+    """
+    out = np.empty(3)
+    _dryden_advance(state, L_u, L_w, sigma_u, sigma_w, V, dt, xi, out)
     return out
 
 
+@jit
+def _shear(h: float, w20: float, z0_ft: float) -> float:
+    h_ft = h / FT
+    if h_ft <= z0_ft:
+        return 0.0
+    return w20 * math.log(h_ft / z0_ft) / math.log(20.0 / z0_ft)
+
+
+@jit
+def _scales(h: float, w20: float, h_min_ft: float) -> tuple[float, float, float, float]:
+    h_ft = min(max(h / FT, h_min_ft), 1000.0)
+    k = 0.177 + 0.000823 * h_ft
+    L_u = h_ft / k ** 1.2 * FT
+    L_w = h_ft * FT
+    sigma_w = 0.1 * w20
+    return L_u, L_w, sigma_w / k ** 0.4, sigma_w
+
+
+def shear_speed(h: float, w20: float, z0_ft: float = 0.15) -> float:
+    """MIL-F-8785C log-law mean wind speed at height h [m] above ground [m/s]."""
+    return _shear(float(h), float(w20), float(z0_ft))
+
+
+def gust(t: float, amplitude: np.ndarray, start: float = 25.0, length: float = 2.0) -> np.ndarray:
+    """Discrete 1 - cos gust velocity at time t [m/s] (world)."""
+    a = np.asarray(amplitude, dtype=float)
+    if t < start:
+        return np.zeros(3)
+    if t >= start + length:
+        return a.copy()
+    return 0.5 * a * (1.0 - math.cos(math.pi * (t - start) / length))
+
+
+def dryden_scales(h: float, w20: float, h_min_ft: float = 10.0) -> tuple[float, float, float, float]:
+    """(L_u, L_w [m], sigma_u, sigma_w [m/s]) of the low-altitude Dryden model at height h [m]."""
+    return _scales(float(h), float(w20), float(h_min_ft))
+
+
+def dryden_psd(omega: np.ndarray, sigma: float, L: float, V: float, component: str) -> np.ndarray:
+    """One-sided MIL-F-8785C Dryden PSD [(m/s)^2 / (rad/s)] at temporal frequency omega [rad/s]."""
+    w = np.asarray(omega, dtype=float) * L / V
+    if component == "u":
+        return sigma ** 2 * 2.0 * L / (math.pi * V) / (1.0 + w ** 2)
+    return sigma ** 2 * L / (math.pi * V) * (1.0 + 3.0 * w ** 2) / (1.0 + w ** 2) ** 2
+
+
+# Flat layouts of the compiled wind sample (wind_sample_into).
+WP_W20, WP_Z0, WP_GUST_START, WP_GUST_LENGTH, WP_GUST, WP_DIR, WP_LAT = 0, 1, 2, 3, 4, 7, 10
+WP_TURB, WP_H_MIN, WP_V_MIN, WP_HOME = 13, 14, 15, 16
+WP_SIZE = 17
+"""``params`` (17,): [w20, z0_ft, gust_start, gust_length, gust_amplitude (3), mean-wind direction (3),
+its left normal (3), turbulence on (1/0; w20 > 0 and ``turbulence``), h_min_ft, airspeed_min, altitude_home]."""
+WS_STARTED, WS_T, WS_LAST = 0, 1, 2
+WS_SIZE = 5
+"""``state`` (5,): [sampled before (1/0), time of the last sample, turbulence [u, v, w] of that sample]."""
+TS_FILTER, TS_K = 0, 5
+TS_SIZE = 6
+"""``turb`` (6,): the Dryden filter states [x_u, x_v1, x_v2, x_w1, x_w2] and the index of the next
+row of the normal block (a float holding an integer)."""
+WIND_OK, WIND_NEED_NOISE, WIND_BACKWARDS, WIND_ALTITUDE = 0, 1, 2, 3
+"""Return codes of :func:`wind_sample_into`."""
+
+
+def pack_wind_params(wp: WindParams) -> np.ndarray:
+    """The (17,) ``params`` array of :func:`wind_sample_into` for ``wp``."""
+    d = math.radians(wp.direction_deg)
+    c = np.zeros(WP_SIZE)
+    c[WP_W20], c[WP_Z0], c[WP_GUST_START], c[WP_GUST_LENGTH] = wp.w20, wp.z0_ft, wp.gust_start, wp.gust_length
+    c[WP_GUST:WP_GUST + 3] = np.asarray(wp.gust_amplitude, dtype=float)
+    c[WP_DIR:WP_DIR + 3] = (math.cos(d), math.sin(d), 0.0)
+    c[WP_LAT:WP_LAT + 3] = (-math.sin(d), math.cos(d), 0.0)
+    c[WP_TURB] = 1.0 if (wp.w20 > 0.0 and wp.turbulence) else 0.0
+    c[WP_H_MIN], c[WP_V_MIN], c[WP_HOME] = wp.h_min_ft, wp.airspeed_min, wp.altitude_home
+    return c
+
+
+@jit
+def wind_sample_into(state: np.ndarray, turb: np.ndarray, noise: np.ndarray, params: np.ndarray, t: float,
+                     p: np.ndarray, v: np.ndarray, out: np.ndarray) -> int:
+    """Wind and density at (t, p, v) into ``out`` (4,) = [wind (3) world ENU, rho], in one compiled call.
+
+    The scenario's wind (paper, sec:scenario; module docstring): log-law shear along the mean-wind
+    direction, the 1 - cos gust, and the Dryden turbulence advanced exactly over t - t_last with
+    the next row of the pre-drawn unit normals ``noise`` (n, 5) (axes u along the mean wind, v to
+    its left, w up); the 1976 density at altitude_home + z (atmosphere.density_kernel). ``state``,
+    ``turb`` and ``params``: layouts WS_*, TS_*, WP_* of this module. Returns WIND_OK, or, with
+    nothing changed, WIND_NEED_NOISE (the block is used up: draw the next block, set turb[TS_K] = 0,
+    call again) or WIND_BACKWARDS (t before the last sample); WIND_ALTITUDE: the altitude is outside
+    the standard atmosphere (wind and state updated, rho not written)."""
+    h = max(p[2], 0.0)
+    s = _shear(h, params[WP_W20], params[WP_Z0])
+    t_w, d_w = params[WP_GUST_START], params[WP_GUST_LENGTH]
+    started = state[WS_STARTED] != 0.0
+    step = False
+    dt = 0.0
+    if params[WP_TURB] != 0.0:
+        dt = t - state[WS_T] if started else 0.0
+        if dt < 0:
+            return WIND_BACKWARDS
+        step = dt > 0 or not started
+        if step and int(turb[TS_K]) >= noise.shape[0]:
+            return WIND_NEED_NOISE
+    g = 0.0  # 1 - cos(pi (t - T_w) / d) while the gust rises
+    if t_w <= t < t_w + d_w:
+        g = 1.0 - math.cos(math.pi * (t - t_w) / d_w)
+    for i in range(3):  # mean + gust(t), as the arrays of shear_speed and gust add
+        m = s * params[WP_DIR + i]
+        a = params[WP_GUST + i]
+        if t < t_w:
+            out[i] = m + 0.0
+        elif t >= t_w + d_w:
+            out[i] = m + a
+        else:
+            out[i] = m + 0.5 * a * g
+    if params[WP_TURB] != 0.0:
+        if step:
+            rel = np.empty(3)
+            for i in range(3):
+                rel[i] = s * params[WP_DIR + i] - v[i]
+            V = math.sqrt(np.dot(rel, rel))  # as np.linalg.norm: the same BLAS dot
+            L_u, L_w, s_u, s_w = _scales(h, params[WP_W20], params[WP_H_MIN])
+            k = int(turb[TS_K])
+            _dryden_advance(turb[TS_FILTER:TS_FILTER + 5], L_u, L_w, s_u, s_w, max(V, params[WP_V_MIN]), dt,
+                            noise[k], state[WS_LAST:WS_LAST + 3])
+            turb[TS_K] = k + 1
+        tu0, tu1, tu2 = state[WS_LAST], state[WS_LAST + 1], state[WS_LAST + 2]
+        for i in range(3):
+            out[i] = out[i] + tu0 * params[WP_DIR + i] + tu1 * params[WP_LAT + i] + (tu2 if i == 2 else 0.0)
+    state[WS_STARTED] = 1.0
+    state[WS_T] = t
+    rho = density_kernel(params[WP_HOME] + p[2])
+    if rho < 0.0:
+        return WIND_ALTITUDE
+    out[3] = rho
+    return WIND_OK
+
+
 class DrydenTurbulence:
-    """Seeded Dryden turbulence, advanced by arbitrary intervals; reproducible from the seed."""
+    """Seeded Dryden turbulence, advanced by arbitrary intervals; reproducible from the seed.
+
+    Its filter states and the position in the block of pre-drawn normals live in one array
+    ``turb`` (the TS_* layout of :func:`wind_sample_into`), the block in ``noise``."""
 
     _BLOCK = 1024
 
     def __init__(self, seed: int = 0) -> None:
         self.seed = int(seed)
+        self.turb = np.zeros(TS_SIZE)
         self.reset()
+
+    @property
+    def state(self) -> np.ndarray:
+        """The filter states [x_u, x_v1, x_v2, x_w1, x_w2] (a view)."""
+        return self.turb[TS_FILTER:TS_FILTER + 5]
+
+    @state.setter
+    def state(self, value: np.ndarray) -> None:
+        self.turb[TS_FILTER:TS_FILTER + 5] = value
+
+    @property
+    def _k(self) -> int:
+        return int(self.turb[TS_K])
 
     def reset(self) -> None:
         self._rng = np.random.Generator(np.random.PCG64(self.seed))
-        self.state = np.zeros(5)  # filters start at rest, as MATLAB's blocks do
-        self._noise = np.empty((0, 5))
-        self._k = 0
+        self.turb[:] = 0.0  # filters start at rest, as MATLAB's blocks do
+        self.noise = np.empty((0, 5))
+
+    def refill(self) -> None:
+        """The next block of unit normals (the one PCG64 stream, in order)."""
+        self.noise = self._rng.standard_normal((self._BLOCK, 5))
+        self.turb[TS_K] = 0.0
 
     def _xi(self) -> np.ndarray:
-        if self._k >= len(self._noise):
-            self._noise = self._rng.standard_normal((self._BLOCK, 5))
-            self._k = 0
-        xi = self._noise[self._k]
-        self._k += 1
-        return xi
+        if self._k >= len(self.noise):
+            self.refill()
+        k = self._k
+        self.turb[TS_K] = k + 1
+        return self.noise[k]
 
     def step(self, dt: float, h: float, V: float, w20: float, h_min_ft: float = 10.0,
              airspeed_min: float = 1.0) -> np.ndarray:
@@ -142,57 +306,66 @@ class DrydenTurbulence:
         return dryden_step(self.state, L_u, L_w, s_u, s_w, max(V, airspeed_min), dt, self._xi())
 
     def get_state(self) -> tuple:
-        return (self.state.copy(), self._rng.bit_generator.state, self._noise.copy(), self._k)
+        return (self.state.copy(), self._rng.bit_generator.state, self.noise.copy(), self._k)
 
     def set_state(self, s: tuple) -> None:
-        self.state = s[0].copy()
+        self.state = s[0]
         self._rng.bit_generator.state = s[1]
-        self._noise = s[2].copy()
-        self._k = s[3]
+        self.noise = s[2].copy()
+        self.turb[TS_K] = s[3]
 
 
 class WindField:
     """Total wind and density at (t, p, v): shear + Dryden + gust, and the 1976 density.
 
     ``sample(t, p, v)`` advances the turbulence from the previous sample to t (exactly
-    discretised over that interval), so it must be called with non-decreasing t.
+    discretised over that interval), so it must be called with non-decreasing t. One sample is
+    one call of the compiled :func:`wind_sample_into` on the arrays ``state``, ``turbulence.turb``,
+    ``turbulence.noise`` and ``params`` (what a fused plant step passes it directly).
     """
 
     def __init__(self, params: WindParams | None = None) -> None:
         self.params = params or WindParams()
-        d = math.radians(self.params.direction_deg)
-        self._dir = np.array([math.cos(d), math.sin(d), 0.0])
-        self._lat = np.array([-math.sin(d), math.cos(d), 0.0])
+        self.packed = pack_wind_params(self.params)
         self.turbulence = DrydenTurbulence(self.params.seed)
+        self.state = np.zeros(WS_SIZE)
         self.reset()
 
     def reset(self) -> None:
         self.turbulence.reset()
-        self._t = None
-        self.last_turbulence = np.zeros(3)
+        self.state[:] = 0.0
+
+    @property
+    def _t(self) -> float | None:
+        return float(self.state[WS_T]) if self.state[WS_STARTED] else None
+
+    @property
+    def last_turbulence(self) -> np.ndarray:
+        """Turbulence [u, v, w] (wind axes) of the last sample (a copy)."""
+        return self.state[WS_LAST:WS_LAST + 3].copy()
 
     def sample(self, t: float, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, float]:
         """(wind [m/s] world ENU, rho [kg/m^3]) at time t for a vehicle at p moving with v."""
-        wp = self.params
-        h = max(float(p[2]), 0.0)
-        mean = shear_speed(h, wp.w20, wp.z0_ft) * self._dir
-        wind = mean + gust(t, wp.gust_amplitude, wp.gust_start, wp.gust_length)
-        if wp.w20 > 0.0 and wp.turbulence:
-            dt = 0.0 if self._t is None else t - self._t
-            if dt < 0:
-                raise ValueError(f"wind sampled backwards in time: t = {t} after {self._t}")
-            if dt > 0 or self._t is None:
-                V = float(np.linalg.norm(mean - np.asarray(v, dtype=float)))
-                self.last_turbulence = self.turbulence.step(dt, h, V, wp.w20, wp.h_min_ft, wp.airspeed_min)
-            tu = self.last_turbulence
-            wind = wind + tu[0] * self._dir + tu[1] * self._lat + np.array([0.0, 0.0, tu[2]])
-        self._t = t
-        return wind, density(wp.altitude_home + float(p[2]))
+        out = np.empty(4)
+        tb = self.turbulence
+        t = float(t)
+        p = np.asarray(p, dtype=float)
+        v = np.asarray(v, dtype=float)
+        code = wind_sample_into(self.state, tb.turb, tb.noise, self.packed, t, p, v, out)
+        if code == WIND_NEED_NOISE:
+            tb.refill()
+            code = wind_sample_into(self.state, tb.turb, tb.noise, self.packed, t, p, v, out)
+        if code == WIND_BACKWARDS:
+            raise ValueError(f"wind sampled backwards in time: t = {t} after {self._t}")
+        if code == WIND_ALTITUDE:
+            density(self.params.altitude_home + float(p[2]))  # raises the ValueError naming the altitude
+        return out[:3], float(out[3])
 
     def get_state(self) -> tuple:
-        return (self.turbulence.get_state(), self._t, self.last_turbulence.copy())
+        return (self.turbulence.get_state(), self._t, self.last_turbulence)
 
     def set_state(self, s: tuple) -> None:
         self.turbulence.set_state(s[0])
-        self._t = s[1]
-        self.last_turbulence = s[2].copy()
+        self.state[WS_STARTED] = 0.0 if s[1] is None else 1.0
+        self.state[WS_T] = 0.0 if s[1] is None else s[1]
+        self.state[WS_LAST:WS_LAST + 3] = s[2]

@@ -33,7 +33,7 @@ from ._checks import all_finite
 from ._jit import jit
 from .geometry import allocation
 from .params import VehicleParams
-from .rotations import quat_to_euler, quat_to_rotm
+from .rotations import quat_to_euler, quat_to_euler_into
 
 NX = 13
 _NO_FORCE = np.zeros(3)
@@ -62,104 +62,169 @@ def pack_constants(vp: VehicleParams) -> np.ndarray:
 
 
 @jit
-def saturate(u: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Rotor saturation: u_i clipped to [spin_min^2, spin_max^2]."""
-    out = np.empty(6)
+def saturate_into(u: np.ndarray, c: np.ndarray, out: np.ndarray) -> None:
+    """Rotor saturation (eq:dyn's sat): out_i = u_i clipped to [spin_min^2, spin_max^2]."""
     lo, hi = c[_C_UMIN], c[_C_UMAX]
     for i in range(6):
         out[i] = min(hi, max(lo, u[i]))
+
+
+@jit
+def saturate(u: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Rotor saturation: u_i clipped to [spin_min^2, spin_max^2]."""
+    out = np.empty(6)
+    saturate_into(u, c, out)
     return out
 
 
 @jit
-def aero_force(x: np.ndarray, wind: np.ndarray, rho: float, c: np.ndarray) -> np.ndarray:
-    """World-frame wind force f_w (paper, VALIDATION; docs/design.md §3)."""
-    dw = np.empty(3)
-    for i in range(3):
-        dw[i] = wind[i] - x[3 + i]
-    n = math.sqrt(dw[0] * dw[0] + dw[1] * dw[1] + dw[2] * dw[2])
-    f = np.zeros(3)
+def aero_force_into(x: np.ndarray, wind: np.ndarray, rho: float, c: np.ndarray, out: np.ndarray) -> None:
+    """The world-frame wind force f_w (paper, VALIDATION; docs/design.md §3; module docstring) at
+    state x into ``out`` (3,), without allocating."""
+    d0, d1, d2 = wind[0] - x[3], wind[1] - x[4], wind[2] - x[5]
+    n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     if n == 0.0:
-        return f
+        out[0] = out[1] = out[2] = 0.0
+        return
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     # z_B = third column of R(q)
     zx = 2.0 * (qx * qz + qw * qy)
     zy = 2.0 * (qy * qz - qw * qx)
     zz = 1.0 - 2.0 * (qx * qx + qy * qy)
-    dv = abs((dw[0] * zx + dw[1] * zy + dw[2] * zz) / n)
+    dv = abs((d0 * zx + d1 * zy + d2 * zz) / n)
     dv = min(1.0, dv)
     area = (1.0 - dv) * c[_C_AL] + dv * c[_C_AU]
     k = rho * area if c[_C_LAW] == 0.0 else 0.5 * rho * c[_C_CD] * area * n
-    for i in range(3):
-        f[i] = k * dw[i]
+    out[0] = k * d0
+    out[1] = k * d1
+    out[2] = k * d2
+
+
+@jit
+def aero_force(x: np.ndarray, wind: np.ndarray, rho: float, c: np.ndarray) -> np.ndarray:
+    """World-frame wind force f_w (paper, VALIDATION; docs/design.md §3)."""
+    f = np.empty(3)
+    aero_force_into(x, wind, rho, c, f)
     return f
 
 
 @jit
-def rhs(x: np.ndarray, us: np.ndarray, fw: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """State derivative of eq:dyn for a saturated input ``us`` and wind force ``fw``."""
-    dx = np.zeros(13)
+def _force_into(x: np.ndarray, wind: np.ndarray, rho: float, c: np.ndarray, f_ext: np.ndarray,
+                out: np.ndarray) -> None:
+    """f_w + f_ext into ``out``: the force the RK4 stages hold."""
+    aero_force_into(x, wind, rho, c, out)
+    for i in range(3):
+        out[i] = out[i] + f_ext[i]
+
+
+@jit
+def rhs_into(x: np.ndarray, us: np.ndarray, fw: np.ndarray, c: np.ndarray, dx: np.ndarray) -> None:
+    """State derivative of eq:dyn (eq:kin_rot, eq:dyn_trasl, eq:dyn_rot) into ``dx`` (13,) for a
+    saturated input ``us`` and wind force ``fw``, without allocating."""
     m, g = c[_C_M], c[_C_G]
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     # body force F u and moment M u
-    fb = np.zeros(3)
-    tb = np.zeros(3)
-    for r in range(3):
-        sf = 0.0
-        st = 0.0
-        for k in range(6):
-            sf += c[_C_F + 6 * r + k] * us[k]
-            st += c[_C_MM + 6 * r + k] * us[k]
-        fb[r] = sf
-        tb[r] = st
-    R = quat_to_rotm(x[6:10])
-    fwz = R[2, 0] * fb[0] + R[2, 1] * fb[1] + R[2, 2] * fb[2] + fw[2] - m * g
+    f0 = f1 = f2 = t0 = t1 = t2 = 0.0
+    for k in range(6):
+        f0 += c[_C_F + k] * us[k]
+        t0 += c[_C_MM + k] * us[k]
+    for k in range(6):
+        f1 += c[_C_F + 6 + k] * us[k]
+        t1 += c[_C_MM + 6 + k] * us[k]
+    for k in range(6):
+        f2 += c[_C_F + 12 + k] * us[k]
+        t2 += c[_C_MM + 12 + k] * us[k]
+    # R(q) (rotations.quat_to_rotm)
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    fwz = r20 * f0 + r21 * f1 + r22 * f2 + fw[2] - m * g
     if x[2] <= 0.0 and x[5] <= 0.0 and fwz <= 0.0:
-        return dx  # resting on the ground: the contact force cancels everything
-    for i in range(3):
-        dx[i] = x[3 + i]
-        dx[3 + i] = (R[i, 0] * fb[0] + R[i, 1] * fb[1] + R[i, 2] * fb[2] + fw[i]) / m
-    dx[5] -= g
+        for i in range(13):
+            dx[i] = 0.0  # resting on the ground: the contact force cancels everything
+        return
+    dx[0], dx[1], dx[2] = x[3], x[4], x[5]
+    dx[3] = (r00 * f0 + r01 * f1 + r02 * f2 + fw[0]) / m
+    dx[4] = (r10 * f0 + r11 * f1 + r12 * f2 + fw[1]) / m
+    dx[5] = (r20 * f0 + r21 * f1 + r22 * f2 + fw[2]) / m - g
     wx, wy, wz = x[10], x[11], x[12]
     dx[6] = 0.5 * (-qx * wx - qy * wy - qz * wz)
     dx[7] = 0.5 * (qw * wx + qy * wz - qz * wy)
     dx[8] = 0.5 * (qw * wy - qx * wz + qz * wx)
     dx[9] = 0.5 * (qw * wz + qx * wy - qy * wx)
-    J = c[_C_J:_C_J + 9]
-    Jw0 = J[0] * wx + J[1] * wy + J[2] * wz
-    Jw1 = J[3] * wx + J[4] * wy + J[5] * wz
-    Jw2 = J[6] * wx + J[7] * wy + J[8] * wz
-    t0 = tb[0] - (wy * Jw2 - wz * Jw1)
-    t1 = tb[1] - (wz * Jw0 - wx * Jw2)
-    t2 = tb[2] - (wx * Jw1 - wy * Jw0)
-    Ji = c[_C_JINV:_C_JINV + 9]
-    dx[10] = Ji[0] * t0 + Ji[1] * t1 + Ji[2] * t2
-    dx[11] = Ji[3] * t0 + Ji[4] * t1 + Ji[5] * t2
-    dx[12] = Ji[6] * t0 + Ji[7] * t1 + Ji[8] * t2
-    return dx
+    J = _C_J
+    Jw0 = c[J] * wx + c[J + 1] * wy + c[J + 2] * wz
+    Jw1 = c[J + 3] * wx + c[J + 4] * wy + c[J + 5] * wz
+    Jw2 = c[J + 6] * wx + c[J + 7] * wy + c[J + 8] * wz
+    e0 = t0 - (wy * Jw2 - wz * Jw1)
+    e1 = t1 - (wz * Jw0 - wx * Jw2)
+    e2 = t2 - (wx * Jw1 - wy * Jw0)
+    Ji = _C_JINV
+    dx[10] = c[Ji] * e0 + c[Ji + 1] * e1 + c[Ji + 2] * e2
+    dx[11] = c[Ji + 3] * e0 + c[Ji + 4] * e1 + c[Ji + 5] * e2
+    dx[12] = c[Ji + 6] * e0 + c[Ji + 7] * e1 + c[Ji + 8] * e2
 
 
 @jit
-def rk4_advance(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, dt: float,
-                max_step: float, c: np.ndarray, f_ext: np.ndarray) -> np.ndarray:
-    """Advance ``x`` by ``dt`` with u, wind, rho and an external world force f_ext held."""
+def rhs(x: np.ndarray, us: np.ndarray, fw: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """State derivative of eq:dyn for a saturated input ``us`` and wind force ``fw``."""
+    dx = np.empty(13)
+    rhs_into(x, us, fw, c, dx)
+    return dx
+
+
+RK4_WORK = 6 * NX + 3 + 6
+"""Size of the scratch array of :func:`rk4_advance_into`."""
+
+
+@jit
+def rk4_advance_into(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, dt: float,
+                     max_step: float, c: np.ndarray, f_ext: np.ndarray, y: np.ndarray, work: np.ndarray) -> None:
+    """``x`` advanced by ``dt`` into ``y`` (13,; may be ``x`` itself) with u, wind, rho and an external
+    world force f_ext held, without allocating: classical RK4 on eq:dyn (rhs_into) with the input
+    saturated once (eq:dyn's sat), equal steps no longer than max_step, the quaternion renormalised
+    and the inelastic touchdown after every step (module docstring). ``work``: RK4_WORK floats."""
+    for i in range(NX):
+        y[i] = x[i]
     if dt <= 0.0:
-        return x.copy()
+        return
     n = int(math.ceil(dt / max_step - 1e-9))
     if n < 1:
         n = 1
     h = dt / n
-    us = saturate(u, c)
-    y = x.copy()
+    k1 = work[0:NX]
+    k2 = work[NX:2 * NX]
+    k3 = work[2 * NX:3 * NX]
+    k4 = work[3 * NX:4 * NX]
+    ys = work[4 * NX:5 * NX]
+    fw = work[6 * NX:6 * NX + 3]
+    us = work[6 * NX + 3:6 * NX + 9]
+    saturate_into(u, c, us)
+    h2 = 0.5 * h
+    h6 = h / 6.0
     for _ in range(n):
-        k1 = rhs(y, us, aero_force(y, wind, rho, c) + f_ext, c)
-        y2 = y + 0.5 * h * k1
-        k2 = rhs(y2, us, aero_force(y2, wind, rho, c) + f_ext, c)
-        y3 = y + 0.5 * h * k2
-        k3 = rhs(y3, us, aero_force(y3, wind, rho, c) + f_ext, c)
-        y4 = y + h * k3
-        k4 = rhs(y4, us, aero_force(y4, wind, rho, c) + f_ext, c)
-        y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        _force_into(y, wind, rho, c, f_ext, fw)
+        rhs_into(y, us, fw, c, k1)
+        for i in range(NX):
+            ys[i] = y[i] + h2 * k1[i]
+        _force_into(ys, wind, rho, c, f_ext, fw)
+        rhs_into(ys, us, fw, c, k2)
+        for i in range(NX):
+            ys[i] = y[i] + h2 * k2[i]
+        _force_into(ys, wind, rho, c, f_ext, fw)
+        rhs_into(ys, us, fw, c, k3)
+        for i in range(NX):
+            ys[i] = y[i] + h * k3[i]
+        _force_into(ys, wind, rho, c, f_ext, fw)
+        rhs_into(ys, us, fw, c, k4)
+        for i in range(NX):
+            y[i] = y[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         nq = math.sqrt(y[6] ** 2 + y[7] ** 2 + y[8] ** 2 + y[9] ** 2)
         for i in range(6, 10):
             y[i] /= nq
@@ -169,6 +234,14 @@ def rk4_advance(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, dt: 
                 y[i] = 0.0
             for i in range(10, 13):
                 y[i] = 0.0
+
+
+@jit
+def rk4_advance(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, dt: float,
+                max_step: float, c: np.ndarray, f_ext: np.ndarray) -> np.ndarray:
+    """Advance ``x`` by ``dt`` with u, wind, rho and an external world force f_ext held (a new array)."""
+    y = np.empty(NX)
+    rk4_advance_into(x, u, wind, rho, dt, max_step, c, f_ext, y, np.empty(RK4_WORK))
     return y
 
 
@@ -182,10 +255,11 @@ def plant_outputs(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, c:
     """The plant's outputs (docs/design.md §9) into ``out`` (25,), in one call: the state x
     [p, v, q, omega], its ZYX Euler angles, the aerodynamic force at x for the given wind and
     rho (eq:dyn's f_a) and the saturated input u_sat (eq:sat)."""
-    out[0:13] = x
-    out[13:16] = quat_to_euler(x[6:10])
-    out[16:19] = aero_force(x, wind, rho, c)
-    out[19:25] = saturate(u, c)
+    for i in range(13):
+        out[i] = x[i]
+    quat_to_euler_into(x[6:10], out[13:16])
+    aero_force_into(x, wind, rho, c, out[16:19])
+    saturate_into(u, c, out[19:25])
 
 
 def initial_state(p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0),
@@ -216,6 +290,7 @@ class Plant:
         self.vehicle = vehicle or VehicleParams()
         self.max_step = float(max_step)
         self.consts = pack_constants(self.vehicle)
+        self._work = np.empty(RK4_WORK)  # RK4 stages, reused by every advance
         self._x0 = initial_state() if x0 is None else initial_state(x0[P], x0[V], x0[Q], x0[W])
         self.x = self._x0.copy()
 
@@ -241,13 +316,17 @@ class Plant:
         f_ext = _NO_FORCE if f_ext is None else np.asarray(f_ext, dtype=float)
         if f_ext.shape != (3,) or not all_finite(f_ext):
             raise ValueError(f"f_ext must be 3 finite components [N], got {f_ext.tolist()}")
-        self.x = rk4_advance(self.x, u, wind, float(rho), float(dt), self.max_step, self.consts, f_ext)
-        return self.x
+        y = np.empty(NX)
+        rk4_advance_into(self.x, u, wind, float(rho), float(dt), self.max_step, self.consts, f_ext, y, self._work)
+        self.x = y
+        return y
 
     def advance_checked(self, dt: float, u: np.ndarray, wind: np.ndarray, rho: float) -> None:
         """:meth:`advance` for an adapter that has already checked u, wind (float arrays of 6 and 3
         finite values), rho >= 0 and dt >= 0 (the plant FMU checks them when they are set)."""
-        self.x = rk4_advance(self.x, u, wind, rho, dt, self.max_step, self.consts, _NO_FORCE)
+        y = np.empty(NX)
+        rk4_advance_into(self.x, u, wind, rho, dt, self.max_step, self.consts, _NO_FORCE, y, self._work)
+        self.x = y
 
     def outputs(self, u: np.ndarray, wind: np.ndarray, rho: float, out: np.ndarray) -> None:
         """All outputs into ``out`` (25,): see :func:`plant_outputs`."""

@@ -110,15 +110,21 @@ def euler_to_quat(e: np.ndarray) -> np.ndarray:
 
 
 @jit
-def quat_to_euler(q: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles of a unit quaternion; ``phi, psi`` in (-pi, pi], ``theta`` in [-pi/2, pi/2]."""
+def quat_to_euler_into(q: np.ndarray, e: np.ndarray) -> None:
+    """:func:`quat_to_euler` into ``e`` (3,)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
-    e = np.empty(3)
     e[0] = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     s = 2.0 * (w * y - z * x)
     s = min(1.0, max(-1.0, s))
     e[1] = math.asin(s)
     e[2] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@jit
+def quat_to_euler(q: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles of a unit quaternion; ``phi, psi`` in (-pi, pi], ``theta`` in [-pi/2, pi/2]."""
+    e = np.empty(3)
+    quat_to_euler_into(q, e)
     return e
 
 

@@ -67,39 +67,68 @@ def _sample(p, p_r, q, q_r, u, u_app, spin_max):
     return out
 
 
+ACC_SUMS, ACC_N, ACC_DIVERGED = 0, 4, 5
+ACC_SIZE = 6
+"""Layout of the accumulator array of :func:`kpi_add_into`: the sums of e_p, e_a, |u_applied|, u_e,
+the number of samples, the divergence time (NaN while the run has not diverged)."""
+
+
+@jit
+def kpi_add_into(acc: np.ndarray, t: float, p: np.ndarray, p_r: np.ndarray, q: np.ndarray, q_r: np.ndarray,
+                 u: np.ndarray, u_app: np.ndarray, spin_max: float, diverge_distance: float) -> bool:
+    """Add the sample at t to the running sums ``acc`` (ACC_* layout) in one compiled call; True once the
+    run has diverged (tab:kpis and module docstring: ||p - p_r|| > diverge_distance or not finite;
+    the sample is then not counted and acc[ACC_DIVERGED] = t)."""
+    if not math.isnan(acc[ACC_DIVERGED]):
+        return True
+    v = _sample(p, p_r, q, q_r, u, u_app, spin_max)
+    if not math.isfinite(v[0]) or v[0] > diverge_distance:
+        acc[ACC_DIVERGED] = t
+        return True
+    for i in range(4):
+        acc[ACC_SUMS + i] += v[i]
+    acc[ACC_N] += 1.0
+    return False
+
+
+def new_accumulator() -> np.ndarray:
+    """An empty accumulator for :func:`kpi_add_into`."""
+    acc = np.zeros(ACC_SIZE)
+    acc[ACC_DIVERGED] = math.nan
+    return acc
+
+
 class KpiAccumulator:
     """Running sums of the four indexes; ``add`` returns True once the run has diverged."""
 
     def __init__(self, spin_max: float = 83.5, diverge_distance: float = 5.0) -> None:
-        self.spin_max = spin_max
-        self.diverge_distance = diverge_distance
+        self.spin_max = float(spin_max)
+        self.diverge_distance = float(diverge_distance)
         self.reset()
 
     def reset(self) -> None:
-        self._sums = [0.0, 0.0, 0.0, 0.0]
-        self.n = 0
-        self.diverged_at: float | None = None
+        self.acc = new_accumulator()
+
+    @property
+    def n(self) -> int:
+        return int(self.acc[ACC_N])
+
+    @property
+    def diverged_at(self) -> float | None:
+        d = self.acc[ACC_DIVERGED]
+        return None if math.isnan(d) else float(d)
 
     def add(self, t: float, p, p_r, q, q_r, u_unbounded, u_applied) -> bool:
-        if self.diverged_at is not None:
-            return True
         f = np.asarray
-        v = _sample(f(p, dtype=float), f(p_r, dtype=float), f(q, dtype=float), f(q_r, dtype=float),
-                    f(u_unbounded, dtype=float), f(u_applied, dtype=float), self.spin_max)
-        if not math.isfinite(v[0]) or v[0] > self.diverge_distance:
-            self.diverged_at = float(t)
-            return True
-        s = self._sums
-        for i in range(4):
-            s[i] += v[i]
-        self.n += 1
-        return False
+        return kpi_add_into(self.acc, float(t), f(p, dtype=float), f(p_r, dtype=float), f(q, dtype=float),
+                            f(q_r, dtype=float), f(u_unbounded, dtype=float), f(u_applied, dtype=float),
+                            self.spin_max, self.diverge_distance)
 
     def result(self) -> RunKpis:
-        n = max(self.n, 1)
+        n = self.n
         nan = float("nan")
-        vals = [x / n for x in self._sums] if self.n else [nan] * 4
-        return RunKpis(*vals, diverged=self.diverged_at is not None, diverged_at=self.diverged_at, samples=self.n)
+        vals = [float(x) / n for x in self.acc[ACC_SUMS:ACC_SUMS + 4]] if n else [nan] * 4
+        return RunKpis(*vals, diverged=self.diverged_at is not None, diverged_at=self.diverged_at, samples=n)
 
 
 def kpis_from_series(t, p, p_r, q, q_r, u_unbounded, u_applied, spin_max: float = 83.5,

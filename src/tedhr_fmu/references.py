@@ -17,7 +17,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from ._jit import jit
-from .rotations import euler_rate_matrix, euler_rate_matrix_dot, euler_to_quat
+from .rotations import euler_rate_matrix_dot_into, euler_rate_matrix_into, euler_to_quat_into
 
 
 class RefSample(NamedTuple):
@@ -36,26 +36,38 @@ class RefSample(NamedTuple):
 
 
 @jit
-def _circle(t: float, r: float, h: float, period: float, t0: float) -> np.ndarray:
-    """Rows p, v, a, j of [r sin(w (t - t0)), r cos(w (t - t0)), h], w = 2 pi / period."""
+def _circle_into(t: float, r: float, h: float, period: float, t0: float, out: np.ndarray) -> None:
+    """Rows p, v, a, j (row-major into ``out`` (12,)) of [r sin(w (t - t0)), r cos(w (t - t0)), h], w = 2 pi / period."""
     w = 2.0 * math.pi / period
     s, c = math.sin(w * (t - t0)), math.cos(w * (t - t0))
-    out = np.zeros((4, 3))
-    out[0, 0], out[0, 1], out[0, 2] = r * s, r * c, h
-    out[1, 0], out[1, 1] = r * w * c, -r * w * s
-    out[2, 0], out[2, 1] = -r * w * w * s, -r * w * w * c
-    out[3, 0], out[3, 1] = -r * w ** 3 * c, r * w ** 3 * s
-    return out
+    for i in range(12):
+        out[i] = 0.0
+    out[0], out[1], out[2] = r * s, r * c, h
+    out[3], out[4] = r * w * c, -r * w * s
+    out[6], out[7] = -r * w * w * s, -r * w * w * c
+    out[9], out[10] = -r * w ** 3 * c, r * w ** 3 * s
 
 
 @jit
-def _position(t: float, r: float, h: float, period: float, t0: float, coef: np.ndarray) -> np.ndarray:
-    """Rows p, v, a, j: rest before 0, the take-off polynomial sum_n coef[n] t^n on (0, t0), then the circle."""
+def _circle(t: float, r: float, h: float, period: float, t0: float) -> np.ndarray:
+    """Rows p, v, a, j of [r sin(w (t - t0)), r cos(w (t - t0)), h], w = 2 pi / period."""
+    out = np.empty(12)
+    _circle_into(t, r, h, period, t0, out)
+    return out.reshape(4, 3)
+
+
+@jit
+def _position_into(t: float, r: float, h: float, period: float, t0: float, coef: np.ndarray,
+                   out: np.ndarray) -> None:
+    """Rows p, v, a, j (row-major, (12,)): rest before 0, the take-off polynomial sum_n coef[n] t^n on (0, t0)
+    (eqn:trj:p's C^3 join), then the circle."""
     if t >= t0:
-        return _circle(t, r, h, period, t0)
-    out = np.zeros((4, 3))
+        _circle_into(t, r, h, period, t0, out)
+        return
+    for i in range(12):
+        out[i] = 0.0
     if t <= 0.0:
-        return out
+        return
     for k in range(4):
         for n in range(k, 8):
             f = 1.0
@@ -63,8 +75,15 @@ def _position(t: float, r: float, h: float, period: float, t0: float, coef: np.n
                 f *= m  # n! / (n - k)!
             tp = f * t ** (n - k)
             for i in range(3):
-                out[k, i] += tp * coef[n, i]
-    return out
+                out[3 * k + i] += tp * coef[n, i]
+
+
+@jit
+def _position(t: float, r: float, h: float, period: float, t0: float, coef: np.ndarray) -> np.ndarray:
+    """Rows p, v, a, j of :func:`_position_into` as a (4, 3) array."""
+    out = np.empty(12)
+    _position_into(t, r, h, period, t0, coef, out)
+    return out.reshape(4, 3)
 
 
 @dataclass(frozen=True)
@@ -92,40 +111,77 @@ class CircleWithTakeoff:
 
 
 @jit
-def _euler(t: float, times: np.ndarray, angles: np.ndarray, rates: np.ndarray) -> np.ndarray:
-    """Rows delta, delta', delta'' of the piecewise-linear schedule (first segment held before it)."""
-    out = np.zeros((3, 3))
+def _euler_into(t: float, times: np.ndarray, angles: np.ndarray, rates: np.ndarray, out: np.ndarray) -> None:
+    """Rows delta, delta', delta'' (row-major, (9,)) of the piecewise-linear schedule (first segment held
+    before it)."""
+    for c in range(9):
+        out[c] = 0.0
     i = -1
     for k in range(len(times)):
         if times[k] <= t:
             i = k
     if i < 0:
-        out[0] = angles[0]
-        return out
+        for c in range(3):
+            out[c] = angles[0, c]
+        return
     for c in range(3):
-        out[0, c] = angles[i, c] + rates[i, c] * (t - times[i])
-        out[1, c] = rates[i, c]
-    return out
+        out[c] = angles[i, c] + rates[i, c] * (t - times[i])
+        out[3 + c] = rates[i, c]
+
+
+@jit
+def _euler(t: float, times: np.ndarray, angles: np.ndarray, rates: np.ndarray) -> np.ndarray:
+    """Rows delta, delta', delta'' of the piecewise-linear schedule (first segment held before it)."""
+    out = np.empty(9)
+    _euler_into(t, times, angles, rates, out)
+    return out.reshape(3, 3)
+
+
+REF_SIZE = 31
+"""Size of a reference sample vector (RefSample field order)."""
+REF_WORK = 24
+"""Size of the scratch array of :func:`reference_sample_into` and :func:`compose_into`."""
+
+
+@jit
+def compose_into(out: np.ndarray, work: np.ndarray) -> None:
+    """Complete the sample vector ``out`` (31,) whose rows p..j (out[0:12]) and delta..delta'' (out[12:21])
+    are set: q_r = q(delta), omega_r = W(delta) delta', omega_r' = W'(delta) delta' + W(delta) delta''
+    (the flatness relations of eq:diff_state). ``work``: REF_WORK floats. The products are BLAS
+    matrix-vector products, as numpy's ``@``: the same roundings as :func:`reference_sample`."""
+    e, ed, edd = out[12:15], out[15:18], out[18:21]
+    W = work[0:9].reshape((3, 3))
+    Wd = work[9:18].reshape((3, 3))
+    euler_rate_matrix_into(e, W)
+    euler_rate_matrix_dot_into(e, ed, Wd)
+    euler_to_quat_into(e, out[21:25])
+    np.dot(W, ed, out[25:28])
+    a, b = work[18:21], work[21:24]
+    np.dot(Wd, ed, a)
+    np.dot(W, edd, b)
+    for i in range(3):
+        out[28 + i] = a[i] + b[i]
 
 
 @jit
 def _compose(pos: np.ndarray, att: np.ndarray) -> np.ndarray:
-    """[p, v, a, j, delta, delta', delta'', q, omega, omega'] (31,) from rows p..j and delta..delta'':
-    q = q(delta), omega = W(delta) delta', omega' = W'(delta) delta' + W(delta) delta''."""
-    e, ed, edd = att[0], att[1], att[2]
-    W = euler_rate_matrix(e)
-    out = np.empty(31)
+    """[p, v, a, j, delta, delta', delta'', q, omega, omega'] (31,) from rows p..j and delta..delta''."""
+    out = np.empty(REF_SIZE)
     out[0:12] = pos.reshape(12)
     out[12:21] = att.reshape(9)
-    out[21:25] = euler_to_quat(e)
-    out[25:28] = W @ ed
-    out[28:31] = euler_rate_matrix_dot(e, ed) @ ed + W @ edd
+    compose_into(out, np.empty(REF_WORK))
     return out
 
 
 @jit
-def _sample(t, r, h, period, t0, coef, times, angles, rates) -> np.ndarray:
-    return _compose(_position(t, r, h, period, t0, coef), _euler(t, times, angles, rates))
+def reference_sample_into(t: float, shape: np.ndarray, coef: np.ndarray, times: np.ndarray, angles: np.ndarray,
+                          rates: np.ndarray, out: np.ndarray, work: np.ndarray) -> None:
+    """The scenario reference at t into ``out`` (31,) in RefSample order, in one compiled call, without
+    allocating: position take-off + circle (eqn:trj:p; shape = [radius, height, period, t_takeoff],
+    coef: the take-off polynomial), Euler schedule (times, angles, rates) and :func:`compose_into`."""
+    _position_into(t, shape[0], shape[1], shape[2], shape[3], coef, out[0:12])
+    _euler_into(t, times, angles, rates, out[12:21])
+    compose_into(out, work)
 
 
 def _split(o: np.ndarray) -> RefSample:
@@ -218,14 +274,24 @@ class Reference:
     position: CircleWithTakeoff
     attitude: EulerSchedule
 
+    def __post_init__(self) -> None:
+        pos = self.position
+        object.__setattr__(self, "shape", np.array([pos.radius, pos.height, pos.period, pos.t_takeoff], float))
+
     def sample(self, t: float) -> RefSample:
         return _split(self.sample_vector(t))
 
     def sample_vector(self, t: float) -> np.ndarray:
         """The sample as one (31,) vector in :class:`RefSample` field order
         [p, v, a, j, euler, euler_dot, euler_ddot, q, omega, omega_dot]."""
-        pos, att = self.position, self.attitude
-        return _sample(float(t), pos.radius, pos.height, pos.period, pos.t_takeoff, pos._coef, *att._arrays)
+        out = np.empty(REF_SIZE + REF_WORK)  # scratch per call: a Reference may be shared between threads
+        reference_sample_into(float(t), self.shape, self.position._coef, *self.attitude._arrays, out[:REF_SIZE],
+                              out[REF_SIZE:])
+        return out[:REF_SIZE]
+
+    def kernel_args(self) -> tuple:
+        """(shape, coef, times, angles, rates): the arrays :func:`reference_sample_into` takes for this reference."""
+        return (self.shape, self.position._coef, *self.attitude._arrays)
 
 
 SCHEDULES = {"steps": steps_schedule, "ramps": ramps_schedule, "level": level_schedule}

@@ -96,16 +96,22 @@ def rotm_to_quat(R: np.ndarray) -> np.ndarray:
 
 
 @jit
-def euler_to_quat(e: np.ndarray) -> np.ndarray:
-    """Quaternion of ZYX Euler angles ``[phi, theta, psi]``: ``qz(psi) o qy(theta) o qx(phi)``."""
+def euler_to_quat_into(e: np.ndarray, q: np.ndarray) -> None:
+    """:func:`euler_to_quat` into ``q`` (4,) (``e`` may not alias ``q``)."""
     cr, sr = math.cos(0.5 * e[0]), math.sin(0.5 * e[0])
     cp, sp = math.cos(0.5 * e[1]), math.sin(0.5 * e[1])
     cy, sy = math.cos(0.5 * e[2]), math.sin(0.5 * e[2])
-    q = np.empty(4)
     q[0] = cy * cp * cr + sy * sp * sr
     q[1] = cy * cp * sr - sy * sp * cr
     q[2] = cy * sp * cr + sy * cp * sr
     q[3] = sy * cp * cr - cy * sp * sr
+
+
+@jit
+def euler_to_quat(e: np.ndarray) -> np.ndarray:
+    """Quaternion of ZYX Euler angles ``[phi, theta, psi]``: ``qz(psi) o qy(theta) o qx(phi)``."""
+    q = np.empty(4)
+    euler_to_quat_into(e, q)
     return q
 
 
@@ -148,32 +154,39 @@ def euler_to_rotm(e: np.ndarray) -> np.ndarray:
 
 
 @jit
-def euler_rate_matrix(e: np.ndarray) -> np.ndarray:
-    """``W(delta)`` with ``omega = W(delta) delta_dot`` (paper, eq. after eqn:model:ss:full)."""
+def euler_rate_matrix_into(e: np.ndarray, W: np.ndarray) -> None:
+    """:func:`euler_rate_matrix` into ``W`` (3, 3)."""
     cf, sf = math.cos(e[0]), math.sin(e[0])
     ct, st = math.cos(e[1]), math.sin(e[1])
-    W = np.zeros((3, 3))
-    W[0, 0] = 1.0
-    W[0, 2] = -st
-    W[1, 1] = cf
-    W[1, 2] = ct * sf
-    W[2, 1] = -sf
-    W[2, 2] = ct * cf
+    W[0, 0], W[0, 1], W[0, 2] = 1.0, 0.0, -st
+    W[1, 0], W[1, 1], W[1, 2] = 0.0, cf, ct * sf
+    W[2, 0], W[2, 1], W[2, 2] = 0.0, -sf, ct * cf
+
+
+@jit
+def euler_rate_matrix(e: np.ndarray) -> np.ndarray:
+    """``W(delta)`` with ``omega = W(delta) delta_dot`` (paper, eq. after eqn:model:ss:full)."""
+    W = np.empty((3, 3))
+    euler_rate_matrix_into(e, W)
     return W
+
+
+@jit
+def euler_rate_matrix_dot_into(e: np.ndarray, e_dot: np.ndarray, Wd: np.ndarray) -> None:
+    """:func:`euler_rate_matrix_dot` into ``Wd`` (3, 3)."""
+    cf, sf = math.cos(e[0]), math.sin(e[0])
+    ct, st = math.cos(e[1]), math.sin(e[1])
+    fd, td = e_dot[0], e_dot[1]
+    Wd[0, 0], Wd[0, 1], Wd[0, 2] = 0.0, 0.0, -ct * td
+    Wd[1, 0], Wd[1, 1], Wd[1, 2] = 0.0, -sf * fd, -st * td * sf + ct * cf * fd
+    Wd[2, 0], Wd[2, 1], Wd[2, 2] = 0.0, -cf * fd, -st * td * cf - ct * sf * fd
 
 
 @jit
 def euler_rate_matrix_dot(e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
     """Time derivative of ``W(delta)`` along ``delta_dot``."""
-    cf, sf = math.cos(e[0]), math.sin(e[0])
-    ct, st = math.cos(e[1]), math.sin(e[1])
-    fd, td = e_dot[0], e_dot[1]
-    Wd = np.zeros((3, 3))
-    Wd[0, 2] = -ct * td
-    Wd[1, 1] = -sf * fd
-    Wd[1, 2] = -st * td * sf + ct * cf * fd
-    Wd[2, 1] = -cf * fd
-    Wd[2, 2] = -st * td * cf - ct * sf * fd
+    Wd = np.empty((3, 3))
+    euler_rate_matrix_dot_into(e, e_dot, Wd)
     return Wd
 
 

@@ -13,10 +13,13 @@ import numpy as np
 
 from ._jit import jit
 from .params import SensorParams
-from .rotations import euler_to_quat, quat_to_euler
+from .rotations import euler_to_quat_into, quat_to_euler_into
 
 MEASUREMENT_OUTPUTS = ("p_m", "v_m", "euler_m", "q_m", "omega_m")
 """The names and order of :func:`measurement_vector` (3 + 3 + 3 + 4 + 3 = 16 values)."""
+
+
+_NO_NOISE = np.zeros(12)
 
 
 class Measurement(NamedTuple):
@@ -36,18 +39,36 @@ def measurement_vector(p: np.ndarray, v: np.ndarray, q: np.ndarray, omega: np.nd
     p + n_p, v + n_v, delta(q) + n_delta, q(delta_m), omega + n_omega with the noise
     n = [n_p, n_delta, n_v, n_omega] (12,) (Table sim_params). ``noisy = False`` (n = 0): q_m is
     q itself, not its round trip through the Euler angles."""
-    e = quat_to_euler(q)
+    quat_to_euler_into(q, out[6:9])
     for i in range(3):
         out[i] = p[i] + n[i]
         out[3 + i] = v[i] + n[6 + i]
-        out[6 + i] = e[i] + n[3 + i]
+        out[6 + i] = out[6 + i] + n[3 + i]
         out[13 + i] = omega[i] + n[9 + i]
-    qm = euler_to_quat(out[6:9]) if noisy else q
-    for i in range(4):
-        out[9 + i] = qm[i]
+    if noisy:
+        euler_to_quat_into(out[6:9], out[9:13])
+    else:
+        for i in range(4):
+            out[9 + i] = q[i]
 
 
-_NO_NOISE = np.zeros(12)
+@jit
+def sensors_measure_into(p: np.ndarray, v: np.ndarray, q: np.ndarray, omega: np.ndarray, noise: np.ndarray,
+                         k: np.ndarray, noisy: bool, out: np.ndarray) -> int:
+    """One measurement (Table sim_params noise; :func:`measurement_vector`) into ``out`` (16,), in one
+    compiled call: with ``noisy``, the noise is row ``k[0]`` of the pre-drawn block ``noise`` (n, 12)
+    (unit normals times the standard deviations) and ``k[0]`` advances; returns 1, with nothing
+    changed, when the block is used up (draw the next block, set k[0] = 0, call again), else 0."""
+    if not noisy:
+        measurement_vector(p, v, q, omega, _NO_NOISE, False, out)
+        return 0
+    i = k[0]
+    if i >= noise.shape[0]:
+        return 1
+    measurement_vector(p, v, q, omega, noise[i], True, out)
+    k[0] = i + 1
+    return 0
+
 
 
 def _as_measurement(m: np.ndarray) -> Measurement:
@@ -77,16 +98,20 @@ class Sensors:
 
     def reset(self) -> None:
         self._rng = np.random.Generator(np.random.PCG64(self.params.seed))
-        self._noise = np.empty((0, 12))
-        self._k = 0
+        self.noise = np.empty((0, 12))
+        self.k = np.zeros(1, dtype=np.int64)  # next row of ``noise`` (an array: the kernel advances it)
+
+    def refill(self) -> None:
+        """The next block of noise samples (one PCG64 stream, rows [p, delta, v, omega])."""
+        self.noise = self._rng.standard_normal((self._BLOCK, 12)) * self._std
+        self.k[0] = 0
 
     def draw(self) -> np.ndarray:
         """The next noise sample [n_p, n_delta, n_v, n_omega] (12,) in SI units."""
-        if self._k >= len(self._noise):
-            self._noise = self._rng.standard_normal((self._BLOCK, 12)) * self._std
-            self._k = 0
-        n = self._noise[self._k]
-        self._k += 1
+        if self.k[0] >= len(self.noise):
+            self.refill()
+        n = self.noise[self.k[0]]
+        self.k[0] += 1
         return n
 
     def measure(self, p, v, q, omega) -> Measurement:
@@ -99,15 +124,15 @@ class Sensors:
                      draw: bool = True) -> None:
         """:meth:`measure` written into ``out`` (16,) in :data:`MEASUREMENT_OUTPUTS` order (float arrays in);
         ``draw = False``: the noiseless measurement, no draw."""
-        if draw and self.params.enabled:
-            measurement_vector(p, v, q, omega, self.draw(), True, out)
-        else:
-            measurement_vector(p, v, q, omega, _NO_NOISE, False, out)
+        noisy = draw and self.params.enabled
+        if sensors_measure_into(p, v, q, omega, self.noise, self.k, noisy, out):
+            self.refill()
+            sensors_measure_into(p, v, q, omega, self.noise, self.k, noisy, out)
 
     def get_state(self) -> tuple:
-        return (self._rng.bit_generator.state, self._noise.copy(), self._k)
+        return (self._rng.bit_generator.state, self.noise.copy(), int(self.k[0]))
 
     def set_state(self, s: tuple) -> None:
         self._rng.bit_generator.state = s[0]
-        self._noise = s[1].copy()
-        self._k = s[2]
+        self.noise = s[1].copy()
+        self.k[0] = s[2]

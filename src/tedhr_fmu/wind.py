@@ -221,6 +221,11 @@ def wind_sample_into(state: np.ndarray, turb: np.ndarray, noise: np.ndarray, par
         step = dt > 0 or not started
         if step and int(turb[TS_K]) >= noise.shape[0]:
             return WIND_NEED_NOISE
+    V = 0.0
+    if step:  # airspeed relative to the mean wind; out[0:3] as scratch, np.dot as np.linalg.norm's BLAS dot
+        for i in range(3):
+            out[i] = s * params[WP_DIR + i] - v[i]
+        V = math.sqrt(np.dot(out[0:3], out[0:3]))
     g = 0.0  # 1 - cos(pi (t - T_w) / d) while the gust rises
     if t_w <= t < t_w + d_w:
         g = 1.0 - math.cos(math.pi * (t - t_w) / d_w)
@@ -235,10 +240,6 @@ def wind_sample_into(state: np.ndarray, turb: np.ndarray, noise: np.ndarray, par
             out[i] = m + 0.5 * a * g
     if params[WP_TURB] != 0.0:
         if step:
-            rel = np.empty(3)
-            for i in range(3):
-                rel[i] = s * params[WP_DIR + i] - v[i]
-            V = math.sqrt(np.dot(rel, rel))  # as np.linalg.norm: the same BLAS dot
             L_u, L_w, s_u, s_w = _scales(h, params[WP_W20], params[WP_H_MIN])
             k = int(turb[TS_K])
             _dryden_advance(turb[TS_FILTER:TS_FILTER + 5], L_u, L_w, s_u, s_w, max(V, params[WP_V_MIN]), dt,

@@ -112,6 +112,20 @@ def fc_kernel(p, v, euler, omega, p_r, v_r, a_r, euler_r, omega_r, omega_dot_r, 
     return invert_flat_input(G_inv, J, mu, euler, omega)
 
 
+@jit
+def fc_step_into(meas: np.ndarray, ref: np.ndarray, K: np.ndarray, consts: np.ndarray, u_out: np.ndarray) -> None:
+    """One FC step (:func:`fc_kernel`: eq:diff_state, eq:diff_input, the LQR feedback, the inversion of
+    eqn:model:ss:input) on flat vectors, in one compiled call: ``meas`` (16,) in sensors.MEASUREMENT_OUTPUTS
+    order, ``ref`` (31,) in RefSample order, K (6, 12), consts = [m, g, J (9), [F; M]^-1 (36)] (as
+    :class:`FlatnessController` packs them), u into ``u_out`` (6,)."""
+    J = consts[2:11].reshape(3, 3)
+    G_inv = consts[11:47].reshape(6, 6)
+    u = fc_kernel(meas[0:3], meas[3:6], meas[6:9], meas[13:16], ref[0:3], ref[3:6], ref[6:9], ref[12:15],
+                  ref[25:28], ref[28:31], K, consts[0], consts[1], J, G_inv)
+    for i in range(6):
+        u_out[i] = u[i]
+
+
 def flat_reference(vehicle: VehicleParams, ref: RefSample) -> tuple[np.ndarray, np.ndarray]:
     """(x_r, mu_r) of the differential flatness transformation (eq:diff_state, eq:diff_input)."""
     x_r = np.concatenate([ref.p, ref.v, ref.euler, ref.omega])
@@ -136,6 +150,11 @@ class FlatnessController:
         self._G_inv = np.ascontiguousarray(allocation(self.vehicle).G_inv)
         self._J = np.ascontiguousarray(self.vehicle.J)
         self._m, self._g = float(self.vehicle.mass), float(self.vehicle.gravity)
+        self._consts = np.concatenate([[self._m, self._g], self._J.reshape(-1), self._G_inv.reshape(-1)])
+
+    def kernel_args(self) -> tuple:
+        """(K, consts): the arrays :func:`fc_step_into` takes for this controller."""
+        return self.K, self._consts
 
     def reset(self) -> None:
         """FC is static: nothing to reset."""

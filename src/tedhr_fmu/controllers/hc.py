@@ -48,20 +48,36 @@ from ..rotations import cross, quat_conj, quat_exp, quat_mul, quat_normalize, qu
 from ..sensors import Measurement
 
 E3 = np.array([0.0, 0.0, 1.0])
+_EX = np.array([1.0, 0.0, 0.0])
+_EY = np.array([0.0, 1.0, 0.0])
+
+
+@jit
+def _norm(a: np.ndarray) -> float:
+    """|a| as np.linalg.norm computes it (the square root of the BLAS dot): the same roundings."""
+    return math.sqrt(np.dot(a, a))
+
+
+@jit
+def _quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    c = np.dot(a, b)
+    if c < -1.0 + 1e-12:  # opposite: any perpendicular axis
+        axis = cross(a, _EX)
+        if _norm(axis) < 1e-6:
+            axis = cross(a, _EY)
+        axis = axis / _norm(axis)
+        q = np.empty(4)
+        q[0], q[1], q[2], q[3] = 0.0, axis[0], axis[1], axis[2]
+        return q
+    axis = cross(a, b)
+    q = np.empty(4)
+    q[0], q[1], q[2], q[3] = 1.0 + c, axis[0], axis[1], axis[2]
+    return q / _norm(q)
 
 
 def quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Shortest rotation taking unit vector a to unit vector b."""
-    c = float(np.dot(a, b))
-    axis = np.cross(a, b)
-    if c < -1.0 + 1e-12:  # opposite: any perpendicular axis
-        axis = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
-        return np.array([0.0, *axis])
-    q = np.array([1.0 + c, *axis])
-    return q / np.linalg.norm(q)
+    return _quat_between(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
 
 
 @jit
@@ -139,6 +155,51 @@ def hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, sta
         state[1 + i] = qn[i]
 
 
+HC_STATE = 9
+"""Size of the HC state array: [f_c, q_d (4), d* (3), started (1/0)]."""
+
+
+@jit
+def hc_initialise(p, v, p_r, v_r, a_r, q_r, state, gains, consts) -> None:
+    """The states at the first step: f_D = 0, i.e. f_c = |f_r| (eq:HC:f_r) and q_d the rotation nearest
+    q_r with R(q_d) d* = f_r / |f_r| (d* of eq:pref_direction); q_d = q_r when f_r = 0."""
+    m, g, f_min = consts[0], consts[1], consts[2]
+    d_star = preferred_direction(q_r, a_r, m, g, E3)
+    f_r = force_reference(p, v, p_r, v_r, a_r, m, g, gains[0], gains[1])
+    n = _norm(f_r)
+    a = quat_to_rotm(q_r) @ d_star
+    if n > 0:
+        q_d = quat_normalize(quat_mul(_quat_between(a, f_r / n), q_r))
+    else:
+        q_d = q_r.copy()
+    state[0] = max(n, f_min)
+    for i in range(4):
+        state[1 + i] = q_d[i]
+    for i in range(3):
+        state[5 + i] = d_star[i]
+    state[8] = 1.0
+
+
+@jit
+def hc_step(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, state, gains, consts, u_out,
+            f_delta_out) -> None:
+    """One HC/HC+ step in one compiled call: :func:`hc_initialise` at the first step (state[8] = 0), then
+    :func:`hc_kernel` (eq:pref_direction, eq:HC:f_r, eq:HC:nu, eq:HC:omega_d_dot_f, eq:HC:input)."""
+    if state[8] == 0.0:
+        hc_initialise(p, v, p_r, v_r, a_r, q_r, state, gains, consts)
+    hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, state, gains, consts, u_out,
+              f_delta_out)
+
+
+@jit
+def hc_step_into(meas: np.ndarray, ref: np.ndarray, state: np.ndarray, gains: np.ndarray, consts: np.ndarray,
+                 u_out: np.ndarray, f_delta_out: np.ndarray) -> None:
+    """:func:`hc_step` on flat vectors: ``meas`` (16,) in sensors.MEASUREMENT_OUTPUTS order, ``ref`` (31,) in
+    RefSample order; state (HC_STATE,), gains and consts as :class:`HierarchicalController` packs them."""
+    hc_step(meas[0:3], meas[3:6], meas[9:13], meas[13:16], ref[0:3], ref[3:6], ref[6:9], ref[9:12], ref[21:25],
+            ref[25:28], ref[28:31], state, gains, consts, u_out, f_delta_out)
+
+
 class HierarchicalController:
     """HC (``gains.rate_feedforward = False``) or HC+ (True)."""
 
@@ -159,8 +220,11 @@ class HierarchicalController:
 
     def reset(self) -> None:
         """Back to the start: the states are initialised from the first step's inputs."""
-        self._state = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])  # [f_c, q_d, d*]
-        self._started = False
+        self._state = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])  # [f_c, q_d, d*, started]
+
+    @property
+    def _started(self) -> bool:
+        return bool(self._state[8])
 
     # controller states, as attributes for inspection and tests
     @property
@@ -179,30 +243,23 @@ class HierarchicalController:
     def d_star(self) -> np.ndarray:
         return self._state[5:8].copy()
 
+    def kernel_args(self) -> tuple:
+        """(state, gains, consts): the arrays :func:`hc_step_into` takes for this controller."""
+        return self._state, self._gains, self._consts
+
     def get_state(self) -> tuple:
-        return (self._state.copy(), self._started, self.last_f_delta.copy())
+        return (self._state[:8].copy(), self._started, self.last_f_delta.copy())
 
     def set_state(self, state: tuple) -> None:
-        self._state, self._started, self.last_f_delta = state[0].copy(), state[1], state[2].copy()
-
-    def _initialise(self, meas: Measurement, ref: RefSample) -> None:
-        # f_D = 0 at start: f_c = |f_r| and q_d the rotation nearest q_r with R(q_d) d* = f_r/|f_r|.
-        g, m = self.gains, self._m
-        d_star = preferred_direction(ref.q, ref.a, m, self._g, E3)
-        f_r = force_reference(meas.p, meas.v, ref.p, ref.v, ref.a, m, self._g, g.k_pp, g.k_pd)
-        n = float(np.linalg.norm(f_r))
-        a = quat_to_rotm(ref.q) @ d_star
-        q_d = quat_normalize(quat_mul(quat_between(a, f_r / n), ref.q)) if n > 0 else np.array(ref.q, float)
-        self._state = np.concatenate([[max(n, self.f_min)], q_d, d_star])
-        self._started = True
+        self._state = np.append(np.asarray(state[0], dtype=float), 1.0 if state[1] else 0.0)
+        self.last_f_delta = np.array(state[2], dtype=float)
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
-        if not self._started:
-            self._initialise(meas, ref)
         u = np.empty(6)
-        hc_kernel(meas.p, meas.v, meas.q, meas.omega, ref.p, ref.v, ref.a, ref.j, ref.q, ref.omega,
-                  ref.omega_dot, self._state, self._gains, self._consts, u, self.last_f_delta)
+        hc_step(meas.p, meas.v, meas.q, meas.omega, ref.p, ref.v, ref.a, ref.j, ref.q, ref.omega,
+                ref.omega_dot, self._state, self._gains, self._consts, u, self.last_f_delta)
         return u
 
 
-__all__ = ["HierarchicalController", "hc_kernel", "quat_between"]
+__all__ = ["HierarchicalController", "hc_kernel", "hc_step", "hc_step_into", "hc_initialise", "quat_between",
+           "HC_STATE"]

@@ -14,6 +14,8 @@ thread-CPU time is divided by the number of control steps: us per 100 Hz step. C
   kpis       KpiAccumulator.add
   plant      Plant.advance (the recorded state is put back before each call) + applied_input
   flight     tedhr_fmu.loop.simulate, the whole flight (ms)
+  sides flight  the same flight driven by a Python event loop on the compiled sides
+             (tedhr_fmu.sides, :func:`fly_sides`; ms): what a fused in-process driver costs
 
 Thread-CPU time (``time.thread_time``) and best of ``--rounds`` keep the figures stable on a
 shared machine. ``--baseline REV`` also measures the tedhr_fmu of a git revision (its ``src/``
@@ -156,6 +158,140 @@ def _flight(config: str):
     return fly
 
 
+def fly_sides(config: str, sc=None):
+    """The flight of ``loop.simulate`` driven through the compiled sides (tedhr_fmu.sides): a prototype of
+    the fused in-process driver, to measure what the compiled entry points allow (and, in
+    tests/test_sides.py, to check they reproduce the loop bit for bit). Returns (kpis, series table)."""
+    import math
+
+    import numpy as np
+
+    from tedhr_fmu import sides
+    from tedhr_fmu._checks import all_finite
+    from tedhr_fmu.controllers.hc import HierarchicalController
+    from tedhr_fmu.dynamics import RK4_WORK, Plant, plant_outputs, saturate_into
+    from tedhr_fmu.kpis import ACC_DIVERGED, ACC_N, ACC_SUMS, RunKpis, kpi_add_into, new_accumulator
+    from tedhr_fmu.loop import CONTROL, SAMPLE, SERIES_COLUMNS, event_schedule
+    from tedhr_fmu.references import REF_SIZE, REF_WORK
+    from tedhr_fmu.sensors import Sensors
+    from tedhr_fmu.wind import WIND_NEED_NOISE, WindField, wind_sample_into
+    name, sc0 = _scenario(config)
+    sc = sc or sc0
+    ctrl, ref = _parts(name, sc)
+    ctrl.reset()
+    timing, vehicle = sc.timing, sc.vehicle
+    plant = Plant(vehicle, timing.max_step, sc.initial.state())
+    wf, sens = WindField(sc.wind), Sensors(sc.sensors)
+    tb = wf.turbulence
+    x = plant.x.copy()
+    x_init = x.copy()
+    c, max_step, f_ext = plant.consts, plant.max_step, np.zeros(3)
+    work, rwork = np.empty(RK4_WORK), np.empty(REF_WORK)
+    wind, out, meas, rv = np.empty(4), np.empty(25), np.empty(16), np.empty(REF_SIZE)
+    u, u_app, f_delta = np.zeros(6), np.empty(6), np.zeros(3)
+    acc = new_accumulator()
+    noisy = bool(sens.params.enabled)
+    rargs = ref.kernel_args()
+    hc = isinstance(ctrl, HierarchicalController)
+    cargs = ctrl.kernel_args()
+    n = int(round(timing.duration * timing.rate))
+    width = sum(w for _, w in SERIES_COLUMNS.values())
+    rec = np.full((n, width), np.nan)
+    if wind_sample_into(wf.state, tb.turb, tb.noise, wf.packed, 0.0, x[0:3], x[3:6], wind) == WIND_NEED_NOISE:
+        tb.refill()
+        wind_sample_into(wf.state, tb.turb, tb.noise, wf.packed, 0.0, x[0:3], x[3:6], wind)
+    plant_outputs(x, u, wind[0:3], wind[3], c, out)
+
+    def plant_side(t0, t1):
+        code = sides.plant_side_into(t0, t1, u, x, c, max_step, f_ext, wf.state, tb.turb, tb.noise, wf.packed,
+                                     work, wind, out)
+        if code == sides.NEED_WIND_NOISE:
+            tb.refill()
+            code = sides.plant_side_into(t0, t1, u, x, c, max_step, f_ext, wf.state, tb.turb, tb.noise,
+                                         wf.packed, work, wind, out)
+        assert code == 0, code
+
+    fn = sides.control_side_hc_into if hc else sides.control_side_fc_into
+    tail = (*rargs, *cargs, meas, rv, u, f_delta, rwork) if hc else (*rargs, *cargs, meas, rv, u, rwork)
+
+    def control_side(t, xs):
+        if fn(t, xs, sens.noise, sens.k, noisy, *tail) == sides.NEED_SENSOR_NOISE:
+            sens.refill()  # a new block: pass it
+            fn(t, xs, sens.noise, sens.k, noisy, *tail)
+
+    buffer: dict = {}
+    t_cur, last = 0.0, -1
+    for te, kind, k in event_schedule(timing.rate, timing.delay, timing.duration):
+        if te > t_cur + 1e-12:
+            plant_side(t_cur, te)
+            t_cur = te
+        if kind == SAMPLE:
+            buffer[k] = x.copy()
+            continue
+        t_k = k / timing.rate
+        control_side(t_k, buffer.pop(k, x_init))
+        finite = all_finite(u)
+        if finite:
+            saturate_into(u, c, u_app)
+        else:
+            u_app[:] = u
+        last = k
+        _row(rec[k], t_k, x, out, rv, u, u_app, wind, meas)
+        if kpi_add_into(acc, t_k, x[0:3], rv[0:3], x[6:10], rv[21:25], u, u_app, vehicle.spin_max,
+                        sc.kpi.diverge_distance) or not finite:
+            break
+    m = int(acc[ACC_N])
+    vals = [float(v) / m for v in acc[ACC_SUMS:ACC_SUMS + 4]] if m else [math.nan] * 4
+    d = None if math.isnan(acc[ACC_DIVERGED]) else float(acc[ACC_DIVERGED])
+    return RunKpis(*vals, diverged=d is not None, diverged_at=d, samples=m), rec[: last + 1]
+
+
+def _row_writer():
+    import numba  # not the cached tedhr_fmu._jit.jit: this file is also loaded under other module names
+
+    @numba.njit
+    def row(r, t, x, out, ref, u, u_app, wind, meas):
+        """One series row in loop.SERIES_COLUMNS order (t, p, v, q, euler, omega, p_r, euler_r, q_r, u,
+        u_applied, wind, rho, f_aero, p_m, v_m, euler_m, omega_m)."""
+        r[0] = t
+        for i in range(3):
+            r[1 + i] = x[i]
+            r[4 + i] = x[3 + i]
+        for i in range(4):
+            r[7 + i] = x[6 + i]
+        for i in range(3):
+            r[11 + i] = out[13 + i]
+            r[14 + i] = x[10 + i]
+            r[17 + i] = ref[i]
+            r[20 + i] = ref[12 + i]
+        for i in range(4):
+            r[23 + i] = ref[21 + i]
+        for i in range(6):
+            r[27 + i] = u[i]
+            r[33 + i] = u_app[i]
+        for i in range(3):
+            r[39 + i] = wind[i]
+        r[42] = wind[3]
+        for i in range(3):
+            r[43 + i] = out[16 + i]
+            r[46 + i] = meas[i]
+            r[49 + i] = meas[3 + i]
+            r[52 + i] = meas[6 + i]
+            r[55 + i] = meas[13 + i]
+        return 0
+    return row
+
+
+_ROW = None
+
+
+def _row(*a):
+    global _ROW
+    if _ROW is None:
+        _ROW = _row_writer()
+    return _ROW(*a)
+
+
 def _cpu(fn) -> float:
     t0 = time.thread_time()
     fn()
@@ -175,6 +311,13 @@ def measure(configs: list[str], rounds: int) -> dict:
             fn()
             res[comp] = min(_cpu(fn) for _ in range(rounds)) / rec["steps"] * 1e6
         res["flight"] = min(_cpu(fly) for _ in range(rounds)) * 1e3
+        try:
+            from tedhr_fmu import sides  # noqa: F401  (absent before issue 15's compiled sides)
+        except ImportError:
+            res["sides flight"] = float("nan")
+        else:
+            fly_sides(cfg)
+            res["sides flight"] = min(_cpu(lambda: fly_sides(cfg)) for _ in range(rounds)) * 1e3
         out[cfg] = res
     return out
 
@@ -199,12 +342,12 @@ def main() -> int:
     if args.child:
         print(json.dumps(measure(args.configs, args.rounds)))
         return 0
-    rows = ["flight", *COMPONENTS]
+    rows = ["flight", "sides flight", *COMPONENTS]
     if not args.baseline:
         res = _child_run(ROOT / "src", args.configs, args.rounds)
         print("us per 100 Hz step (thread CPU, best of", args.rounds, "replays); flight in ms")
         for cfg, r in res.items():
-            print(f"{cfg}: " + ", ".join(f"{k} {r[k]:.1f}" + (" ms" if k == "flight" else "") for k in rows))
+            print(f"{cfg}: " + ", ".join(f"{k} {r[k]:.1f}" + (" ms" if "flight" in k else "") for k in rows))
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         arch = subprocess.run(["git", "-C", str(ROOT), "archive", args.baseline, "src"], capture_output=True,

@@ -162,15 +162,13 @@ def fly_sides(config: str, sc=None):
     """The flight of ``loop.simulate`` driven through the compiled sides (tedhr_fmu.sides): a prototype of
     the fused in-process driver, to measure what the compiled entry points allow (and, in
     tests/test_sides.py, to check they reproduce the loop bit for bit). Returns (kpis, series table)."""
-    import math
-
     import numpy as np
 
     from tedhr_fmu import sides
     from tedhr_fmu._checks import all_finite
     from tedhr_fmu.controllers.hc import HierarchicalController
     from tedhr_fmu.dynamics import RK4_WORK, Plant, plant_outputs, saturate_into
-    from tedhr_fmu.kpis import ACC_DIVERGED, ACC_N, ACC_SUMS, RunKpis, kpi_add_into, new_accumulator
+    from tedhr_fmu.kpis import KpiAccumulator, kpi_add_into, new_accumulator
     from tedhr_fmu.loop import CONTROL, SAMPLE, SERIES_COLUMNS, event_schedule
     from tedhr_fmu.references import REF_SIZE, REF_WORK
     from tedhr_fmu.sensors import Sensors
@@ -240,10 +238,9 @@ def fly_sides(config: str, sc=None):
         if kpi_add_into(acc, t_k, x[0:3], rv[0:3], x[6:10], rv[21:25], u, u_app, vehicle.spin_max,
                         sc.kpi.diverge_distance) or not finite:
             break
-    m = int(acc[ACC_N])
-    vals = [float(v) / m for v in acc[ACC_SUMS:ACC_SUMS + 4]] if m else [math.nan] * 4
-    d = None if math.isnan(acc[ACC_DIVERGED]) else float(acc[ACC_DIVERGED])
-    return RunKpis(*vals, diverged=d is not None, diverged_at=d, samples=m), rec[: last + 1]
+    result = KpiAccumulator(vehicle.spin_max, sc.kpi.diverge_distance)
+    result.acc = acc
+    return result.result(), rec[: last + 1]
 
 
 def _row_writer():

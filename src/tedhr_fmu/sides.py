@@ -25,19 +25,22 @@ errors (raise as ``WindField.sample`` does).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._jit import jit
 from .controllers.fc import fc_step_into
 from .controllers.hc import hc_step_into
-from .dynamics import rk4_advance_into, plant_outputs
+from .dynamics import plant_outputs, rk4_advance_into, saturate_into
+from .kpis import kpi_add_into
 from .references import reference_sample_into
 from .sensors import sensors_measure_into
 from .wind import WIND_ALTITUDE, WIND_BACKWARDS, WIND_NEED_NOISE, WIND_OK, wind_sample_into
 
 NEED_WIND_NOISE = WIND_NEED_NOISE
 NEED_SENSOR_NOISE = 4
-__all__ = ["plant_side_into", "control_side_hc_into", "control_side_fc_into", "NEED_WIND_NOISE",
+__all__ = ["plant_side_into", "control_side_hc_into", "control_side_fc_into", "fly_into", "NEED_WIND_NOISE",
            "NEED_SENSOR_NOISE", "WIND_BACKWARDS", "WIND_ALTITUDE", "WIND_OK"]
 
 
@@ -97,3 +100,117 @@ def control_side_fc_into(t: float, xs: np.ndarray, s_noise: np.ndarray, s_k: np.
         return code
     fc_step_into(meas, ref, K, consts, u)
     return 0
+
+
+@jit
+def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, rate: float, x0: np.ndarray,
+             consts: np.ndarray, max_step: float, w_state: np.ndarray, w_turb: np.ndarray, w_noise: np.ndarray,
+             w_params: np.ndarray, s_noise: np.ndarray, s_k: np.ndarray, noisy: bool, shape: np.ndarray,
+             coef: np.ndarray, times: np.ndarray, angles: np.ndarray, rates: np.ndarray, use_hc: bool,
+             hc_state: np.ndarray, hc_gains: np.ndarray, hc_consts: np.ndarray, fc_K: np.ndarray,
+             fc_consts: np.ndarray, spin_max: float, diverge_distance: float, acc: np.ndarray, record: bool,
+             rec: np.ndarray) -> tuple[int, int]:
+    """A whole flight in one compiled call: the timeline of ``loop.simulate`` (events ev_* of
+    loop.event_schedule: SAMPLE 0 / CONTROL 1 at ev_t; the plant advanced between consecutive event
+    times by :func:`plant_side_into`; at each CONTROL k the delayed sample, :func:`control_side_hc_into` or
+    :func:`control_side_fc_into`, u_sat, the series row (loop.SERIES_COLUMNS order) into rec[k] and
+    kpis.kpi_add_into; stop at divergence or a non-finite u; after the last step the plant to n / rate).
+
+    The noise blocks ``w_noise`` and ``s_noise`` hold every row the flight may use (drawn in advance
+    from the same PCG64 streams, in the same order). Returns (index of the last control step, code):
+    code 0, or a code of :func:`plant_side_into` / NEED_SENSOR_NOISE at which the flight stopped."""
+    eps = 1e-12
+    x = x0.copy()
+    buf = np.empty((n, 13))
+    sampled = np.zeros(n, dtype=np.bool_)
+    u = np.zeros(6)
+    u_app = np.empty(6)
+    f_ext = np.zeros(3)
+    f_delta = np.zeros(3)
+    wind = np.empty(4)
+    out = np.empty(25)
+    meas = np.empty(16)
+    ref = np.empty(31)
+    work = np.empty(6 * 13 + 9)
+    rwork = np.empty(24)
+    code = wind_sample_into(w_state, w_turb, w_noise, w_params, 0.0, x[0:3], x[3:6], wind)
+    if code != WIND_OK:
+        return -1, code
+    plant_outputs(x, u, wind[0:3], wind[3], consts, out)
+    t_cur = 0.0
+    last = -1
+    stopped = False
+    for e in range(len(ev_t)):
+        te, k = ev_t[e], ev_k[e]
+        if te > t_cur + eps:
+            code = plant_side_into(t_cur, te, u, x, consts, max_step, f_ext, w_state, w_turb, w_noise, w_params,
+                                   work, wind, out)
+            if code != WIND_OK:
+                return last, code
+            t_cur = te
+        if ev_kind[e] == 0:
+            buf[k] = x
+            sampled[k] = True
+            continue
+        xs = buf[k] if sampled[k] else x0
+        t_k = k / rate
+        if use_hc:
+            code = control_side_hc_into(t_k, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, hc_state,
+                                        hc_gains, hc_consts, meas, ref, u, f_delta, rwork)
+        else:
+            code = control_side_fc_into(t_k, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, fc_K,
+                                        fc_consts, meas, ref, u, rwork)
+        if code != 0:
+            return last, code
+        finite = True
+        for i in range(6):
+            finite = finite and math.isfinite(u[i])
+        if finite:
+            saturate_into(u, consts, u_app)
+        else:
+            for i in range(6):
+                u_app[i] = u[i]
+        last = k
+        if record:
+            _series_row(rec[k], t_k, x, out, ref, u, u_app, wind, meas)
+        if kpi_add_into(acc, t_k, x[0:3], ref[0:3], x[6:10], ref[21:25], u, u_app, spin_max,
+                        diverge_distance) or not finite:
+            stopped = True
+            break
+    if not stopped:
+        end = n / rate
+        if end > t_cur + eps:
+            code = plant_side_into(t_cur, end, u, x, consts, max_step, f_ext, w_state, w_turb, w_noise, w_params,
+                                   work, wind, out)
+            if code != WIND_OK:
+                return last, code
+    return last, 0
+
+
+@jit
+def _series_row(r: np.ndarray, t: float, x: np.ndarray, out: np.ndarray, ref: np.ndarray, u: np.ndarray,
+                u_app: np.ndarray, wind: np.ndarray, meas: np.ndarray) -> None:
+    """One row in loop.SERIES_COLUMNS order: t, p, v, q, euler, omega, p_r, euler_r, q_r, u, u_applied,
+    wind, rho, f_aero, p_m, v_m, euler_m, omega_m (59 values)."""
+    r[0] = t
+    for i in range(10):
+        r[1 + i] = x[i]
+    for i in range(3):
+        r[11 + i] = out[13 + i]
+        r[14 + i] = x[10 + i]
+        r[17 + i] = ref[i]
+        r[20 + i] = ref[12 + i]
+    for i in range(4):
+        r[23 + i] = ref[21 + i]
+    for i in range(6):
+        r[27 + i] = u[i]
+        r[33 + i] = u_app[i]
+    for i in range(3):
+        r[39 + i] = wind[i]
+    r[42] = wind[3]
+    for i in range(3):
+        r[43 + i] = out[16 + i]
+        r[46 + i] = meas[i]
+        r[49 + i] = meas[3 + i]
+        r[52 + i] = meas[6 + i]
+        r[55 + i] = meas[13 + i]

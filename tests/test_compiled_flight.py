@@ -1,0 +1,68 @@
+"""The whole flight as one compiled call (tedhr_fmu.compiled_flight): the golden flights of
+tests/fixtures/golden_flights.json (recorded from ``loop.simulate`` before the core was compiled)
+bit for bit, on both profiles, and the loop's result for flights it does not pin."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tedhr_fmu.compiled_flight import simulate_compiled
+from tedhr_fmu.controllers import make_controller
+from tedhr_fmu.loop import simulate
+from tedhr_fmu.params import KpiParams, TimingParams, WindParams
+from tedhr_fmu.references import make_reference
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("record_golden", ROOT / "scripts" / "record_golden.py")
+golden = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(golden)
+FIXTURE = json.loads(golden.FIXTURE.read_text())
+
+
+def _golden_compiled(config: str, profile: str) -> dict:
+    """golden.golden_flight with the compiled flight in place of the loop."""
+    c = golden.parse_config(config)
+    sc = golden.apply_overrides(golden.load_scenario(c.scenario, golden.load_profile(profile)), seed=golden.SEED)
+    r = simulate_compiled(make_controller(c.controller, sc.vehicle, sc.gains(c.controller), sc.timing.rate),
+                          sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors,
+                          timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state())
+    table = r.table()
+    return {"kpis": r.kpis.to_dict(), "rows": int(table.shape[0]), "columns_sha256":
+            hashlib.sha256("\n".join(r.column_names()).encode()).hexdigest(),
+            "series_sha256": golden.series_digest(table)}
+
+
+@pytest.mark.parametrize("profile", golden.PROFILES)
+@pytest.mark.parametrize("config", golden.CONFIGS)
+def test_compiled_flight_is_the_golden_one(config, profile):
+    assert _golden_compiled(config, profile) == FIXTURE["flights"][profile][config]
+
+
+def test_diverging_flight_stops_where_the_loop_stops():
+    """Wind, gust and a tight divergence bound (1 cm): the same divergence time, samples and series."""
+    kw = dict(wind=WindParams(w20=10.0, gust_amplitude=(2.0, 2.0, 1.0), gust_start=8.0, seed=4),
+              timing=TimingParams(duration=20.0, delay=0.013), kpi=KpiParams(diverge_distance=0.01))
+    a = simulate_compiled(make_controller("fc"), make_reference("steps"), **kw)
+    b = simulate(make_controller("fc"), make_reference("steps"), **kw)
+    assert b.kpis.diverged and b.kpis.samples > 100 and a.kpis == b.kpis
+    assert np.array_equal(a.table().view(np.uint64), b.table().view(np.uint64))
+
+
+def test_other_controllers_are_refused_with_the_way_out():
+    class Fixed:
+        rate = 100.0
+
+        def reset(self):
+            pass
+
+        def step(self, t, meas, ref):
+            return np.full(6, 1000.0)
+
+    with pytest.raises(TypeError, match="use loop.simulate"):
+        simulate_compiled(Fixed(), make_reference("level"))

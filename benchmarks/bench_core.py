@@ -1,6 +1,6 @@
 """Benchmark of the plant core: speed and accuracy of one simulated minute.
 
-    python benchmarks/bench_core.py [--quick]
+    python benchmarks/bench_core.py [--quick] [--baseline REV]
 
 Flight: 60 s from hover at z = 10 m, 100 Hz ``Plant.advance`` calls, each holding its input
 over 10 ms. The input is the hover input plus a deterministic smooth perturbation: a sinusoidal
@@ -20,7 +20,11 @@ Printed figures:
     crosses the body x-y plane (and at d_w = 0), which caps RK4 below its 4th order, so the
     smooth case shows the integrator's own accuracy;
   * the wall time with TEDHR_JIT=0 (pure Python kernels), measured in a subprocess because the
-    JIT choice is made at import.
+    JIT choice is made at import;
+  * the closed loop's cost per component and 100 Hz step, and the whole 60 s flight, for hc-A
+    and hc-B in process (``bench_steps.py``: through the public methods, through the compiled
+    sides, and as one compiled call); ``--baseline REV`` puts a git revision's figures beside
+    them, interleaved.
 Targets: <= 0.2 s per simulated minute and position error < 1e-6 m at the default step.
 Exit status 0 when the targets are met, 1 otherwise.
 """
@@ -136,6 +140,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description="plant core benchmark")
     ap.add_argument("--child", nargs=2, metavar=("MAX_STEP", "REPEATS"), help=argparse.SUPPRESS)
     ap.add_argument("--quick", action="store_true", help="one repeat (instead of 3) for the TEDHR_JIT=0 run")
+    ap.add_argument("--baseline", metavar="REV", help="the per-component table also for this git revision, "
+                    "interleaved (e.g. 378302a, before the step kernels were compiled)")
     args = ap.parse_args()
     if args.child:
         child(float(args.child[0]), int(args.child[1]))
@@ -203,6 +209,10 @@ def main() -> int:
     wall_jit, err_default = results[RHO, default_step]
     print(f"TEDHR_JIT=0 (pure Python kernels), default step: {nojit['wall']:.3f} s per simulated minute"
           f" -> JIT speed-up x{nojit['wall'] / wall_jit:.0f}")
+
+    print()
+    import bench_steps  # the per-component figures of the closed loop (this folder)
+    bench_steps.report(["hc-A", "hc-B"], 1 if args.quick else 3, args.baseline)
 
     ok_time = wall_jit <= TARGET_TIME
     ok_err = err_default < TARGET_ERR

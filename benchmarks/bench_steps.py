@@ -16,6 +16,7 @@ thread-CPU time is divided by the number of control steps: us per 100 Hz step. C
   flight     tedhr_fmu.loop.simulate, the whole flight (ms)
   sides flight  the same flight driven by a Python event loop on the compiled sides
              (tedhr_fmu.sides, :func:`fly_sides`; ms): what a fused in-process driver costs
+  compiled flight  tedhr_fmu.compiled_flight.simulate_compiled: the whole flight in one call (ms)
 
 Thread-CPU time (``time.thread_time``) and best of ``--rounds`` keep the figures stable on a
 shared machine. ``--baseline REV`` also measures the tedhr_fmu of a git revision (its ``src/``
@@ -289,6 +290,17 @@ def _row(*a):
     return _ROW(*a)
 
 
+def _compiled(config: str):
+    from tedhr_fmu.compiled_flight import simulate_compiled
+    name, sc = _scenario(config)
+
+    def fly():
+        ctrl, ref = _parts(name, sc)
+        return simulate_compiled(ctrl, ref, vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing,
+                                 kpi=sc.kpi, x0=sc.initial.state())
+    return fly
+
+
 def _cpu(fn) -> float:
     t0 = time.thread_time()
     fn()
@@ -309,12 +321,15 @@ def measure(configs: list[str], rounds: int) -> dict:
             res[comp] = min(_cpu(fn) for _ in range(rounds)) / rec["steps"] * 1e6
         res["flight"] = min(_cpu(fly) for _ in range(rounds)) * 1e3
         try:
-            from tedhr_fmu import sides  # noqa: F401  (absent before issue 15's compiled sides)
+            from tedhr_fmu import compiled_flight  # noqa: F401  (absent before issue 15's compiled sides)
         except ImportError:
-            res["sides flight"] = float("nan")
+            res["sides flight"] = res["compiled flight"] = float("nan")
         else:
             fly_sides(cfg)
             res["sides flight"] = min(_cpu(lambda: fly_sides(cfg)) for _ in range(rounds)) * 1e3
+            fc = _compiled(cfg)
+            fc()
+            res["compiled flight"] = min(_cpu(fc) for _ in range(rounds)) * 1e3
         out[cfg] = res
     return out
 
@@ -328,6 +343,37 @@ def _child_run(src: Path, configs: list[str], rounds: int) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def _fmt(v: float) -> str:
+    return f"{v:.2f}" if v < float("inf") else "n/a"  # n/a: the revision has no compiled sides
+
+
+def report(configs: list[str], rounds: int = 3, baseline: str | None = None, interleave: int = 3) -> None:
+    """Print the per-component table for this tree (subprocess), or interleaved with ``baseline``."""
+    rows = ["flight", "sides flight", "compiled flight", *COMPONENTS]
+    if not baseline:
+        res = _child_run(ROOT / "src", configs, rounds)
+        print(f"in-process core, thread CPU, best of {rounds} replays: components in us per 100 Hz step, flights in ms")
+        for cfg, r in res.items():
+            print(f"{cfg}: " + ", ".join(f"{k} {_fmt(r[k])}" + (" ms" if "flight" in k else "") for k in rows))
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        arch = subprocess.run(["git", "-C", str(ROOT), "archive", baseline, "src"], capture_output=True, check=True)
+        subprocess.run(["tar", "-x", "-C", tmp], input=arch.stdout, check=True)
+        base_src = Path(tmp) / "src"
+        best: dict = {"base": {}, "new": {}}
+        for _ in range(interleave):
+            for tag, src in (("base", base_src), ("new", ROOT / "src")):
+                for cfg, r in _child_run(src, configs, rounds).items():
+                    b = best[tag].setdefault(cfg, {})
+                    for k, v in r.items():
+                        b[k] = min(b.get(k, float("inf")), v if v == v else float("inf"))
+    print(f"in-process core, thread CPU, best of {interleave} interleaved subprocess pairs x {rounds} replays;"
+          f" components in us per 100 Hz step, flights in ms")
+    print(f"{'':16s}" + "".join(f"{cfg + ' ' + baseline[:7]:>16s}{cfg + ' new':>12s}" for cfg in configs))
+    for k in rows:
+        print(f"{k:16s}" + "".join(f"{_fmt(best['base'][c][k]):>16s}{_fmt(best['new'][c][k]):>12s}" for c in configs))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description="per-component us/step of the in-process core")
     ap.add_argument("--configs", nargs="+", default=["hc-A", "hc-B"])
@@ -339,30 +385,7 @@ def main() -> int:
     if args.child:
         print(json.dumps(measure(args.configs, args.rounds)))
         return 0
-    rows = ["flight", "sides flight", *COMPONENTS]
-    if not args.baseline:
-        res = _child_run(ROOT / "src", args.configs, args.rounds)
-        print("us per 100 Hz step (thread CPU, best of", args.rounds, "replays); flight in ms")
-        for cfg, r in res.items():
-            print(f"{cfg}: " + ", ".join(f"{k} {r[k]:.1f}" + (" ms" if "flight" in k else "") for k in rows))
-        return 0
-    with tempfile.TemporaryDirectory() as tmp:
-        arch = subprocess.run(["git", "-C", str(ROOT), "archive", args.baseline, "src"], capture_output=True,
-                              check=True)
-        subprocess.run(["tar", "-x", "-C", tmp], input=arch.stdout, check=True)
-        base_src = Path(tmp) / "src"
-        best: dict = {"base": {}, "new": {}}
-        for _ in range(args.interleave):
-            for tag, src in (("base", base_src), ("new", ROOT / "src")):
-                for cfg, r in _child_run(src, args.configs, args.rounds).items():
-                    b = best[tag].setdefault(cfg, {})
-                    for k, v in r.items():
-                        b[k] = min(b.get(k, float("inf")), v)
-    print(f"thread-CPU, best of {args.interleave} interleaved subprocess pairs x {args.rounds} replays;"
-          f" components in us per 100 Hz step, flight in ms")
-    print(f"{'':12s}" + "".join(f"{cfg + ' ' + args.baseline[:7]:>16s}{cfg + ' new':>12s}" for cfg in args.configs))
-    for k in rows:
-        print(f"{k:12s}" + "".join(f"{best['base'][c][k]:16.2f}{best['new'][c][k]:12.2f}" for c in args.configs))
+    report(args.configs, args.rounds, args.baseline, args.interleave)
     return 0
 
 

@@ -235,59 +235,13 @@ def fly_sides(config: str, sc=None):
         else:
             u_app[:] = u
         last = k
-        _row(rec[k], t_k, x, out, rv, u, u_app, wind, meas)
+        sides.series_row_into(rec[k], t_k, x, out, rv, u, u_app, wind, meas)
         if kpi_add_into(acc, t_k, x[0:3], rv[0:3], x[6:10], rv[21:25], u, u_app, vehicle.spin_max,
                         sc.kpi.diverge_distance) or not finite:
             break
     result = KpiAccumulator(vehicle.spin_max, sc.kpi.diverge_distance)
     result.acc = acc
     return result.result(), rec[: last + 1]
-
-
-def _row_writer():
-    import numba  # not the cached tedhr_fmu._jit.jit: this file is also loaded under other module names
-
-    @numba.njit
-    def row(r, t, x, out, ref, u, u_app, wind, meas):
-        """One series row in loop.SERIES_COLUMNS order (t, p, v, q, euler, omega, p_r, euler_r, q_r, u,
-        u_applied, wind, rho, f_aero, p_m, v_m, euler_m, omega_m)."""
-        r[0] = t
-        for i in range(3):
-            r[1 + i] = x[i]
-            r[4 + i] = x[3 + i]
-        for i in range(4):
-            r[7 + i] = x[6 + i]
-        for i in range(3):
-            r[11 + i] = out[13 + i]
-            r[14 + i] = x[10 + i]
-            r[17 + i] = ref[i]
-            r[20 + i] = ref[12 + i]
-        for i in range(4):
-            r[23 + i] = ref[21 + i]
-        for i in range(6):
-            r[27 + i] = u[i]
-            r[33 + i] = u_app[i]
-        for i in range(3):
-            r[39 + i] = wind[i]
-        r[42] = wind[3]
-        for i in range(3):
-            r[43 + i] = out[16 + i]
-            r[46 + i] = meas[i]
-            r[49 + i] = meas[3 + i]
-            r[52 + i] = meas[6 + i]
-            r[55 + i] = meas[13 + i]
-        return 0
-    return row
-
-
-_ROW = None
-
-
-def _row(*a):
-    global _ROW
-    if _ROW is None:
-        _ROW = _row_writer()
-    return _ROW(*a)
 
 
 def _compiled(config: str):

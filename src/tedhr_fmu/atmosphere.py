@@ -54,24 +54,6 @@ def geopotential(h_geometric: float) -> float:
     return EARTH_RADIUS * h_geometric / (EARTH_RADIUS + h_geometric)
 
 
-def standard_atmosphere(H: float) -> tuple[float, float, float]:
-    """Temperature [K], pressure [Pa], density [kg/m^3] at geopotential altitude H [m]."""
-    H = float(H)
-    if not (H_MIN <= H <= H_MAX):
-        raise ValueError(f"altitude {H!r} m is outside the 1976 Standard Atmosphere range "
-                         f"[{H_MIN:g}, {H_MAX:g}] m (geopotential)")
-    i = 0
-    while i + 1 < len(_H_BASE) and H >= _H_BASE[i + 1]:
-        i += 1
-    Tb, pb, Lb, Hb = _T_BASE[i], _P_BASE[i], _LAPSE[i], _H_BASE[i]
-    T = Tb + Lb * (H - Hb)
-    if Lb == 0.0:
-        p = pb * math.exp(-G0 * M0 * (H - Hb) / (R_STAR * Tb))
-    else:
-        p = pb * (Tb / T) ** (G0 * M0 / (R_STAR * Lb))
-    return T, p, p / (R_AIR * T)
-
-
 _H_BASE_A = np.array(_H_BASE)
 _LAPSE_A = np.array(_LAPSE)
 _T_BASE_A = np.array(_T_BASE)
@@ -79,11 +61,9 @@ _P_BASE_A = np.array(_P_BASE)
 
 
 @jit
-def _density_at(h_geometric: float, H_base: np.ndarray, lapse: np.ndarray, T_base: np.ndarray,
-                p_base: np.ndarray) -> float:
-    H = EARTH_RADIUS * h_geometric / (EARTH_RADIUS + h_geometric)
-    if not (H_MIN <= H <= H_MAX):
-        return -1.0
+def _layers(H: float, H_base: np.ndarray, lapse: np.ndarray, T_base: np.ndarray,
+            p_base: np.ndarray) -> tuple[float, float, float]:
+    """(T, p, rho) at geopotential altitude H inside the range (the layer formulas of the module docstring)."""
     i = 0
     while i + 1 < len(H_base) and H >= H_base[i + 1]:
         i += 1
@@ -93,15 +73,26 @@ def _density_at(h_geometric: float, H_base: np.ndarray, lapse: np.ndarray, T_bas
         p = pb * math.exp(-G0 * M0 * (H - Hb) / (R_STAR * Tb))
     else:
         p = pb * (Tb / T) ** (G0 * M0 / (R_STAR * Lb))
-    return p / (R_AIR * T)
+    return T, p, p / (R_AIR * T)
+
+
+def standard_atmosphere(H: float) -> tuple[float, float, float]:
+    """Temperature [K], pressure [Pa], density [kg/m^3] at geopotential altitude H [m]."""
+    H = float(H)
+    if not (H_MIN <= H <= H_MAX):
+        raise ValueError(f"altitude {H!r} m is outside the 1976 Standard Atmosphere range "
+                         f"[{H_MIN:g}, {H_MAX:g}] m (geopotential)")
+    return _layers(H, _H_BASE_A, _LAPSE_A, _T_BASE_A, _P_BASE_A)
 
 
 @jit
 def density_kernel(h_geometric: float) -> float:
-    """:func:`density` compiled, for the compiled wind sample: the same operations as
-    :func:`standard_atmosphere` (module docstring); -1 when the altitude is outside the range
-    (the caller raises :func:`density`'s error)."""
-    return _density_at(h_geometric, _H_BASE_A, _LAPSE_A, _T_BASE_A, _P_BASE_A)
+    """:func:`density` compiled, for the compiled wind sample; -1 when the altitude is outside the
+    range (the caller raises :func:`density`'s error)."""
+    H = EARTH_RADIUS * h_geometric / (EARTH_RADIUS + h_geometric)  # geopotential()
+    if not (H_MIN <= H <= H_MAX):
+        return -1.0
+    return _layers(H, _H_BASE_A, _LAPSE_A, _T_BASE_A, _P_BASE_A)[2]
 
 
 def density(h_geometric: float) -> float:

@@ -184,6 +184,15 @@ RK4_WORK = 6 * NX + 3 + 6
 
 
 @jit
+def _stage(y, a, k, wind, rho, c, f_ext, fw, us, ys, k_out) -> None:
+    """One RK4 stage: k_out = f(y + a k) with the force at that state (ys, fw: scratch)."""
+    for i in range(NX):
+        ys[i] = y[i] + a * k[i]
+    _force_into(ys, wind, rho, c, f_ext, fw)
+    rhs_into(ys, us, fw, c, k_out)
+
+
+@jit
 def rk4_advance_into(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, dt: float,
                      max_step: float, c: np.ndarray, f_ext: np.ndarray, y: np.ndarray, work: np.ndarray) -> None:
     """``x`` advanced by ``dt`` into ``y`` (13,; may be ``x`` itself) with u, wind, rho and an external
@@ -211,18 +220,9 @@ def rk4_advance_into(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float,
     for _ in range(n):
         _force_into(y, wind, rho, c, f_ext, fw)
         rhs_into(y, us, fw, c, k1)
-        for i in range(NX):
-            ys[i] = y[i] + h2 * k1[i]
-        _force_into(ys, wind, rho, c, f_ext, fw)
-        rhs_into(ys, us, fw, c, k2)
-        for i in range(NX):
-            ys[i] = y[i] + h2 * k2[i]
-        _force_into(ys, wind, rho, c, f_ext, fw)
-        rhs_into(ys, us, fw, c, k3)
-        for i in range(NX):
-            ys[i] = y[i] + h * k3[i]
-        _force_into(ys, wind, rho, c, f_ext, fw)
-        rhs_into(ys, us, fw, c, k4)
+        _stage(y, h2, k1, wind, rho, c, f_ext, fw, us, ys, k2)
+        _stage(y, h2, k2, wind, rho, c, f_ext, fw, us, ys, k3)
+        _stage(y, h, k3, wind, rho, c, f_ext, fw, us, ys, k4)
         for i in range(NX):
             y[i] = y[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         nq = math.sqrt(y[6] ** 2 + y[7] ** 2 + y[8] ** 2 + y[9] ** 2)

@@ -40,7 +40,8 @@ from .wind import WIND_ALTITUDE, WIND_BACKWARDS, WIND_NEED_NOISE, WIND_OK, wind_
 
 NEED_WIND_NOISE = WIND_NEED_NOISE
 NEED_SENSOR_NOISE = 4
-__all__ = ["plant_side_into", "control_side_hc_into", "control_side_fc_into", "fly_into", "NEED_WIND_NOISE",
+__all__ = ["plant_side_into", "control_side_hc_into", "control_side_fc_into", "fly_into", "series_row_into",
+           "NEED_WIND_NOISE",
            "NEED_SENSOR_NOISE", "WIND_BACKWARDS", "WIND_ALTITUDE", "WIND_OK"]
 
 
@@ -172,7 +173,7 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
                 u_app[i] = u[i]
         last = k
         if record:
-            _series_row(rec[k], t_k, x, out, ref, u, u_app, wind, meas)
+            series_row_into(rec[k], t_k, x, out, ref, u, u_app, wind, meas)
         if kpi_add_into(acc, t_k, x[0:3], ref[0:3], x[6:10], ref[21:25], u, u_app, spin_max,
                         diverge_distance) or not finite:
             stopped = True
@@ -188,7 +189,7 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
 
 
 @jit
-def _series_row(r: np.ndarray, t: float, x: np.ndarray, out: np.ndarray, ref: np.ndarray, u: np.ndarray,
+def series_row_into(r: np.ndarray, t: float, x: np.ndarray, out: np.ndarray, ref: np.ndarray, u: np.ndarray,
                 u_app: np.ndarray, wind: np.ndarray, meas: np.ndarray) -> None:
     """One row in loop.SERIES_COLUMNS order: t, p, v, q, euler, omega, p_r, euler_r, q_r, u, u_applied,
     wind, rho, f_aero, p_m, v_m, euler_m, omega_m (59 values)."""

@@ -33,42 +33,6 @@ from .params import FT, WindParams
 SQRT3 = math.sqrt(3.0)
 
 
-def shear_speed(h: float, w20: float, z0_ft: float = 0.15) -> float:
-    """MIL-F-8785C log-law mean wind speed at height h [m] above ground [m/s]."""
-    h_ft = h / FT
-    if h_ft <= z0_ft:
-        return 0.0
-    return w20 * math.log(h_ft / z0_ft) / math.log(20.0 / z0_ft)
-
-
-def gust(t: float, amplitude: np.ndarray, start: float = 25.0, length: float = 2.0) -> np.ndarray:
-    """Discrete 1 - cos gust velocity at time t [m/s] (world)."""
-    a = np.asarray(amplitude, dtype=float)
-    if t < start:
-        return np.zeros(3)
-    if t >= start + length:
-        return a.copy()
-    return 0.5 * a * (1.0 - math.cos(math.pi * (t - start) / length))
-
-
-def dryden_scales(h: float, w20: float, h_min_ft: float = 10.0) -> tuple[float, float, float, float]:
-    """(L_u, L_w [m], sigma_u, sigma_w [m/s]) of the low-altitude Dryden model at height h [m]."""
-    h_ft = min(max(h / FT, h_min_ft), 1000.0)
-    k = 0.177 + 0.000823 * h_ft
-    L_u = h_ft / k ** 1.2 * FT
-    L_w = h_ft * FT
-    sigma_w = 0.1 * w20
-    return L_u, L_w, sigma_w / k ** 0.4, sigma_w
-
-
-def dryden_psd(omega: np.ndarray, sigma: float, L: float, V: float, component: str) -> np.ndarray:
-    """One-sided MIL-F-8785C Dryden PSD [(m/s)^2 / (rad/s)] at temporal frequency omega [rad/s]."""
-    w = np.asarray(omega, dtype=float) * L / V
-    if component == "u":
-        return sigma ** 2 * 2.0 * L / (math.pi * V) / (1.0 + w ** 2)
-    return sigma ** 2 * L / (math.pi * V) * (1.0 + 3.0 * w ** 2) / (1.0 + w ** 2) ** 2
-
-
 @jit
 def _dryden_advance(state: np.ndarray, L_u: float, L_w: float, sigma_u: float, sigma_w: float,
                     V: float, dt: float, xi: np.ndarray, out: np.ndarray) -> None:
@@ -142,14 +106,25 @@ def shear_speed(h: float, w20: float, z0_ft: float = 0.15) -> float:
     return _shear(float(h), float(w20), float(z0_ft))
 
 
+@jit
+def _gust_into(t: float, a: np.ndarray, start: float, length: float, out: np.ndarray) -> None:
+    if t < start:
+        for i in range(3):
+            out[i] = 0.0
+    elif t >= start + length:
+        for i in range(3):
+            out[i] = a[i]
+    else:
+        g = 1.0 - math.cos(math.pi * (t - start) / length)
+        for i in range(3):
+            out[i] = 0.5 * a[i] * g
+
+
 def gust(t: float, amplitude: np.ndarray, start: float = 25.0, length: float = 2.0) -> np.ndarray:
     """Discrete 1 - cos gust velocity at time t [m/s] (world)."""
-    a = np.asarray(amplitude, dtype=float)
-    if t < start:
-        return np.zeros(3)
-    if t >= start + length:
-        return a.copy()
-    return 0.5 * a * (1.0 - math.cos(math.pi * (t - start) / length))
+    out = np.empty(3)
+    _gust_into(float(t), np.asarray(amplitude, dtype=float), float(start), float(length), out)
+    return out
 
 
 def dryden_scales(h: float, w20: float, h_min_ft: float = 10.0) -> tuple[float, float, float, float]:
@@ -210,7 +185,6 @@ def wind_sample_into(state: np.ndarray, turb: np.ndarray, noise: np.ndarray, par
     the standard atmosphere (wind and state updated, rho not written)."""
     h = max(p[2], 0.0)
     s = _shear(h, params[WP_W20], params[WP_Z0])
-    t_w, d_w = params[WP_GUST_START], params[WP_GUST_LENGTH]
     started = state[WS_STARTED] != 0.0
     step = False
     dt = 0.0
@@ -226,18 +200,9 @@ def wind_sample_into(state: np.ndarray, turb: np.ndarray, noise: np.ndarray, par
         for i in range(3):
             out[i] = s * params[WP_DIR + i] - v[i]
         V = math.sqrt(np.dot(out[0:3], out[0:3]))
-    g = 0.0  # 1 - cos(pi (t - T_w) / d) while the gust rises
-    if t_w <= t < t_w + d_w:
-        g = 1.0 - math.cos(math.pi * (t - t_w) / d_w)
+    _gust_into(t, params[WP_GUST:WP_GUST + 3], params[WP_GUST_START], params[WP_GUST_LENGTH], out)
     for i in range(3):  # mean + gust(t), as the arrays of shear_speed and gust add
-        m = s * params[WP_DIR + i]
-        a = params[WP_GUST + i]
-        if t < t_w:
-            out[i] = m + 0.0
-        elif t >= t_w + d_w:
-            out[i] = m + a
-        else:
-            out[i] = m + 0.5 * a * g
+        out[i] = s * params[WP_DIR + i] + out[i]
     if params[WP_TURB] != 0.0:
         if step:
             L_u, L_w, s_u, s_w = _scales(h, params[WP_W20], params[WP_H_MIN])

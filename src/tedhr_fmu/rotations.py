@@ -20,11 +20,17 @@ from ._jit import jit
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a o b``."""
     out = np.empty(4)
+    quat_mul_into(a, b, out)
+    return out
+
+
+@jit
+def quat_mul_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """:func:`quat_mul` into ``out`` (4,), which may not alias a or b."""
     out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
     out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
     out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
     out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
-    return out
 
 
 @jit
@@ -47,8 +53,15 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 @jit
 def quat_to_rotm(q: np.ndarray) -> np.ndarray:
     """``R(q)`` (body to world) of a unit quaternion."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
     R = np.empty((3, 3))
+    quat_to_rotm_into(q, R)
+    return R
+
+
+@jit
+def quat_to_rotm_into(q: np.ndarray, R: np.ndarray) -> None:
+    """:func:`quat_to_rotm` into ``R`` (3, 3)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
     R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
     R[0, 1] = 2.0 * (x * y - w * z)
     R[0, 2] = 2.0 * (x * z + w * y)
@@ -58,7 +71,6 @@ def quat_to_rotm(q: np.ndarray) -> np.ndarray:
     R[2, 0] = 2.0 * (x * z - w * y)
     R[2, 1] = 2.0 * (y * z + w * x)
     R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
-    return R
 
 
 @jit
@@ -137,10 +149,17 @@ def quat_to_euler(q: np.ndarray) -> np.ndarray:
 @jit
 def euler_to_rotm(e: np.ndarray) -> np.ndarray:
     """``R(delta) = Rz(psi) Ry(theta) Rx(phi)``."""
+    R = np.empty((3, 3))
+    euler_to_rotm_into(e, R)
+    return R
+
+
+@jit
+def euler_to_rotm_into(e: np.ndarray, R: np.ndarray) -> None:
+    """:func:`euler_to_rotm` into ``R`` (3, 3)."""
     cf, sf = math.cos(e[0]), math.sin(e[0])
     ct, st = math.cos(e[1]), math.sin(e[1])
     cp, sp = math.cos(e[2]), math.sin(e[2])
-    R = np.empty((3, 3))
     R[0, 0] = cp * ct
     R[0, 1] = cp * st * sf - sp * cf
     R[0, 2] = cp * st * cf + sp * sf
@@ -150,7 +169,6 @@ def euler_to_rotm(e: np.ndarray) -> np.ndarray:
     R[2, 0] = -st
     R[2, 1] = ct * sf
     R[2, 2] = ct * cf
-    return R
 
 
 @jit
@@ -193,14 +211,20 @@ def euler_rate_matrix_dot(e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
 @jit
 def quat_exp(rotvec: np.ndarray) -> np.ndarray:
     """Unit quaternion of a rotation vector (axis times angle)."""
-    a = math.sqrt(rotvec[0] ** 2 + rotvec[1] ** 2 + rotvec[2] ** 2)
     q = np.empty(4)
+    quat_exp_into(rotvec, q)
+    return q
+
+
+@jit
+def quat_exp_into(rotvec: np.ndarray, q: np.ndarray) -> None:
+    """:func:`quat_exp` into ``q`` (4,)."""
+    a = math.sqrt(rotvec[0] ** 2 + rotvec[1] ** 2 + rotvec[2] ** 2)
     q[0] = math.cos(0.5 * a)
     k = 0.5 - a * a / 48.0 if a < 1e-6 else math.sin(0.5 * a) / a
     q[1] = k * rotvec[0]
     q[2] = k * rotvec[1]
     q[3] = k * rotvec[2]
-    return q
 
 
 @jit
@@ -224,11 +248,17 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 @jit
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty(3)
+def cross_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """a x b into ``out`` (3,), which may not alias a or b."""
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@jit
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.empty(3)
+    cross_into(a, b, out)
     return out
 
 

@@ -31,7 +31,7 @@ from ..geometry import allocation
 from ..params import FCGains, VehicleParams
 from ..references import RefSample
 from .._jit import jit
-from ..rotations import cross, euler_to_rotm
+from ..rotations import cross_into, euler_to_rotm_into
 from ..sensors import Measurement
 
 
@@ -69,28 +69,43 @@ def _lqr_gain(key: tuple) -> np.ndarray:
 
 
 @jit
+def _mu_r_into(a_r: np.ndarray, omega_dot_r: np.ndarray, m: float, g: float, J: np.ndarray, mu: np.ndarray) -> None:
+    np.dot(J, omega_dot_r, mu[3:6])
+    for i in range(3):
+        mu[i] = m * a_r[i]
+    mu[2] += m * g
+
+
+@jit
 def flat_input_mu_r(a_r: np.ndarray, omega_dot_r: np.ndarray, m: float, g: float, J: np.ndarray) -> np.ndarray:
     """mu_r = [m (p_r'' + g e3), J omega_r'] (eq:diff_input through eqn:model:ss:input)."""
     mu = np.empty(6)
-    Jw = J @ omega_dot_r
-    for i in range(3):
-        mu[i] = m * a_r[i]
-        mu[3 + i] = Jw[i]
-    mu[2] += m * g
+    _mu_r_into(a_r, omega_dot_r, m, g, J, mu)
     return mu
+
+
+@jit
+def _invert_into(G_inv: np.ndarray, J: np.ndarray, mu: np.ndarray, euler: np.ndarray, omega: np.ndarray,
+                 w: np.ndarray, u: np.ndarray) -> None:
+    """u = [F; M]^-1 [R(delta)^T mu_1; mu_2 + omega x J omega] into ``u`` (6,); w: 24 floats of scratch."""
+    R = w[0:9].reshape((3, 3))
+    euler_to_rotm_into(euler, R)
+    wr = w[9:15]
+    np.dot(R.T, mu[0:3], wr[0:3])
+    np.dot(J, omega, w[15:18])
+    cross_into(omega, w[15:18], w[18:21])
+    for i in range(3):
+        wr[3 + i] = mu[3 + i] + w[18 + i]
+    np.dot(G_inv, wr, u)
 
 
 @jit
 def invert_flat_input(G_inv: np.ndarray, J: np.ndarray, mu: np.ndarray, euler: np.ndarray,
                       omega: np.ndarray) -> np.ndarray:
     """Invert eqn:model:ss:input: u = [F; M]^-1 [R(delta)^T mu_1; mu_2 + omega x J omega]."""
-    fb = euler_to_rotm(euler).T @ mu[:3]
-    mom = mu[3:] + cross(omega, J @ omega)
-    w = np.empty(6)
-    for i in range(3):
-        w[i] = fb[i]
-        w[3 + i] = mom[i]
-    return G_inv @ w
+    u = np.empty(6)
+    _invert_into(G_inv, J, np.ascontiguousarray(mu), euler, omega, np.empty(24), u)
+    return u
 
 
 @jit
@@ -100,16 +115,28 @@ def _wrap(a: float) -> float:
 
 
 @jit
-def fc_kernel(p, v, euler, omega, p_r, v_r, a_r, euler_r, omega_r, omega_dot_r, K, m, g, J, G_inv):
-    """One FC step: mu = mu_r - K_f (x - x_r), angle errors wrapped, then the inversion."""
-    err = np.empty(12)
+def _fc_into(p, v, euler, omega, p_r, v_r, a_r, euler_r, omega_r, omega_dot_r, K, m, g, J, G_inv, u) -> None:
+    w = np.empty(60)  # the one scratch array: err (12), mu (6), K err (6), inversion (24)
+    err, mu, ke = w[0:12], w[12:18], w[18:24]
     for i in range(3):
         err[i] = p[i] - p_r[i]
         err[3 + i] = v[i] - v_r[i]
         err[6 + i] = _wrap(euler[i] - euler_r[i])
         err[9 + i] = omega[i] - omega_r[i]
-    mu = flat_input_mu_r(a_r, omega_dot_r, m, g, J) - K @ err
-    return invert_flat_input(G_inv, J, mu, euler, omega)
+    _mu_r_into(a_r, omega_dot_r, m, g, J, mu)
+    np.dot(K, err, ke)
+    for i in range(6):
+        mu[i] = mu[i] - ke[i]
+    _invert_into(G_inv, J, mu, euler, omega, w[24:48], u)
+
+
+@jit
+def fc_kernel(p, v, euler, omega, p_r, v_r, a_r, euler_r, omega_r, omega_dot_r, K, m, g, J, G_inv):
+    """One FC step: mu = mu_r - K_f (x - x_r), angle errors wrapped, then the inversion (matrix-vector
+    products as BLAS calls into one scratch array: the roundings of the array code it replaces)."""
+    u = np.empty(6)
+    _fc_into(p, v, euler, omega, p_r, v_r, a_r, euler_r, omega_r, omega_dot_r, K, m, g, J, G_inv, u)
+    return u
 
 
 @jit
@@ -120,10 +147,8 @@ def fc_step_into(meas: np.ndarray, ref: np.ndarray, K: np.ndarray, consts: np.nd
     :class:`FlatnessController` packs them), u into ``u_out`` (6,)."""
     J = consts[2:11].reshape(3, 3)
     G_inv = consts[11:47].reshape(6, 6)
-    u = fc_kernel(meas[0:3], meas[3:6], meas[6:9], meas[13:16], ref[0:3], ref[3:6], ref[6:9], ref[12:15],
-                  ref[25:28], ref[28:31], K, consts[0], consts[1], J, G_inv)
-    for i in range(6):
-        u_out[i] = u[i]
+    _fc_into(meas[0:3], meas[3:6], meas[6:9], meas[13:16], ref[0:3], ref[3:6], ref[6:9], ref[12:15],
+             ref[25:28], ref[28:31], K, consts[0], consts[1], J, G_inv, u_out)
 
 
 def flat_reference(vehicle: VehicleParams, ref: RefSample) -> tuple[np.ndarray, np.ndarray]:

@@ -44,7 +44,8 @@ from ..geometry import allocation
 from ..params import HCGains, VehicleParams
 from ..references import RefSample
 from .._jit import jit
-from ..rotations import cross, quat_conj, quat_exp, quat_mul, quat_normalize, quat_to_rotm
+from ..rotations import (cross, cross_into, quat_exp_into, quat_mul, quat_mul_into, quat_normalize, quat_to_rotm,
+                         quat_to_rotm_into)
 from ..sensors import Measurement
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -81,23 +82,47 @@ def quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @jit
-def preferred_direction(q_r, a_r, m, g, d_prev):
-    """d* = d / |d|, d = R(q_r)^T (m g e3 + m p_r'') (eq:pref_direction); d_prev when |d| -> 0."""
-    acc = np.empty(3)
+def _preferred_direction_into(q_r, a_r, m, g, d_prev, R, acc, out) -> None:
+    """d* = d / |d|, d = R(q_r)^T (m g e3 + m p_r'') (eq:pref_direction) into ``out``; d_prev when |d| -> 0.
+    R (3, 3), acc (3,): scratch; out may not alias d_prev."""
     for i in range(3):
         acc[i] = m * a_r[i]
     acc[2] += m * g
-    d = quat_to_rotm(q_r).T @ acc
-    nd = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-    return d / nd if nd > 1e-6 * m * g else d_prev.copy()
+    quat_to_rotm_into(q_r, R)
+    np.dot(R.T, acc, out)  # the BLAS product of R(q_r).T @ acc
+    nd = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    if nd > 1e-6 * m * g:
+        for i in range(3):
+            out[i] = out[i] / nd
+    else:
+        for i in range(3):
+            out[i] = d_prev[i]
+
+
+@jit
+def preferred_direction(q_r, a_r, m, g, d_prev):
+    """d* = d / |d|, d = R(q_r)^T (m g e3 + m p_r'') (eq:pref_direction); d_prev when |d| -> 0."""
+    w = np.empty(15)
+    _preferred_direction_into(q_r, a_r, m, g, d_prev, w[0:9].reshape((3, 3)), w[9:12], w[12:15])
+    return w[12:15]
+
+
+@jit
+def _force_reference_into(p, v, p_r, v_r, a_r, m, g, k_pp, k_pd, f) -> None:
+    for i in range(3):
+        f[i] = m * a_r[i] - k_pp * (p[i] - p_r[i]) - k_pd * (v[i] - v_r[i])
+    f[2] += m * g
 
 
 @jit
 def force_reference(p, v, p_r, v_r, a_r, m, g, k_pp, k_pd):
     """f_r = m g e3 + m p_r'' - k_pp e_p - k_pd e_v (eq:HC:f_r) [N, world]."""
-    f = m * a_r - k_pp * (p - p_r) - k_pd * (v - v_r)
-    f[2] += m * g
+    f = np.empty(3)
+    _force_reference_into(p, v, p_r, v_r, a_r, m, g, k_pp, k_pd, f)
     return f
+
+
+_HC_WORK = 80
 
 
 @jit
@@ -105,54 +130,86 @@ def hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, sta
     """One HC step (equations of the module docstring); ``state`` = [f_c, q_d (4), d* (3)] advanced in place.
 
     gains = [k_pp, k_pd, k_delta, k_q, k_att, k_rate, rate_feedforward]; consts = [m, g, f_min, dt, J (9), G^-1 (36)].
+    One scratch array per call, no other allocation; the matrix-vector products are BLAS calls
+    (np.dot into scratch), as the array code this replaces did, so the roundings are the same.
     """
     k_pp, k_pd, k_delta, k_q, k_att, k_rate, ff = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6]
     m, g, f_min, dt = consts[0], consts[1], consts[2], consts[3]
     J = consts[4:13].reshape(3, 3)
     G_inv = consts[13:49].reshape(6, 6)
-    d_star = preferred_direction(q_r, a_r, m, g, state[5:8])            # eq:pref_direction
-    state[5:8] = d_star
-    e_p = p - p_r
-    e_v = v - v_r
-    f_r = force_reference(p, v, p_r, v_r, a_r, m, g, k_pp, k_pd)         # eq:HC:f_r
+    w = np.empty(_HC_WORK)
+    R = w[0:9].reshape((3, 3))
+    a, b, c = w[9:12], w[12:15], w[15:18]
+    d_star, f_r, f_world, nu, w_d, w_d_dot = w[18:21], w[21:24], w[24:27], w[27:30], w[30:33], w[33:36]
+    q_d, q4, q_dr, q_e = w[36:40], w[40:44], w[44:48], w[48:52]
+    wrench, u, f_delta, w_e = w[52:58], w[58:64], w[64:67], w[67:70]
+    _preferred_direction_into(q_r, a_r, m, g, state[5:8], R, a, d_star)   # eq:pref_direction
+    for i in range(3):
+        state[5 + i] = d_star[i]
+    _force_reference_into(p, v, p_r, v_r, a_r, m, g, k_pp, k_pd, f_r)    # eq:HC:f_r
     f_c = state[0]
-    q_d = state[1:5].copy()
-    R_d = quat_to_rotm(q_d)
-    f_world = R_d @ d_star
-    f_delta = f_world * f_c - f_r
-    nu = (k_pd * k_pp / m) * e_p + (k_pd * k_pd / m - k_pp) * e_v - (k_pd / m + k_delta) * f_delta + m * j_r
-    w_d = cross(d_star, R_d.T @ nu) / max(f_c, f_min)                     # eq:HC:omega_d_dot_f
-    q_dr = quat_mul(quat_conj(q_r), q_d)
+    for i in range(4):
+        q_d[i] = state[1 + i]
+    quat_to_rotm_into(q_d, R)
+    np.dot(R, d_star, f_world)
+    c1, c2, c3 = k_pd * k_pp / m, k_pd * k_pd / m - k_pp, k_pd / m + k_delta
+    for i in range(3):
+        f_delta[i] = f_world[i] * f_c - f_r[i]
+        nu[i] = c1 * (p[i] - p_r[i]) + c2 * (v[i] - v_r[i]) - c3 * f_delta[i] + m * j_r[i]   # eq:HC:nu
+    np.dot(R.T, nu, a)
+    cross_into(d_star, a, w_d)
+    fm = max(f_c, f_min)
+    for i in range(3):
+        w_d[i] = w_d[i] / fm                                               # eq:HC:omega_d_dot_f
+    q4[0], q4[1], q4[2], q4[3] = q_r[0], -q_r[1], -q_r[2], -q_r[3]
+    quat_mul_into(q4, q_d, q_dr)
     s_r = 1.0 if q_dr[0] >= 0.0 else -1.0
-    w_d -= k_q * s_r * (d_star[0] * q_dr[1] + d_star[1] * q_dr[2] + d_star[2] * q_dr[3]) * d_star
-    w_d_dot = np.zeros(3)
+    kq = k_q * s_r * (d_star[0] * q_dr[1] + d_star[1] * q_dr[2] + d_star[2] * q_dr[3])
+    for i in range(3):
+        w_d[i] = w_d[i] - kq * d_star[i]
+        w_d_dot[i] = 0.0
     if ff != 0.0:  # HC+: reference rate in the desired frame, projected on d*
-        R_dr_T = quat_to_rotm(q_dr).T
-        wr = R_dr_T @ omega_r
-        wrd = R_dr_T @ omega_r_dot
-        w_d += (d_star[0] * wr[0] + d_star[1] * wr[1] + d_star[2] * wr[2]) * d_star
-        w_d_dot = (d_star[0] * wrd[0] + d_star[1] * wrd[1] + d_star[2] * wrd[2]) * d_star
+        quat_to_rotm_into(q_dr, R)
+        np.dot(R.T, omega_r, a)
+        np.dot(R.T, omega_r_dot, b)
+        sw = d_star[0] * a[0] + d_star[1] * a[1] + d_star[2] * a[2]
+        swd = d_star[0] * b[0] + d_star[1] * b[1] + d_star[2] * b[2]
+        for i in range(3):
+            w_d[i] = w_d[i] + sw * d_star[i]
+            w_d_dot[i] = swd * d_star[i]
     f_c_dot = f_world[0] * nu[0] + f_world[1] * nu[1] + f_world[2] * nu[2]
     # inner attitude loop
-    q_e = quat_mul(quat_conj(q_d), q)
+    q4[0], q4[1], q4[2], q4[3] = q_d[0], -q_d[1], -q_d[2], -q_d[3]
+    quat_mul_into(q4, q, q_e)
     s = 1.0 if q_e[0] >= 0.0 else -1.0
-    R_e_T = quat_to_rotm(q_e).T
-    w_e = omega - R_e_T @ w_d
-    tau = cross(omega, J @ omega) + J @ (-k_att * s * q_e[1:4] - k_rate * w_e + R_e_T @ w_d_dot)
-    wrench = np.empty(6)
+    quat_to_rotm_into(q_e, R)
+    np.dot(R.T, w_d, a)
+    for i in range(3):
+        w_e[i] = omega[i] - a[i]
+    np.dot(R.T, w_d_dot, b)
+    ks = -k_att * s
+    for i in range(3):
+        c[i] = ks * q_e[1 + i] - k_rate * w_e[i] + b[i]
+    np.dot(J, omega, a)
+    cross_into(omega, a, b)
+    np.dot(J, c, a)
     for i in range(3):
         wrench[i] = d_star[i] * f_c
-        wrench[3 + i] = tau[i]
-    u = G_inv @ wrench                                                    # eq:HC:input
+        wrench[3 + i] = b[i] + a[i]                                        # tau_r
+    np.dot(G_inv, wrench, u)                                               # eq:HC:input
     for i in range(6):
         u_out[i] = u[i]
     for i in range(3):
         f_delta_out[i] = f_delta[i]
     # advance the controller states by one period
     state[0] = max(f_c + dt * f_c_dot, f_min)
-    qn = quat_normalize(quat_mul(q_d, quat_exp(w_d * dt)))
+    for i in range(3):
+        a[i] = w_d[i] * dt
+    quat_exp_into(a, q4)
+    quat_mul_into(q_d, q4, q_e)
+    nq = math.sqrt(q_e[0] * q_e[0] + q_e[1] * q_e[1] + q_e[2] * q_e[2] + q_e[3] * q_e[3])
     for i in range(4):
-        state[1 + i] = qn[i]
+        state[1 + i] = q_e[i] / nq
 
 
 HC_STATE = 9

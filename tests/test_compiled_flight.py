@@ -66,3 +66,13 @@ def test_other_controllers_are_refused_with_the_way_out():
 
     with pytest.raises(TypeError, match="use loop.simulate"):
         simulate_compiled(Fixed(), make_reference("level"))
+
+
+def test_kpis_only_flight_from_a_given_state():
+    """record=False and an initial state: the loop's KPIs, no series."""
+    from tedhr_fmu.dynamics import initial_state
+    kw = dict(wind=WindParams(w20=10.0, seed=2), timing=TimingParams(duration=5.0, delay=0.02),
+              x0=initial_state(p=(0.2, -0.1, 0.5)), record=False)
+    a = simulate_compiled(make_controller("hcplus"), make_reference("ramps"), **kw)
+    b = simulate(make_controller("hcplus"), make_reference("ramps"), **kw)
+    assert a.kpis == b.kpis and a.kpis.samples == 500 and a.series == {} == b.series

@@ -235,7 +235,7 @@ def fly_sides(config: str, sc=None):
         else:
             u_app[:] = u
         last = k
-        sides.series_row_into(rec[k], t_k, x, out, rv, u, u_app, wind, meas)
+        sides.series_row_into(rec[k], t_k, out, rv, u, u_app, wind, meas)
         if kpi_add_into(acc, t_k, x[0:3], rv[0:3], x[6:10], rv[21:25], u, u_app, vehicle.spin_max,
                         sc.kpi.diverge_distance) or not finite:
             break

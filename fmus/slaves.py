@@ -242,7 +242,7 @@ class _ControllerSlave(TedhrSlave):
     def _indexed(self) -> None:
         # views of the inputs, made once per buffer: the controllers read them and keep none
         i = self._in
-        self._meas = Measurement(i["p"], i["v"], i["q"], i["euler"], i["omega"])
+        self._meas = Measurement(p=i["p"], v=i["v"], euler=i["euler"], q=i["q"], omega=i["omega"])
         self._ref = RefSample(i["p_r"], i["v_r"], i["a_r"], i["j_r"], i["euler_r"], i["euler_r_dot"],
                               i["euler_r_ddot"], i["q_r"], i["omega_r"], i["omega_r_dot"])
 

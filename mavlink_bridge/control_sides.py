@@ -65,7 +65,7 @@ class SitlControl:
         else:
             u = np.zeros(6)
         self.u = u
-        m = (np.concatenate([meas.p, meas.v, meas.euler, meas.q, meas.omega]) if meas is not None
+        m = (np.concatenate(meas) if meas is not None
              else np.full(16, np.nan))  # disarmed: nothing measured (no noise drawn)
         return u, m, _vector(ref)
 
@@ -110,4 +110,4 @@ class HilControl:
         meas = exact_measurement(sample[_P], sample[_V], sample[_Q], sample[_OMEGA])
         ref = self.reference().sample(t)
         u = np.asarray(self.controller.step(t, meas, ref), dtype=float)
-        return u, np.concatenate([meas.p, meas.v, meas.euler, meas.q, meas.omega]), _vector(ref)
+        return u, np.concatenate(meas), _vector(ref)

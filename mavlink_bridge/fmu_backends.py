@@ -19,7 +19,7 @@ from tedhr_fmu.controllers import NAMES
 from tedhr_fmu.dynamics import pack_constants, saturate
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, VehicleParams, WindParams
 from tedhr_fmu.references import RefSample
-from tedhr_fmu.sensors import Measurement, _as_measurement
+from tedhr_fmu.sensors import Measurement, measurement_of
 from tedhr_fmu.signals import CONTROLLER_INPUTS, INPUT, MEASUREMENT, STATE, WIND
 
 
@@ -58,7 +58,7 @@ class FmuWorld(FmuPlantSide):
         h = max(t - self.t_sens, 0.0)
         m = self._x_sens(self.t_sens, h, sample)
         self.t_sens += h
-        return _as_measurement(m)
+        return measurement_of(m)
 
     def set_wind(self, wind: WindParams) -> None:
         """Restart the wind FMU with new parameters at the time it has reached; on failure it is
@@ -118,8 +118,7 @@ class FmuController:
         self._start(0.0)
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
-        u = self._io[self._kind](t, 1.0 / self.rate, np.concatenate([meas.p, meas.v, meas.euler, meas.q, meas.omega,
-                                                                      *ref]))
+        u = self._io[self._kind](t, 1.0 / self.rate, np.concatenate([*meas, *ref]))
         self._t = t + 1.0 / self.rate
         return u
 

@@ -37,9 +37,9 @@ from typing import Callable
 
 import numpy as np
 
-from tedhr_fmu.references import SCHEDULES, _split
+from tedhr_fmu.references import SCHEDULES, ref_sample_of
 from tedhr_fmu.scenarios import Scenario
-from tedhr_fmu.sensors import _as_measurement
+from tedhr_fmu.sensors import measurement_of
 from tedhr_fmu.signals import INPUT, MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, STATE, WIND
 from tedhr_fmu.timeline import FlightResult, fly
 
@@ -450,7 +450,7 @@ class FmuControlSide:
         self.t_prev = t
         if self.external is None:
             return self.u, self.meas, self.r
-        u = np.asarray(self.external.step(t, _as_measurement(self.meas), _split(self.r)), dtype=float)
+        u = np.asarray(self.external.step(t, measurement_of(self.meas), ref_sample_of(self.r)), dtype=float)
         return u, self.meas, self.r
 
 

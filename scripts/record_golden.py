@@ -37,11 +37,12 @@ def series_digest(table: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(table, dtype="<f8").tobytes()).hexdigest()
 
 
-def golden_flight(config: str, profile: str, backend: str = "core") -> dict:
-    """One seeded 60 s flight: its KPIs (floats as their exact repr survive JSON) and series digest."""
+def golden_flight(config: str, profile: str, backend: str = "core", progress=None) -> dict:
+    """One seeded 60 s flight: its KPIs (floats as their exact repr survive JSON) and series digest.
+    In process, without ``progress`` the flight is one compiled call; with it, on the timeline's driver."""
     c = parse_config(config)
     sc = apply_overrides(load_scenario(c.scenario, load_profile(profile)), seed=SEED)
-    r = fly(c.controller, sc, backend)
+    r = fly(c.controller, sc, backend, progress)
     table = r.table()
     return {"kpis": r.kpis.to_dict(), "rows": int(table.shape[0]), "columns_sha256":
             hashlib.sha256("\n".join(r.column_names()).encode()).hexdigest(), "series_sha256": series_digest(table)}

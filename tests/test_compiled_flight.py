@@ -1,6 +1,7 @@
 """The whole flight as one compiled call (tedhr_fmu.compiled_flight): the golden flights of
 tests/fixtures/golden_flights.json (recorded from ``loop.simulate`` before the core was compiled)
-bit for bit, on both profiles, and the loop's result for flights it does not pin."""
+bit for bit, on both profiles, and the timeline driver's result (``loop.simulate(..., compiled=False)``)
+for flights it does not pin."""
 
 from __future__ import annotations
 
@@ -49,9 +50,33 @@ def test_diverging_flight_stops_where_the_loop_stops():
     kw = dict(wind=WindParams(w20=10.0, gust_amplitude=(2.0, 2.0, 1.0), gust_start=8.0, seed=4),
               timing=TimingParams(duration=20.0, delay=0.013), kpi=KpiParams(diverge_distance=0.01))
     a = simulate_compiled(make_controller("fc"), make_reference("steps"), **kw)
-    b = simulate(make_controller("fc"), make_reference("steps"), **kw)
+    b = simulate(make_controller("fc"), make_reference("steps"), compiled=False, **kw)
     assert b.kpis.diverged and b.kpis.samples > 100 and a.kpis == b.kpis
     assert np.array_equal(a.table().view(np.uint64), b.table().view(np.uint64))
+
+
+def test_simulate_flies_compiled_where_it_can():
+    """No callbacks and a core controller: one compiled call; a callback: the driver (same result)."""
+    import tedhr_fmu.compiled_flight as cf
+    calls = []
+    real = cf.fly_compiled
+
+    def spy(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    cf.fly_compiled = spy
+    try:
+        kw = dict(timing=TimingParams(duration=2.0))
+        a = simulate(make_controller("hc"), make_reference("steps"), **kw)
+        assert calls == [1]
+        seconds = []
+        b = simulate(make_controller("hc"), make_reference("steps"), progress=seconds.append, **kw)
+        assert calls == [1] and len(seconds) == 2 and a.kpis == b.kpis
+    finally:
+        cf.fly_compiled = real
+    with pytest.raises(ValueError, match="compiled=False"):
+        simulate(make_controller("hc"), make_reference("steps"), progress=print, compiled=True, **kw)
 
 
 def test_other_controllers_are_refused_with_the_way_out():
@@ -74,5 +99,5 @@ def test_kpis_only_flight_from_a_given_state():
     kw = dict(wind=WindParams(w20=10.0, seed=2), timing=TimingParams(duration=5.0, delay=0.02),
               x0=initial_state(p=(0.2, -0.1, 0.5)), record=False)
     a = simulate_compiled(make_controller("hcplus"), make_reference("ramps"), **kw)
-    b = simulate(make_controller("hcplus"), make_reference("ramps"), **kw)
+    b = simulate(make_controller("hcplus"), make_reference("ramps"), compiled=False, **kw)
     assert a.kpis == b.kpis and a.kpis.samples == 500 and a.series == {} == b.series

@@ -23,7 +23,18 @@ FIXTURE = json.loads(golden.FIXTURE.read_text())
 @pytest.mark.parametrize("profile", golden.PROFILES)
 @pytest.mark.parametrize("config", golden.CONFIGS)
 def test_in_process_flight_is_the_golden_one(config, profile):
+    """In process, the whole flight one compiled call (what a campaign with --backend core flies)."""
     assert golden.golden_flight(config, profile, "core") == FIXTURE["flights"][profile][config]
+
+
+@pytest.mark.parametrize("profile", golden.PROFILES)
+@pytest.mark.parametrize("config", golden.CONFIGS)
+def test_driver_flight_is_the_golden_one(config, profile):
+    """In process on the timeline's driver (a progress callback keeps the flight out of the one compiled
+    call): the compiled sides step by step from Python."""
+    seconds = []
+    assert golden.golden_flight(config, profile, "core", seconds.append) == FIXTURE["flights"][profile][config]
+    assert len(seconds) == 60 and seconds[0] == 0.0
 
 
 @pytest.mark.parametrize("config", golden.CONFIGS)

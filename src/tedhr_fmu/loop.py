@@ -2,9 +2,13 @@
 one timeline (:mod:`tedhr_fmu.timeline`, docs/design.md §5).
 
 :class:`CorePlant` is the world: the rigid body (eq:dyn) with rotor saturation and the wind field,
-sampled at the start of each plant interval with the state there and held over it.
-:class:`CoreControl` is the flight software: the sensors' noise on the delayed state, the
-reference at t_k, and the controller. :func:`simulate` flies them.
+sampled at the start of each plant interval with the state there and held over it; one compiled
+call per interval (:func:`tedhr_fmu.sides.plant_side_into`). :class:`CoreControl` is the flight
+software: the sensors' noise on the delayed state, the reference at t_k and the controller; one
+compiled call per control instant for the core controllers (:func:`tedhr_fmu.sides.control_side_hc_into`,
+``control_side_fc_into``), the controller's ``step`` for any other. :func:`simulate` flies them,
+on the timeline's driver, or as one compiled call (:mod:`tedhr_fmu.compiled_flight`) where the
+flight needs no Python inside it; both give the same results bit for bit.
 """
 
 from __future__ import annotations
@@ -14,17 +18,21 @@ from typing import Callable
 import numpy as np
 
 from .controllers.base import Controller
-from .dynamics import Plant
+from .controllers.fc import FlatnessController
+from .controllers.hc import HierarchicalController
+from .dynamics import RK4_WORK, Plant
 from .params import KpiParams, SensorParams, TimingParams, VehicleParams, WindParams
-from .references import Reference, _split
-from .sensors import Sensors, _as_measurement
-from .signals import MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, SERIES, STATE
+from .references import REF_WORK, Reference, ref_sample_of
+from .sensors import Sensors, measurement_of
+from .sides import NEED_SENSOR_NOISE, NEED_WIND_NOISE, control_side_fc_into, control_side_hc_into, plant_side_into
+from .signals import MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, STATE
 from .timeline import CONTROL, SAMPLE, FlightResult, event_schedule, fly
 from .wind import WindField
 
 _N_OUT = PLANT_OUTPUTS.size
-_W, _RHO = PLANT_SIDE["wind"], PLANT_SIDE["rho"].start
+_WIND = slice(PLANT_SIDE["wind"].start, PLANT_SIDE["rho"].stop)  # [wind, rho]: what plant_side_into writes
 _P, _V, _Q, _OMEGA = (STATE[n] for n in ("p", "v", "q", "omega"))
+_NO_FORCE = np.zeros(3)
 
 
 class CorePlant:
@@ -39,27 +47,37 @@ class CorePlant:
         self.wind = WindField(wind)
         self.disturbance = disturbance
         self.y = np.empty(PLANT_SIDE.size)
-        self._u0 = np.zeros(6)
-
-    def _outputs(self, u: np.ndarray, w: np.ndarray, rho: float) -> np.ndarray:
-        y = self.y
-        self.plant.outputs(u, w, rho, y[:_N_OUT])
-        y[_W] = w
-        y[_RHO] = rho
-        return y
+        self._out, self._wind_rho = self.y[:_N_OUT], self.y[_WIND]
+        self._work = np.empty(RK4_WORK)
 
     def start(self) -> np.ndarray:
         self.plant.reset()
         self.wind.reset()
         w, rho = self.wind.sample(0.0, self.plant.p, self.plant.v)
-        return self._outputs(self._u0, w, rho)
+        self.plant.outputs(np.zeros(6), w, rho, self._out)
+        self._wind_rho[:3] = w
+        self._wind_rho[3] = rho
+        return self.y
 
     def advance(self, t0: float, t1: float, u: np.ndarray) -> np.ndarray:
-        plant = self.plant
-        w, rho = self.wind.sample(t0, plant.p, plant.v)
-        f_ext = None if self.disturbance is None else self.disturbance(t0)
-        plant.advance(t1 - t0, u, w, rho, f_ext)
-        return self._outputs(u, w, rho)
+        f_ext = _NO_FORCE if self.disturbance is None else _force(self.disturbance(t0))
+        plant, wf = self.plant, self.wind
+        for _ in range(2):  # a used-up block of turbulence normals: the next one, and again
+            tb = wf.turbulence
+            code = plant_side_into(t0, t1, u, plant.x, plant.consts, plant.max_step, f_ext, wf.state, tb.turb,
+                                   tb.noise, wf.packed, self._work, self._wind_rho, self._out)
+            if code != NEED_WIND_NOISE:
+                break
+            tb.refill()
+        wf.check(code, t0, plant.x[_P])
+        return self.y
+
+
+def _force(f) -> np.ndarray:
+    f = np.asarray(f, dtype=float)
+    if f.shape != (3,) or not np.all(np.isfinite(f)):
+        raise ValueError(f"disturbance must give 3 finite components [N], got {f.tolist()}")
+    return f
 
 
 class CoreControl:
@@ -69,18 +87,39 @@ class CoreControl:
         self.controller = controller
         self.reference = reference
         self.sensors = Sensors(sensors)
+        self.kind = ("hc" if isinstance(controller, HierarchicalController) else
+                     "fc" if isinstance(controller, FlatnessController) else None)
         self.m = np.empty(MEASUREMENT.size)
-        self._meas = _as_measurement(self.m)  # views: rewritten in place every step
+        self.r = np.empty(REFERENCE.size)
+        self.u = np.empty(6)
+        self._f_delta = np.empty(3)
+        self._work = np.empty(REF_WORK)
+        self._meas, self._ref = measurement_of(self.m), ref_sample_of(self.r)  # views, rewritten in place
 
     def start(self) -> None:
         self.sensors.reset()
         self.controller.reset()
+        # the arrays the compiled step takes (a reset may give the controller new ones)
+        self.ref_args = self.reference.kernel_args()
+        self.ctrl_args = self.controller.kernel_args() if self.kind is not None else ()
 
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        self.sensors.measure_into(sample[_P], sample[_V], sample[_Q], sample[_OMEGA], self.m)
-        r = self.reference.sample_vector(t)
-        u = np.asarray(self.controller.step(t, self._meas, _split(r)), dtype=float)
-        return u, self.m, r
+        if self.kind is None:
+            self.sensors.measure_into(sample[_P], sample[_V], sample[_Q], sample[_OMEGA], self.m)
+            self.r[:] = self.reference.sample_vector(t)
+            return np.asarray(self.controller.step(t, self._meas, self._ref), dtype=float), self.m, self.r
+        s = self.sensors
+        for _ in range(2):  # a used-up block of sensor noise: the next one, and again
+            if self.kind == "hc":
+                code = control_side_hc_into(t, sample, s.noise, s.k, s.params.enabled, *self.ref_args,
+                                            *self.ctrl_args, self.m, self.r, self.u, self._f_delta, self._work)
+            else:
+                code = control_side_fc_into(t, sample, s.noise, s.k, s.params.enabled, *self.ref_args,
+                                            *self.ctrl_args, self.m, self.r, self.u, self._work)
+            if code != NEED_SENSOR_NOISE:
+                break
+            s.refill()
+        return self.u, self.m, self.r
 
 
 def simulate(controller: Controller, reference: Reference, vehicle: VehicleParams | None = None,
@@ -88,17 +127,27 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
              timing: TimingParams | None = None, kpi: KpiParams | None = None,
              x0: np.ndarray | None = None, record: bool = True,
              disturbance: Callable[[float], np.ndarray] | None = None,
-             progress: Callable[[float], None] | None = None) -> FlightResult:
+             progress: Callable[[float], None] | None = None, compiled: bool | None = None) -> FlightResult:
     """Fly one run in process; stops early when the run diverges (docs/design.md §8).
 
     ``disturbance(t)`` is an optional external world force [N], held over each plant interval;
-    ``progress(fraction)`` is called once per simulated second.
+    ``progress(fraction)`` is called once per simulated second. ``compiled``: the whole flight as
+    one compiled call (the default where it can: a core controller, no callbacks), or on the
+    timeline's driver (False); the results are the same bit for bit.
     """
     vehicle = vehicle or VehicleParams()
     timing = timing or TimingParams()
     kpi = kpi or KpiParams()
     plant = CorePlant(vehicle, wind or WindParams(), timing.max_step, x0, disturbance)
     control = CoreControl(controller, reference, sensors or SensorParams())
+    can = control.kind is not None and disturbance is None and progress is None
+    if compiled and not can:
+        raise ValueError("a compiled flight flies the core controllers (make_controller: fc, hc, hcplus) without "
+                         "disturbance or progress callbacks; use compiled=False for this one")
+    if can if compiled is None else compiled:
+        from .compiled_flight import fly_compiled
+        return fly_compiled(plant, control, timing.rate, timing.delay, timing.duration, vehicle.spin_max,
+                            kpi.diverge_distance, record)
     return fly(plant, control, timing.rate, timing.delay, timing.duration, vehicle.spin_max,
                kpi.diverge_distance, record, progress)
 

@@ -17,6 +17,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from ._jit import jit
+from .signals import REFERENCE
 from .rotations import euler_rate_matrix_dot_into, euler_rate_matrix_into, euler_to_quat_into
 
 
@@ -184,8 +185,12 @@ def reference_sample_into(t: float, shape: np.ndarray, coef: np.ndarray, times: 
     compose_into(out, work)
 
 
-def _split(o: np.ndarray) -> RefSample:
-    return RefSample(o[0:3], o[3:6], o[6:9], o[9:12], o[12:15], o[15:18], o[18:21], o[21:25], o[25:28], o[28:31])
+def ref_sample_of(o: np.ndarray) -> RefSample:
+    """The fields of a reference vector (:data:`tedhr_fmu.signals.REFERENCE`) as views."""
+    return RefSample._make(map(o.__getitem__, _REF_SLICES))
+
+
+_REF_SLICES = tuple(REFERENCE.slices.values())
 
 
 def reference_sample(p, v, a, j, euler, euler_dot, euler_ddot) -> RefSample:
@@ -193,7 +198,7 @@ def reference_sample(p, v, a, j, euler, euler_dot, euler_ddot) -> RefSample:
     (q_r and the body-rate reference follow as in :class:`Reference`)."""
     pos = np.array([p, v, a, j], dtype=float)
     att = np.array([euler, euler_dot, euler_ddot], dtype=float)
-    return _split(_compose(pos, att))
+    return ref_sample_of(_compose(pos, att))
 
 
 def poly7_coefficients(start: np.ndarray, end: np.ndarray, T: float) -> np.ndarray:
@@ -279,7 +284,7 @@ class Reference:
         object.__setattr__(self, "shape", np.array([pos.radius, pos.height, pos.period, pos.t_takeoff], float))
 
     def sample(self, t: float) -> RefSample:
-        return _split(self.sample_vector(t))
+        return ref_sample_of(self.sample_vector(t))
 
     def sample_vector(self, t: float) -> np.ndarray:
         """The sample as one (31,) vector in :class:`RefSample` field order

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._jit import jit
+from .signals import MEASUREMENT
 from .params import SensorParams
 from .rotations import euler_to_quat_into, quat_to_euler_into
 
@@ -20,15 +21,17 @@ MEASUREMENT_OUTPUTS = ("p_m", "v_m", "euler_m", "q_m", "omega_m")
 
 
 _NO_NOISE = np.zeros(12)
+_MEASURED = tuple(MEASUREMENT.slices.values())
 
 
 class Measurement(NamedTuple):
-    """Measured state under the plant's names; what the controllers read."""
+    """Measured state under the plant's names; what the controllers read. The fields are in the
+    order of :data:`tedhr_fmu.signals.MEASUREMENT` (the sensors' vector)."""
 
     p: np.ndarray
     v: np.ndarray
-    q: np.ndarray
     euler: np.ndarray
+    q: np.ndarray
     omega: np.ndarray
 
 
@@ -71,8 +74,9 @@ def sensors_measure_into(p: np.ndarray, v: np.ndarray, q: np.ndarray, omega: np.
 
 
 
-def _as_measurement(m: np.ndarray) -> Measurement:
-    return Measurement(m[0:3], m[3:6], m[9:13], m[6:9], m[13:16])
+def measurement_of(m: np.ndarray) -> Measurement:
+    """The fields of a measurement vector (:data:`tedhr_fmu.signals.MEASUREMENT`) as views."""
+    return Measurement._make(map(m.__getitem__, _MEASURED))
 
 
 def _vec(a) -> np.ndarray:
@@ -83,7 +87,7 @@ def exact_measurement(p, v, q, omega) -> Measurement:
     """The noiseless measurement of a true state (new arrays: it never aliases its inputs)."""
     m = np.empty(16)
     measurement_vector(_vec(p), _vec(v), _vec(q), _vec(omega), _NO_NOISE, False, m)
-    return _as_measurement(m)
+    return measurement_of(m)
 
 
 class Sensors:
@@ -118,7 +122,7 @@ class Sensors:
         """One measurement (one noise draw when enabled), in new arrays."""
         m = np.empty(16)
         self.measure_into(_vec(p), _vec(v), _vec(q), _vec(omega), m)
-        return _as_measurement(m)
+        return measurement_of(m)
 
     def measure_into(self, p: np.ndarray, v: np.ndarray, q: np.ndarray, omega: np.ndarray, out: np.ndarray,
                      draw: bool = True) -> None:

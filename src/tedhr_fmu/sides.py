@@ -36,9 +36,13 @@ from .dynamics import plant_outputs, rk4_advance_into, saturate_into
 from .kpis import kpi_add_into
 from .references import reference_sample_into
 from .sensors import sensors_measure_into
+from .signals import MEASUREMENT, PLANT_OUTPUTS, REFERENCE, SERIES, STATE, WIND, Layout
 from .wind import WIND_ALTITUDE, WIND_BACKWARDS, WIND_NEED_NOISE, WIND_OK, wind_sample_into
 
 NEED_WIND_NOISE = WIND_NEED_NOISE
+_NX, _N_OUT, _N_MEAS, _N_REF = STATE.size, PLANT_OUTPUTS.size, MEASUREMENT.size, REFERENCE.size
+(_X_P0, _X_P1), (_X_Q0, _X_Q1) = ((STATE[n].start, STATE[n].stop) for n in ("p", "q"))
+(_R_P0, _R_P1), (_R_Q0, _R_Q1) = ((REFERENCE[n].start, REFERENCE[n].stop) for n in ("p_r", "q_r"))
 NEED_SENSOR_NOISE = 4
 __all__ = ["plant_side_into", "control_side_hc_into", "control_side_fc_into", "fly_into", "series_row_into",
            "NEED_WIND_NOISE",
@@ -122,16 +126,16 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
     code 0, or a code of :func:`plant_side_into` / NEED_SENSOR_NOISE at which the flight stopped."""
     eps = 1e-12
     x = x0.copy()
-    buf = np.empty((n, 13))
+    buf = np.empty((n, _NX))
     sampled = np.zeros(n, dtype=np.bool_)
     u = np.zeros(6)
     u_app = np.empty(6)
     f_ext = np.zeros(3)
     f_delta = np.zeros(3)
     wind = np.empty(4)
-    out = np.empty(25)
-    meas = np.empty(16)
-    ref = np.empty(31)
+    out = np.empty(_N_OUT)
+    meas = np.empty(_N_MEAS)
+    ref = np.empty(_N_REF)
     work = np.empty(6 * 13 + 9)
     rwork = np.empty(24)
     code = wind_sample_into(w_state, w_turb, w_noise, w_params, 0.0, x[0:3], x[3:6], wind)
@@ -173,8 +177,8 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
                 u_app[i] = u[i]
         last = k
         if record:
-            series_row_into(rec[k], t_k, x, out, ref, u, u_app, wind, meas)
-        if kpi_add_into(acc, t_k, x[0:3], ref[0:3], x[6:10], ref[21:25], u, u_app, spin_max,
+            series_row_into(rec[k], t_k, out, ref, u, u_app, wind, meas)
+        if kpi_add_into(acc, t_k, x[_X_P0:_X_P1], ref[_R_P0:_R_P1], x[_X_Q0:_X_Q1], ref[_R_Q0:_R_Q1], u, u_app, spin_max,
                         diverge_distance) or not finite:
             stopped = True
             break
@@ -188,30 +192,37 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
     return last, 0
 
 
+# where each recorded column (signals.SERIES) comes from: (column, offset, size) in the plant outputs,
+# the reference, the measurement and [wind, rho]; numba reads these tuples as constants
+def _row(layout: Layout, names: tuple[str, ...]) -> tuple[tuple[int, int, int], ...]:
+    return tuple((SERIES[n].start, layout[n].start, layout[n].stop - layout[n].start) for n in names)
+
+
+_ROW_OUT = _row(PLANT_OUTPUTS, ("p", "v", "q", "euler", "omega", "f_aero"))
+_ROW_REF = _row(REFERENCE, ("p_r", "euler_r", "q_r"))
+_ROW_MEAS = _row(MEASUREMENT, ("p_m", "v_m", "euler_m", "omega_m"))
+_ROW_WIND = _row(WIND, ("wind", "rho"))
+_C_T, _C_U, _C_U_APPLIED = SERIES["t"].start, SERIES["u"].start, SERIES["u_applied"].start
+
+
 @jit
-def series_row_into(r: np.ndarray, t: float, x: np.ndarray, out: np.ndarray, ref: np.ndarray, u: np.ndarray,
-                u_app: np.ndarray, wind: np.ndarray, meas: np.ndarray) -> None:
-    """One row in loop.SERIES_COLUMNS order: t, p, v, q, euler, omega, p_r, euler_r, q_r, u, u_applied,
-    wind, rho, f_aero, p_m, v_m, euler_m, omega_m (59 values)."""
-    r[0] = t
-    for i in range(10):
-        r[1 + i] = x[i]
-    for i in range(3):
-        r[11 + i] = out[13 + i]
-        r[14 + i] = x[10 + i]
-        r[17 + i] = ref[i]
-        r[20 + i] = ref[12 + i]
-    for i in range(4):
-        r[23 + i] = ref[21 + i]
+def series_row_into(r: np.ndarray, t: float, out: np.ndarray, ref: np.ndarray, u: np.ndarray,
+                    u_app: np.ndarray, wind: np.ndarray, meas: np.ndarray) -> None:
+    """One row of the recorded series (:data:`tedhr_fmu.signals.SERIES`) at t_k: the plant outputs
+    ``out``, the reference, the input commanded and applied, [wind, rho] and the measurement."""
+    r[_C_T] = t
+    for c, o, w in _ROW_OUT:
+        for i in range(w):
+            r[c + i] = out[o + i]
+    for c, o, w in _ROW_REF:
+        for i in range(w):
+            r[c + i] = ref[o + i]
+    for c, o, w in _ROW_MEAS:
+        for i in range(w):
+            r[c + i] = meas[o + i]
+    for c, o, w in _ROW_WIND:
+        for i in range(w):
+            r[c + i] = wind[o + i]
     for i in range(6):
-        r[27 + i] = u[i]
-        r[33 + i] = u_app[i]
-    for i in range(3):
-        r[39 + i] = wind[i]
-    r[42] = wind[3]
-    for i in range(3):
-        r[43 + i] = out[16 + i]
-        r[46 + i] = meas[i]
-        r[49 + i] = meas[3 + i]
-        r[52 + i] = meas[6 + i]
-        r[55 + i] = meas[13 + i]
+        r[_C_U + i] = u[i]
+        r[_C_U_APPLIED + i] = u_app[i]

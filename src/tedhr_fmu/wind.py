@@ -321,11 +321,16 @@ class WindField:
         if code == WIND_NEED_NOISE:
             tb.refill()
             code = wind_sample_into(self.state, tb.turb, tb.noise, self.packed, t, p, v, out)
+        self.check(code, t, p)
+        return out[:3], float(out[3])
+
+    def check(self, code: int, t: float, p: np.ndarray) -> None:
+        """Raise the error a return code of :func:`wind_sample_into` at (t, p) stands for (none for
+        WIND_OK)."""
         if code == WIND_BACKWARDS:
             raise ValueError(f"wind sampled backwards in time: t = {t} after {self._t}")
         if code == WIND_ALTITUDE:
             density(self.params.altitude_home + float(p[2]))  # raises the ValueError naming the altitude
-        return out[:3], float(out[3])
 
     def get_state(self) -> tuple:
         return (self.turbulence.get_state(), self._t, self.last_turbulence)

@@ -22,7 +22,7 @@ from .controllers.fc import FlatnessController
 from .controllers.hc import HierarchicalController
 from .dynamics import RK4_WORK, Plant
 from .params import KpiParams, SensorParams, TimingParams, VehicleParams, WindParams
-from .references import REF_WORK, Reference, ref_sample_of
+from .references import REF_WORK, Reference
 from .sensors import Sensors, measurement_of
 from .sides import NEED_SENSOR_NOISE, NEED_WIND_NOISE, control_side_fc_into, control_side_hc_into, plant_side_into
 from .signals import MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, STATE
@@ -33,6 +33,7 @@ _N_OUT = PLANT_OUTPUTS.size
 _WIND = slice(PLANT_SIDE["wind"].start, PLANT_SIDE["rho"].stop)  # [wind, rho]: what plant_side_into writes
 _P, _V, _Q, _OMEGA = (STATE[n] for n in ("p", "v", "q", "omega"))
 _NO_FORCE = np.zeros(3)
+_REF_SLICES = tuple(REFERENCE.slices.values())
 
 
 class CorePlant:
@@ -87,27 +88,33 @@ class CoreControl:
         self.controller = controller
         self.reference = reference
         self.sensors = Sensors(sensors)
-        self.kind = ("hc" if isinstance(controller, HierarchicalController) else
+        # the compiled step takes a core controller and a core reference; anything with their
+        # interfaces (a HIL client, a test's constant reference) is stepped through its methods
+        self.kind = (None if not isinstance(reference, Reference) else
+                     "hc" if isinstance(controller, HierarchicalController) else
                      "fc" if isinstance(controller, FlatnessController) else None)
         self.m = np.empty(MEASUREMENT.size)
         self.r = np.empty(REFERENCE.size)
         self.u = np.empty(6)
         self._f_delta = np.empty(3)
         self._work = np.empty(REF_WORK)
-        self._meas, self._ref = measurement_of(self.m), ref_sample_of(self.r)  # views, rewritten in place
+        self._meas = measurement_of(self.m)  # views, rewritten in place
 
     def start(self) -> None:
         self.sensors.reset()
         self.controller.reset()
         # the arrays the compiled step takes (a reset may give the controller new ones)
-        self.ref_args = self.reference.kernel_args()
-        self.ctrl_args = self.controller.kernel_args() if self.kind is not None else ()
+        if self.kind is not None:
+            self.ref_args = self.reference.kernel_args()
+            self.ctrl_args = self.controller.kernel_args()
 
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.kind is None:
             self.sensors.measure_into(sample[_P], sample[_V], sample[_Q], sample[_OMEGA], self.m)
-            self.r[:] = self.reference.sample_vector(t)
-            return np.asarray(self.controller.step(t, self._meas, self._ref), dtype=float), self.m, self.r
+            ref = self.reference.sample(t)
+            for sl, value in zip(_REF_SLICES, ref):
+                self.r[sl] = value
+            return np.asarray(self.controller.step(t, self._meas, ref), dtype=float), self.m, self.r
         s = self.sensors
         for _ in range(2):  # a used-up block of sensor noise: the next one, and again
             if self.kind == "hc":

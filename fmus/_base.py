@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import functools
 import inspect
 import json
 import math
@@ -116,7 +117,15 @@ _FIELD_COMMENT = re.compile(r"^\s+(\w+)\s*:[^=#]+=[^#]*#\s*(.+?)\s*$")
 
 
 def field_descriptions(cls: type) -> dict[str, str]:
-    """Descriptions of a params dataclass's fields, from the comments after them in the core source."""
+    """Descriptions of a params dataclass's fields, from the comments after them in the core source.
+
+    Read once per class and process (``inspect.getsource`` parses the whole module: about 8 ms per
+    class, paid by every fmi2Instantiate and fmi2Reset before); a copy, so a caller may change it."""
+    return dict(_field_descriptions(cls))
+
+
+@functools.lru_cache(maxsize=None)
+def _field_descriptions(cls: type) -> dict[str, str]:
     out: dict[str, str] = {}
     try:
         lines = inspect.getsource(cls).splitlines()

@@ -266,6 +266,7 @@ class _ControllerSlave(TedhrSlave):
         self._core["ctrl"] = make_controller(self._controller_name(), vehicle, gains, self.param("rate"))
         self._out["u"][:] = 0.0
         self._u_valid = self._holding = False
+        self._h_checked = math.nan  # the communication step last checked against 1/rate (none yet)
 
     def _indexed(self) -> None:
         # views of the inputs, made once per buffer: the controllers read them and keep none
@@ -273,6 +274,7 @@ class _ControllerSlave(TedhrSlave):
         self._meas = Measurement(i["p"], i["v"], i["q"], i["euler"], i["omega"])
         self._ref = RefSample(i["p_r"], i["v_r"], i["a_r"], i["j_r"], i["euler_r"], i["euler_r_dot"],
                               i["euler_r_ddot"], i["q_r"], i["omega_r"], i["omega_r_dot"])
+        self._u_out = self._out["u"]
 
     QUAT_TOL = 1e-3
     """A quaternion input whose norm is further than this from 1 is not an attitude (e.g. the zeros an
@@ -280,18 +282,22 @@ class _ControllerSlave(TedhrSlave):
 
     def _step(self, t: float, h: float) -> None:
         ctrl = self._core["ctrl"]
-        if h > 0 and abs(h * ctrl.rate - 1.0) > 1e-6:
-            self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / ctrl.rate} s: the "
-                                   "controller's internal states advance by 1/rate per doStep")
+        if h != self._h_checked:  # a master keeps one step: checked when it changes, not every doStep
+            self._h_checked = h
+            if h > 0 and abs(h * ctrl.rate - 1.0) > 1e-6:
+                self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / ctrl.rate} s: the "
+                                       "controller's internal states advance by 1/rate per doStep")
         if not _unit_quaternions(self._meas.q, self._ref.q, self.QUAT_TOL):
             if not self._holding:  # u is set and the message logged once per episode of bad inputs
                 self._hold(t)
             return
         self._holding = False
-        u = np.asarray(ctrl.step(t, self._meas, self._ref), dtype=float)
+        u = ctrl.step(t, self._meas, self._ref)
+        if type(u) is not np.ndarray or u.dtype != np.float64:  # the core's controllers return float64 arrays
+            u = np.asarray(u, dtype=float)
         if not all_finite(u):
             raise FmuError(f"output u = {u.tolist()} is not finite at t = {t}")
-        self._out["u"][:] = u  # held until the next doStep
+        self._u_out[:] = u  # held until the next doStep
         self._u_valid = True
 
     def _hold(self, t: float) -> None:

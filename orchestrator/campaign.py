@@ -72,11 +72,57 @@ def check_counts(runs: int, workers: int | None) -> None:
 
 def fly_one(controller: str, scenario, seed: int, backend: str, fmu_dir: str | None,
             model: VehicleParams | None = None) -> tuple[dict, float]:
-    """Task run on a worker: one seeded flight, its KPIs and its wall time."""
+    """One seeded flight, its KPIs and its wall time."""
     t0 = time.perf_counter()
     result = fly(controller, scenario.with_seed(seed), backend, None, Path(fmu_dir) if fmu_dir else None,
                  model=model)
     return result.kpis.to_dict(), time.perf_counter() - t0
+
+
+CHUNK_MAX = 8
+"""Most flights of one configuration in one Dask task (see :func:`chunk_size`)."""
+
+
+def chunk_size(flights: int, workers: int) -> int:
+    """Flights per task for ``flights`` to fly on ``workers`` workers.
+
+    A task pays the scheduler's round trip and the shipping of its scenario once; its flights share the
+    worker's set-up of the configuration (the FMU system, looked up once). Up to :data:`CHUNK_MAX` = 8
+    flights (about 2 s of a worker's time through the FMUs) amortise that; no more than a quarter of
+    each worker's share, so that two workers still get several tasks each to balance (a worker idles at
+    most one chunk at the end), and a small campaign or sweep keeps one flight per task."""
+    return max(1, min(CHUNK_MAX, flights // (4 * max(1, workers))))
+
+
+def chunks(todo: list[tuple["Flights", int]], size: int) -> list[tuple["Flights", list[int]]]:
+    """``todo`` ((configuration, flight index) pairs, in order) cut into runs of at most ``size`` flights of
+    one configuration each."""
+    out: list[tuple[Flights, list[int]]] = []
+    for g, i in todo:
+        if out and out[-1][0] is g and len(out[-1][1]) < size:
+            out[-1][1].append(i)
+        else:
+            out.append((g, [i]))
+    return out
+
+
+def fly_chunk(name: str, controller: str, scenario, flights: list[tuple[int, int]], backend: str,
+              fmu_dir: str | None, model: VehicleParams | None = None, topic: str | None = None) -> list[tuple]:
+    """Task run on a worker: the seeded flights ``[(index, seed), ...]`` of one configuration, one after
+    the other, as ``[(index, seed, kpis, wall), ...]``. With ``topic``, each flight is also sent to the
+    client as a Dask event as soon as it is flown (:func:`_execute` commits it then: a kill of the
+    campaign loses only the flights in progress, not the rest of their chunks)."""
+    worker = None
+    if topic is not None:
+        from distributed import get_worker
+        worker = get_worker()
+    out = []
+    for i, s in flights:
+        kpis, wall = fly_one(controller, scenario, s, backend, fmu_dir, model)
+        out.append((i, s, kpis, wall))
+        if worker is not None:  # as JSON text: msgpack-safe, and repr floats round-trip exactly
+            worker.log_event(topic, json.dumps([name, i, s, kpis, wall]))
+    return out
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -157,8 +203,13 @@ def _client(workers: int | None, scheduler: str | None):
 
 def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers: int | None = None,
                  scheduler: str | None = None, backend: str = "core", overrides: dict | None = None,
-                 fmu_dir: str | None = None, quiet: bool = False, profile: Profile | None = None) -> dict:
+                 fmu_dir: str | None = None, quiet: bool = False, profile: Profile | None = None,
+                 chunk: int | None = None) -> dict:
+    """Fly what the store in ``out`` lacks of ``runs`` flights per configuration, then write the table;
+    ``chunk``: flights per Dask task (default :func:`chunk_size`; the results do not depend on it)."""
     check_counts(runs, workers)
+    if chunk is not None and chunk < 1:
+        raise CampaignError(f"chunk {chunk}: a task needs at least one flight")
     overrides = overrides or {}
     profile = profile or load_profile()
     scenarios = {c.name: apply_overrides(load_scenario(c.scenario, profile), **overrides) for c in configs}
@@ -169,7 +220,7 @@ def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers
     sweep_temporaries(Path(out))  # half-written tables of a killed campaign
     try:
         fly_missing(store, [Flights(c.name, c.controller, scenarios[c.name], c.name) for c in configs], runs, seed,
-                    backend, profile, fmu_dir, workers, scheduler, quiet)
+                    backend, profile, fmu_dir, workers, scheduler, quiet, chunk=chunk)
         table = {c.name: summarise(store.rows(c.name, runs)) for c in configs}
         out = Path(out)
         atomic_write(out / "table.md", lambda f: f.write(table_markdown(table)))
@@ -183,9 +234,11 @@ def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers
 
 def fly_missing(store: Store, groups: list[Flights], runs: int, seed: int, backend: str, profile: Profile,
                 fmu_dir: str | None, workers: int | None, scheduler: str | None, quiet: bool,
-                label: str = "campaign") -> None:
+                label: str = "campaign", chunk: int | None = None) -> None:
     """Register every configuration (refused if the store holds it with other settings), then fly
-    the flights among the first ``runs`` of each that the store does not hold yet."""
+    the flights among the first ``runs`` of each that the store does not hold yet, in tasks of
+    ``chunk`` flights of one configuration (default :func:`chunk_size`), each flight committed to
+    the store as it arrives."""
     for g in groups:
         fingerprint = {"controller": g.controller, "backend": backend, "version": __version__,
                        "campaign_seed": seed, "scenario": _scenario_dict(g.scenario), "profile": profile.to_dict()}
@@ -196,11 +249,12 @@ def fly_missing(store: Store, groups: list[Flights], runs: int, seed: int, backe
         store.register(g.name, fingerprint)
     todo = [(g, i) for g in groups for i in sorted(set(range(runs)) - store.done(g.name))]
     if todo:
-        _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, label)
+        _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, label, chunk)
 
 
-def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, label) -> None:
-    from dask.distributed import as_completed
+def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, label, chunk=None) -> None:
+    import queue
+    import uuid
     from .worker_plugin import FreeFmusAtClose
     client, cluster = _client(workers, scheduler)
     client.register_plugin(FreeFmusAtClose())
@@ -208,30 +262,58 @@ def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, lab
     left = {}  # flights still to come per configuration: a line when one is complete
     for g, _ in todo:
         left[g.name] = left.get(g.name, 0) + 1
+    n_workers = len(client.scheduler_info().get("workers", {})) or workers or 1
+    size = chunk or chunk_size(len(todo), n_workers)
+    # Results arrive on one queue, from two sources: each flight as its worker sends it (an event of the
+    # topic), and each chunk's whole result when its task ends (the authority: an event may come later
+    # than the task's end, or twice when a chunk is retried after a worker died). A flight is committed
+    # the first time it arrives.
+    arrivals: queue.Queue = queue.Queue()
+    topic = f"tedhr-flights-{uuid.uuid4().hex}"
+    client.subscribe_topic(topic, lambda event: arrivals.put(("flight", json.loads(event[1]))))
+    pending = {(g.name, i) for g, i in todo}
     n_done = 0
+
+    def commit(name: str, i: int, s: int, kpis: dict, wall: float) -> None:
+        nonlocal n_done
+        if (name, i) not in pending:
+            return
+        pending.discard((name, i))
+        store.add(name, i, s, kpis, wall)
+        n_done += 1
+        rate = n_done / max(bar.elapsed(), 1e-9)
+        bar.count(n_done, f"{60 * rate:.1f} flights/min, eta {(len(todo) - n_done) / rate:.0f} s")
+        left[name] -= 1
+        if left[name] == 0:
+            bar.line(f"{name}: complete, {len(store.done(name))} flights stored "
+                     f"({n_done}/{len(todo)} flights of this run after {bar.elapsed():.0f} s)")
+
     try:
-        futures = {}
-        for g, i in todo:
-            s = flight_seed(seed, g.seed_name, i)
-            f = client.submit(fly_one, g.controller, g.scenario, s, backend, fmu_dir, g.model,
-                              key=f"flight-{g.name}-{i}-{s}", pure=False)
-            futures[f] = (g.name, i, s)
-        for f in as_completed(futures):
-            name, i, s = futures[f]
-            kpis, wall = f.result()
-            store.add(name, i, s, kpis, wall)
-            n_done += 1
-            rate = n_done / max(bar.elapsed(), 1e-9)
-            bar.count(n_done, f"{60 * rate:.1f} flights/min, eta {(len(todo) - n_done) / rate:.0f} s")
-            left[name] -= 1
-            if left[name] == 0:
-                bar.line(f"{name}: complete, {len(store.done(name))} flights stored "
-                         f"({n_done}/{len(todo)} flights of this run after {bar.elapsed():.0f} s)")
+        futures = []
+        for g, idx in chunks(todo, size):
+            flights = [(i, flight_seed(seed, g.seed_name, i)) for i in idx]
+            f = client.submit(fly_chunk, g.name, g.controller, g.scenario, flights, backend, fmu_dir, g.model,
+                              topic, key=f"flights-{g.name}-{idx[0]}-{len(idx)}-{flights[0][1]}", pure=False)
+            f.add_done_callback(lambda f, g=g: arrivals.put(("chunk", (g.name, f))))
+            futures.append(f)
+        chunks_left = len(futures)
+        while chunks_left:
+            kind, x = arrivals.get()
+            if kind == "flight":
+                commit(*x)
+                continue
+            name, f = x
+            chunks_left -= 1
+            for i, s, kpis, wall in f.result():  # raises the task's error, if any
+                commit(name, i, s, kpis, wall)
         bar.done(f"{label}: {n_done} flights in {bar.elapsed():.1f} s")
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        try:
+            client.unsubscribe_topic(topic)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -282,4 +364,4 @@ def main(args: argparse.Namespace) -> int:
 
 
 __all__ = ["run_campaign", "flight_seed", "summarise", "main", "add_arguments", "Flights", "fly_missing",
-           "check_counts"]
+           "check_counts", "chunk_size", "chunks", "fly_chunk"]

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.campaign import flight_seed, run_campaign
+from orchestrator.campaign import Flights, chunk_size, chunks, flight_seed, run_campaign
 from orchestrator.configs import parse_config
 
 BIN = Path(sys.executable).parent
@@ -120,6 +120,69 @@ def test_resume_after_sigkill(tmp_path):
     assert len(resumed) == 60 and len({(c, i) for c, i, *_ in resumed}) == 60
     assert resumed == rows(tmp_path / "full")
     assert set(partial) <= set(resumed)  # nothing stored before the kill was changed
+    assert json.loads((killed / "table.json").read_text()) == json.loads((tmp_path / "full" / "table.json").read_text())
+
+
+def test_chunks_give_the_one_by_one_rows(reference_table, tmp_path):
+    """Issue 15: tasks of 3 flights (each configuration of 4 as a chunk of 3 and one of 1) on a real
+    LocalCluster give the rows and the table of one flight per task (the reference: 8 flights on 2
+    workers, chunk_size 1)."""
+    table, ref_out = reference_table
+    assert chunk_size(8, 2) == 1
+    assert run_campaign(CONFIGS, 4, 7, tmp_path, workers=2, overrides=SHORT, quiet=True, chunk=3) == table
+    assert rows(tmp_path) == rows(ref_out)
+
+
+def test_chunks_cut_each_configuration_in_order():
+    from tedhr_fmu.scenarios import Scenario
+    a, b = (Flights(n, "hc", Scenario(), n) for n in ("hc-A", "hc-B"))
+    todo = [(a, i) for i in (0, 1, 2, 3, 5, 8, 9)] + [(b, i) for i in range(3)]
+    got = chunks(todo, 3)
+    assert [(g.name, idx) for g, idx in got] == [("hc-A", [0, 1, 2]), ("hc-A", [3, 5, 8]), ("hc-A", [9]),
+                                                  ("hc-B", [0, 1, 2])]
+    assert [(g, i) for g, idx in chunks(todo, 1) for i in idx] == todo
+    # the default: 8 flights per task for the default campaign on 2 workers, 1 for a small one
+    assert chunk_size(2500, 2) == 8 and chunk_size(60, 2) == 7 and chunk_size(3, 2) == 1
+
+
+_CHUNKED = """
+import sys
+from pathlib import Path
+from orchestrator.campaign import run_campaign
+from orchestrator.configs import parse_config
+run_campaign([parse_config("hc-A")], 12, 5, Path(sys.argv[1]), workers=1, overrides={"duration": 30.0},
+             quiet=True, chunk=int(sys.argv[2]))
+"""
+
+
+def test_kill_mid_chunk_and_resume(tmp_path):
+    """Issue 15: all 12 flights in one task, the campaign killed (SIGKILL) once the store holds a flight:
+    the flights done so far are stored (committed one by one, not at the end of the task), and the
+    rerun completes the table of an uninterrupted campaign of one flight per task."""
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-c", _CHUNKED, str(killed), "12"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and proc.poll() is None:
+            try:
+                if (killed / "store.sqlite").exists() and rows(killed):
+                    break
+            except sqlite3.OperationalError:
+                pass
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    partial = rows(killed)
+    assert 1 <= len(partial) < 12, len(partial)
+    for out, chunk in ((killed, "12"), (tmp_path / "full", "1")):
+        r = subprocess.run([sys.executable, "-c", _CHUNKED, str(out), chunk], capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == 0, r.stderr
+    resumed = rows(killed)
+    assert len(resumed) == 12 and resumed == rows(tmp_path / "full")
+    assert set(partial) <= set(resumed)
     assert json.loads((killed / "table.json").read_text()) == json.loads((tmp_path / "full" / "table.json").read_text())
 
 

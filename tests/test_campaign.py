@@ -39,6 +39,25 @@ def rows(path: Path) -> list[tuple]:
                           "ORDER BY config, idx").fetchall()
 
 
+def kill_when_stored(proc: subprocess.Popen, out: Path, n: int, deadline: float = 180.0) -> None:
+    """SIGKILL the campaign process (its session: the Dask workers too) once its store holds ``n`` flights."""
+    try:
+        end = time.time() + deadline
+        while time.time() < end and proc.poll() is None:
+            try:
+                if (out / "store.sqlite").exists() and len(rows(out)) >= n:
+                    break
+            except sqlite3.OperationalError:  # the store being created
+                pass
+            time.sleep(0.05)
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:  # ended on its own (the assertions that follow say what it stored)
+            pass
+    finally:
+        proc.wait(timeout=30)
+
+
 @pytest.fixture(scope="module")
 def reference_table(tmp_path_factory):
     """4 flights x 2 configurations on an embedded LocalCluster with 2 worker processes."""
@@ -95,21 +114,7 @@ def test_resume_after_sigkill(tmp_path):
     killed = tmp_path / "killed"
     proc = subprocess.Popen([str(BIN / "tedhr"), *args, "--out", str(killed)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        deadline = time.time() + 120
-        n = 0
-        while time.time() < deadline:
-            if (killed / "store.sqlite").exists():
-                try:
-                    n = len(rows(killed))
-                except sqlite3.OperationalError:
-                    n = 0
-                if 3 <= n:
-                    break
-            time.sleep(0.1)
-        os.killpg(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait(timeout=30)
+    kill_when_stored(proc, killed, 3)
     partial = rows(killed)
     assert 3 <= len(partial) < 60, len(partial)
     r = tedhr(*args, "--out", str(killed))
@@ -162,18 +167,7 @@ def test_kill_mid_chunk_and_resume(tmp_path):
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-c", _CHUNKED, str(killed), "12"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        deadline = time.time() + 180
-        while time.time() < deadline and proc.poll() is None:
-            try:
-                if (killed / "store.sqlite").exists() and rows(killed):
-                    break
-            except sqlite3.OperationalError:
-                pass
-            time.sleep(0.05)
-        os.killpg(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait(timeout=30)
+    kill_when_stored(proc, killed, 1)
     partial = rows(killed)
     assert 1 <= len(partial) < 12, len(partial)
     for out, chunk in ((killed, "12"), (tmp_path / "full", "1")):

@@ -1,6 +1,6 @@
 """Campaign throughput with 1 and 2 local Dask workers (60 s flights, scenario A and B).
 
-    python benchmarks/bench_campaign.py [--runs 12] [--backend core|fmu]
+    python benchmarks/bench_campaign.py [--runs 12] [--backend core|fmu] [--chunk N]
 
 Prints the steady flights per minute for each worker count (from campaigns of R and 2R
 flights per configuration, so the one-off start-up cost is measured apart), the speed-up, and
@@ -25,7 +25,11 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=12, help="flights per configuration per measurement")
     ap.add_argument("--backend", default="core", choices=("core", "fmu"))
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="flights per Dask task (default: the campaign's own choice, chunk_size)")
     args = ap.parse_args()
+    if args.chunk is not None and args.chunk < 1:
+        ap.error(f"--chunk {args.chunk}: need at least one flight per task")
     configs = [parse_config("hc-A"), parse_config("fc-B")]
     rates: dict[int, float] = {}
     fixed_cost: dict[int, float] = {}
@@ -38,7 +42,8 @@ def main() -> None:
         for runs in (args.runs, 2 * args.runs):
             with tempfile.TemporaryDirectory() as d:
                 t0 = time.perf_counter()
-                run_campaign(configs, runs, 1, Path(d), workers=workers, backend=args.backend, quiet=True)
+                run_campaign(configs, runs, 1, Path(d), workers=workers, backend=args.backend, quiet=True,
+                             **({} if args.chunk is None else {"chunk": args.chunk}))
                 walls.append(time.perf_counter() - t0)
                 db = sqlite3.connect(Path(d) / "store.sqlite")
                 flight_wall = db.execute("SELECT avg(wall) FROM flights").fetchone()[0]

@@ -106,6 +106,13 @@ def chunks(todo: list[tuple["Flights", int]], size: int) -> list[tuple["Flights"
     return out
 
 
+def _scalar(x):
+    """A numpy scalar in a flight's KPIs as the Python number of the same value (for JSON)."""
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"a flight's KPIs hold a {type(x).__name__}, which cannot be sent to the client")
+
+
 def fly_chunk(name: str, controller: str, scenario, flights: list[tuple[int, int]], backend: str,
               fmu_dir: str | None, model: VehicleParams | None = None, topic: str | None = None) -> list[tuple]:
     """Task run on a worker: the seeded flights ``[(index, seed), ...]`` of one configuration, one after
@@ -121,7 +128,7 @@ def fly_chunk(name: str, controller: str, scenario, flights: list[tuple[int, int
         kpis, wall = fly_one(controller, scenario, s, backend, fmu_dir, model)
         out.append((i, s, kpis, wall))
         if worker is not None:  # as JSON text: msgpack-safe, and repr floats round-trip exactly
-            worker.log_event(topic, json.dumps([name, i, s, kpis, wall]))
+            worker.log_event(topic, json.dumps([name, i, s, kpis, wall], default=_scalar))
     return out
 
 

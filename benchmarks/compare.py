@@ -12,7 +12,8 @@ Benchmarks (``all`` for every one):
 - ``fmu-setup``: a campaign worker's per-flight set-up through the FMUs, measured as a flight of one
   control step (0.01 s): fmi2Reset, parameters and initialisation of the five FMUs, one step;
 - ``campaign-fmu``, ``campaign-core``: a campaign of ``--runs`` flights each of hc-A and fc-B on an
-  embedded LocalCluster of 2 workers, wall time including the cluster's start-up.
+  embedded LocalCluster of 2 workers, wall time including the cluster's start-up, and (in brackets)
+  the mean wall time of one flight in a worker, as the store records it.
 
 The baseline (default: 378302a, the commit issue 15 started from) is exported with ``git archive``
 into a cache folder (``--cache``, reused; nothing is added to the repository) and run with this
@@ -79,8 +80,13 @@ def main():
     configs = [cfg.parse_config("hc-A"), cfg.parse_config("fc-B")]
 
     def campaign(backend, runs):
+        import sqlite3
         with tempfile.TemporaryDirectory() as d:
             camp.run_campaign(configs, runs, 1, Path(d), workers=2, backend=backend, quiet=True)
+            db = sqlite3.connect(Path(d) / "store.sqlite")
+            flight = db.execute("SELECT avg(wall) FROM flights").fetchone()[0]
+            db.close()
+        return {"flight": flight}
 
     benches = {
         "core-flight": (lambda: run.fly("hc", sc, "core"), lambda: run.fly("hc", sc, "core")),
@@ -98,8 +104,11 @@ def main():
             print(json.dumps({"warm": name}), flush=True)
             continue
         w0, c0 = time.perf_counter(), time.thread_time()
-        fn()
-        print(json.dumps({"wall": time.perf_counter() - w0, "cpu": time.thread_time() - c0}), flush=True)
+        more = fn()
+        out = {"wall": time.perf_counter() - w0, "cpu": time.thread_time() - c0}
+        if isinstance(more, dict):
+            out.update(more)
+        print(json.dumps(out), flush=True)
 
 if __name__ == "__main__":
     main()
@@ -206,7 +215,8 @@ def compare(name: str, sides: tuple[Side, Side], pairs: int) -> None:
     base, cur = sides
     campaign = name.startswith("campaign")
     key, scale, unit = ("wall", 1.0, "s") if campaign else ("cpu", 1e3, "ms")
-    print(f"\n{name}: {BENCHES[name]}; {'wall time' if campaign else 'thread CPU (wall in brackets)'}", flush=True)
+    print(f"\n{name}: {BENCHES[name]}; "
+          f"{'wall time' if campaign else 'thread CPU (wall in brackets)'}", flush=True)
     for side in sides:
         side.ask("warm", name)
     got: dict[str, list[dict]] = {base.label: [], cur.label: []}
@@ -215,7 +225,8 @@ def compare(name: str, sides: tuple[Side, Side], pairs: int) -> None:
         for side in order:
             got[side.label].append(side.ask("time", name))
         b, c = got[base.label][-1], got[cur.label][-1]
-        extra = "" if campaign else f" [{b['wall'] * scale:.1f} / {c['wall'] * scale:.1f}]"
+        extra = (f" [a flight in a worker {b['flight']:.3f} / {c['flight']:.3f} s]" if campaign
+                 else f" [{b['wall'] * scale:.1f} / {c['wall'] * scale:.1f}]")
         print(f"  pair {k + 1:2d} ({order[0].label} first): baseline {b[key] * scale:8.1f} {unit}, current "
               f"{c[key] * scale:8.1f} {unit}{extra}, current/baseline {c[key] / b[key]:.2f}", flush=True)
     bs, cs = [m[key] for m in got[base.label]], [m[key] for m in got[cur.label]]

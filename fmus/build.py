@@ -2,12 +2,13 @@
 
 For each slave of :data:`fmus.slaves.SLAVES`:
 
-1. stage a clean copy (``*.py`` only) of the ``tedhr_fmu`` and ``fmus`` packages, a
-   manifest (:data:`fmus.stamp.MANIFEST`: version and content hash of both packages) and a
-   generated entry script ``<Model>_<hash>.py``. The script first checks, with
-   :func:`fmus.stamp.check_loaded`, that the ``tedhr_fmu``/``fmus`` the process imports are
-   the copies this FMU carries (all pythonfmu FMUs share one ``sys.modules``) and refuses to
-   load otherwise: fmi2Instantiate then fails with a log message naming both versions.
+1. stage a clean copy (``*.py`` and ``*.c`` only) of the core ``tedhr_fmu`` and of ``tedhr_fmu.fmus``
+   in the namespace layout the slave's imports need (``tedhr_fmu/`` with ``tedhr_fmu/fmus/`` inside;
+   the orchestrator and the bridge stay out), a manifest (:data:`fmus.stamp.MANIFEST`: version and
+   content hash of both packages) and a generated entry script ``<Model>_<hash>.py``. The script
+   first checks, with :func:`fmus.stamp.check_loaded`, that the ``tedhr_fmu``/``tedhr_fmu.fmus`` the
+   process imports are the copies this FMU carries (all pythonfmu FMUs share one ``sys.modules``) and
+   refuses to load otherwise: fmi2Instantiate then fails with a log message naming both versions.
    The hash in the script's module name keeps two builds of one model apart in one process;
 2. build it with :meth:`pythonfmu.builder.FmuBuilder.build_FMU`, the packages and the
    manifest as project files (they land in ``resources/``), with ``canGetAndSetFMUstate``
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import importlib
 import json
 import shutil
 import sys
@@ -70,7 +72,7 @@ import pathlib as _pathlib
 if not globals().get("_tedhr_checked"):
     import sys as _sys
     _here = _pathlib.Path(__file__).resolve().parent
-    _spec = _util.spec_from_file_location("_tedhr_stamp_{tag}", _here / "fmus" / "stamp.py")
+    _spec = _util.spec_from_file_location("_tedhr_stamp_{tag}", _here / "tedhr_fmu" / "fmus" / "stamp.py")
     _stamp = _util.module_from_spec(_spec)
     _spec.loader.exec_module(_stamp)
     _manifest = _stamp.read_manifest(_here)
@@ -92,13 +94,13 @@ if not globals().get("_tedhr_checked"):
         _problem = _stamp.check_loaded(_manifest)
         if _problem:
             raise ImportError(_problem)
-        from fmus.slaves import {model}  # noqa: E402
+        from tedhr_fmu.fmus.slaves import {model}  # noqa: E402
     finally:
         if _added in _sys.path:  # imported: off sys.path again, not to shadow the host's packages
             _sys.path.remove(_added)
     _tedhr_checked = True
 
-from fmus.slaves import {model}  # noqa: E402
+from tedhr_fmu.fmus.slaves import {model}  # noqa: E402
 '''
 
 
@@ -110,9 +112,8 @@ def _copy_package(src: Path, dst: Path) -> None:
 
 
 def stage(workdir: Path, fmi_binary: str = "") -> dict:
-    """Copy the packages into ``workdir`` and write the manifest; returns it."""
-    import fmus
-    roots = {"tedhr_fmu": Path(tedhr_fmu.__file__).resolve().parent, "fmus": Path(fmus.__file__).resolve().parent}
+    """Copy the packages into ``workdir`` (as below an import root) and write the manifest; returns it."""
+    roots = {name: Path(importlib.import_module(name).__file__).resolve().parent for name in stamp.PACKAGES}
     manifest = {
         "generated_by": "tedhr build-fmus",
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -122,8 +123,9 @@ def stage(workdir: Path, fmi_binary: str = "") -> dict:
         "packages": {},
     }
     for name, root in roots.items():
-        _copy_package(root, workdir / name)
-        manifest["packages"][name] = {"version": tedhr_fmu.__version__, "hash": stamp.package_hash(workdir / name)}
+        _copy_package(root, stamp.package_dir(workdir, name))
+        manifest["packages"][name] = {"version": tedhr_fmu.__version__,
+                                      "hash": stamp.package_hash(stamp.package_dir(workdir, name))}
     (workdir / stamp.MANIFEST).write_text(json.dumps(manifest, indent=2))
     return manifest
 
@@ -186,7 +188,7 @@ def _finish(fmu: Path, binary: Path | None, requires: tuple[str, ...]) -> None:
 def build_one(cls: type, workdir: Path, out: Path, tag: str, binary: Path | None = None) -> Path:
     script = workdir / f"{cls.__name__}_{tag}.py"
     script.write_text(_SCRIPT.format(model=cls.__name__, tag=tag))
-    project = [workdir / "tedhr_fmu", workdir / "fmus", workdir / stamp.MANIFEST]
+    project = [workdir / "tedhr_fmu", workdir / stamp.MANIFEST]  # tedhr_fmu/ holds tedhr_fmu/fmus/
     if (workdir / START_VALUES_FILE).is_file():
         project.append(workdir / START_VALUES_FILE)
     fmu = FmuBuilder.build_FMU(script, dest=out / f"{cls.__name__}.fmu", project_files=project,
@@ -227,7 +229,7 @@ def build_all(out: str | Path | None = None, names: list[str] | None = None, pro
                   "or input ends in fmi2Fatal instead of fmi2Error", file=sys.stderr)
             what = f"pythonfmu {pythonfmu.__version__}"
         manifest = stage(workdir, fmi_binary=what)
-        tag = manifest["packages"]["tedhr_fmu"]["hash"][:6] + manifest["packages"]["fmus"]["hash"][:6]
+        tag = "".join(manifest["packages"][name]["hash"][:6] for name in stamp.PACKAGES)
         if profile is not None:  # the builder instantiates each slave with workdir as its resources
             (workdir / START_VALUES_FILE).write_text(json.dumps(profile_start_values(profile), indent=1))
         return [build_one(cls, workdir, out, tag, binary) for cls in selected]

@@ -1,10 +1,16 @@
 """Content stamp of the Python packages an FMU carries (stdlib only).
 
 All pythonfmu FMUs loaded into one process share one ``sys.modules``: the first copy of
-``tedhr_fmu`` (or of this ``fmus`` package) that gets imported serves every FMU. The build
-writes :data:`MANIFEST` into each FMU's resources with the version and the hash of the
+``tedhr_fmu`` (or of this ``tedhr_fmu.fmus`` package) that gets imported serves every FMU. The
+build writes :data:`MANIFEST` into each FMU's resources with the version and the hash of the
 copies it carries; at load time the slave script recomputes the hash of the copies that
 are actually imported and refuses to run on a mismatch (see ``fmus/build.py``).
+
+An FMU carries the :data:`PACKAGES` in the namespace layout the imports need
+(``resources/tedhr_fmu/`` with ``resources/tedhr_fmu/fmus/`` inside it). The hash of a package
+covers exactly the files that define it: that of ``tedhr_fmu`` (the core) leaves out the
+:data:`SUBPACKAGES`, which an installed wheel places inside its folder and an editable install
+leaves in the repository's own folders, so that an FMU, a wheel and a checkout agree.
 
 This module is loaded by file path from the FMU's resources, so it must not import
 anything outside the standard library.
@@ -18,18 +24,29 @@ import os
 from pathlib import Path
 
 MANIFEST = "tedhr_manifest.json"
-PACKAGES = ("tedhr_fmu", "fmus")
+PACKAGES = ("tedhr_fmu", "tedhr_fmu.fmus")
+"""The packages an FMU carries, by import name; each at :func:`package_dir` of the resources folder."""
+SUBPACKAGES = ("fmus", "orchestrator", "mavlink_bridge")
+"""The subpackages of the ``tedhr_fmu`` namespace installed from folders of their own (pyproject's
+package-dir): never part of the hash of the folder they may sit in."""
 _EXCLUDE_DIRS = {"__pycache__", "build"}
 _cache: dict[str, str] = {}
 
 
+def package_dir(root: str | os.PathLike, name: str) -> Path:
+    """Where the package ``name`` (dotted) sits below an import root: ``tedhr_fmu.fmus`` -> ``root/tedhr_fmu/fmus``."""
+    return Path(root, *name.split("."))
+
+
 def package_files(root: str | os.PathLike) -> list[Path]:
     """The ``*.py`` (and ``*.c``: the FMI binary's source) files of a package directory, sorted,
-    without caches and build output."""
+    without caches, build output and the :data:`SUBPACKAGES` folders directly below it (packages
+    of their own, wherever an installation puts them)."""
     root = Path(root)
     out = []
     for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = sorted(d for d in dirnames if d not in _EXCLUDE_DIRS)
+        top = Path(dirpath) == root
+        dirnames[:] = sorted(d for d in dirnames if d not in _EXCLUDE_DIRS and not (top and d in SUBPACKAGES))
         for name in sorted(filenames):
             if name.endswith((".py", ".c")):
                 out.append(Path(dirpath) / name)
@@ -53,7 +70,7 @@ def read_manifest(resources: str | os.PathLike) -> dict:
 
 
 def check_loaded(manifest: dict) -> str | None:
-    """None when the imported ``tedhr_fmu`` and ``fmus`` match the manifest, else a message."""
+    """None when the imported :data:`PACKAGES` match the manifest, else a message."""
     import importlib
     problems = []
     for name in PACKAGES:
@@ -91,7 +108,7 @@ def cache_root() -> Path | None:
 
 
 def stable_copy(resources: str | os.PathLike, manifest: dict) -> Path | None:
-    """A folder holding this FMU's ``tedhr_fmu`` and ``fmus`` at a path that does not change between
+    """A folder holding this FMU's :data:`PACKAGES` at a path that does not change between
     extractions: ``<cache>/<hash of both>``, copied there once (atomically) from ``resources``.
 
     Why: numba caches compiled kernels next to their source (``__pycache__``). Every host extracts an
@@ -115,16 +132,17 @@ def stable_copy(resources: str | os.PathLike, manifest: dict) -> Path | None:
             tmp = Path(tempfile.mkdtemp(prefix=".part-", dir=root))
             try:
                 for name in PACKAGES:
-                    for f in package_files(Path(resources) / name):
-                        target = tmp / name / f.relative_to(Path(resources) / name)
+                    src = package_dir(resources, name)
+                    for f in package_files(src):
+                        target = package_dir(tmp, name) / f.relative_to(src)
                         target.parent.mkdir(parents=True, exist_ok=True)
                         shutil.copyfile(f, target)
                 os.rename(tmp, dest)  # atomic; fails if another process was first, which is as good
             except OSError:
                 shutil.rmtree(tmp, ignore_errors=True)
         for name in PACKAGES:
-            _cache.pop(str((dest / name).resolve()), None)
-            if package_hash(dest / name) != manifest["packages"][name]["hash"]:
+            _cache.pop(str(package_dir(dest, name).resolve()), None)
+            if package_hash(package_dir(dest, name)) != manifest["packages"][name]["hash"]:
                 return None
         return dest
     except OSError:

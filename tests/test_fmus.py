@@ -151,8 +151,10 @@ def test_validates_and_declares_units(built, model):
         files = set(z.namelist())
         manifest = json.loads(z.read("resources/tedhr_manifest.json"))
         root = ET.fromstring(z.read("modelDescription.xml"))
-    assert "resources/tedhr_fmu/dynamics.py" in files and "resources/fmus/slaves.py" in files
-    assert set(manifest["packages"]) == {"tedhr_fmu", "fmus"}
+    # the namespace layout the slave's imports need; the orchestrator and the bridge stay out
+    assert "resources/tedhr_fmu/dynamics.py" in files and "resources/tedhr_fmu/fmus/slaves.py" in files
+    assert not any(f.startswith(("resources/fmus/", "resources/tedhr_fmu/orchestrator/")) for f in files)
+    assert set(manifest["packages"]) == {"tedhr_fmu", "tedhr_fmu.fmus"}
     mass = [sv for sv in root.iter("ScalarVariable") if sv.get("name") == "mass"]
     if mass:
         assert float(mass[0].find("Real").get("start")) == VehicleParams().mass

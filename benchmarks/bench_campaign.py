@@ -17,8 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from orchestrator.campaign import run_campaign
-from orchestrator.configs import parse_config
+from tedhr_fmu.orchestrator.campaign import run_campaign
+from tedhr_fmu.orchestrator.configs import parse_config
 
 
 def main() -> None:

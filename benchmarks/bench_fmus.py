@@ -104,8 +104,8 @@ def _fmu_round_trip(path: Path, params: dict, n: int) -> float:
 
 
 def _stage_round_trip(path: Path, params: dict, ins: list[str], xin: list[float], n: int) -> float:
-    from orchestrator import program
-    from orchestrator.master import Fmu
+    from tedhr_fmu.orchestrator import program
+    from tedhr_fmu.orchestrator.master import Fmu
     f = Fmu(path, "bench-stage")
     f.start(params)
     ln = f.link(ins, [v.name for v in f.md.modelVariables if v.causality == "output"])
@@ -206,7 +206,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(args.fmus) if args.fmus else Path(tmp)
         if not args.fmus:
-            from fmus.build import build_all
+            from tedhr_fmu.fmus.build import build_all
             build_all(folder)
         if args.start:
             for k, (wall, cpu) in enumerate(host_start(folder, args.start, Path(tmp) / "cache"), 1):

@@ -3,9 +3,9 @@
 Thin adapters over :mod:`tedhr_fmu`: each slave builds core objects from its parameters
 at exitInitializationMode and calls them in doStep; no equation lives here.
 
-- :mod:`fmus.units`   variable names, units and UnitDefinitions (shared by slaves and build)
-- :mod:`fmus.stamp`   content hash of the carried packages (version-mismatch detection)
-- :mod:`fmus._base`   the common slave base: registration, error handling, FMU state
-- :mod:`fmus.slaves`  TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC, TedhrHC
-- :mod:`fmus.build`   ``tedhr build-fmus``: pythonfmu build + modelDescription post-processing
+- :mod:`tedhr_fmu.fmus.units`   variable names, units and UnitDefinitions (shared by slaves and build)
+- :mod:`tedhr_fmu.fmus.stamp`   content hash of the carried packages (version-mismatch detection)
+- :mod:`tedhr_fmu.fmus._base`   the common slave base: registration, error handling, FMU state
+- :mod:`tedhr_fmu.fmus.slaves`  TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC, TedhrHC
+- :mod:`tedhr_fmu.fmus.build`   ``tedhr build-fmus``: pythonfmu build + modelDescription post-processing
 """

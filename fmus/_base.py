@@ -11,7 +11,7 @@ out-of-range parameter, a non-finite input, an unknown scenario number, ...) is 
 with status ``fmi2Error`` and a message that names the variable, then raised as
 :class:`FmuError`, so the FMI call fails instead of the slave running on. Inputs are
 checked when they are set, parameters when the core objects are built. The FMUs' own
-binary (:mod:`fmus.native`) returns ``fmi2Error`` for it and the instance stays valid.
+binary (:mod:`tedhr_fmu.fmus.native`) returns ``fmi2Error`` for it and the instance stays valid.
 
 Fallback binary. pythonfmu 0.7.0's C wrapper (kept where ours cannot be compiled) turns
 any Python exception into ``fmi2Fatal`` and, when it does, releases its references to the
@@ -30,7 +30,7 @@ index; a set takes that path only when every value is finite and within its inpu
 minimum (``_INPUT_MINIMA``), so every other call (a bad value, a parameter, an unknown
 reference) runs pythonfmu's per-variable path with its checks, order and messages.
 ``tests/test_fmu_fast_paths.py`` holds the two paths to the same results. The FMUs' own binary
-(:mod:`fmus.native`) goes one step further: :meth:`TedhrSlave._native_table` gives it the
+(:mod:`tedhr_fmu.fmus.native`) goes one step further: :meth:`TedhrSlave._native_table` gives it the
 buffer's address and the same positions and minima, so fmi2GetReal/fmi2SetReal of Real
 inputs and outputs never enter Python; the buffer is therefore one object for the slave's
 lifetime (:meth:`_index_reals` reuses it, an FMU-state restore copies into it).
@@ -39,7 +39,7 @@ FMU state. ``fmi2GetFMUstate`` returns a data-only copy of everything that evolv
 values, inputs, outputs, the time, the FMI phase, and each core object's evolving state: its
 random generator, noise block, filter and integrator states, via the core's ``get_state``);
 ``fmi2SetFMUstate`` rebuilds the core objects from the parameters and sets those states, so a
-continuation from a restored state is bit-identical. It serialises with :mod:`fmus.fmu_state`
+continuation from a restored state is bit-identical. It serialises with :mod:`tedhr_fmu.fmus.fmu_state`
 (a versioned struct header, a JSON tree and a float64 block), never with pickle: the bytes a host
 passes to fmi2DeSerializeFMUstate are parsed as data and checked (size, version, GUID, model and
 the tree's shape) before anything is restored; bad bytes give fmi2Error and a message.
@@ -340,7 +340,7 @@ class TedhrSlave(Fmi2Slave):
         its own views of them here."""
 
     def _native_table(self) -> tuple[int, int, list[tuple[int, int, float, bool]]]:
-        """For the FMUs' own binary (:mod:`fmus.native`): the address and length of the flat
+        """For the FMUs' own binary (:mod:`tedhr_fmu.fmus.native`): the address and length of the flat
         buffer and, per Real input/output, ``(vr, position, minimum, is_input)``, so that
         fmi2GetReal/fmi2SetReal of those run in C. The C set path takes a list only when every
         value is finite and within its minimum; all else comes here, as with the Python fast path."""
@@ -571,7 +571,7 @@ class TedhrSlave(Fmi2Slave):
                 obj.set_state(states[k])
 
     def _state_tree(self) -> dict[str, Any]:
-        """Everything that evolves, as data (arrays copied): see :mod:`fmus.fmu_state`."""
+        """Everything that evolves, as data (arrays copied): see :mod:`tedhr_fmu.fmus.fmu_state`."""
         return {"params": {k: (list(v) if isinstance(v, list) else v) for k, v in self._params.items()},
                 "inputs": {k: v.copy() for k, v in self._in.items()},
                 "outputs": {k: v.copy() for k, v in self._out.items()},
@@ -623,7 +623,7 @@ class TedhrSlave(Fmi2Slave):
         self._guard(lambda: self._restore(self._check_state(state)))
 
     def _serialize_state(self, state) -> bytes:
-        """fmi2SerializeFMUstate (our binary): the :mod:`fmus.fmu_state` bytes of a state."""
+        """fmi2SerializeFMUstate (our binary): the :mod:`tedhr_fmu.fmus.fmu_state` bytes of a state."""
         return self._guard(lambda: fmu_state.encode(state["data"], state["guid"],
                                                     state["tedhr_fmu_state"]))
 

@@ -1,12 +1,12 @@
 """``tedhr build-fmus``: build the six FMUs with pythonfmu and complete their model descriptions.
 
-For each slave of :data:`fmus.slaves.SLAVES`:
+For each slave of :data:`tedhr_fmu.fmus.slaves.SLAVES`:
 
 1. stage a clean copy (``*.py`` and ``*.c`` only) of the core ``tedhr_fmu`` and of ``tedhr_fmu.fmus``
    in the namespace layout the slave's imports need (``tedhr_fmu/`` with ``tedhr_fmu/fmus/`` inside;
-   the orchestrator and the bridge stay out), a manifest (:data:`fmus.stamp.MANIFEST`: version and
+   the orchestrator and the bridge stay out), a manifest (:data:`tedhr_fmu.fmus.stamp.MANIFEST`: version and
    content hash of both packages) and a generated entry script ``<Model>_<hash>.py``. The script
-   first checks, with :func:`fmus.stamp.check_loaded`, that the ``tedhr_fmu``/``tedhr_fmu.fmus`` the
+   first checks, with :func:`tedhr_fmu.fmus.stamp.check_loaded`, that the ``tedhr_fmu``/``tedhr_fmu.fmus`` the
    process imports are the copies this FMU carries (all pythonfmu FMUs share one ``sys.modules``) and
    refuses to load otherwise: fmi2Instantiate then fails with a log message naming both versions.
    The hash in the script's module name keeps two builds of one model apart in one process;
@@ -14,8 +14,8 @@ For each slave of :data:`fmus.slaves.SLAVES`:
    manifest as project files (they land in ``resources/``), with ``canGetAndSetFMUstate``
    and ``canSerializeFMUstate``;
 3. post-process ``modelDescription.xml``: add ``UnitDefinitions`` and a ``unit`` attribute on
-   every Real variable that has one (:mod:`fmus.units`);
-4. put our FMI binary (:mod:`fmus.native`, compiled once per build) in place of pythonfmu's
+   every Real variable that has one (:mod:`tedhr_fmu.fmus.units`);
+4. put our FMI binary (:mod:`tedhr_fmu.fmus.native`, compiled once per build) in place of pythonfmu's
    generic one, then rezip the FMU. Where it cannot be compiled, pythonfmu's binary stays and
    the build prints why (the manifest's ``fmi_binary`` records which one an FMU has).
 
@@ -151,7 +151,7 @@ def add_units(xml: bytes) -> bytes:
         unit = unit_of(sv.get("name", ""))
         if real is not None and unit is not None:
             if unit not in UNITS:
-                raise KeyError(f"unit {unit!r} of {sv.get('name')} has no definition in fmus.units.UNITS")
+                raise KeyError(f"unit {unit!r} of {sv.get('name')} has no definition in tedhr_fmu.fmus.units.UNITS")
             real.set("unit", unit)
             used.add(unit)
     old = root.find("UnitDefinitions")

@@ -2,7 +2,7 @@
 
 Modes
 -----
-``sitl``: the world (core Plant + WindField, :mod:`mavlink_bridge.backends`) and the
+``sitl``: the world (core Plant + WindField, :mod:`tedhr_fmu.mavlink_bridge.backends`) and the
 controller run here, at ``rate`` Hz (100) in real time scaled by ``speed``. Per step k
 (sim time t_k = k / rate, wall deadline t0 + t_k / speed): serve incoming MAVLink until the
 deadline, then update the flight logic, take the reference, step the controller (motors off

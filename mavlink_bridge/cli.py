@@ -5,7 +5,7 @@
                  [--failsafe-timeout S] [--sysid N] [--noise] [--duration S] [--set NAME=VALUE]...
                  [--listen-any] [--profile NAME|FILE]
 
-Also ``python -m mavlink_bridge ...``.
+Also ``python -m tedhr_fmu.mavlink_bridge ...``.
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _standalone(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mavlink_bridge",
+    parser = argparse.ArgumentParser(prog="python -m tedhr_fmu.mavlink_bridge",
                                      description="TedHR MAVLink 2 bridge (PX4-like hexarotor over UDP)")
     add_arguments(parser)
     return main(parser.parse_args(argv))

@@ -1,7 +1,7 @@
 """Flight logic of the bridge: arming, PX4 modes, take-off, landing, offboard, missions, failsafe.
 
 Everything here is in the project's frames (ENU world, FLU body, SI, rad); the MAVLink side
-(:mod:`mavlink_bridge.bridge`) converts before calling. The references the controllers fly
+(:mod:`tedhr_fmu.mavlink_bridge.bridge`) converts before calling. The references the controllers fly
 come from :class:`tedhr_fmu.shaping.ShapedReference` (core): this module only decides
 which target to join and when.
 

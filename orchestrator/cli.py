@@ -13,36 +13,36 @@ from tedhr_fmu import __version__
 # ``add_arguments(parser)``; modules are imported when the parser is built, their heavy
 # dependencies (pythonfmu, Dask, fmpy) only inside the entry points.
 COMMANDS: tuple[tuple[str, str, str, str, str], ...] = (
-    ("run", "orchestrator.run", "main",
+    ("run", "tedhr_fmu.orchestrator.run", "main",
      "fly configurations and print the KPI table (default: fc-ideal, fc-A, hc-A)",
      "Fly the paper's configurations (default: scenario A with FC-ideal, FC and HC, one seeded run each), "
      "print e_p, e_a, u_n, u_e and divergence, write time series, KPIs and figures to a results folder."),
-    ("campaign", "orchestrator.campaign", "main",
+    ("campaign", "tedhr_fmu.orchestrator.campaign", "main",
      "Monte-Carlo flights on Dask, resumable (default: the paper's table, 500 runs each)",
      "Run N seeded flights per configuration on a Dask cluster (embedded LocalCluster or --scheduler), store "
      "each as it finishes, resume on rerun, and write the paper's table."),
-    ("sweep", "orchestrator.sweep", "main",
+    ("sweep", "tedhr_fmu.orchestrator.sweep", "main",
      "a robustness atlas: parameter sweeps (grids) flown as a campaign",
      "Sweep scenario or profile keys (--param KEY=SPEC, repeat for a grid), fly every cell and controller "
      "--runs times as a resumable campaign, write atlas.json, atlas.csv and heat maps or line plots "
      "(docs/sweeps.md)."),
-    ("feasibility", "orchestrator.feasibility", "main",
+    ("feasibility", "tedhr_fmu.orchestrator.feasibility", "main",
      "the wrench a scenario's reference needs against what the rotors can give, per sample",
      "For every 100 Hz sample of the scenario's reference: the body wrench the flat reference needs "
      "(eq:diff_input) against {[F; M] u : u_min <= u <= u_max}; prints per attitude segment the smallest "
      "margin (the largest scale of the needed wrench about hover that stays feasible; < 1 is infeasible), "
      "the binding rotor and bound, and writes the margin over time."),
-    ("build-fmus", "fmus.build", "run",
+    ("build-fmus", "tedhr_fmu.fmus.build", "run",
      "build the FMUs (pythonfmu, FMI 2.0 co-simulation) into a folder",
      "Build TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC and TedhrHC with pythonfmu, each "
      "carrying the tedhr_fmu package, with SI units declared in the model description."),
-    ("export-ssp", "fmus.ssp", "run",
+    ("export-ssp", "tedhr_fmu.fmus.ssp", "run",
      "write the closed loop as an SSP 1.0 package (SystemStructure.ssd + the FMUs)",
      "Write an SSP 1.0 package with the closed loop of reference, sensors, controller, plant and wind FMUs, "
      "their connectors (types, units), connections, parameter bindings and the default experiment; validated "
      "against the SSP 1.0 schema. The 12 ms feedback delay is not part of SSP 1.0: a plain SSP master "
      "connects the feedback without it."),
-    ("bridge", "mavlink_bridge.cli", "main",
+    ("bridge", "tedhr_fmu.mavlink_bridge.cli", "main",
      "the controller as a PX4-like vehicle over MAVLink 2/UDP (sitl or hil)",
      "Run the TedHR controller as flight software over MAVLink 2 (common dialect): sitl simulates the vehicle "
      "here at 100 Hz in real time (--speed), hil steps the controller in lockstep with HIL_STATE_QUATERNION "

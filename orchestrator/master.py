@@ -12,13 +12,13 @@ and per control instant t_k: sensors (delayed state in, one noise draw), referen
 at t_k), controller (u at t_k). FMI adds no physics: with the same seeds the trajectories
 equal the in-process loop's (tests/test_master.py).
 
-A plant interval and a control instant are each one :class:`~orchestrator.program.Stage`: their
+A plant interval and a control instant are each one :class:`~tedhr_fmu.orchestrator.program.Stage`: their
 fmi2SetReal/fmi2DoStep/fmi2GetReal calls and the copies between the FMUs' buffers run in one
 call of the C kernel (``fmi2_program.c``), or in Python where it cannot be compiled, with the
 same results.
 
 An :class:`FmuSystem` instantiates each FMU once and serves many flights through fmi2Reset.
-Its wiring comes from the SSP (:mod:`fmus.ssp`): the SystemStructure.ssd that ``tedhr export-ssp``
+Its wiring comes from the SSP (:mod:`tedhr_fmu.fmus.ssp`): the SystemStructure.ssd that ``tedhr export-ssp``
 writes for the same FMUs (or a given package) says which input each output feeds, and the
 master checks that it realises every connection of it.
 """
@@ -55,7 +55,7 @@ class FmuMissing(RuntimeError):
 
 
 def default_fmu_dir() -> Path:
-    import fmus
+    from tedhr_fmu import fmus
     return Path(fmus.__file__).resolve().parent / "build"
 
 
@@ -69,7 +69,7 @@ def _expected_variables(model: str) -> tuple:
     """(name, valueReference, causality, variability, type) of every variable the slave class of
     ``model`` in this process declares: what the FMU's modelDescription.xml must say."""
     if model not in _EXPECTED:
-        from fmus import slaves
+        from tedhr_fmu.fmus import slaves
         slave = getattr(slaves, model)(instance_name="check")
         _EXPECTED[model] = tuple((v.name, int(v.value_reference), v.causality.name, v.variability.name,
                                   type(v).__name__) for v in slave.vars.values())
@@ -88,10 +88,10 @@ def fmu_problem(fmu: Path) -> str | None:
     valueReferences, causality, variability, type) are those the slave class declares (a
     description with swapped valueReferences would otherwise run, wrongly), and a binary for
     this platform."""
-    import fmus
+    from tedhr_fmu import fmus
     import tedhr_fmu
-    from fmus import native
-    from fmus.stamp import MANIFEST, package_hash
+    from tedhr_fmu.fmus import native
+    from tedhr_fmu.fmus.stamp import MANIFEST, package_hash
     from xml.etree import ElementTree as ET
     model = fmu.stem
     try:
@@ -142,7 +142,7 @@ def _rebuild(d: Path) -> None:
     import os
     import tempfile
 
-    from fmus.build import build_all
+    from tedhr_fmu.fmus.build import build_all
     d.mkdir(parents=True, exist_ok=True)
     with open(d / ".build.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -268,7 +268,7 @@ class Fmu:
         return Link(self, inputs, outputs)
 
     def stage(self, ops: list, slots: int | None = None) -> Stage:
-        """A :class:`~orchestrator.program.Stage` run by the C kernel cached next to this FMU when it
+        """A :class:`~tedhr_fmu.orchestrator.program.Stage` run by the C kernel cached next to this FMU when it
         compiles, else in Python."""
         return Stage(ops, kernel(self.path.parent)[0], slots)
 
@@ -374,9 +374,9 @@ class FmuSystem:
     def __init__(self, controller: str, fmu_dir: Path | None = None, ssp: Path | None = None,
                  external=None) -> None:
         """``external``: an object with the core controller interface (e.g. a
-        :class:`mavlink_bridge.hil_client.HilController` driving a ``tedhr bridge --mode hil``)
+        :class:`tedhr_fmu.mavlink_bridge.hil_client.HilController` driving a ``tedhr bridge --mode hil``)
         that replaces the controller FMU; it gets the same measurement and reference."""
-        from fmus import ssp as sspmod
+        from tedhr_fmu.fmus import ssp as sspmod
         self.external = external
         d = ensure_fmus(fmu_dir)
         self.controller = controller
@@ -558,7 +558,7 @@ def fly_fmus(controller: str, sc: Scenario, fmu_dir: Path | None = None,
     if system is None:
         external = None
         if hil is not None:
-            from mavlink_bridge.hil_client import HilController
+            from tedhr_fmu.mavlink_bridge.hil_client import HilController
             external = HilController(hil, controller, sc.reference.attitude, rate=sc.timing.rate,
                                      vehicle=sc.vehicle, timeout=5.0)
         system = _SYSTEMS[key] = FmuSystem(controller, fmu_dir, ssp, external)

@@ -204,7 +204,7 @@ def load_kernel(cache_dir: Path) -> tuple[ctypes.CDLL | None, str]:
 
 
 def _compile_into(lib: Path) -> tuple[Path | None, str]:
-    from fmus.native import compile_library
+    from tedhr_fmu.fmus.native import compile_library
     try:
         lib.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix=".kernel-", dir=lib.parent) as tmp:

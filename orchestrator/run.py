@@ -9,7 +9,7 @@ Results folder layout (``--out``, default ``results/<timestamp>``):
     run.json                  the settings of the run: configurations, overrides, CSV file names and
                               every section of every scenario, written last
 The folder is written whole: into a hidden ``.<name>.part-<pid>`` beside it that replaces it
-when complete (:func:`orchestrator.results.staged_folder`), so a reused ``--out`` holds only the
+when complete (:func:`tedhr_fmu.orchestrator.results.staged_folder`), so a reused ``--out`` holds only the
 last run's files and a killed run leaves only that hidden folder, swept by the next run.
 """
 

@@ -3,7 +3,7 @@
 ``--param KEY=SPEC`` (grammar: :mod:`tedhr_fmu.sweepspec`, docs/sweeps.md), repeated for a grid.
 Each grid cell and controller is one configuration of the campaign store
 (``<controller>-<scenario>@<key>=<value>,...``), flown ``--runs`` times by the campaign's own
-machinery (:func:`orchestrator.campaign.fly_missing`): one row per flight, resumable after
+machinery (:func:`tedhr_fmu.orchestrator.campaign.fly_missing`): one row per flight, resumable after
 SIGKILL, the same Dask LocalCluster or ``--scheduler``, the same progress with ETA. The sweep
 spec itself (scenario, axes, controllers, seed, backend, profile) is registered in the store,
 so a changed spec under the same folder is refused; only ``--runs`` may grow.

@@ -77,7 +77,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from orchestrator.scenarios import load_scenario  # noqa: E402
+from tedhr_fmu.orchestrator.scenarios import load_scenario  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402
 from tedhr_fmu.feasibility import analyse  # noqa: E402
 from tedhr_fmu.loop import simulate  # noqa: E402

@@ -21,9 +21,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.configs import parse_config  # noqa: E402
-from orchestrator.run import apply_overrides, fly  # noqa: E402
-from orchestrator.scenarios import load_scenario  # noqa: E402
+from tedhr_fmu.orchestrator.configs import parse_config  # noqa: E402
+from tedhr_fmu.orchestrator.run import apply_overrides, fly  # noqa: E402
+from tedhr_fmu.orchestrator.scenarios import load_scenario  # noqa: E402
 from tedhr_fmu.profiles import load_profile  # noqa: E402
 
 CONFIGS = ("hc-A", "fc-A", "fc-ideal", "hc-B", "fc-B", "hcplus-C")

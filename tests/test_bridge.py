@@ -17,10 +17,10 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import HOME_ALT, Gcs, M, bridge_gcs, free_port, mode_of  # noqa: E402,F401
 
-from mavlink_bridge import flight as fl  # noqa: E402
-from mavlink_bridge.frames import (Home, enu_to_ned, euler_ned, flu_to_frd, ned_to_enu, quat_enu_to_ned,  # noqa: E402
+from tedhr_fmu.mavlink_bridge import flight as fl  # noqa: E402
+from tedhr_fmu.mavlink_bridge.frames import (Home, enu_to_ned, euler_ned, flu_to_frd, ned_to_enu, quat_enu_to_ned,  # noqa: E402
                                    quat_ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu)
-from mavlink_bridge.parameters import ParamStore  # noqa: E402
+from tedhr_fmu.mavlink_bridge.parameters import ParamStore  # noqa: E402
 from tedhr_fmu.params import ParameterError  # noqa: E402
 from tedhr_fmu.rotations import euler_to_quat, quat_to_rotm  # noqa: E402
 from tedhr_fmu.shaping import SmoothTarget  # noqa: E402
@@ -419,7 +419,7 @@ def test_signing(bridge_gcs, tmp_path):
 
 def test_cli_parses_and_runs(tmp_path):
     import argparse
-    from mavlink_bridge import cli
+    from tedhr_fmu.mavlink_bridge import cli
     p = argparse.ArgumentParser()
     cli.add_arguments(p)
     port = free_port()
@@ -436,7 +436,7 @@ def test_sitl_through_fmus(bridge_gcs):
     through fmpy. Take off to 1 m, move 1 m North in offboard, land and disarm."""
     bt, g = bridge_gcs(speed=5.0, backend="fmu")
     g.wait_heartbeat()
-    from mavlink_bridge.fmu_backends import FmuController, FmuWorld
+    from tedhr_fmu.mavlink_bridge.fmu_backends import FmuController, FmuWorld
     assert isinstance(bt.bridge.world, FmuWorld) and isinstance(bt.bridge.controller, FmuController)
     _takeoff(g)
     g.stream = lambda: g.position_target(1.0, 0.0, -1.0)

@@ -18,8 +18,8 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import HOME_ALT, M, bridge_gcs  # noqa: E402,F401 (bridge_gcs: a fixture)
 
-from mavlink_bridge import flight as fl  # noqa: E402
-from mavlink_bridge.frames import Home  # noqa: E402
+from tedhr_fmu.mavlink_bridge import flight as fl  # noqa: E402
+from tedhr_fmu.mavlink_bridge.frames import Home  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -16,8 +16,8 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
-from mavlink_bridge.bridge import Bridge, BridgeConfig  # noqa: E402
-from mavlink_bridge.flight import custom_mode, decode_custom_mode  # noqa: E402
+from tedhr_fmu.mavlink_bridge.bridge import Bridge, BridgeConfig  # noqa: E402
+from tedhr_fmu.mavlink_bridge.flight import custom_mode, decode_custom_mode  # noqa: E402
 
 M = mavutil.mavlink
 HOME_ALT = 488.0

@@ -16,7 +16,7 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import BridgeThread  # noqa: E402
 
-from mavlink_bridge.hil_client import HilController  # noqa: E402
+from tedhr_fmu.mavlink_bridge.hil_client import HilController  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402
 from tedhr_fmu.loop import simulate  # noqa: E402
 from tedhr_fmu.params import TimingParams  # noqa: E402
@@ -86,8 +86,8 @@ def test_hil_actuator_encoding_is_lossless(hil_bridge):
 def test_orchestrator_with_hil_bridge_in_place_of_controller_fmu(hil_bridge):
     """`tedhr run --hil-bridge URL`: the FMU master with the bridge's controller over MAVLink
     matches the master with the controller FMU (tolerances of this file: float32 on the wire)."""
-    from orchestrator.run import apply_overrides, fly
-    from orchestrator.scenarios import load_scenario
+    from tedhr_fmu.orchestrator.run import apply_overrides, fly
+    from tedhr_fmu.orchestrator.scenarios import load_scenario
     sc = apply_overrides(load_scenario("A"), seed=4, duration=6.0)
     r_fmu = fly("hc", sc, "fmu")
     r_hil = fly("hc", sc, "fmu", hil=f"udpout:127.0.0.1:{hil_bridge.port}")

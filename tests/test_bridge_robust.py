@@ -21,11 +21,11 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import HOME_ALT, BridgeThread, Gcs, M, bridge_gcs, free_port  # noqa: E402,F401
 
-from mavlink_bridge import flight as fl  # noqa: E402
-from mavlink_bridge.bridge import Bridge, BridgeConfig  # noqa: E402
-from mavlink_bridge.frames import Home  # noqa: E402
-from mavlink_bridge.link import clamp_fields  # noqa: E402
-from mavlink_bridge.parameters import ParamStore  # noqa: E402
+from tedhr_fmu.mavlink_bridge import flight as fl  # noqa: E402
+from tedhr_fmu.mavlink_bridge.bridge import Bridge, BridgeConfig  # noqa: E402
+from tedhr_fmu.mavlink_bridge.frames import Home  # noqa: E402
+from tedhr_fmu.mavlink_bridge.link import clamp_fields  # noqa: E402
+from tedhr_fmu.mavlink_bridge.parameters import ParamStore  # noqa: E402
 from tedhr_fmu.params import FCGains, HCGains  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
@@ -74,7 +74,7 @@ def test_bridge_refuses_to_start_on_a_params_file_without_a_working_controller(t
     """A file written by an old bridge (FC_R_F = 1e-45): a message naming the file, no traceback."""
     path = tmp_path / "old.json"
     path.write_text(json.dumps({"TEDHR_CTRL": 0, "FC_R_F": 1e-45}))
-    r = subprocess.run([sys.executable, "-m", "mavlink_bridge", "--backend", "inprocess", "--params", str(path),
+    r = subprocess.run([sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--backend", "inprocess", "--params", str(path),
                         "--endpoint", f"udpout:127.0.0.1:{free_port()}", "--duration", "0.1"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr
@@ -85,7 +85,7 @@ def test_bridge_refuses_to_start_on_a_params_file_without_a_working_controller(t
 def test_fmu_controller_is_restarted_with_the_old_gains_when_configure_fails():
     """Before: a failed fmi2ExitInitializationMode left the FC FMU uninitialised; every later
     doStep returned fmi2Error. Now the old configuration is started again."""
-    from mavlink_bridge.fmu_backends import FmuController
+    from tedhr_fmu.mavlink_bridge.fmu_backends import FmuController
     from tedhr_fmu.references import make_reference
     from tedhr_fmu.sensors import exact_measurement
     c = FmuController("fc")
@@ -231,7 +231,7 @@ def test_hil_second_client_cannot_reset_the_lockstep_controller():
     the lockstep controller of the running simulation. Now an udpin endpoint stays with its peer."""
     port = free_port()
     with BridgeThread(mode="hil", endpoints=(f"udpin:127.0.0.1:{port}",)) as bt:
-        from mavlink_bridge.hil_client import HilController
+        from tedhr_fmu.mavlink_bridge.hil_client import HilController
         from tedhr_fmu.references import make_reference
         from tedhr_fmu.sensors import exact_measurement
         ctrl = HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", timeout=5.0)
@@ -310,7 +310,7 @@ def test_param_flood_does_not_stall_the_loop(bridge_gcs, tmp_path):
     on a writer thread: 2,000 accepted sets become at most one write per WRITE_INTERVAL (counted,
     not timed: the machine's load does not enter), none of them in the loop, and the last value
     is the one on disk."""
-    from mavlink_bridge.parameters import WRITE_INTERVAL
+    from tedhr_fmu.mavlink_bridge.parameters import WRITE_INTERVAL
     bt, g = bridge_gcs(speed=1.0)
     t0 = time.monotonic()
     n, steps, _ = _flood(bt, g)
@@ -356,7 +356,7 @@ def test_params_toml_without_tomllib(tmp_path):
     path.write_text("HC_K_PP = 33.0\nTEDHR_CTRL = 0\n")
     code = ("import sys, importlib; real = importlib.import_module('tomllib'); sys.modules['tomli'] = real; "
             "sys.modules['tomllib'] = None; "
-            "from mavlink_bridge.parameters import ParamStore; "
+            "from tedhr_fmu.mavlink_bridge.parameters import ParamStore; "
             f"s = ParamStore({str(path)!r}); print(s.hc_gains().k_pp, s.controller())")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
@@ -366,7 +366,7 @@ def test_params_toml_without_tomllib(tmp_path):
 # ---------------------------------------------------------------- Low: messages
 def test_cli_messages_for_bad_duration_and_endpoint():
     """Before: --duration -1 exited 0 at once; a bad port said "invalid literal for int()"."""
-    base = [sys.executable, "-m", "mavlink_bridge", "--backend", "inprocess"]
+    base = [sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--backend", "inprocess"]
     r = subprocess.run(base + ["--duration", "-1", "--endpoint", f"udpout:127.0.0.1:{free_port()}"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--duration -1" in r.stderr and "positive" in r.stderr
@@ -378,7 +378,7 @@ def test_cli_messages_for_bad_duration_and_endpoint():
 
 def test_hil_client_to_nothing_says_it_waits_and_times_out(capfd):
     """Before: `tedhr run --hil-bridge URL` with no bridge waited 55 s silently."""
-    from mavlink_bridge.hil_client import HilController, HilTimeout
+    from tedhr_fmu.mavlink_bridge.hil_client import HilController, HilTimeout
     t0 = time.monotonic()
     with pytest.raises(HilTimeout, match="no hil bridge answered at udpout:127.0.0.1:.* within 2 s: start"):
         HilController(f"udpout:127.0.0.1:{free_port()}", connect_timeout=2.0)

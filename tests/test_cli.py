@@ -127,7 +127,7 @@ CORE = ["--backend", "core", "--duration", "1", "--no-plots", "--quiet"]
 
 def test_reused_out_holds_only_the_last_run(tmp_path):
     """Before: a reused --out kept the CSVs of the earlier run's other configurations."""
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     out = tmp_path / "o"
     assert main(["run", "--config", "fc-A", *CORE, "--out", str(out)]) == 0
     assert main(["run", "--config", "hc-hover", *CORE, "--out", str(out)]) == 0
@@ -141,7 +141,7 @@ def test_config_with_a_path_writes_only_inside_out(tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     (elsewhere / "s.toml").write_text('[reference]\nattitude = "level"\nradius = 0.0\n')
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     out = tmp_path / "o"
     assert main(["run", "--config", f"hc-{elsewhere / 's.toml'}", *CORE, "--out", str(out)]) == 0
     assert sorted(p.name for p in elsewhere.iterdir()) == ["s.toml"]
@@ -155,7 +155,7 @@ def test_run_json_records_the_whole_scenario(tmp_path):
     """Before: run.json had no [vehicle] (nor anything not listed by hand)."""
     toml = tmp_path / "heavy.toml"
     toml.write_text("[vehicle]\nmass = 3.7\n[timing]\nmax_step = 0.0025\n")
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     out = tmp_path / "o"
     assert main(["run", "--scenario", str(toml), "--controller", "hc", *CORE, "--out", str(out)]) == 0
     sc = json.loads((out / "run.json").read_text())["scenarios"]["hc-heavy"]
@@ -174,7 +174,7 @@ def test_run_json_records_the_whole_scenario(tmp_path):
 ])
 def test_bad_scenario_values_are_messages(tmp_path, capsys, text, words):
     """Before: TypeError tracebacks, or "false" flown as True and true as 1 kg (in process: fast)."""
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     toml = tmp_path / "bad.toml"
     toml.write_text(text)
     assert main(["run", "--scenario", str(toml), "--controller", "hc", *CORE, "--out", str(tmp_path / "x")]) == 2
@@ -186,7 +186,7 @@ def test_bad_scenario_values_are_messages(tmp_path, capsys, text, words):
 
 
 def test_out_that_is_not_a_results_folder(tmp_path, capsys):
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     f = tmp_path / "file"
     f.write_text("x")
     assert main(["run", "--config", "hc-hover", *CORE, "--out", str(f)]) == 2
@@ -201,7 +201,7 @@ def test_out_that_is_not_a_results_folder(tmp_path, capsys):
 
 def test_flight_without_a_step_is_refused_not_nan(tmp_path, capsys):
     """Before: --duration 0.004 (no 100 Hz step) wrote NaN KPIs into kpis.json (not even JSON)."""
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     assert main(["run", "--config", "hc-hover", "--backend", "core", "--duration", "0.004", "--no-plots",
                  "--quiet", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err

@@ -14,8 +14,8 @@ import pytest
 from pythonfmu.fmi2slave import Fmi2Slave
 from pythonfmu.variables import Real
 
-from fmus._base import FmuError
-from fmus.slaves import SLAVES, TedhrPlant
+from tedhr_fmu.fmus._base import FmuError
+from tedhr_fmu.fmus.slaves import SLAVES, TedhrPlant
 
 
 def make(cls):

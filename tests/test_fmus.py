@@ -30,7 +30,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
                        fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2Error)
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from fmus._base import FmuError  # noqa: E402
+from tedhr_fmu.fmus._base import FmuError  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402
 from tedhr_fmu.geometry import hover_input  # noqa: E402
 from tedhr_fmu.params import SensorParams, VehicleParams  # noqa: E402
@@ -47,7 +47,7 @@ DIMENSIONLESS = {"q", "q_r", "q_m", "q_start", "drag_coefficient", "f_min_ratio"
 
 @pytest.fixture(scope="session")
 def built(tmp_path_factory) -> dict[str, Path]:
-    from fmus.build import build_all
+    from tedhr_fmu.fmus.build import build_all
     out = tmp_path_factory.mktemp("fmus")
     paths = build_all(out)
     return {p.stem: p for p in paths}
@@ -437,8 +437,8 @@ def test_fallback_pythonfmu_binary_still_names_the_variable(tmp_path, monkeypatc
     """Where our binary cannot be compiled the build keeps pythonfmu's (TEDHR_FMI_BINARY=pythonfmu
     forces it): its status for a bad value is fmi2Fatal, the message and the host's survival hold."""
     from fmpy.fmi2 import fmi2Fatal as FATAL
-    from fmus import native
-    from fmus.build import build_all
+    from tedhr_fmu.fmus import native
+    from tedhr_fmu.fmus.build import build_all
     monkeypatch.setenv(native.ENV, "pythonfmu")
     paths = {p.stem: p for p in build_all(tmp_path, ["TedhrPlant", "TedhrReference", "TedhrSensors", "TedhrFC"])}
     for p in paths.values():
@@ -551,7 +551,7 @@ def test_binary_get_set_equal_the_slave_in_process(built, model):
     mixed lists of parameters, inputs and outputs; a list with a NaN in the middle (rejected with
     fmi2Error, the values before it set, as pythonfmu's per-variable path does); a negative rho."""
     from fmpy.fmi2 import fmi2Error as ERROR
-    from fmus import slaves
+    from tedhr_fmu.fmus import slaves
     from pythonfmu.variables import Real
     f = Loaded(built[model])
     s = getattr(slaves, model)(instance_name="t", resources=".", visible=False)
@@ -824,7 +824,7 @@ def test_each_fmu_imports_only_what_its_manifest_requires(built, model, tmp_path
     """Measured in a fresh host process without numba (optional: the kernels then run as plain
     Python; when installed, numba itself imports scipy if present): the third-party packages
     imported by loading, initialising and stepping the FMU are exactly its manifest's requirements."""
-    from fmus import slaves
+    from tedhr_fmu.fmus import slaves
     with zipfile.ZipFile(built[model]) as z:
         manifest = json.loads(z.read("resources/tedhr_manifest.json"))
     assert manifest["requirements"] == list(getattr(slaves, model).REQUIRES) and manifest["optional"] == ["numba"]
@@ -868,7 +868,7 @@ def test_numba_cache_survives_new_extractions(built, tmp_path):
 def test_a_state_with_a_bad_value_is_refused_and_the_fmu_keeps_its_own(built):
     """Well-formed state bytes with a value the model refuses (mass = -1): fmi2SetFMUstate fails
     naming it, and the instance goes on from the state it had (same step result as an untouched one)."""
-    from fmus import fmu_state
+    from tedhr_fmu.fmus import fmu_state
     f = Loaded(built["TedhrPlant"])
     try:
         f.init(p_start=[0.0, 0.0, 2.0])
@@ -892,7 +892,7 @@ def test_a_state_with_a_bad_value_is_refused_and_the_fmu_keeps_its_own(built):
 def test_code_cache_is_used_only_when_private(built, tmp_path):
     """The per-user code cache: filled once and checked (a changed file there is not imported),
     and a cache folder writable by others is not used at all."""
-    from fmus import stamp
+    from tedhr_fmu.fmus import stamp
     with zipfile.ZipFile(built["TedhrWind"]) as z:
         z.extractall(tmp_path / "x")
     res = tmp_path / "x" / "resources"

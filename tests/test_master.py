@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.master import FmuSystem
-from orchestrator.run import apply_overrides, fly
-from orchestrator.scenarios import load_scenario
+from tedhr_fmu.orchestrator.master import FmuSystem
+from tedhr_fmu.orchestrator.run import apply_overrides, fly
+from tedhr_fmu.orchestrator.scenarios import load_scenario
 from tedhr_fmu.params import KpiParams, VehicleParams
 from tedhr_fmu.scenarios import InitialState
 
@@ -118,7 +118,7 @@ def test_tampered_fmus_are_refused_with_a_message(tmp_path):
     import sys
     import zipfile
 
-    from orchestrator.master import FmuMissing, ensure_fmus
+    from tedhr_fmu.orchestrator.master import FmuMissing, ensure_fmus
     good = ensure_fmus(None)
     plant = good / "TedhrPlant.fmu"
     with zipfile.ZipFile(plant) as z:
@@ -144,7 +144,7 @@ def test_tampered_fmus_are_refused_with_a_message(tmp_path):
         assert "TedhrPlant.fmu" in str(exc.value) and words in str(exc.value), (name, str(exc.value))
     assert not Path("/tmp/evil.txt").exists()
     assert Path.cwd().is_dir()  # a failed load leaves the working directory where it was
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", "--backend", "fmu", "--fmu-dir",
+    proc = subprocess.run([sys.executable, "-m", "tedhr_fmu.orchestrator.cli", "run", "--backend", "fmu", "--fmu-dir",
                            str(tmp_path / "swapped"), "--config", "hc-A", "--duration", "0.1", "--quiet",
                            "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]

@@ -29,7 +29,7 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa:
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import free_port  # noqa: E402
 
-from mavlink_bridge.frames import Home  # noqa: E402
+from tedhr_fmu.mavlink_bridge.frames import Home  # noqa: E402
 
 pytestmark = pytest.mark.timeout(300)
 SPEED = 8.0
@@ -69,7 +69,7 @@ class Drone:
 @pytest.fixture(scope="module")
 def bridge():
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "mavlink_bridge", "--backend", "inprocess",
+    proc = subprocess.Popen([sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--backend", "inprocess",
                              "--speed", str(SPEED), "--endpoint", f"udpout:127.0.0.1:{port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     first = proc.stdout.readline()  # printed once set up (signal handlers installed, loop starting)
@@ -267,7 +267,7 @@ def test_readme_example_runs_as_written():
     against its own bridge (run faster than real time)."""
     example = os.path.join(os.path.dirname(__file__), "..", "mavlink_bridge", "examples", "mavsdk_offboard.py")
     port = free_port()
-    bridge = subprocess.Popen([sys.executable, "-m", "mavlink_bridge", "--backend", "inprocess", "--speed", "8",
+    bridge = subprocess.Popen([sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--backend", "inprocess", "--speed", "8",
                                "--endpoint", f"udpout:127.0.0.1:{port}"], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     try:

@@ -350,8 +350,8 @@ def test_gain_bounds_are_stable_ranges(cls, name, value):
     does not destabilise the vehicle of that profile (independent truth: the closed loop itself,
     core physics, delay, noise). The legacy-design profile first; where the bound's reason names
     the paper profile, that one (its lighter vehicle takes a stiffer attitude loop)."""
-    from orchestrator.run import apply_overrides
-    from orchestrator.scenarios import load_scenario
+    from tedhr_fmu.orchestrator.run import apply_overrides
+    from tedhr_fmu.orchestrator.scenarios import load_scenario
     from tedhr_fmu.controllers.fc import FlatnessController
     from tedhr_fmu.controllers.hc import HierarchicalController
     from tedhr_fmu.loop import simulate
@@ -376,8 +376,8 @@ def test_gain_bounds_are_stable_ranges(cls, name, value):
                                               (P.FCGains, "q_omega", 1000.0)])
 def test_gains_beyond_the_range_do_destabilise(cls, name, value):
     """The check above can fail: ten times past the upper end the same flight loses its attitude."""
-    from orchestrator.run import apply_overrides
-    from orchestrator.scenarios import load_scenario
+    from tedhr_fmu.orchestrator.run import apply_overrides
+    from tedhr_fmu.orchestrator.scenarios import load_scenario
     from tedhr_fmu.controllers.fc import FlatnessController
     from tedhr_fmu.controllers.hc import HierarchicalController
     from tedhr_fmu.loop import simulate

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.run import apply_overrides, fly
-from orchestrator.scenarios import load_scenario
+from tedhr_fmu.orchestrator.run import apply_overrides, fly
+from tedhr_fmu.orchestrator.scenarios import load_scenario
 from tedhr_fmu.params import FCGains, HCGains, VehicleParams
 from tedhr_fmu.profiles import ProfileError, builtin_names, load_profile, profile_from_dict
 
@@ -147,9 +147,9 @@ def test_run_json_records_the_profile(profile_file, tmp_path):
 
 
 def test_campaign_fingerprint_holds_the_profile(profile_file, tmp_path, capsys):
-    from orchestrator.campaign import run_campaign
-    from orchestrator.configs import parse_config
-    from orchestrator.store import StoreError
+    from tedhr_fmu.orchestrator.campaign import run_campaign
+    from tedhr_fmu.orchestrator.configs import parse_config
+    from tedhr_fmu.orchestrator.store import StoreError
     cfg = [parse_config("hc-A")]
     run_campaign(cfg, 1, 3, tmp_path / "legacy", workers=1, overrides={"duration": 51.0}, quiet=False,
                  profile=load_profile("legacy-design"))
@@ -191,8 +191,8 @@ def test_build_fmus_with_a_profile_sets_the_start_values(profile_file, tmp_path)
 
 
 def test_export_ssp_binds_the_profile(profile_file, tmp_path):
-    from fmus import ssp
-    from orchestrator.master import ensure_fmus
+    from tedhr_fmu.fmus import ssp
+    from tedhr_fmu.orchestrator.master import ensure_fmus
     out = tmp_path / "loop.ssp"
     r = tedhr("export-ssp", "--controller", "fc", "--fmus", str(ensure_fmus(None)), "--profile", str(profile_file),
               "--param", "controller.q_p=50", "--out", str(out))
@@ -204,7 +204,7 @@ def test_export_ssp_binds_the_profile(profile_file, tmp_path):
 
 
 def test_bridge_takes_the_profile(profile_file):
-    from mavlink_bridge.bridge import Bridge, BridgeConfig
+    from tedhr_fmu.mavlink_bridge.bridge import Bridge, BridgeConfig
     p = load_profile(str(profile_file))
     bridge = Bridge(BridgeConfig(endpoints=("udpout:127.0.0.1:9",), controller="fc"), p.vehicle_params(),
                     p.fc_gains(), p.hc_gains())

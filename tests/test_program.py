@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator import program
-from orchestrator.master import Fmu, FmuSystem, ensure_fmus
-from orchestrator.run import apply_overrides
-from orchestrator.scenarios import load_scenario
+from tedhr_fmu.orchestrator import program
+from tedhr_fmu.orchestrator.master import Fmu, FmuSystem, ensure_fmus
+from tedhr_fmu.orchestrator.run import apply_overrides
+from tedhr_fmu.orchestrator.scenarios import load_scenario
 from tedhr_fmu.dynamics import Plant
 from tedhr_fmu.params import VehicleParams
 
@@ -199,7 +199,7 @@ def test_folders_of_killed_processes_are_swept(tmp_path, monkeypatch):
     import os
     import subprocess
 
-    from orchestrator import master
+    from tedhr_fmu.orchestrator import master
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
     monkeypatch.setattr(master, "_swept", False)
     gone = subprocess.Popen(["true"])

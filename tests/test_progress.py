@@ -8,9 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from orchestrator.campaign import run_campaign
-from orchestrator.configs import parse_config
-from orchestrator.progress import Progress
+from tedhr_fmu.orchestrator.campaign import run_campaign
+from tedhr_fmu.orchestrator.configs import parse_config
+from tedhr_fmu.orchestrator.progress import Progress
 
 BIN = Path(sys.executable).parent / "tedhr"
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.results import ResultsFolderError, atomic_write, file_name, staged_folder, write_json
+from tedhr_fmu.orchestrator.results import ResultsFolderError, atomic_write, file_name, staged_folder, write_json
 
 
 @pytest.fixture
@@ -117,7 +117,7 @@ def test_staged_folder_refuses_what_is_not_a_results_folder(tmp_path):
 WRITER = """
 import sys
 from pathlib import Path
-from orchestrator.results import staged_folder, write_json
+from tedhr_fmu.orchestrator.results import staged_folder, write_json
 with staged_folder(Path(sys.argv[1]), "run.json") as d:
     write_json(d / "fc-A.csv", [1, 2])
     print("ready", flush=True)
@@ -146,7 +146,7 @@ def test_sigkill_leaves_a_recognisable_hidden_folder_swept_next_time(tmp_path):
 TABLE_WRITER = """
 import sys
 from pathlib import Path
-from orchestrator.results import atomic_write
+from tedhr_fmu.orchestrator.results import atomic_write
 def write(f):
     f.write("half a table")
     f.flush()
@@ -158,7 +158,7 @@ atomic_write(Path(sys.argv[1]) / "table.md", write)
 
 def test_sigkilled_atomic_write_leaves_a_temporary_that_is_swept(tmp_path):
     """A campaign killed while writing its table left a hidden .tmp file for good."""
-    from orchestrator.results import sweep_temporaries
+    from tedhr_fmu.orchestrator.results import sweep_temporaries
     proc = subprocess.Popen([sys.executable, "-c", TABLE_WRITER, str(tmp_path)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[1])
     try:

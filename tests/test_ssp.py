@@ -19,7 +19,7 @@ pytest.importorskip("lxml")
 fmpy = pytest.importorskip("fmpy")
 from fmpy import read_model_description  # noqa: E402
 
-from fmus import ssp  # noqa: E402
+from tedhr_fmu.fmus import ssp  # noqa: E402
 
 SCHEMA_SHA256 = {  # of the files in the Modelica Association's SSP10.zip
     "SystemStructureCommon.xsd": "c6d7c7bd110738589ef1c8876665d3af08c6efadea07f7f3658614f1039401d0",
@@ -37,7 +37,7 @@ def _vec(name: str, n: int) -> list[str]:
 
 
 def expected_connections() -> set[tuple[str, str, str, str]]:
-    """docs/design.md §9 / the issue's loop, written out independently of fmus.ssp.WIRING."""
+    """docs/design.md §9 / the issue's loop, written out independently of tedhr_fmu.fmus.ssp.WIRING."""
     out = set()
 
     def link(a, sa, b, sb, n):
@@ -60,7 +60,7 @@ def expected_connections() -> set[tuple[str, str, str, str]]:
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> Path:
-    from fmus.build import build_all
+    from tedhr_fmu.fmus.build import build_all
     out = tmp_path_factory.mktemp("fmus")
     build_all(out)
     return out
@@ -165,7 +165,7 @@ def test_extra_parameter_bindings_and_errors(built, tmp_path):
 
 
 def test_cli_export(built, tmp_path, capsys):
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     out = tmp_path / "loop.ssp"
     assert main(["export-ssp", "--controller", "hcplus", "--fmus", str(built), "--out", str(out),
                  "--param", "sensors.enabled=false"]) == 0
@@ -186,7 +186,7 @@ def _without(doc: bytes, connector: str) -> bytes:
 
 
 def test_master_wiring_comes_from_the_ssp(packages, built, tmp_path):
-    from orchestrator.master import FmuSystem
+    from tedhr_fmu.orchestrator.master import FmuSystem
     doc = ssp.read_ssd(packages["hc"])
     wiring = ssp.Wiring.of(doc)
     assert wiring.inputs("sensors", ["q_m[1]", "euler_m[3]"], "controller") == ["q[1]", "euler[3]"]
@@ -206,9 +206,9 @@ def test_master_wiring_comes_from_the_ssp(packages, built, tmp_path):
 
 
 def test_master_flies_bit_identically_from_the_exported_package(packages, built):
-    from orchestrator.master import fly_fmus
-    from orchestrator.run import apply_overrides, fly
-    from orchestrator.scenarios import load_scenario
+    from tedhr_fmu.orchestrator.master import fly_fmus
+    from tedhr_fmu.orchestrator.run import apply_overrides, fly
+    from tedhr_fmu.orchestrator.scenarios import load_scenario
     sc = apply_overrides(load_scenario("B"), seed=3, duration=4.0)
     a = fly("hcplus", sc, "core")
     b = fly_fmus("hcplus", sc, fmu_dir=built, ssp=packages["hcplus"])
@@ -234,7 +234,7 @@ def test_fmpy_simulate_ssp_flies_the_exported_loop(packages, controller, capsys)
 def test_cli_bad_output_paths_give_messages(built, tmp_path, capsys):
     """`export-ssp --out DIR` (a folder) and `build-fmus --only Bogus` ended in tracebacks (the
     first leaving DIR.part behind): now a message and exit status 2, nothing written."""
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     folder = tmp_path / "pkg"
     folder.mkdir()
     assert main(["export-ssp", "--controller", "hc", "--fmus", str(built), "--out", str(folder)]) == 2
@@ -262,7 +262,7 @@ def fmpy_0326() -> Path:
     import subprocess
     import sys
 
-    from fmus.stamp import cache_root
+    from tedhr_fmu.fmus.stamp import cache_root
     root = cache_root() or Path(os.path.expanduser("~/.cache/tedhr-fmu"))
     venv = root / f"venv-fmpy-{FMPY_CONTAINER}"
     python = venv / "bin" / "python"

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.store import Store, StoreError, differences
+from tedhr_fmu.orchestrator.store import Store, StoreError, differences
 
 FLIGHT = {"e_p": 0.01, "e_a": 0.5, "u_n": 4000.0, "u_e": 0.1, "diverged": False, "samples": 100}
 

@@ -18,12 +18,12 @@ import pytest
 
 from tedhr_fmu.profiles import load_profile  # noqa: E402
 
-from orchestrator.campaign import flight_seed, run_campaign
-from orchestrator.configs import parse_config
-from orchestrator.run import fly
-from orchestrator.scenarios import load_scenario
-from orchestrator.store import StoreError
-from orchestrator.sweep import STUDIES, run_sweep, wilson_interval
+from tedhr_fmu.orchestrator.campaign import flight_seed, run_campaign
+from tedhr_fmu.orchestrator.configs import parse_config
+from tedhr_fmu.orchestrator.run import fly
+from tedhr_fmu.orchestrator.scenarios import load_scenario
+from tedhr_fmu.orchestrator.store import StoreError
+from tedhr_fmu.orchestrator.sweep import STUDIES, run_sweep, wilson_interval
 from tedhr_fmu.params import parameter_bound
 from tedhr_fmu.sweepspec import SweepError, cell, cell_label, check_axes, grid, parse_param, parse_values
 
@@ -251,7 +251,7 @@ def test_mismatch_and_words_on_a_grid_fly_what_the_cell_says(scheduler, tmp_path
 
 
 def test_option_conflicts_are_refused_before_any_flight(tmp_path, capsys):
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     assert main(["sweep", "--study", "paper-robustness", "--param", "wind.w20=1", "--out", str(tmp_path / "s")]) == 2
     assert "give either --study or --scenario/--controllers/--param" in capsys.readouterr().err
     assert main(["sweep", "--param", "mismatch.mass=1.1", "--backend", "fmu", "--out", str(tmp_path / "m")]) == 2

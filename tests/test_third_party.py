@@ -22,7 +22,7 @@ from libcosimpy.CosimExecution import CosimExecution  # noqa: E402
 from libcosimpy.CosimLogging import CosimLogLevel, log_output_level  # noqa: E402
 from libcosimpy.CosimObserver import CosimObserver  # noqa: E402
 
-from fmus import ssp  # noqa: E402
+from tedhr_fmu.fmus import ssp  # noqa: E402
 
 NS_PER_S = 1_000_000_000
 STEPS = 6000  # 60 s at 0.01 s
@@ -30,7 +30,7 @@ STEPS = 6000  # 60 s at 0.01 s
 
 @pytest.fixture(scope="module")
 def packages(tmp_path_factory):
-    from fmus.build import build_all
+    from tedhr_fmu.fmus.build import build_all
     fmus_dir = tmp_path_factory.mktemp("fmus")
     build_all(fmus_dir)
     out = tmp_path_factory.mktemp("ssp")

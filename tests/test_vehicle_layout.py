@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.master import ensure_fmus
-from orchestrator.run import apply_overrides, fly
-from orchestrator.scenarios import load_scenario
+from tedhr_fmu.orchestrator.master import ensure_fmus
+from tedhr_fmu.orchestrator.run import apply_overrides, fly
+from tedhr_fmu.orchestrator.scenarios import load_scenario
 
 LAYOUT = {"rotor_azimuth_offset": math.radians(30.0), "rotor1_spin": -1}
 
@@ -46,7 +46,7 @@ def test_fmus_declare_the_layout_parameters():
 
 
 def test_ssp_binds_the_layout_parameters():
-    from fmus import ssp
+    from tedhr_fmu.fmus import ssp
     d = ensure_fmus(None)
     xml = ssp.system_structure("hc", d, {"plant": dict(LAYOUT), "controller": dict(LAYOUT)})
     got = ssp.read_parameters(xml)
@@ -63,8 +63,8 @@ def test_bridge_layout_parameters(tmp_path):
     """TEDHR_ROT_AZ / TEDHR_ROT1_DIR: validated by the core, persisted, and the vehicle of the next start."""
     import json
 
-    from mavlink_bridge.bridge import Bridge, BridgeConfig
-    from mavlink_bridge.parameters import ParamStore
+    from tedhr_fmu.mavlink_bridge.bridge import Bridge, BridgeConfig
+    from tedhr_fmu.mavlink_bridge.parameters import ParamStore
     from tedhr_fmu.geometry import allocation
     from tedhr_fmu.params import ParameterError, VehicleParams
 

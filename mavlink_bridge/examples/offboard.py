@@ -1,6 +1,6 @@
 """Offboard flight with pymavlink against the TedHR bridge (or any PX4 vehicle).
 
-    python -m mavlink_bridge --speed 1 &          # sends to udp 14550 and 14540
+    python -m tedhr_fmu.mavlink_bridge --speed 1 &          # sends to udp 14550 and 14540
     python mavlink_bridge/examples/offboard.py    # listens on udp 14540 (MAVSDK's port)
 
 Arms, takes off to MIS_TAKEOFF_ALT, streams LOCAL_NED position set-points at 20 Hz

@@ -74,8 +74,6 @@ import numpy as np
 from scipy.optimize import minimize
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 from tedhr_fmu.orchestrator.scenarios import load_scenario  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402

@@ -46,16 +46,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from scipy.optimize import linprog
-
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # run from a checkout without installing orchestrator
-    sys.path.insert(0, str(ROOT))
 
 from tedhr_fmu.orchestrator.scenarios import load_scenario  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from tedhr_fmu.orchestrator.configs import parse_config  # noqa: E402
 from tedhr_fmu.orchestrator.run import apply_overrides, fly  # noqa: E402

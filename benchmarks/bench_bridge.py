@@ -65,7 +65,7 @@ GCS_SCRIPT = textwrap.dedent("""
 
 
 def bench_sitl(seconds: float) -> dict:
-    from mavlink_bridge.bridge import Bridge, BridgeConfig
+    from tedhr_fmu.mavlink_bridge.bridge import Bridge, BridgeConfig
 
     port = free_port()
     bridge = Bridge(BridgeConfig(endpoints=(f"udpout:127.0.0.1:{port}",), speed=1.0))
@@ -86,7 +86,7 @@ def bench_sitl(seconds: float) -> dict:
 
 
 def bench_hil(seconds: float) -> dict:
-    from mavlink_bridge.hil_client import HilController
+    from tedhr_fmu.mavlink_bridge.hil_client import HilController
     from tedhr_fmu.controllers import make_controller
     from tedhr_fmu.loop import simulate
     from tedhr_fmu.params import TimingParams
@@ -98,7 +98,7 @@ def bench_hil(seconds: float) -> dict:
     profile = load_profile(DEFAULT_PROFILE)
     vehicle, gains = profile.vehicle_params(), profile.hc_gains()
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "mavlink_bridge", "--mode", "hil", "--endpoint",
+    proc = subprocess.Popen([sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--mode", "hil", "--endpoint",
                              f"udpin:127.0.0.1:{port}", "--profile", DEFAULT_PROFILE], stdout=subprocess.DEVNULL)
     try:
         ctrl = HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", vehicle=vehicle, timeout=10.0)

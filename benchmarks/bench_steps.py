@@ -41,9 +41,9 @@ COMPONENTS = ("wind", "sensors", "reference", "controller", "kpis", "plant")
 
 def _scenario(config: str):
     sys.path.insert(0, str(ROOT))
-    from orchestrator.configs import parse_config
-    from orchestrator.run import apply_overrides
-    from orchestrator.scenarios import load_scenario
+    from tedhr_fmu.orchestrator.configs import parse_config
+    from tedhr_fmu.orchestrator.run import apply_overrides
+    from tedhr_fmu.orchestrator.scenarios import load_scenario
     from tedhr_fmu.profiles import load_profile
     c = parse_config(config)
     return c.controller, apply_overrides(load_scenario(c.scenario, load_profile("paper")), seed=1)

@@ -6,7 +6,7 @@
 
 Benchmarks (``all`` for every one):
 
-- ``core-flight``: one 60 s hc-A flight in process (``orchestrator.run.fly``, as a campaign with
+- ``core-flight``: one 60 s hc-A flight in process (``tedhr_fmu.orchestrator.run.fly``, as a campaign with
   ``--backend core`` flies it), thread CPU and wall time;
 - ``fmu-flight``: the same flight through the FMUs (the worker's FMU system kept, reset per flight);
 - ``fmu-setup``: a campaign worker's per-flight set-up through the FMUs, measured as a flight of one
@@ -73,8 +73,8 @@ def imp(name):
     raise SystemExit(f"compare: {name} does not import from {ROOT}")
 
 def main():
-    run, scen, camp, cfg = (imp(m) for m in ("orchestrator.run", "orchestrator.scenarios",
-                                             "orchestrator.campaign", "orchestrator.configs"))
+    # (package, module): "orchestrator" is tedhr_fmu.orchestrator today and a top-level package before
+    run, scen, camp, cfg = (imp("orchestrator" + "." + m) for m in ("run", "scenarios", "campaign", "configs"))
     sc = run.apply_overrides(scen.load_scenario("A"), seed=1)
     one_step = run.apply_overrides(sc, duration=0.01)
     configs = [cfg.parse_config("hc-A"), cfg.parse_config("fc-B")]

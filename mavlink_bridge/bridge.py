@@ -12,13 +12,13 @@ after 0.5 s of lateness (a suspended process) the wall clock is re-anchored.
 
 ``hil``: only the controller runs, in lockstep: every HIL_STATE_QUATERNION received is one
 controller step, answered at once on the same link by HIL_ACTUATOR_CONTROLS with the same
-time_usec (wire format: :mod:`mavlink_bridge.hil_service`).
+time_usec (wire format: :mod:`tedhr_fmu.mavlink_bridge.hil_service`).
 
 Services
 --------
 The :class:`Bridge` holds the set-up, the loops, the dispatch of incoming messages and the
 control step. Each MAVLink service is a module of its own, handed the bridge (or only what it
-uses) and answering through its :class:`~mavlink_bridge.outbox.Outbox`:
+uses) and answering through its :class:`~tedhr_fmu.mavlink_bridge.outbox.Outbox`:
 
 - :mod:`.param_service`: PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET
   (the store itself: :mod:`.parameters`)

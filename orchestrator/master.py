@@ -411,7 +411,7 @@ class FmuControlSide:
     and controller FMUs. Per control instant t_k, one stage: sensors.doStep with the delayed state
     (one noise draw), reference (its outputs at t_k; at the first instant its start outputs),
     controller.doStep, and u copied on to the plant's input. ``external``: an object with the core
-    controller interface (a :class:`mavlink_bridge.hil_client.HilController`) in place of the
+    controller interface (a :class:`tedhr_fmu.mavlink_bridge.hil_client.HilController`) in place of the
     controller FMU, given the same measurement and reference."""
 
     def __init__(self, sens: Fmu, ref: Fmu, ctrl: Fmu, wiring, plant_u: np.ndarray, rate_of, external=None) -> None:

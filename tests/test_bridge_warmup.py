@@ -15,7 +15,7 @@ import sys
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import free_port  # noqa: E402
 
-from mavlink_bridge.bridge import Bridge, BridgeConfig  # noqa: E402
+from tedhr_fmu.mavlink_bridge.bridge import Bridge, BridgeConfig  # noqa: E402
 from tedhr_fmu.controllers import fc  # noqa: E402
 
 

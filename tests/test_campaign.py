@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.campaign import Flights, chunk_size, chunks, flight_seed, run_campaign
-from orchestrator.configs import parse_config
+from tedhr_fmu.orchestrator.campaign import Flights, chunk_size, chunks, flight_seed, run_campaign
+from tedhr_fmu.orchestrator.configs import parse_config
 
 BIN = Path(sys.executable).parent
 CONFIGS = [parse_config("fc-A"), parse_config("hc-B")]
@@ -153,8 +153,8 @@ def test_chunks_cut_each_configuration_in_order():
 _CHUNKED = """
 import sys
 from pathlib import Path
-from orchestrator.campaign import run_campaign
-from orchestrator.configs import parse_config
+from tedhr_fmu.orchestrator.campaign import run_campaign
+from tedhr_fmu.orchestrator.configs import parse_config
 run_campaign([parse_config("hc-A")], 12, 5, Path(sys.argv[1]), workers=1, overrides={"duration": 30.0},
              quiet=True, chunk=int(sys.argv[2]))
 """
@@ -220,7 +220,7 @@ def test_fmu_backend_gives_the_core_table(reference_table, tmp_path):
 def test_resume_refuses_a_changed_vehicle_and_names_the_change(tmp_path):
     """Issue 13 item 4: a rerun with another [vehicle] mass under the same configuration name was
     accepted and its flights averaged with the earlier ones; the refusal named 'scenario' for any change."""
-    from orchestrator.store import StoreError
+    from tedhr_fmu.orchestrator.store import StoreError
     toml = tmp_path / "my.toml"
     toml.write_text('[reference]\nattitude = "level"\nradius = 0.0\n[vehicle]\nmass = 3.5\n')
     cfg = [parse_config(f"hc-{toml}")]
@@ -249,7 +249,7 @@ def test_fingerprint_covers_every_scenario_field():
     section is in it (a new section or field is covered without a hand-kept list)."""
     from dataclasses import fields
 
-    from orchestrator.run import _scenario_dict
+    from tedhr_fmu.orchestrator.run import _scenario_dict
     from tedhr_fmu.scenarios import Scenario
     sc = Scenario()
     d = _scenario_dict(sc)
@@ -264,7 +264,7 @@ def test_fingerprint_covers_every_scenario_field():
 def test_bad_out_and_bad_values_are_messages_before_any_flight(tmp_path, capsys):
     """Before: tracebacks for --out a file (FileExistsError) and for a string duration on the Dask
     workers (TypeError); now refused on the client, before a cluster starts or a store is made."""
-    from orchestrator.cli import main
+    from tedhr_fmu.orchestrator.cli import main
     f = tmp_path / "file"
     f.write_text("x")
     assert main(["campaign", "--runs", "1", "--configs", "fc-A", "--out", str(f)]) == 2

@@ -9,9 +9,9 @@ import inspect
 
 import pytest
 
-from orchestrator.master import FmuSystem, ensure_fmus
-from orchestrator.run import apply_overrides
-from orchestrator.scenarios import load_scenario
+from tedhr_fmu.orchestrator.master import FmuSystem, ensure_fmus
+from tedhr_fmu.orchestrator.run import apply_overrides
+from tedhr_fmu.orchestrator.scenarios import load_scenario
 from tedhr_fmu.controllers import fc
 
 

@@ -31,6 +31,7 @@ from tedhr_fmu.loop import CorePlant
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, VehicleParams, WindParams
 from tedhr_fmu.references import RefSample
 from tedhr_fmu.sensors import Measurement, Sensors
+from tedhr_fmu.signals import X_OMEGA, X_P, X_Q, X_V
 from tedhr_fmu.timeline import PlantSide
 from tedhr_fmu.wind import WindField
 
@@ -75,7 +76,7 @@ class InProcessWorld(CorePlant):
         return super().start()
 
     def measure(self, t: float, sample: np.ndarray) -> Measurement:
-        return self.sensors.measure(sample[0:3], sample[3:6], sample[6:10], sample[10:13])
+        return self.sensors.measure(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA])
 
     def set_wind(self, wind: WindParams) -> None:
         # a new field: shear/gust follow the new settings at once, turbulence restarts from rest

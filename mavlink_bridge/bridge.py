@@ -47,6 +47,7 @@ from tedhr_fmu.controllers import make_controller
 from tedhr_fmu.params import FCGains, HCGains, ParameterError, SensorParams, VehicleParams
 from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.sensors import exact_measurement
+from tedhr_fmu.signals import X_OMEGA, X_P, X_Q, X_V
 from tedhr_fmu.timeline import Timeline
 
 from . import flight as fl
@@ -208,11 +209,11 @@ class Bridge:
     def _warm_up(self) -> None:
         """Compile the JIT kernels and touch every code path once before real time starts."""
         ref = self.flight.reference(0.0)
-        meas = exact_measurement(self.x[0:3], self.x[3:6], self.x[6:10], self.x[10:13])
+        meas = exact_measurement(self.x[X_P], self.x[X_V], self.x[X_Q], self.x[X_OMEGA])
         self.controller.step(0.0, meas, ref)
         self.controller.reset()
-        self.flight.ref.position.set_target(0.0, self.x[0:3])
-        self.flight.ref.reset(0.0, self.x[0:3], quat_to_euler(self.x[6:10]) * np.array([0, 0, 1.0]))
+        self.flight.ref.position.set_target(0.0, self.x[X_P])
+        self.flight.ref.reset(0.0, self.x[X_P], quat_to_euler(self.x[X_Q]) * np.array([0, 0, 1.0]))
         if self.cfg.mode == "sitl":
             self.world.advance(0.0, 0.0, np.zeros(6))  # an empty interval: compiles, changes nothing
             self.world.measure(0.0, self.world.x.copy())
@@ -248,7 +249,7 @@ class Bridge:
         if impl is not None and (name == "fc") == (self.controller.name == "fc"):
             ctrl.set_state(impl.get_state())  # in process: start from the live controller's state
         x = self.x
-        u = np.asarray(ctrl.step(self.t, exact_measurement(x[0:3], x[3:6], x[6:10], x[10:13]),
+        u = np.asarray(ctrl.step(self.t, exact_measurement(x[X_P], x[X_V], x[X_Q], x[X_OMEGA]),
                                  f.reference(self.t)), dtype=float)
         if not np.all(np.isfinite(u)) or np.abs(u).max() > U_PROBE_MAX * self.vehicle.u_max:
             raise ParameterError(f"in flight, {name} with these gains would command u = "

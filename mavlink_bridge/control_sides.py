@@ -14,15 +14,12 @@ from __future__ import annotations
 import numpy as np
 
 from tedhr_fmu.sensors import exact_measurement
-from tedhr_fmu.signals import STATE
+from tedhr_fmu.signals import X_OMEGA, X_P, X_Q, X_V
 
 from .link import mavlink as M
 
 CTRL_FAILURES_MAX = 3
 """Consecutive failed controller steps (after recovery attempts) before the motors are stopped."""
-
-_P, _V, _Q, _OMEGA = (STATE[n] for n in ("p", "v", "q", "omega"))
-
 
 def _vector(sample) -> np.ndarray:
     return np.concatenate(sample)
@@ -107,7 +104,7 @@ class HilControl:
         if self.t_last is None or t <= self.t_last:  # a time that does not move on starts a new run
             self.start()
         self.t_last = t
-        meas = exact_measurement(sample[_P], sample[_V], sample[_Q], sample[_OMEGA])
+        meas = exact_measurement(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA])
         ref = self.reference().sample(t)
         u = np.asarray(self.controller.step(t, meas, ref), dtype=float)
         return u, np.concatenate(meas), _vector(ref)

@@ -39,6 +39,7 @@ import numpy as np
 
 from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.shaping import ShapedReference, ShapingLimits, nearest_angle
+from tedhr_fmu.signals import X_P, X_Q, X_V
 
 from .parameters import ParamStore
 
@@ -126,11 +127,11 @@ class FlightLogic:
         self.ref.position.set_limits(ShapingLimits((vxy, vxy, vz), (a, a, a), (5 * a,) * 3))
 
     def _rest(self, t: float, x: np.ndarray) -> None:
-        psi = quat_to_euler(x[6:10])[2]
-        self.ref.reset(t, x[0:3], (0.0, 0.0, psi))
+        psi = quat_to_euler(x[X_Q])[2]
+        self.ref.reset(t, x[X_P], (0.0, 0.0, psi))
 
     def on_ground(self, x: np.ndarray) -> bool:
-        return bool(x[2] < 0.05 and np.linalg.norm(x[3:6]) < 0.2)
+        return bool(x[2] < 0.05 and np.linalg.norm(x[X_V]) < 0.2)
 
     def can_arm(self) -> bool:
         """Pre-arm checks (SYS_STATUS PREARM_CHECK health): what :meth:`arm` requires, on the ground."""
@@ -441,7 +442,7 @@ class FlightLogic:
         if not self.armed:
             self._rest(t, self._x)
             return
-        p = self._x[0:3]
+        p = self._x[X_P]
         # failsafes
         self.fence_breached = not self.inside_fence(p, FENCE_MARGIN)
         if self.failsafe is None:

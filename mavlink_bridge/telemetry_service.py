@@ -20,6 +20,7 @@ import numpy as np
 
 from tedhr_fmu import __version__
 from tedhr_fmu.rotations import quat_to_euler
+from tedhr_fmu.signals import X_OMEGA, X_P, X_Q, X_V
 
 from . import flight as fl
 from .frames import enu_to_ned, euler_ned, flu_to_frd, quat_enu_to_ned, yaw_enu_to_ned
@@ -112,20 +113,20 @@ class Telemetry:
         x = b.x
         ms = int(round(t * 1000.0)) & 0xFFFFFFFF  # time_boot_ms
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
-            e = euler_ned(x[6:10])
-            w = flu_to_frd(x[10:13])
+            e = euler_ned(x[X_Q])
+            w = flu_to_frd(x[X_OMEGA])
             return M.MAVLink_attitude_message(ms, e[0], e[1], e[2], w[0], w[1], w[2])
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            q = quat_enu_to_ned(x[6:10])
-            w = flu_to_frd(x[10:13])
+            q = quat_enu_to_ned(x[X_Q])
+            w = flu_to_frd(x[X_OMEGA])
             return M.MAVLink_attitude_quaternion_message(ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0] * 4)
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            p, v = enu_to_ned(x[0:3]), enu_to_ned(x[3:6])
+            p, v = enu_to_ned(x[X_P]), enu_to_ned(x[X_V])
             return M.MAVLink_local_position_ned_message(ms, p[0], p[1], p[2], v[0], v[1], v[2])
         if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = b.cfg.home.enu_to_geodetic(x[0:3])
-            v = enu_to_ned(x[3:6])
-            hdg = math.degrees(yaw_enu_to_ned(quat_to_euler(x[6:10])[2])) % 360.0
+            lat, lon, alt = b.cfg.home.enu_to_geodetic(x[X_P])
+            v = enu_to_ned(x[X_V])
+            hdg = math.degrees(yaw_enu_to_ned(quat_to_euler(x[X_Q])[2])) % 360.0
             return M.MAVLink_global_position_int_message(
                 ms, _r(lat * 1e7), _r(lon * 1e7), _r(alt * 1e3), _r(x[2] * 1e3),
                 _r(v[0] * 100), _r(v[1] * 100), _r(v[2] * 100), _r(hdg * 100) % 36000)

@@ -25,13 +25,12 @@ from .params import KpiParams, SensorParams, TimingParams, VehicleParams, WindPa
 from .references import REF_WORK, Reference
 from .sensors import Sensors, measurement_of
 from .sides import NEED_SENSOR_NOISE, NEED_WIND_NOISE, control_side_fc_into, control_side_hc_into, plant_side_into
-from .signals import MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, STATE
+from .signals import MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, X_OMEGA, X_P, X_Q, X_V
 from .timeline import CONTROL, SAMPLE, FlightResult, event_schedule, fly
 from .wind import WindField
 
 _N_OUT = PLANT_OUTPUTS.size
 _WIND = slice(PLANT_SIDE["wind"].start, PLANT_SIDE["rho"].stop)  # [wind, rho]: what plant_side_into writes
-_P, _V, _Q, _OMEGA = (STATE[n] for n in ("p", "v", "q", "omega"))
 _NO_FORCE = np.zeros(3)
 _REF_SLICES = tuple(REFERENCE.slices.values())
 
@@ -70,7 +69,7 @@ class CorePlant:
             if code != NEED_WIND_NOISE:
                 break
             tb.refill()
-        wf.check(code, t0, plant.x[_P])
+        wf.check(code, t0, plant.x[X_P])
         return self.y
 
 
@@ -110,7 +109,7 @@ class CoreControl:
 
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.kind is None:
-            self.sensors.measure_into(sample[_P], sample[_V], sample[_Q], sample[_OMEGA], self.m)
+            self.sensors.measure_into(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA], self.m)
             ref = self.reference.sample(t)
             for sl, value in zip(_REF_SLICES, ref):
                 self.r[sl] = value

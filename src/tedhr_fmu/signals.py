@@ -80,6 +80,9 @@ STATE = Layout(
 )
 """The plant's state x (eq:dyn): what the delayed sample carries to the sensors."""
 
+X_P, X_V, X_Q, X_OMEGA = (STATE[n] for n in ("p", "v", "q", "omega"))
+"""Slices of a state vector x (and of every vector that starts with it: the plant's outputs)."""
+
 PLANT_OUTPUTS = STATE + Layout(
     Signal("euler", 3, "rad", "ZYX Euler angles [phi, theta, psi]"),
     Signal("f_aero", 3, "N", "aerodynamic force at the current state and wind, world ENU"),
@@ -154,5 +157,5 @@ def units() -> dict[str, str]:
     return out
 
 
-__all__ = ["Signal", "Layout", "scalar_names", "STATE", "PLANT_OUTPUTS", "INPUT", "WIND", "PLANT_SIDE",
+__all__ = ["Signal", "Layout", "scalar_names", "STATE", "X_P", "X_V", "X_Q", "X_OMEGA", "PLANT_OUTPUTS", "INPUT", "WIND", "PLANT_SIDE",
            "MEASUREMENT", "REFERENCE", "CONTROLLER_INPUTS", "TIME", "SERIES", "units"]

@@ -36,7 +36,7 @@ from .dynamics import plant_outputs, rk4_advance_into, saturate_into
 from .kpis import kpi_add_into
 from .references import reference_sample_into
 from .sensors import sensors_measure_into
-from .signals import MEASUREMENT, PLANT_OUTPUTS, REFERENCE, SERIES, STATE, WIND, Layout
+from .signals import INPUT, MEASUREMENT, PLANT_OUTPUTS, REFERENCE, SERIES, STATE, WIND
 from .wind import WIND_ALTITUDE, WIND_BACKWARDS, WIND_NEED_NOISE, WIND_OK, wind_sample_into
 
 NEED_WIND_NOISE = WIND_NEED_NOISE
@@ -192,37 +192,24 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
     return last, 0
 
 
-# where each recorded column (signals.SERIES) comes from: (column, offset, size) in the plant outputs,
-# the reference, the measurement and [wind, rho]; numba reads these tuples as constants
-def _row(layout: Layout, names: tuple[str, ...]) -> tuple[tuple[int, int, int], ...]:
-    return tuple((SERIES[n].start, layout[n].start, layout[n].stop - layout[n].start) for n in names)
-
-
-_ROW_OUT = _row(PLANT_OUTPUTS, ("p", "v", "q", "euler", "omega", "f_aero"))
-_ROW_REF = _row(REFERENCE, ("p_r", "euler_r", "q_r"))
-_ROW_MEAS = _row(MEASUREMENT, ("p_m", "v_m", "euler_m", "omega_m"))
-_ROW_WIND = _row(WIND, ("wind", "rho"))
-_C_T, _C_U, _C_U_APPLIED = SERIES["t"].start, SERIES["u"].start, SERIES["u_applied"].start
+# where each recorded column (signals.SERIES) comes from: (column, source, offset, size) with the
+# source 0 the plant outputs, 1 the reference, 2 the measurement, 3 [wind, rho], 4 u, 5 u_applied;
+# numba reads the tuple as a constant
+_SOURCES = ((PLANT_OUTPUTS, ("p", "v", "q", "euler", "omega", "f_aero")), (REFERENCE, ("p_r", "euler_r", "q_r")),
+            (MEASUREMENT, ("p_m", "v_m", "euler_m", "omega_m")), (WIND, ("wind", "rho")), (INPUT, ("u",)),
+            (INPUT.renamed({"u": "u_applied"}), ("u_applied",)))
+_ROW = tuple((SERIES[n].start, src, layout[n].start, layout[n].stop - layout[n].start)
+             for src, (layout, names) in enumerate(_SOURCES) for n in names)
+_C_T = SERIES["t"].start
 
 
 @jit
 def series_row_into(r: np.ndarray, t: float, out: np.ndarray, ref: np.ndarray, u: np.ndarray,
                     u_app: np.ndarray, wind: np.ndarray, meas: np.ndarray) -> None:
     """One row of the recorded series (:data:`tedhr_fmu.signals.SERIES`) at t_k: the plant outputs
-    ``out``, the reference, the input commanded and applied, [wind, rho] and the measurement."""
+    ``out``, the reference, the measurement, [wind, rho], the input commanded and applied."""
     r[_C_T] = t
-    for c, o, w in _ROW_OUT:
+    for c, src, o, w in _ROW:
+        a = out if src == 0 else ref if src == 1 else meas if src == 2 else wind if src == 3 else u if src == 4 else u_app
         for i in range(w):
-            r[c + i] = out[o + i]
-    for c, o, w in _ROW_REF:
-        for i in range(w):
-            r[c + i] = ref[o + i]
-    for c, o, w in _ROW_MEAS:
-        for i in range(w):
-            r[c + i] = meas[o + i]
-    for c, o, w in _ROW_WIND:
-        for i in range(w):
-            r[c + i] = wind[o + i]
-    for i in range(6):
-        r[_C_U + i] = u[i]
-        r[_C_U_APPLIED + i] = u_app[i]
+            r[c + i] = a[o + i]

@@ -223,6 +223,26 @@ class TedhrSlave(Fmi2Slave):
     def _update_outputs(self) -> None:
         """Fill ``self._out`` from the core objects and the inputs."""
 
+    def _step_outputs(self, t: float, h: float) -> bool:
+        """doStep's work once the call is accepted: advance from t by h, set ``self.time = t + h``, write the
+        outputs at t + h; True when every output is finite. This default is :meth:`_step`, then
+        :meth:`_update_outputs`; the TedHR slaves override it with one compiled call of the core on the
+        flat buffer (fmus/slaves.py), which must leave the same values, time and errors."""
+        self._step(t, h)
+        self.time = t + h
+        self._update_outputs()
+        return all_finite(self._out_block)
+
+    def _check_packed(self, inputs, outputs) -> None:
+        """Assert that the flat buffer holds the :class:`~tedhr_fmu.signals.Layout` ``inputs``, then
+        ``outputs``, back to back in the layouts' order: the compiled steps index it by those offsets."""
+        base = self._rbuf.ctypes.data
+        for layout, arrays, at in ((inputs, self._in, 0), (outputs, self._out, inputs.size)):
+            for sig in layout:
+                a = arrays[sig.name]
+                assert a.size == sig.size and a.ctypes.data - base == 8 * (at + layout[sig.name].start), sig.name
+        assert self._rbuf.shape == (inputs.size + outputs.size,)
+
     def add_parameter(self, name: str, value: Any, description: str) -> None:
         """A parameter (fixed); a tuple value becomes Real ``name[1..n]``."""
         kw = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
@@ -502,10 +522,7 @@ class TedhrSlave(Fmi2Slave):
             if t < self.time and self.time - t > _TIME_TOL * max(1.0, abs(self.time)):  # rounding passes
                 raise FmuError(f"fmi2DoStep at t = {t!r}, behind the FMU's time {self.time!r}: time cannot go "
                                "backwards (restore an earlier state with fmi2SetFMUstate first)")
-            self._step(t, h)
-            self.time = t + h
-            self._update_outputs()
-            if not all_finite(self._out_block):  # the message is made only when needed: this runs every step
+            if not self._step_outputs(t, h):  # the message is made only when needed: this runs every step
                 self._check_outputs(f"at t = {self.time!r}")
             return True
         except Exception as e:  # noqa: BLE001 - every failure becomes a logged, named FMI error

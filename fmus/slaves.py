@@ -29,11 +29,10 @@ import numpy as np
 # Only what every slave uses is imported here (numpy and numpy-only core modules): each slave
 # imports the rest of the core where it builds its objects, so an FMU needs only the packages it
 # uses (REQUIRES, measured in tests/test_fmus.py): TedhrReference does not import scipy or control.
-from tedhr_fmu._checks import all_finite
-from tedhr_fmu._jit import jit
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, TimingParams, VehicleParams, WindParams
-from tedhr_fmu.references import SCHEDULES, CircleWithTakeoff, RefSample, make_reference
-from tedhr_fmu.sensors import MEASUREMENT_OUTPUTS, Measurement
+from tedhr_fmu.references import REF_WORK, SCHEDULES, CircleWithTakeoff, RefSample, make_reference, reference_io_step
+from tedhr_fmu.sensors import MEASUREMENT_OUTPUTS, sensors_io_step
+from tedhr_fmu.wind import WIND_NEED_NOISE, WIND_OK, wind_io_step
 from tedhr_fmu.signals import CONTROLLER_INPUTS, INPUT, MEASUREMENT, PLANT_OUTPUTS, REFERENCE, STATE, WIND, Layout
 
 from pythonfmu.enums import Fmi2Status
@@ -49,6 +48,8 @@ _TIMING = field_defaults(TimingParams)
 _X0_PARTS = {"p_start": (0.0, 0.0, 0.0), "v_start": (0.0, 0.0, 0.0), "q_start": Q_IDENTITY,
              "omega_start": (0.0, 0.0, 0.0)}
 """The core's default start (dynamics.initial_state()): parked at the origin, level, at rest."""
+_WIND_IN = Layout(*STATE.signals[:2])
+"""The wind FMU's inputs: the vehicle's position and velocity."""
 MAX_SUBSTEPS = 200_000
 """Most RK4 steps one TedhrPlant doStep may take (1000 s at the default max_step of 5 ms): a
 longer communication step is refused rather than left to run for minutes."""
@@ -88,7 +89,7 @@ class TedhrPlant(TedhrSlave):
         assert PLANT_OUTPUTS.names == dynamics.PLANT_OUTPUTS  # the order dynamics.plant_outputs writes
 
     def _build(self) -> None:
-        from tedhr_fmu.dynamics import Plant, initial_state
+        from tedhr_fmu.dynamics import RK4_WORK, Plant, initial_state, plant_io_step
         try:
             x0 = initial_state(*(self.param(n) for n in ("p_start", "v_start", "q_start", "omega_start")))
         except ValueError as e:
@@ -98,27 +99,34 @@ class TedhrPlant(TedhrSlave):
             max_step = TimingParams(max_step=self.param("max_step")).max_step
         except ParameterError as e:
             raise FmuError(f"parameter {e}") from None
-        self._core["plant"] = Plant(VehicleParams(**self.params_for(VehicleParams)), max_step, x0)
+        self._core["plant"] = self._plant = Plant(VehicleParams(**self.params_for(VehicleParams)), max_step, x0)
+        self._io_step, self._work, self._no_force = plant_io_step, np.empty(RK4_WORK), np.zeros(3)
 
-    def _step(self, t: float, h: float) -> None:
-        plant = self._core["plant"]
+    def _indexed(self) -> None:
+        self._check_packed(INPUT + WIND, PLANT_OUTPUTS)  # the layout dynamics.plant_io_step reads
+
+    def _step_outputs(self, t: float, h: float) -> bool:
+        plant = self._plant
         n = h / plant.max_step
         if n > MAX_SUBSTEPS:
             raise FmuError(f"communication step {h!r} s would take {math.ceil(n)} RK4 steps of max_step = "
                            f"{plant.max_step} s; at most {MAX_SUBSTEPS} per fmi2DoStep: use shorter "
                            "communication steps")
-        # u and wind finite, rho >= 0: every input value was checked when it was set (_set_input)
-        plant.advance_checked(h, self._in["u"], self._in["wind"], float(self._in["rho"][0]))
+        # u and wind finite, rho >= 0: every input value was checked when it was set (_set_input);
+        # the state advances in place, then the outputs at t + h: one compiled call
+        finite = self._io_step(plant.x, self._rbuf, h, plant.max_step, plant.consts, self._no_force, self._work)
+        self.time = t + h
+        return finite
 
     def _update_outputs(self) -> None:
         i = self._in
-        self._core["plant"].outputs(i["u"], i["wind"], float(i["rho"][0]), self._out_block)
+        self._plant.outputs(i["u"], i["wind"], float(i["rho"][0]), self._out_block)
 
     def _core_state(self) -> dict:
-        return {"plant": self._core["plant"].x.copy()}  # the integrator state; the rest is parameters
+        return {"plant": self._plant.x.copy()}  # the integrator state; the rest is parameters
 
     def _set_core_state(self, states: dict) -> None:
-        self._core["plant"].x = np.array(states["plant"], dtype=float)
+        self._plant.x = np.array(states["plant"], dtype=float)
 
     _INPUT_MINIMA = {"rho": (0.0, "allowed a density >= 0 [kg/m3]")}
 
@@ -134,22 +142,34 @@ class TedhrWind(TedhrSlave):
 
     def _define(self) -> None:
         self.add_parameters_from(WindParams)
-        _declare(self.add_input, Layout(*STATE.signals[:2]))  # p, v
+        _declare(self.add_input, _WIND_IN)  # p, v
         _declare(self.add_output, WIND)  # in the order _sample writes
 
     def _build(self) -> None:
         from tedhr_fmu.wind import WindField
-        self._core["wind"] = WindField(WindParams(**self.params_for(WindParams)))
+        self._core["wind"] = self._wind = WindField(WindParams(**self.params_for(WindParams)))
+        self._scratch = np.empty(WIND.size)
         self._sample(self.time)
 
-    def _sample(self, t: float) -> None:
-        w, rho = self._core["wind"].sample(t, self._in["p"], self._in["v"])
-        out = self._out_block  # [wind, rho]
-        out[0:3] = w
-        out[3] = rho
+    def _indexed(self) -> None:
+        self._check_packed(_WIND_IN, WIND)  # the layout wind.wind_io_step reads and writes
 
-    def _step(self, t: float, h: float) -> None:
-        self._sample(t + h)
+    def _sample(self, t: float) -> bool:
+        """The outputs at t (one compiled call); True when they are finite."""
+        w = self._wind
+        tb = w.turbulence
+        code = wind_io_step(w.state, tb.turb, tb.noise, w.packed, t, self._rbuf, self._scratch)
+        if code == WIND_NEED_NOISE:  # the block of normals is used up: the next one, as WindField.sample draws it
+            tb.refill()
+            code = wind_io_step(w.state, tb.turb, tb.noise, w.packed, t, self._rbuf, self._scratch)
+        if code > WIND_OK:
+            w.check(code, t, self._in["p"])  # raises the core's error (backwards in time, altitude)
+        return code == WIND_OK
+
+    def _step_outputs(self, t: float, h: float) -> bool:
+        finite = self._sample(t + h)
+        self.time = t + h
+        return finite
 
 
 class TedhrReference(TedhrSlave):
@@ -172,13 +192,18 @@ class TedhrReference(TedhrSlave):
         if not 0 <= k < len(SCENARIOS):
             raise FmuError(f"parameter scenario = {k}; allowed 0 (steps), 1 (ramps) or 2 (level)")
         self._core["ref"] = make_reference(SCENARIOS[k], **self.params_for(CircleWithTakeoff))
+        self._kernel_args, self._work = self._core["ref"].kernel_args(), np.empty(REF_WORK)
 
-    def _update_outputs(self) -> None:
-        # the outputs were added in RefSample's field order, so the sample vector fills them in one go
-        self._out_block[:] = self._core["ref"].sample_vector(self.time)
+    def _indexed(self) -> None:
+        self._check_packed(Layout(), REFERENCE)
 
-    def _step(self, t: float, h: float) -> None:
-        pass  # stateless: outputs are sampled at self.time = t + h
+    def _update_outputs(self) -> bool:
+        """The sample at self.time, in RefSample's field order, in one compiled call; True when finite."""
+        return reference_io_step(self.time, *self._kernel_args, self._out_block, self._work)
+
+    def _step_outputs(self, t: float, h: float) -> bool:
+        self.time = t + h  # stateless: the outputs are the sample at t + h
+        return self._update_outputs()
 
 
 class TedhrSensors(TedhrSlave):
@@ -198,21 +223,22 @@ class TedhrSensors(TedhrSlave):
 
     def _build(self) -> None:
         from tedhr_fmu.sensors import Sensors
-        self._core["sensors"] = Sensors(SensorParams(**self.params_for(SensorParams)))
+        self._core["sensors"] = self._sensors = Sensors(SensorParams(**self.params_for(SensorParams)))
+        self._noisy = bool(self._sensors.params.enabled)
         i = self._in
-        self._core["sensors"].measure_into(i["p"], i["v"], i["q"], i["omega"], self._out_block, draw=False)
+        self._sensors.measure_into(i["p"], i["v"], i["q"], i["omega"], self._out_block, draw=False)
 
-    def _step(self, t: float, h: float) -> None:
-        i = self._in  # the outputs are written here, in the core's order (asserted in _define)
-        self._core["sensors"].measure_into(i["p"], i["v"], i["q"], i["omega"], self._out_block)
+    def _indexed(self) -> None:
+        self._check_packed(STATE, MEASUREMENT)  # the layout sensors.sensors_io_step reads and writes
 
-
-@jit
-def _unit_quaternions(q: np.ndarray, q_r: np.ndarray, tol: float) -> bool:
-    """Both of norm 1 within ``tol`` (one compiled call per control step: numpy's norm costs more)."""
-    a = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    b = math.sqrt(q_r[0] * q_r[0] + q_r[1] * q_r[1] + q_r[2] * q_r[2] + q_r[3] * q_r[3])
-    return abs(a - 1.0) <= tol and abs(b - 1.0) <= tol
+    def _step_outputs(self, t: float, h: float) -> bool:
+        sens = self._sensors  # the measurement of the inputs, in the core's order, in one compiled call
+        code = sensors_io_step(self._rbuf, sens.noise, sens.k, self._noisy)
+        if code == 1:  # the noise block is used up: the next one, as Sensors.measure_into draws it
+            sens.refill()
+            code = sensors_io_step(self._rbuf, sens.noise, sens.k, self._noisy)
+        self.time = t + h
+        return code == 0
 
 
 class _ControllerSlave(TedhrSlave):
@@ -235,42 +261,46 @@ class _ControllerSlave(TedhrSlave):
         from tedhr_fmu.controllers import make_controller
         vehicle = VehicleParams(**self.params_for(VehicleParams))
         gains = self.GAINS(**self.params_for(self.GAINS))
-        self._core["ctrl"] = make_controller(self._controller_name(), vehicle, gains, self.param("rate"))
+        self._core["ctrl"] = self._ctrl = make_controller(self._controller_name(), vehicle, gains, self.param("rate"))
         self._out["u"][:] = 0.0
         self._u_valid = self._holding = False
         self._h_checked = math.nan  # the communication step last checked against 1/rate (none yet)
+        self._u_new = np.empty(INPUT.size)  # the controller's u, copied to the output when finite
+        from tedhr_fmu.controllers.base import IO_HOLD, IO_OK
+        self._io_ok, self._io_hold = IO_OK, IO_HOLD  # the return codes of the compiled step
+        self._kernel()
+
+    def _kernel(self) -> None:
+        """``self._io_step(io, *self._args)``: the controller's compiled doStep on the flat buffer
+        (controllers.hc.hc_io_step / fc.fc_io_step) with its kernel arrays, which set_state replaces."""
+        raise NotImplementedError
 
     def _indexed(self) -> None:
-        # views of the inputs, made once per buffer: the controllers read them and keep none
-        i = self._in
-        self._meas = Measurement(p=i["p"], v=i["v"], euler=i["euler"], q=i["q"], omega=i["omega"])
-        self._ref = RefSample(i["p_r"], i["v_r"], i["a_r"], i["j_r"], i["euler_r"], i["euler_r_dot"],
-                              i["euler_r_ddot"], i["q_r"], i["omega_r"], i["omega_r_dot"])
-        self._u_out = self._out["u"]
+        self._check_packed(CONTROLLER_INPUTS, INPUT)  # the layout of the controllers' *_io_step
 
     QUAT_TOL = 1e-3
     """A quaternion input whose norm is further than this from 1 is not an attitude (e.g. the zeros an
     SSP master such as fmpy's simulate_ssp feeds before the first exchange)."""
 
-    def _step(self, t: float, h: float) -> None:
-        ctrl = self._core["ctrl"]
+    def _step_outputs(self, t: float, h: float) -> bool:
         if h != self._h_checked:  # a master keeps one step: checked when it changes, not every doStep
             self._h_checked = h
-            if h > 0 and abs(h * ctrl.rate - 1.0) > 1e-6:
-                self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / ctrl.rate} s: the "
+            rate = self._ctrl.rate
+            if h > 0 and abs(h * rate - 1.0) > 1e-6:
+                self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / rate} s: the "
                                        "controller's internal states advance by 1/rate per doStep")
-        if not _unit_quaternions(self._meas.q, self._ref.q, self.QUAT_TOL):
+        code = self._io_step(self._rbuf, *self._args)  # quaternion check, controller step, u: one compiled call
+        if code == self._io_ok:
+            self._holding = False
+            self._u_valid = True  # u held in the output until the next doStep
+        elif code == self._io_hold:
             if not self._holding:  # u is set and the message logged once per episode of bad inputs
                 self._hold(t)
-            return
-        self._holding = False
-        u = ctrl.step(t, self._meas, self._ref)
-        if type(u) is not np.ndarray or u.dtype != np.float64:  # the core's controllers return float64 arrays
-            u = np.asarray(u, dtype=float)
-        if not all_finite(u):
-            raise FmuError(f"output u = {u.tolist()} is not finite at t = {t}")
-        self._u_out[:] = u  # held until the next doStep
-        self._u_valid = True
+        else:  # IO_NOT_FINITE: the controller stepped, u left as it was
+            self._holding = False
+            raise FmuError(f"output u = {self._u_new.tolist()} is not finite at t = {t}")
+        self.time = t + h
+        return True  # u is finite: only a finite u is written
 
     def _hold(self, t: float) -> None:
         """Inputs that are no attitude: keep a safe u (the last valid one, else the hover input) and
@@ -289,10 +319,11 @@ class _ControllerSlave(TedhrSlave):
                  "0.0 before the first exchange)", Fmi2Status.warning)
 
     def _core_state(self) -> dict:
-        return {"ctrl": self._core["ctrl"].get_state(), "u_valid": self._u_valid, "holding": self._holding}
+        return {"ctrl": self._ctrl.get_state(), "u_valid": self._u_valid, "holding": self._holding}
 
     def _set_core_state(self, states: dict) -> None:
-        self._core["ctrl"].set_state(states["ctrl"])
+        self._ctrl.set_state(states["ctrl"])
+        self._kernel()  # set_state gives HC new state arrays
         self._u_valid, self._holding = bool(states["u_valid"]), bool(states["holding"])
 
 
@@ -307,6 +338,11 @@ class TedhrFC(_ControllerSlave):
     def _controller_name(self) -> str:
         return "fc"
 
+    def _kernel(self) -> None:
+        from tedhr_fmu.controllers.fc import fc_io_step
+        K, consts = self._ctrl.kernel_args()
+        self._io_step, self._args = fc_io_step, (K, consts, self._u_new, self.QUAT_TOL)
+
 
 class TedhrHC(_ControllerSlave):
     """Hierarchical controller HC; HC+ with ``rate_feedforward = true``."""
@@ -318,6 +354,12 @@ class TedhrHC(_ControllerSlave):
 
     def _controller_name(self) -> str:
         return "hcplus" if self.param("rate_feedforward") else "hc"
+
+    def _kernel(self) -> None:
+        from tedhr_fmu.controllers.hc import hc_io_step
+        state, gains, consts = self._ctrl.kernel_args()
+        self._io_step = hc_io_step
+        self._args = (state, gains, consts, self._ctrl.last_f_delta, self._u_new, self.QUAT_TOL)
 
 
 SLAVES = (TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC, TedhrHC)

@@ -262,6 +262,24 @@ def plant_outputs(x: np.ndarray, u: np.ndarray, wind: np.ndarray, rho: float, c:
     saturate_into(u, c, out[19:25])
 
 
+_IO_U, _IO_WIND, _IO_RHO, _IO_OUT = 0, 6, 9, 10
+"""Offsets in the plant FMU's input/output vector of :func:`plant_io_step` (signals.INPUT + signals.WIND,
+then signals.PLANT_OUTPUTS): asserted against the signal layouts by the plant slave."""
+
+
+@jit
+def plant_io_step(x: np.ndarray, io: np.ndarray, dt: float, max_step: float, c: np.ndarray, f_ext: np.ndarray,
+                  work: np.ndarray) -> bool:
+    """One plant FMU doStep in one compiled call: ``x`` advanced in place by ``dt`` (:func:`rk4_advance_into`)
+    with the inputs ``io`` holds as [u (6), wind (3), rho] held, then :func:`plant_outputs` at the new state
+    into ``io[10:35]``. Returns True when every output is finite. Bit for bit :meth:`Plant.advance_checked`
+    then :meth:`Plant.outputs` (the same kernels; in place, RK4 copies x first)."""
+    u, wind, rho, out = io[_IO_U:_IO_U + 6], io[_IO_WIND:_IO_WIND + 3], io[_IO_RHO], io[_IO_OUT:_IO_OUT + 25]
+    rk4_advance_into(x, u, wind, rho, dt, max_step, c, f_ext, x, work)
+    plant_outputs(x, u, wind, rho, c, out)
+    return all_finite(out)
+
+
 def initial_state(p=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0),
                   omega=(0.0, 0.0, 0.0)) -> np.ndarray:
     """A state vector; default parked at the origin, level, at rest (docs/design.md §6)."""

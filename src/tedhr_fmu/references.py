@@ -185,6 +185,18 @@ def reference_sample_into(t: float, shape: np.ndarray, coef: np.ndarray, times: 
     compose_into(out, work)
 
 
+@jit
+def reference_io_step(t: float, shape: np.ndarray, coef: np.ndarray, times: np.ndarray, angles: np.ndarray,
+                      rates: np.ndarray, out: np.ndarray, work: np.ndarray) -> bool:
+    """The reference FMU's outputs at t in one compiled call: :func:`reference_sample_into` into ``out``
+    (31,); True when every value is finite."""
+    reference_sample_into(t, shape, coef, times, angles, rates, out, work)
+    for i in range(out.shape[0]):
+        if not math.isfinite(out[i]):
+            return False
+    return True
+
+
 def ref_sample_of(o: np.ndarray) -> RefSample:
     """The fields of a reference vector (:data:`tedhr_fmu.signals.REFERENCE`) as views."""
     return RefSample._make(map(o.__getitem__, _REF_SLICES))

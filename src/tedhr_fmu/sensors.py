@@ -7,12 +7,13 @@ draws come from one PCG64 stream in the fixed order [p, delta, v, omega] per sam
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
 from ._jit import jit
-from .signals import MEASUREMENT
+from .signals import MEASUREMENT, STATE
 from .params import SensorParams
 from .rotations import euler_to_quat_into, quat_to_euler_into
 
@@ -72,6 +73,25 @@ def sensors_measure_into(p: np.ndarray, v: np.ndarray, q: np.ndarray, omega: np.
     k[0] = i + 1
     return 0
 
+
+SENSORS_NOT_FINITE = -1
+_NS, _NM = STATE.size, MEASUREMENT.size
+"""Return code of :func:`sensors_io_step`: measured and written, but a value is not finite."""
+
+
+@jit
+def sensors_io_step(io: np.ndarray, noise: np.ndarray, k: np.ndarray, noisy: bool) -> int:
+    """The sensors FMU's doStep in one compiled call: :func:`sensors_measure_into` of the true state
+    ``io[0:13]`` = [p, v, q, omega] into ``io[13:29]`` (signals.STATE then signals.MEASUREMENT). Returns 1
+    with nothing changed when the noise block is used up (refill, call again), SENSORS_NOT_FINITE when a
+    written value is not finite, else 0."""
+    out = io[_NS:_NS + _NM]
+    if sensors_measure_into(io[0:3], io[3:6], io[6:10], io[10:13], noise, k, noisy, out) != 0:
+        return 1
+    for i in range(_NM):
+        if not math.isfinite(out[i]):
+            return SENSORS_NOT_FINITE
+    return 0
 
 
 def measurement_of(m: np.ndarray) -> Measurement:

@@ -222,6 +222,27 @@ def wind_sample_into(state: np.ndarray, turb: np.ndarray, noise: np.ndarray, par
     return WIND_OK
 
 
+WIND_NOT_FINITE = -1
+"""Return code of :func:`wind_io_step`: sampled and written, but a value is not finite."""
+
+
+@jit
+def wind_io_step(state: np.ndarray, turb: np.ndarray, noise: np.ndarray, params: np.ndarray, t: float,
+                 io: np.ndarray, scratch: np.ndarray) -> int:
+    """The wind FMU's sample in one compiled call: :func:`wind_sample_into` at (t, p = io[0:3], v = io[3:6])
+    into ``scratch`` (4,), copied to ``io[6:10]`` = [wind, rho] only when it succeeds (WIND_OK, or
+    WIND_NOT_FINITE when a copied value is not finite); any other code of :func:`wind_sample_into` is
+    returned with ``io`` unchanged, as :meth:`WindField.sample` leaves its caller's values."""
+    code = wind_sample_into(state, turb, noise, params, t, io[0:3], io[3:6], scratch)
+    if code != WIND_OK:
+        return code
+    finite = True
+    for i in range(4):
+        io[6 + i] = scratch[i]
+        finite = finite and math.isfinite(scratch[i])
+    return WIND_OK if finite else WIND_NOT_FINITE
+
+
 class DrydenTurbulence:
     """Seeded Dryden turbulence, advanced by arbitrary intervals; reproducible from the seed.
 

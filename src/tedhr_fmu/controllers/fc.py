@@ -33,6 +33,7 @@ from ..references import RefSample
 from .._jit import jit
 from ..rotations import cross_into, euler_to_rotm_into
 from ..sensors import Measurement
+from .base import IO_HOLD, IO_MEAS, IO_REF, IO_U, io_attitudes, io_put_u
 
 
 
@@ -149,6 +150,15 @@ def fc_step_into(meas: np.ndarray, ref: np.ndarray, K: np.ndarray, consts: np.nd
     G_inv = consts[11:47].reshape(6, 6)
     _fc_into(meas[0:3], meas[3:6], meas[6:9], meas[13:16], ref[0:3], ref[3:6], ref[6:9], ref[12:15],
              ref[25:28], ref[28:31], K, consts[0], consts[1], J, G_inv, u_out)
+
+
+@jit
+def fc_io_step(io: np.ndarray, K: np.ndarray, consts: np.ndarray, u: np.ndarray, tol: float) -> int:
+    """The FC FMU's doStep in one compiled call: :func:`hc.hc_io_step` with :func:`fc_step_into`."""
+    if not io_attitudes(io, tol):
+        return IO_HOLD
+    fc_step_into(io[IO_MEAS:IO_REF], io[IO_REF:IO_U], K, consts, u)
+    return io_put_u(io, u)
 
 
 def flat_reference(vehicle: VehicleParams, ref: RefSample) -> tuple[np.ndarray, np.ndarray]:

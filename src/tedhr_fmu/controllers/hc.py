@@ -47,6 +47,7 @@ from .._jit import jit
 from ..rotations import (cross, cross_into, quat_exp_into, quat_mul, quat_mul_into, quat_normalize, quat_to_rotm,
                          quat_to_rotm_into)
 from ..sensors import Measurement
+from .base import IO_HOLD, IO_MEAS, IO_REF, IO_U, io_attitudes, io_put_u
 
 E3 = np.array([0.0, 0.0, 1.0])
 _EX = np.array([1.0, 0.0, 0.0])
@@ -257,6 +258,19 @@ def hc_step_into(meas: np.ndarray, ref: np.ndarray, state: np.ndarray, gains: np
             ref[25:28], ref[28:31], state, gains, consts, u_out, f_delta_out)
 
 
+@jit
+def hc_io_step(io: np.ndarray, state: np.ndarray, gains: np.ndarray, consts: np.ndarray, f_delta_out: np.ndarray,
+               u: np.ndarray, tol: float) -> int:
+    """The HC/HC+ FMU's doStep in one compiled call on its input/output vector ``io``
+    (controllers.base: CONTROLLER_INPUTS then u): when q and q_r are unit quaternions within ``tol``,
+    :func:`hc_step_into` into the scratch ``u`` (6,) and u copied to io's output if finite. Returns a
+    controllers.base IO_* code; IO_HOLD steps nothing."""
+    if not io_attitudes(io, tol):
+        return IO_HOLD
+    hc_step_into(io[IO_MEAS:IO_REF], io[IO_REF:IO_U], state, gains, consts, u, f_delta_out)
+    return io_put_u(io, u)
+
+
 class HierarchicalController:
     """HC (``gains.rate_feedforward = False``) or HC+ (True)."""
 
@@ -318,5 +332,5 @@ class HierarchicalController:
         return u
 
 
-__all__ = ["HierarchicalController", "hc_kernel", "hc_step", "hc_step_into", "hc_initialise", "quat_between",
+__all__ = ["HierarchicalController", "hc_kernel", "hc_step", "hc_step_into", "hc_io_step", "hc_initialise", "quat_between",
            "HC_STATE"]

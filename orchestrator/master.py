@@ -33,7 +33,7 @@ import sys
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -319,27 +319,44 @@ class Fmu:
         self._fresh = False
         self.fmu.setupExperiment(startTime=start_time)
         self.fmu.enterInitializationMode()
+        # one fmi2Set<Type> call per type for all the values (in the given order), not one per value
+        batches: dict[str, tuple[list[int], list]] = {}
         for name, value in params.items():
-            self.set_param(name, value)
+            for vname, x in self._scalars(name, value):
+                refs, values = batches.setdefault(self._var(vname).type, ([], []))
+                refs.append(self.vars[vname].valueReference)
+                values.append(x)
+        for kind, (refs, values) in batches.items():
+            self._set(kind, refs, values)
         self.fmu.exitInitializationMode()
 
-    def set_param(self, name: str, value) -> None:
-        if isinstance(value, (tuple, list)):
-            for i, x in enumerate(value):
-                self.set_param(f"{name}[{i + 1}]", x)
-            return
+    def _var(self, name: str):
         v = self.vars.get(name)
         if v is None:
             raise FmuMissing(f"{self.path.name} has no parameter {name!r}: rebuild the FMUs")
-        ref = [v.valueReference]
-        if v.type == "Real":
-            self.fmu.setReal(ref, [float(value)])
-        elif v.type == "Integer":
-            self.fmu.setInteger(ref, [int(value)])
-        elif v.type == "Boolean":
-            self.fmu.setBoolean(ref, [bool(value)])
-        elif v.type == "String":
-            self.fmu.setString(ref, [str(value)])
+        return v
+
+    @staticmethod
+    def _scalars(name: str, value) -> list[tuple[str, Any]]:
+        """``[(scalar name, value)]`` of a parameter value: a tuple/list becomes name[1], name[2], ..."""
+        if isinstance(value, (tuple, list)):
+            return [(f"{name}[{i + 1}]", x) for i, x in enumerate(value)]
+        return [(name, value)]
+
+    def _set(self, kind: str, refs: list[int], values: list) -> None:
+        if kind == "Real":
+            self.fmu.setReal(refs, [float(x) for x in values])
+        elif kind == "Integer":
+            self.fmu.setInteger(refs, [int(x) for x in values])
+        elif kind == "Boolean":
+            self.fmu.setBoolean(refs, [bool(x) for x in values])
+        elif kind == "String":
+            self.fmu.setString(refs, [str(x) for x in values])
+
+    def set_param(self, name: str, value) -> None:
+        """One parameter (a tuple/list: its components) with its own fmi2Set<Type> call."""
+        for vname, x in self._scalars(name, value):
+            self._set(self._var(vname).type, [self.vars[vname].valueReference], [x])
 
     def close(self) -> None:
         """Terminate and free the instance, then delete the folder the FMU was extracted to (as

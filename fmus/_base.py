@@ -206,6 +206,28 @@ class TedhrSlave(Fmi2Slave):
         self._start_values = read_start_values(self.resources)
         self._define()
         self._index_reals()
+        # what _reset puts back: the start values of the parameters, inputs (and zero outputs)
+        self._start_params = _copy_tree(self._params)
+        self._start_buf = self._rbuf.copy()
+        self._build()
+        self._update_outputs()
+
+    def _reset(self) -> None:
+        """fmi2Reset on this object, as the FMUs' binary (fmus/native) calls it: the state right after
+        construction (parameters, inputs and outputs at their start values, time 0, phase
+        'instantiated', no warnings given, the core objects built anew from the default parameters),
+        keeping what does not change: the variables, their descriptions and the flat buffer with its
+        value table. Containers are refilled in place: the value table holds references to them."""
+        for k, v in self._start_params.items():
+            if isinstance(v, list):
+                self._params[k][:] = v
+            else:
+                self._params[k] = v
+        self._rbuf[:] = self._start_buf
+        self.time = 0.0
+        self._initialized = False
+        self._phase = "instantiated"
+        self._warned = set()
         self._build()
         self._update_outputs()
 
@@ -613,7 +635,10 @@ class TedhrSlave(Fmi2Slave):
         try:
             for k, v in tree["params"].items():
                 kind = self._param_kind[k]
-                self._params[k] = [float(x) for x in v] if kind is tuple else kind(v)
+                if kind is tuple:  # in place: the value table (_real_get) holds the list
+                    self._params[k][:] = [float(x) for x in v]
+                else:
+                    self._params[k] = kind(v)
             self.time = float(tree["time"])
             for k, v in tree["inputs"].items():
                 self._in[k][:] = v

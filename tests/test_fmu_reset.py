@@ -45,3 +45,64 @@ def test_reset_reads_no_source_and_hits_the_lqr_cache(fc_system, monkeypatch):
     # and a reset instance flies as the first time, bit for bit
     assert all(r.kpis.to_dict() == first.kpis.to_dict() for r in again)
     assert first.kpis.samples == 100
+
+
+def _state_bytes(f) -> bytes:
+    s = f.fmu.getFMUState()
+    try:
+        return bytes(f.fmu.serializeFMUState(s))
+    finally:
+        f.fmu.freeFMUState(s)
+
+
+def test_reset_reuses_the_slave_and_leaves_a_fresh_instance(monkeypatch):
+    """fmi2Reset of our binary calls TedhrSlave._reset on the same object (before: a new slave was
+    constructed, registering every variable again, ~1-2 ms per FMU and flight); the instance it leaves
+    is a new one's: the serialised FMU state equals that of a fresh instantiation, bit for bit, after a
+    flight with other parameters and inputs."""
+    import pythonfmu
+    from orchestrator.master import Fmu
+    path = ensure_fmus(None) / "TedhrWind.fmu"
+    fresh = Fmu(path, "fresh")
+    used = Fmu(path, "used")
+    try:
+        before = _state_bytes(fresh)
+        assert _state_bytes(used) == before
+        used.start({"w20": 12.0, "seed": 7, "gust_amplitude": (1.0, 2.0, 0.5)})
+        used.fmu.setReal([used.vars["p[3]"].valueReference], [3.0])
+        for k in range(50):
+            used.fmu.doStep(k * 0.01, 0.01)
+        assert _state_bytes(used) != before
+        registered = []
+        real = pythonfmu.Fmi2Slave.register_variable
+        monkeypatch.setattr(pythonfmu.Fmi2Slave, "register_variable",
+                            lambda self, *a, **kw: (registered.append(a), real(self, *a, **kw))[1])
+        used.fmu.reset()
+        assert registered == []  # the same slave object: nothing declared again
+        assert _state_bytes(used) == before
+        assert used.fmu.getReal([used.vars["gust_amplitude[2]"].valueReference]) == [0.0]
+    finally:
+        fresh.close()
+        used.close()
+
+
+def test_a_restored_state_gives_back_vector_parameters():
+    """Before: fmi2SetFMUstate put a vector parameter's values into a new list, while fmi2GetReal of
+    its components kept reading the old one (the value table's reference), so p_start[3] read 5.0
+    after restoring a state taken with 0.0."""
+    from orchestrator.master import Fmu
+    f = Fmu(ensure_fmus(None) / "TedhrPlant.fmu", "restore")
+    try:
+        vr = f.vars["p_start[3]"].valueReference
+        f.fmu.setupExperiment(startTime=0.0)
+        f.fmu.enterInitializationMode()
+        s = f.fmu.getFMUState()
+        f.fmu.setReal([vr], [5.0])
+        assert f.fmu.getReal([vr]) == [5.0]
+        f.fmu.setFMUState(s)
+        f.fmu.freeFMUState(s)
+        assert f.fmu.getReal([vr]) == [0.0]
+        f.fmu.exitInitializationMode()
+        assert f.fmu.getReal([f.vars["p[3]"].valueReference]) == [0.0]
+    finally:
+        f.close()

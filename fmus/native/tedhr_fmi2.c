@@ -22,7 +22,9 @@
  * _deserialize_state (a data-only layout, fmus/fmu_state.py: the bytes a host passes are parsed and
  * checked by the slave, never unpickled), and log_queue (LogMsg: status, category, msg);
  * optionally _advance(t, h), do_step without its checks of t and h (made here, in C, instead).
- * fmi2Reset constructs a new slave object, as fmi2Instantiate does. The slave is constructed with
+ * fmi2Reset calls the slave's optional _reset() (TedhrSlave: back to the just-instantiated state on the
+ * same object, keeping its variables, value table and buffer), and constructs a new slave object, as
+ * fmi2Instantiate does, for a slave without one or when it fails. The slave is constructed with
  * the keyword guid (the host's fmuGUID) too, and refuses a GUID other than its build's.
  *
  * Python: a host that is a Python process (fmpy, libcosimpy) already has an interpreter; in any
@@ -50,6 +52,7 @@ typedef struct {
     PyObject *queue;        /* the slave's log_queue list */
     PyObject *do_step;      /* the slave's bound do_step method */
     PyObject *advance;      /* its bound _advance (TedhrSlave: do_step once t, h are checked), or NULL */
+    PyObject *reset;        /* its bound _reset (TedhrSlave: fmi2Reset on the same object), or NULL */
     char *instance_name;
     char *guid;             /* the host's fmuGUID, checked by the slave */
     char *resources;        /* resources folder, a file system path */
@@ -397,6 +400,7 @@ static void adopt(Component *c, PyObject *slave)
     Py_CLEAR(c->queue);
     Py_CLEAR(c->do_step);
     Py_CLEAR(c->advance);
+    Py_CLEAR(c->reset);
     Py_XDECREF(c->slave);
     c->slave = slave;
     if (slave == NULL)
@@ -404,6 +408,8 @@ static void adopt(Component *c, PyObject *slave)
     c->queue = PyObject_GetAttrString(slave, "log_queue");
     c->do_step = PyObject_GetAttrString(slave, "do_step");
     c->advance = PyObject_GetAttrString(slave, "_advance");
+    PyErr_Clear();
+    c->reset = PyObject_GetAttrString(slave, "_reset");
     PyErr_Clear();
     load_table(c);
 }
@@ -576,6 +582,14 @@ fmi2Status fmi2Terminate(fmi2Component component)
 fmi2Status fmi2Reset(fmi2Component component)
 {
     ENTER(c);
+    PyObject *again = c->reset ? PyObject_CallObject(c->reset, NULL) : NULL;
+    if (again != NULL) {  /* the same object, as after fmi2Instantiate: its buffer and table stay valid */
+        Py_DECREF(again);
+        c->terminated = 0;
+        status_ = drain_log(c) >= fmi2Error ? fmi2Error : fmi2OK;
+        LEAVE();
+    }
+    PyErr_Clear();  /* no _reset, or it failed: a new slave object */
     PyObject *fresh = construct(c);
     if (fresh == NULL) {
         status_ = fail(c, "fmi2Reset");

@@ -4,7 +4,9 @@ A slave declares its parameters (read from the core's dataclasses, never re-type
 inputs and outputs; :meth:`TedhrSlave._build` turns the parameter values into core
 objects (called once at instantiation with the defaults, so that every getter works at
 any time, and again at exitInitializationMode with the values the importer set), and
-:meth:`TedhrSlave._step` advances them in doStep.
+:meth:`TedhrSlave._step_outputs` advances them in doStep and writes the outputs (for the TedHR slaves
+one compiled call on the flat buffer, below). fmi2Reset of the FMUs' binary calls
+:meth:`TedhrSlave._reset` on the same object instead of constructing a new one.
 
 Errors. Every FMI entry point runs under :meth:`TedhrSlave._guard`: a bad value (an
 out-of-range parameter, a non-finite input, an unknown scenario number, ...) is logged

@@ -1,5 +1,13 @@
 """The six TedHR FMU slaves (docs/design.md §9). Thin adapters: core objects do all the work.
 
+Each doStep is one compiled call of the core on the slave's flat buffer of Real inputs and outputs
+(``_rbuf``: the inputs, then the outputs, in the :mod:`tedhr_fmu.signals` layouts, asserted by
+``_check_packed``): ``dynamics.plant_io_step``, ``wind.wind_io_step``, ``references.reference_io_step``,
+``sensors.sensors_io_step``, ``controllers.hc.hc_io_step`` / ``fc.fc_io_step``, on the arrays the core
+objects keep (their state, noise blocks, constants): the same kernels as the objects' methods, so the
+same values bit for bit, with no argument conversion or allocation per step. Python is left only for
+what is rare: refilling a used-up noise block, raising an error, the controllers' hold.
+
 Timing conventions (co-simulation, doStep(t, h) with any h >= 0):
 
 - TedhrPlant: advances the core :class:`~tedhr_fmu.dynamics.Plant` from t to t + h with

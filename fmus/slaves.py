@@ -62,6 +62,19 @@ MAX_SUBSTEPS = 200_000
 """Most RK4 steps one TedhrPlant doStep may take (1000 s at the default max_step of 5 ms): a
 longer communication step is refused rather than left to run for minutes."""
 
+def _entry(kernel, *args):
+    """``kernel`` without numba's per-call dispatch: its compiled entry point for the types of ``args``
+    (loaded from numba's cache like any call). A dispatcher call resolves the type of every argument
+    first, some 40 % of the call for these kernels; a slave's arguments keep their types (float64
+    C-contiguous arrays, floats, a bool) for its lifetime, so the slave resolves them once. Without
+    numba (TEDHR_JIT=0) the kernel is a plain function and returned as it is."""
+    compile_ = getattr(kernel, "compile", None)
+    if compile_ is None:
+        return kernel
+    from numba import typeof
+    return compile_(tuple(typeof(a) for a in args))
+
+
 def _declare(add, layout: Layout, **starts: tuple[float, ...]) -> None:
     """Declare the signals of ``layout`` in its order (:mod:`tedhr_fmu.signals`) with ``add``, a
     slave's add_input or add_output; ``starts``: start values of inputs by name."""
@@ -108,7 +121,9 @@ class TedhrPlant(TedhrSlave):
         except ParameterError as e:
             raise FmuError(f"parameter {e}") from None
         self._core["plant"] = self._plant = Plant(VehicleParams(**self.params_for(VehicleParams)), max_step, x0)
-        self._io_step, self._work, self._no_force = plant_io_step, np.empty(RK4_WORK), np.zeros(3)
+        self._work, self._no_force = np.empty(RK4_WORK), np.zeros(3)
+        p = self._plant
+        self._io_step = _entry(plant_io_step, p.x, self._rbuf, 0.01, p.max_step, p.consts, self._no_force, self._work)
 
     def _indexed(self) -> None:
         self._check_packed(INPUT + WIND, PLANT_OUTPUTS)  # the layout dynamics.plant_io_step reads
@@ -157,6 +172,9 @@ class TedhrWind(TedhrSlave):
         from tedhr_fmu.wind import WindField
         self._core["wind"] = self._wind = WindField(WindParams(**self.params_for(WindParams)))
         self._scratch = np.empty(WIND.size)
+        w = self._wind
+        self._io_step = _entry(wind_io_step, w.state, w.turbulence.turb, w.turbulence.noise, w.packed, 0.0,
+                               self._rbuf, self._scratch)
         self._sample(self.time)
 
     def _indexed(self) -> None:
@@ -166,10 +184,10 @@ class TedhrWind(TedhrSlave):
         """The outputs at t (one compiled call); True when they are finite."""
         w = self._wind
         tb = w.turbulence
-        code = wind_io_step(w.state, tb.turb, tb.noise, w.packed, t, self._rbuf, self._scratch)
+        code = self._io_step(w.state, tb.turb, tb.noise, w.packed, t, self._rbuf, self._scratch)
         if code == WIND_NEED_NOISE:  # the block of normals is used up: the next one, as WindField.sample draws it
             tb.refill()
-            code = wind_io_step(w.state, tb.turb, tb.noise, w.packed, t, self._rbuf, self._scratch)
+            code = self._io_step(w.state, tb.turb, tb.noise, w.packed, t, self._rbuf, self._scratch)
         if code > WIND_OK:
             w.check(code, t, self._in["p"])  # raises the core's error (backwards in time, altitude)
         return code == WIND_OK
@@ -201,13 +219,14 @@ class TedhrReference(TedhrSlave):
             raise FmuError(f"parameter scenario = {k}; allowed 0 (steps), 1 (ramps) or 2 (level)")
         self._core["ref"] = make_reference(SCENARIOS[k], **self.params_for(CircleWithTakeoff))
         self._kernel_args, self._work = self._core["ref"].kernel_args(), np.empty(REF_WORK)
+        self._io_step = _entry(reference_io_step, 0.0, *self._kernel_args, self._out_block, self._work)
 
     def _indexed(self) -> None:
         self._check_packed(Layout(), REFERENCE)
 
     def _update_outputs(self) -> bool:
         """The sample at self.time, in RefSample's field order, in one compiled call; True when finite."""
-        return reference_io_step(self.time, *self._kernel_args, self._out_block, self._work)
+        return self._io_step(self.time, *self._kernel_args, self._out_block, self._work)
 
     def _step_outputs(self, t: float, h: float) -> bool:
         self.time = t + h  # stateless: the outputs are the sample at t + h
@@ -233,6 +252,7 @@ class TedhrSensors(TedhrSlave):
         from tedhr_fmu.sensors import Sensors
         self._core["sensors"] = self._sensors = Sensors(SensorParams(**self.params_for(SensorParams)))
         self._noisy = bool(self._sensors.params.enabled)
+        self._io_step = _entry(sensors_io_step, self._rbuf, self._sensors.noise, self._sensors.k, self._noisy)
         i = self._in
         self._sensors.measure_into(i["p"], i["v"], i["q"], i["omega"], self._out_block, draw=False)
 
@@ -241,10 +261,10 @@ class TedhrSensors(TedhrSlave):
 
     def _step_outputs(self, t: float, h: float) -> bool:
         sens = self._sensors  # the measurement of the inputs, in the core's order, in one compiled call
-        code = sensors_io_step(self._rbuf, sens.noise, sens.k, self._noisy)
+        code = self._io_step(self._rbuf, sens.noise, sens.k, self._noisy)
         if code == 1:  # the noise block is used up: the next one, as Sensors.measure_into draws it
             sens.refill()
-            code = sensors_io_step(self._rbuf, sens.noise, sens.k, self._noisy)
+            code = self._io_step(self._rbuf, sens.noise, sens.k, self._noisy)
         self.time = t + h
         return code == 0
 
@@ -349,7 +369,8 @@ class TedhrFC(_ControllerSlave):
     def _kernel(self) -> None:
         from tedhr_fmu.controllers.fc import fc_io_step
         K, consts = self._ctrl.kernel_args()
-        self._io_step, self._args = fc_io_step, (K, consts, self._u_new, self.QUAT_TOL)
+        self._args = (K, consts, self._u_new, self.QUAT_TOL)
+        self._io_step = _entry(fc_io_step, self._rbuf, *self._args)
 
 
 class TedhrHC(_ControllerSlave):
@@ -366,8 +387,8 @@ class TedhrHC(_ControllerSlave):
     def _kernel(self) -> None:
         from tedhr_fmu.controllers.hc import hc_io_step
         state, gains, consts = self._ctrl.kernel_args()
-        self._io_step = hc_io_step
         self._args = (state, gains, consts, self._ctrl.last_f_delta, self._u_new, self.QUAT_TOL)
+        self._io_step = _entry(hc_io_step, self._rbuf, *self._args)
 
 
 SLAVES = (TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC, TedhrHC)

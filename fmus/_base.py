@@ -4,7 +4,9 @@ A slave declares its parameters (read from the core's dataclasses, never re-type
 inputs and outputs; :meth:`TedhrSlave._build` turns the parameter values into core
 objects (called once at instantiation with the defaults, so that every getter works at
 any time, and again at exitInitializationMode with the values the importer set), and
-:meth:`TedhrSlave._step` advances them in doStep.
+:meth:`TedhrSlave._step_outputs` advances them in doStep and writes the outputs (for the TedHR slaves
+one compiled call on the flat buffer, below). fmi2Reset of the FMUs' binary calls
+:meth:`TedhrSlave._reset` on the same object instead of constructing a new one.
 
 Errors. Every FMI entry point runs under :meth:`TedhrSlave._guard`: a bad value (an
 out-of-range parameter, a non-finite input, an unknown scenario number, ...) is logged
@@ -206,6 +208,28 @@ class TedhrSlave(Fmi2Slave):
         self._start_values = read_start_values(self.resources)
         self._define()
         self._index_reals()
+        # what _reset puts back: the start values of the parameters, inputs (and zero outputs)
+        self._start_params = _copy_tree(self._params)
+        self._start_buf = self._rbuf.copy()
+        self._build()
+        self._update_outputs()
+
+    def _reset(self) -> None:
+        """fmi2Reset on this object, as the FMUs' binary (fmus/native) calls it: the state right after
+        construction (parameters, inputs and outputs at their start values, time 0, phase
+        'instantiated', no warnings given, the core objects built anew from the default parameters),
+        keeping what does not change: the variables, their descriptions and the flat buffer with its
+        value table. Containers are refilled in place: the value table holds references to them."""
+        for k, v in self._start_params.items():
+            if isinstance(v, list):
+                self._params[k][:] = v
+            else:
+                self._params[k] = v
+        self._rbuf[:] = self._start_buf
+        self.time = 0.0
+        self._initialized = False
+        self._phase = "instantiated"
+        self._warned = set()
         self._build()
         self._update_outputs()
 
@@ -222,6 +246,26 @@ class TedhrSlave(Fmi2Slave):
 
     def _update_outputs(self) -> None:
         """Fill ``self._out`` from the core objects and the inputs."""
+
+    def _step_outputs(self, t: float, h: float) -> bool:
+        """doStep's work once the call is accepted: advance from t by h, set ``self.time = t + h``, write the
+        outputs at t + h; True when every output is finite. This default is :meth:`_step`, then
+        :meth:`_update_outputs`; the TedHR slaves override it with one compiled call of the core on the
+        flat buffer (fmus/slaves.py), which must leave the same values, time and errors."""
+        self._step(t, h)
+        self.time = t + h
+        self._update_outputs()
+        return all_finite(self._out_block)
+
+    def _check_packed(self, inputs, outputs) -> None:
+        """Assert that the flat buffer holds the :class:`~tedhr_fmu.signals.Layout` ``inputs``, then
+        ``outputs``, back to back in the layouts' order: the compiled steps index it by those offsets."""
+        base = self._rbuf.ctypes.data
+        for layout, arrays, at in ((inputs, self._in, 0), (outputs, self._out, inputs.size)):
+            for sig in layout:
+                a = arrays[sig.name]
+                assert a.size == sig.size and a.ctypes.data - base == 8 * (at + layout[sig.name].start), sig.name
+        assert self._rbuf.shape == (inputs.size + outputs.size,)
 
     def add_parameter(self, name: str, value: Any, description: str) -> None:
         """A parameter (fixed); a tuple value becomes Real ``name[1..n]``."""
@@ -502,10 +546,7 @@ class TedhrSlave(Fmi2Slave):
             if t < self.time and self.time - t > _TIME_TOL * max(1.0, abs(self.time)):  # rounding passes
                 raise FmuError(f"fmi2DoStep at t = {t!r}, behind the FMU's time {self.time!r}: time cannot go "
                                "backwards (restore an earlier state with fmi2SetFMUstate first)")
-            self._step(t, h)
-            self.time = t + h
-            self._update_outputs()
-            if not all_finite(self._out_block):  # the message is made only when needed: this runs every step
+            if not self._step_outputs(t, h):  # the message is made only when needed: this runs every step
                 self._check_outputs(f"at t = {self.time!r}")
             return True
         except Exception as e:  # noqa: BLE001 - every failure becomes a logged, named FMI error
@@ -596,7 +637,10 @@ class TedhrSlave(Fmi2Slave):
         try:
             for k, v in tree["params"].items():
                 kind = self._param_kind[k]
-                self._params[k] = [float(x) for x in v] if kind is tuple else kind(v)
+                if kind is tuple:  # in place: the value table (_real_get) holds the list
+                    self._params[k][:] = [float(x) for x in v]
+                else:
+                    self._params[k] = kind(v)
             self.time = float(tree["time"])
             for k, v in tree["inputs"].items():
                 self._in[k][:] = v

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fmus.slaves import FmuError, TedhrHC, TedhrPlant, TedhrWind
+from tedhr_fmu.fmus.slaves import FmuError, TedhrHC, TedhrPlant, TedhrWind
 from tedhr_fmu.params import WindParams
 from tedhr_fmu.wind import WindField
 

@@ -29,7 +29,7 @@ from typing import Callable, Iterator, Protocol
 import numpy as np
 
 from ._checks import all_finite
-from .kpis import KpiAccumulator, RunKpis
+from .kpis import KpiAccumulator, RunKpis, kpi_add_into
 from .signals import MEASUREMENT, PLANT_SIDE, REFERENCE, SERIES, STATE
 
 SAMPLE, CONTROL = 0, 1
@@ -196,6 +196,7 @@ def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, durat
     n = int(round(duration * rate))
     tl = Timeline(plant, control, rate, delay, n)
     acc = KpiAccumulator(spin_max, diverge_distance)
+    sums = acc.acc
     rec = np.full((n, SERIES.size), np.nan) if record else None
     cols = SERIES.slices
     gather = {src: (_indices(cols, names), _indices(src.slices, names))
@@ -222,13 +223,14 @@ def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, durat
         # buffer is rewritten by the next interval, the reference and u are not until t_k+1
         p_k, q_k = y[_P].copy(), y[_Q].copy()
         if not all_finite(u):  # never handed to the plant; counted with u as applied
-            acc.add(t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u)
+            kpi_add_into(sums, t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u, spin_max, diverge_distance)
             break
         y = tl.advance()
         u_app = y[_U_APPLIED]
         if rec is not None:
             rec[k, c_uapp] = u_app
-        if acc.add(t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u_app):
+        # the compiled accumulation on the sides' float64 vectors (KpiAccumulator.add converts each)
+        if kpi_add_into(sums, t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u_app, spin_max, diverge_distance):
             break
     series = {}
     if rec is not None:

@@ -5,7 +5,9 @@
 
 Both flights are timed the same way, KPIs only (as a campaign flies) and with the time series
 (as ``tedhr run``), in alternation so that the machine's drifting speed cancels in the per-pair
-ratio. Targets (issue 5): <= 1 s per FMU flight, FMU / in-process ratio <= 1.5.
+ratio. Target (issue 15): <= 0.13 s per FMU flight. The in-process flight is one compiled call
+(tedhr_fmu.compiled_flight) since issue 15, so the ratio is no longer the FMU master's overhead
+over the same Python loop (issue 5's target of 1.5 was for that).
 """
 
 from __future__ import annotations
@@ -63,10 +65,10 @@ def main() -> None:
         ratios = sorted(in_order)
         print(f"  {what}:")
         print(f"    FMU flight (reset + 6000 steps): best {min(fmu):6.3f} s, median {statistics.median(fmu):6.3f} s "
-              f"(target <= 1 s), {60 / min(fmu):5.1f}x real time")
+              f"(target <= 0.13 s, issue 15), {60 / min(fmu):5.1f}x real time")
         print(f"    in-process flight:               best {min(core):6.3f} s, median {statistics.median(core):6.3f} s")
         print(f"    ratio FMU / in-process: median of pairs {statistics.median(ratios):5.2f} "
-              f"(range {ratios[0]:.2f}-{ratios[-1]:.2f}), of the bests {min(fmu) / min(core):5.2f}; target <= 1.5")
+              f"(range {ratios[0]:.2f}-{ratios[-1]:.2f}), of the bests {min(fmu) / min(core):5.2f} (the in-process flight is one compiled call)")
         print("    pairs in order: " + " ".join(f"{r:.2f}" for r in in_order))
     if args.profile:
         pr = cProfile.Profile()

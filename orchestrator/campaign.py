@@ -75,7 +75,7 @@ def fly_one(controller: str, scenario, seed: int, backend: str, fmu_dir: str | N
     """One seeded flight, its KPIs and its wall time."""
     t0 = time.perf_counter()
     result = fly(controller, scenario.with_seed(seed), backend, None, Path(fmu_dir) if fmu_dir else None,
-                 model=model)
+                 model=model, record=False)  # a campaign keeps the KPIs, not the series
     return result.kpis.to_dict(), time.perf_counter() - t0
 
 

@@ -60,10 +60,11 @@ def apply_overrides(sc: Scenario, seed: int | None = None, delay: float | None =
 
 
 def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu_dir: Path | None = None,
-        hil: str | None = None, model: VehicleParams | None = None) -> FlightResult:
+        hil: str | None = None, model: VehicleParams | None = None, record: bool = True) -> FlightResult:
     """One flight of a controller in a scenario, through the FMUs or in process; ``hil`` replaces the
     controller FMU by a ``tedhr bridge --mode hil`` at that pymavlink URL (FMU backend); ``model``: the
-    vehicle the controller is built for when it is not the plant's (model mismatch, core backend)."""
+    vehicle the controller is built for when it is not the plant's (model mismatch, core backend);
+    ``record=False``: the KPIs only, no time series (what a campaign keeps)."""
     if hil is not None and backend != "fmu":
         raise RunError("--hil-bridge replaces the controller FMU: use it with --backend fmu")
     if model is not None and backend != "core":
@@ -72,10 +73,10 @@ def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu
         return simulate(make_controller(controller, model or sc.vehicle, sc.gains(controller), sc.timing.rate),
                         sc.reference.build(),
                         vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
-                        x0=sc.initial.state(), progress=progress)
+                        x0=sc.initial.state(), progress=progress, record=record)
     if backend == "fmu":
         from .master import fly_fmus
-        return fly_fmus(controller, sc, fmu_dir=fmu_dir, progress=progress, hil=hil)
+        return fly_fmus(controller, sc, fmu_dir=fmu_dir, progress=progress, hil=hil, record=record)
     raise RunError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
 
 

@@ -2,11 +2,14 @@
 
 Modes
 -----
-``sitl``: the world (core Plant + WindField, :mod:`tedhr_fmu.mavlink_bridge.backends`) and the
-controller run here, at ``rate`` Hz (100) in real time scaled by ``speed``. Per step k
-(sim time t_k = k / rate, wall deadline t0 + t_k / speed): serve incoming MAVLink until the
-deadline, then update the flight logic, take the reference, step the controller (motors off
-while disarmed), advance the world by 1/rate with u held, and send the telemetry that is due.
+``sitl``: the world (:mod:`tedhr_fmu.mavlink_bridge.backends`: the FMUs or the core) and the
+controller run here, at ``rate`` Hz (100) in real time scaled by ``speed``, on the core's one
+timeline (:mod:`tedhr_fmu.timeline`, without an end and without delay). Per step k (sim time
+t_k = k / rate, wall deadline t0 + t_k / speed): serve incoming MAVLink until the deadline, then
+one step of the timeline -- its control side (:class:`~.control_sides.SitlControl`) updates the
+flight logic, takes the reference, measures and steps the controller (motors off while
+disarmed), its plant side (the world backend) advances to t_k+1 with u held -- and send the
+telemetry that is due.
 A step more than one period late counts as missed (it still runs: sim time never skips);
 after 0.5 s of lateness (a suspended process) the wall clock is re-anchored.
 

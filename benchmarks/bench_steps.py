@@ -14,8 +14,8 @@ thread-CPU time is divided by the number of control steps: us per 100 Hz step. C
   kpis       KpiAccumulator.add
   plant      Plant.advance (the recorded state is put back before each call) + applied_input
   flight     tedhr_fmu.loop.simulate, the whole flight (ms)
-  sides flight  the same flight driven by a Python event loop on the compiled sides
-             (tedhr_fmu.sides, :func:`fly_sides`; ms): what a fused in-process driver costs
+  sides flight  the same flight on the timeline's driver, the sides one compiled call each
+             (``loop.simulate(..., compiled=False)``, :func:`fly_sides`; ms)
   compiled flight  tedhr_fmu.compiled_flight.simulate_compiled: the whole flight in one call (ms)
 
 Thread-CPU time (``time.thread_time``) and best of ``--rounds`` keep the figures stable on a
@@ -160,88 +160,15 @@ def _flight(config: str):
 
 
 def fly_sides(config: str, sc=None):
-    """The flight of ``loop.simulate`` driven through the compiled sides (tedhr_fmu.sides): a prototype of
-    the fused in-process driver, to measure what the compiled entry points allow (and, in
-    tests/test_sides.py, to check they reproduce the loop bit for bit). Returns (kpis, series table)."""
-    import numpy as np
-
-    from tedhr_fmu import sides
-    from tedhr_fmu._checks import all_finite
-    from tedhr_fmu.controllers.hc import HierarchicalController
-    from tedhr_fmu.dynamics import RK4_WORK, Plant, plant_outputs, saturate_into
-    from tedhr_fmu.kpis import KpiAccumulator, kpi_add_into, new_accumulator
-    from tedhr_fmu.loop import CONTROL, SAMPLE, SERIES_COLUMNS, event_schedule
-    from tedhr_fmu.references import REF_SIZE, REF_WORK
-    from tedhr_fmu.sensors import Sensors
-    from tedhr_fmu.wind import WIND_NEED_NOISE, WindField, wind_sample_into
+    """The flight on the timeline's driver with the compiled sides (``loop.simulate(..., compiled=False)``,
+    what ``tedhr run`` flies): the Python loop around one compiled call per side. Returns (kpis, table)."""
+    import tedhr_fmu.loop as loop
     name, sc0 = _scenario(config)
     sc = sc or sc0
     ctrl, ref = _parts(name, sc)
-    ctrl.reset()
-    timing, vehicle = sc.timing, sc.vehicle
-    plant = Plant(vehicle, timing.max_step, sc.initial.state())
-    wf, sens = WindField(sc.wind), Sensors(sc.sensors)
-    tb = wf.turbulence
-    x = plant.x.copy()
-    x_init = x.copy()
-    c, max_step, f_ext = plant.consts, plant.max_step, np.zeros(3)
-    work, rwork = np.empty(RK4_WORK), np.empty(REF_WORK)
-    wind, out, meas, rv = np.empty(4), np.empty(25), np.empty(16), np.empty(REF_SIZE)
-    u, u_app, f_delta = np.zeros(6), np.empty(6), np.zeros(3)
-    acc = new_accumulator()
-    noisy = bool(sens.params.enabled)
-    rargs = ref.kernel_args()
-    hc = isinstance(ctrl, HierarchicalController)
-    cargs = ctrl.kernel_args()
-    n = int(round(timing.duration * timing.rate))
-    width = sum(w for _, w in SERIES_COLUMNS.values())
-    rec = np.full((n, width), np.nan)
-    if wind_sample_into(wf.state, tb.turb, tb.noise, wf.packed, 0.0, x[0:3], x[3:6], wind) == WIND_NEED_NOISE:
-        tb.refill()
-        wind_sample_into(wf.state, tb.turb, tb.noise, wf.packed, 0.0, x[0:3], x[3:6], wind)
-    plant_outputs(x, u, wind[0:3], wind[3], c, out)
-
-    def plant_side(t0, t1):
-        code = sides.plant_side_into(t0, t1, u, x, c, max_step, f_ext, wf.state, tb.turb, tb.noise, wf.packed,
-                                     work, wind, out)
-        if code == sides.NEED_WIND_NOISE:
-            tb.refill()
-            code = sides.plant_side_into(t0, t1, u, x, c, max_step, f_ext, wf.state, tb.turb, tb.noise,
-                                         wf.packed, work, wind, out)
-        assert code == 0, code
-
-    fn = sides.control_side_hc_into if hc else sides.control_side_fc_into
-    tail = (*rargs, *cargs, meas, rv, u, f_delta, rwork) if hc else (*rargs, *cargs, meas, rv, u, rwork)
-
-    def control_side(t, xs):
-        if fn(t, xs, sens.noise, sens.k, noisy, *tail) == sides.NEED_SENSOR_NOISE:
-            sens.refill()  # a new block: pass it
-            fn(t, xs, sens.noise, sens.k, noisy, *tail)
-
-    buffer: dict = {}
-    t_cur, last = 0.0, -1
-    for te, kind, k in event_schedule(timing.rate, timing.delay, timing.duration):
-        if te > t_cur + 1e-12:
-            plant_side(t_cur, te)
-            t_cur = te
-        if kind == SAMPLE:
-            buffer[k] = x.copy()
-            continue
-        t_k = k / timing.rate
-        control_side(t_k, buffer.pop(k, x_init))
-        finite = all_finite(u)
-        if finite:
-            saturate_into(u, c, u_app)
-        else:
-            u_app[:] = u
-        last = k
-        sides.series_row_into(rec[k], t_k, out, rv, u, u_app, wind, meas)
-        if kpi_add_into(acc, t_k, x[0:3], rv[0:3], x[6:10], rv[21:25], u, u_app, vehicle.spin_max,
-                        sc.kpi.diverge_distance) or not finite:
-            break
-    result = KpiAccumulator(vehicle.spin_max, sc.kpi.diverge_distance)
-    result.acc = acc
-    return result.result(), rec[: last + 1]
+    r = loop.simulate(ctrl, ref, vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
+                      x0=sc.initial.state(), compiled=False)
+    return r.kpis, r.table()
 
 
 def _compiled(config: str):

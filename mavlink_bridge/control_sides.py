@@ -13,16 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from tedhr_fmu.sensors import exact_measurement
-from tedhr_fmu.signals import X_OMEGA, X_P, X_Q, X_V
+from tedhr_fmu.references import ref_sample_of
+from tedhr_fmu.sensors import exact_measurement_vector, measurement_of
+from tedhr_fmu.signals import MEASUREMENT, X_OMEGA, X_P, X_Q, X_V
 
 from .link import mavlink as M
 
 CTRL_FAILURES_MAX = 3
 """Consecutive failed controller steps (after recovery attempts) before the motors are stopped."""
-
-def _vector(sample) -> np.ndarray:
-    return np.concatenate(sample)
 
 
 class SitlControl:
@@ -63,8 +61,8 @@ class SitlControl:
             u = np.zeros(6)
         self.u = u
         m = (np.concatenate(meas) if meas is not None
-             else np.full(16, np.nan))  # disarmed: nothing measured (no noise drawn)
-        return u, m, _vector(ref)
+             else np.full(MEASUREMENT.size, np.nan))  # disarmed: nothing measured (no noise drawn)
+        return u, m, np.concatenate(ref)
 
     def failed(self, t: float, error: str) -> np.ndarray:
         """A failed controller step in flight: re-configure the controller from the stored (last
@@ -90,7 +88,7 @@ class SitlControl:
 
 class HilControl:
     """The control side in hil mode: the exact measurement of the state received, the scenario's
-    reference (``reference()`` gives the current one), the controller backend."""
+    reference (``reference``, a core :class:`~tedhr_fmu.references.Reference`), the controller backend."""
 
     def __init__(self, controller, reference) -> None:
         self.controller = controller
@@ -104,7 +102,7 @@ class HilControl:
         if self.t_last is None or t <= self.t_last:  # a time that does not move on starts a new run
             self.start()
         self.t_last = t
-        meas = exact_measurement(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA])
-        ref = self.reference().sample(t)
-        u = np.asarray(self.controller.step(t, meas, ref), dtype=float)
-        return u, np.concatenate(meas), _vector(ref)
+        m = exact_measurement_vector(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA])
+        r = self.reference.sample_vector(t)
+        u = np.asarray(self.controller.step(t, measurement_of(m), ref_sample_of(r)), dtype=float)
+        return u, m, r

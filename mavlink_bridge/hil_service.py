@@ -42,16 +42,16 @@ class HilLockstep:
 
     def __init__(self, bridge: Bridge) -> None:
         self.bridge = bridge
-        self.control = HilControl(bridge.controller, lambda: self.ref)  # the control side it steps
         self.lpos = None                   # the LOCAL_POSITION_NED that may refine the next state
         self.scenario = bridge.params.scenario()
-        self.ref = make_reference(self.scenario)
+        # the control side it steps, on the scenario's reference
+        self.control = HilControl(bridge.controller, make_reference(self.scenario))
 
     def follow_scenario(self) -> None:
         """A changed TEDHR_SCENARIO: the reference of the new one (0.4 ms: only when it changed)."""
         if self.bridge.params.scenario() != self.scenario:
             self.scenario = self.bridge.params.scenario()
-            self.ref = make_reference(self.scenario)
+            self.control.reference = make_reference(self.scenario)
 
     def on_local_position(self, link, m, wall) -> None:
         if self.bridge.cfg.mode == "hil":

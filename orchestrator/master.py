@@ -429,9 +429,12 @@ class FmuControlSide:
     (one noise draw), reference (its outputs at t_k; at the first instant its start outputs),
     controller.doStep, and u copied on to the plant's input. ``external``: an object with the core
     controller interface (a :class:`tedhr_fmu.mavlink_bridge.hil_client.HilController`) in place of the
-    controller FMU, given the same measurement and reference."""
+    controller FMU, given the same measurement and reference. ``rate``: the control rate [Hz] of the
+    next flight (its communication step is 1/rate)."""
 
-    def __init__(self, sens: Fmu, ref: Fmu, ctrl: Fmu, wiring, plant_u: np.ndarray, rate_of, external=None) -> None:
+    rate = 100.0
+
+    def __init__(self, sens: Fmu, ref: Fmu, ctrl: Fmu, wiring, plant_u: np.ndarray, external=None) -> None:
         meas = MEASUREMENT.scalars()
         ref_out = REFERENCE.scalars()
         ctrl_in = wiring.inputs("sensors", meas, "controller") + wiring.inputs("reference", ref_out, "controller")
@@ -441,7 +444,6 @@ class FmuControlSide:
         self.links = ls, lr, lc
         self.sample_in, self.meas, self.r, self.u = ls.ain, ls.aout, lr.aout, lc.aout
         self.external = external
-        self.rate_of = rate_of
         m, nr = len(meas), len(ref_out)
         to_ctrl = [copy(ls.aout, lc.ain[:m]), copy(lr.aout, lc.ain[m:m + nr]), exchange(lc, 2),
                    copy(lc.aout, plant_u)]
@@ -452,7 +454,7 @@ class FmuControlSide:
         self.control = stage([exchange(ls, 0), exchange(lr, 1)] + to_ctrl, slots=3)
 
     def start(self) -> None:
-        self.dt = 1.0 / self.rate_of()
+        self.dt = 1.0 / self.rate
         self.t_prev = None
         if self.external is not None:
             self.external.reset()
@@ -496,10 +498,8 @@ class FmuSystem:
         self.ref = Fmu(d / "TedhrReference.fmu", "reference")
         self.sens = Fmu(d / "TedhrSensors.fmu", "sensors")
         self.ctrl = Fmu(d / f"{ctrl_model}.fmu", "controller")
-        self._rate = 100.0
         self.plant_side = FmuPlantSide(self.plant, self.wind, wiring, None)
-        self.control_side = FmuControlSide(self.sens, self.ref, self.ctrl, wiring, self.plant_side.u_in,
-                                           lambda: self._rate, external)
+        self.control_side = FmuControlSide(self.sens, self.ref, self.ctrl, wiring, self.plant_side.u_in, external)
         if external is None:
             self.plant_side.fused_u = self.control_side.u
         wiring.check_complete()
@@ -520,7 +520,7 @@ class FmuSystem:
     def _start(self, sc: Scenario) -> None:
         ref = sc.reference
         ini = sc.initial
-        self._rate = sc.timing.rate
+        self.control_side.rate = sc.timing.rate
         self.plant.start({**sc.vehicle.to_dict(), "max_step": sc.timing.max_step, "p_start": ini.p,
                           "v_start": ini.v, "q_start": ini.q, "omega_start": ini.omega})
         self.wind.start({**sc.wind.to_dict(), "p": ini.p, "v": ini.v})  # first sample at the start state

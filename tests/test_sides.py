@@ -1,6 +1,6 @@
 """The compiled sides of the timeline (tedhr_fmu.sides) and the flat compiled entry points of the core:
-a flight driven through the sides reproduces ``loop.simulate`` (public methods of the core objects)
-bit for bit; the entry points' return codes leave their state untouched when they ask for a refill."""
+a flight on the timeline's driver through the sides reproduces the whole flight in one compiled call
+bit for bit (two implementations of the timeline); the entry points' return codes leave their state untouched when they ask for a refill."""
 
 from __future__ import annotations
 
@@ -29,7 +29,8 @@ def _bits(a: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("config", ["hc-B", "fc-B", "hcplus-C"])
 def test_flight_through_the_sides_is_the_loop_flight(config):
-    """Wind with turbulence and gust, noise, delay: every sample and the KPIs the same bits."""
+    """Wind with turbulence and gust, noise, delay: every sample and the KPIs the same bits, the driver
+    (bench.fly_sides) against the compiled flight (loop.simulate's default)."""
     kpis, table = bench.fly_sides(config)
     ref = bench._flight(config)()
     assert kpis == ref.kpis

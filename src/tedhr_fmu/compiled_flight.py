@@ -79,11 +79,7 @@ def fly_compiled(plant, control, rate: float, delay: float, duration: float, spi
         raise RuntimeError(f"compiled flight stopped with code {code} after control step {last}")
     result = KpiAccumulator(spin_max, diverge_distance)
     result.acc = acc
-    series = {}
-    if record:
-        rec = rec[: last + 1]
-        series = {s.name: rec[:, SERIES[s.name]] if s.size > 1 else rec[:, SERIES[s.name].start] for s in SERIES}
-    return FlightResult(result.result(), series)
+    return FlightResult.of_table(result.result(), rec[: last + 1] if record else None)
 
 
 def simulate_compiled(controller, reference, vehicle=None, wind=None, sensors=None, timing=None, kpi=None,

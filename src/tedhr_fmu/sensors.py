@@ -105,9 +105,14 @@ def _vec(a) -> np.ndarray:
 
 def exact_measurement(p, v, q, omega) -> Measurement:
     """The noiseless measurement of a true state (new arrays: it never aliases its inputs)."""
-    m = np.empty(16)
+    return measurement_of(exact_measurement_vector(p, v, q, omega))
+
+
+def exact_measurement_vector(p, v, q, omega) -> np.ndarray:
+    """:func:`exact_measurement` as one new vector (:data:`tedhr_fmu.signals.MEASUREMENT`)."""
+    m = np.empty(MEASUREMENT.size)
     measurement_vector(_vec(p), _vec(v), _vec(q), _vec(omega), _NO_NOISE, False, m)
-    return measurement_of(m)
+    return m
 
 
 class Sensors:

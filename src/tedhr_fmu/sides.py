@@ -25,22 +25,22 @@ errors (raise as ``WindField.sample`` does).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from ._checks import all_finite
 from ._jit import jit
 from .controllers.fc import fc_step_into
 from .controllers.hc import hc_step_into
-from .dynamics import plant_outputs, rk4_advance_into, saturate_into
+from .dynamics import RK4_WORK, plant_outputs, rk4_advance_into, saturate_into
 from .kpis import kpi_add_into
-from .references import reference_sample_into
+from .references import REF_WORK, reference_sample_into
 from .sensors import sensors_measure_into
-from .signals import INPUT, MEASUREMENT, PLANT_OUTPUTS, REFERENCE, SERIES, STATE, WIND
+from .signals import MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, SERIES_SOURCES, STATE
 from .wind import WIND_ALTITUDE, WIND_BACKWARDS, WIND_NEED_NOISE, WIND_OK, wind_sample_into
 
 NEED_WIND_NOISE = WIND_NEED_NOISE
-_NX, _N_OUT, _N_MEAS, _N_REF = STATE.size, PLANT_OUTPUTS.size, MEASUREMENT.size, REFERENCE.size
+_NX, _N_OUT, _N_SIDE = STATE.size, PLANT_OUTPUTS.size, PLANT_SIDE.size
+_N_MEAS, _N_REF = MEASUREMENT.size, REFERENCE.size
 (_X_P0, _X_P1), (_X_Q0, _X_Q1) = ((STATE[n].start, STATE[n].stop) for n in ("p", "q"))
 (_R_P0, _R_P1), (_R_Q0, _R_Q1) = ((REFERENCE[n].start, REFERENCE[n].stop) for n in ("p_r", "q_r"))
 NEED_SENSOR_NOISE = 4
@@ -132,12 +132,12 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
     u_app = np.empty(6)
     f_ext = np.zeros(3)
     f_delta = np.zeros(3)
-    wind = np.empty(4)
-    out = np.empty(_N_OUT)
+    y = np.empty(_N_SIDE)  # the plant side's outputs: the plant's, then the [wind, rho] held
+    out, wind = y[:_N_OUT], y[_N_OUT:]
     meas = np.empty(_N_MEAS)
     ref = np.empty(_N_REF)
-    work = np.empty(6 * 13 + 9)
-    rwork = np.empty(24)
+    work = np.empty(RK4_WORK)
+    rwork = np.empty(REF_WORK)
     code = wind_sample_into(w_state, w_turb, w_noise, w_params, 0.0, x[0:3], x[3:6], wind)
     if code != WIND_OK:
         return -1, code
@@ -167,9 +167,7 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
                                         fc_consts, meas, ref, u, rwork)
         if code != 0:
             return last, code
-        finite = True
-        for i in range(6):
-            finite = finite and math.isfinite(u[i])
+        finite = all_finite(u)
         if finite:
             saturate_into(u, consts, u_app)
         else:
@@ -177,7 +175,7 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
                 u_app[i] = u[i]
         last = k
         if record:
-            series_row_into(rec[k], t_k, out, ref, u, u_app, wind, meas)
+            series_row_into(rec[k], t_k, y, meas, ref, u, u_app)
         if kpi_add_into(acc, t_k, x[_X_P0:_X_P1], ref[_R_P0:_R_P1], x[_X_Q0:_X_Q1], ref[_R_Q0:_R_Q1], u, u_app, spin_max,
                         diverge_distance) or not finite:
             stopped = True
@@ -192,24 +190,24 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
     return last, 0
 
 
-# where each recorded column (signals.SERIES) comes from: (column, source, offset, size) with the
-# source 0 the plant outputs, 1 the reference, 2 the measurement, 3 [wind, rho], 4 u, 5 u_applied;
-# numba reads the tuple as a constant
-_SOURCES = ((PLANT_OUTPUTS, ("p", "v", "q", "euler", "omega", "f_aero")), (REFERENCE, ("p_r", "euler_r", "q_r")),
-            (MEASUREMENT, ("p_m", "v_m", "euler_m", "omega_m")), (WIND, ("wind", "rho")), (INPUT, ("u",)),
-            (INPUT.renamed({"u": "u_applied"}), ("u_applied",)))
+# where each recorded column comes from (signals.SERIES_SOURCES): (column, source, offset, size), the
+# source 0 the plant side's outputs, 1 the measurement, 2 the reference; numba reads it as a constant
 _ROW = tuple((SERIES[n].start, src, layout[n].start, layout[n].stop - layout[n].start)
-             for src, (layout, names) in enumerate(_SOURCES) for n in names)
-_C_T = SERIES["t"].start
+             for src, (layout, names) in enumerate(SERIES_SOURCES) for n in names)
+_C_T, _C_U, _C_U_APPLIED = SERIES["t"].start, SERIES["u"].start, SERIES["u_applied"].start
 
 
 @jit
-def series_row_into(r: np.ndarray, t: float, out: np.ndarray, ref: np.ndarray, u: np.ndarray,
-                    u_app: np.ndarray, wind: np.ndarray, meas: np.ndarray) -> None:
-    """One row of the recorded series (:data:`tedhr_fmu.signals.SERIES`) at t_k: the plant outputs
-    ``out``, the reference, the measurement, [wind, rho], the input commanded and applied."""
+def series_row_into(r: np.ndarray, t: float, y: np.ndarray, meas: np.ndarray, ref: np.ndarray, u: np.ndarray,
+                    u_app: np.ndarray) -> None:
+    """One row of the recorded series (:data:`tedhr_fmu.signals.SERIES`) at t_k: the plant side's
+    outputs ``y`` (:data:`~tedhr_fmu.signals.PLANT_SIDE`), the measurement, the reference, the input
+    commanded and applied."""
     r[_C_T] = t
     for c, src, o, w in _ROW:
-        a = out if src == 0 else ref if src == 1 else meas if src == 2 else wind if src == 3 else u if src == 4 else u_app
+        a = y if src == 0 else meas if src == 1 else ref
         for i in range(w):
             r[c + i] = a[o + i]
+    for i in range(6):
+        r[_C_U + i] = u[i]
+        r[_C_U_APPLIED + i] = u_app[i]

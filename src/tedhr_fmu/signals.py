@@ -147,6 +147,12 @@ SERIES = Layout(
 angles, the reference, the commanded and applied input, the wind held over the last interval, the
 aerodynamic force, and the measurement the controller saw (the CSV files' columns)."""
 
+SERIES_SOURCES = ((PLANT_SIDE, ("p", "v", "q", "euler", "omega", "wind", "rho", "f_aero")),
+                  (MEASUREMENT, ("p_m", "v_m", "euler_m", "omega_m")),
+                  (REFERENCE, ("p_r", "euler_r", "q_r")))
+"""Where the columns of :data:`SERIES` come from at t_k, besides t, u and u_applied: the plant side's
+outputs, the measurement and the reference (the one table both drivers record from)."""
+
 
 def units() -> dict[str, str]:
     """Signal name -> unit, over every layout above (dimensionless signals included as "1")."""
@@ -158,4 +164,4 @@ def units() -> dict[str, str]:
 
 
 __all__ = ["Signal", "Layout", "scalar_names", "STATE", "X_P", "X_V", "X_Q", "X_OMEGA", "PLANT_OUTPUTS", "INPUT", "WIND", "PLANT_SIDE",
-           "MEASUREMENT", "REFERENCE", "CONTROLLER_INPUTS", "TIME", "SERIES", "units"]
+           "MEASUREMENT", "REFERENCE", "CONTROLLER_INPUTS", "TIME", "SERIES", "SERIES_SOURCES", "units"]

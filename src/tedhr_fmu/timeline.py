@@ -30,13 +30,13 @@ import numpy as np
 
 from ._checks import all_finite
 from .kpis import KpiAccumulator, RunKpis, kpi_add_into
-from .signals import MEASUREMENT, PLANT_SIDE, REFERENCE, SERIES, STATE
+from .signals import PLANT_SIDE, REFERENCE, SERIES, SERIES_SOURCES, STATE
 
 SAMPLE, CONTROL = 0, 1
 _EPS = 1e-12
 
 # slices of a plant side's outputs used in the loop
-_X = STATE["p"].start, STATE["omega"].stop
+_X = slice(0, STATE.size)  # the state: the outputs start with it
 _P, _Q = PLANT_SIDE["p"], PLANT_SIDE["q"]
 _U_APPLIED = PLANT_SIDE["u_applied"]
 
@@ -114,11 +114,10 @@ class Timeline:
         self._events = iter(_schedule(self.rate, self.delay, self.steps) if self.steps is not None
                             else event_stream(self.rate, self.delay))
         self.y = self.plant_side.start()
-        self.x_init = self.y[_X[0]:_X[1]].copy()
+        self.x_init = self.y[_X].copy()
         self.control_side.start()
         self._buffer: dict[int, np.ndarray] = {}
         self.t = 0.0          # the plant's time
-        self.k = -1           # the last control step taken
         self.u = np.zeros(6)
         self._next = self._run_events()
         return self.y
@@ -130,7 +129,7 @@ class Timeline:
                 self.y = self.plant_side.advance(self.t, te, self.u)
                 self.t = te
             if kind == SAMPLE:
-                self._buffer[k] = self.y[_X[0]:_X[1]].copy()
+                self._buffer[k] = self.y[_X].copy()
             else:
                 return k
         if self.steps is not None:
@@ -151,7 +150,6 @@ class Timeline:
         t_k = k / self.rate
         u, meas, ref = self.control_side.step(t_k, self._buffer.pop(k, self.x_init))
         self.u = u
-        self.k = k
         return k, t_k, u, meas, ref
 
     def advance(self) -> np.ndarray:
@@ -175,12 +173,15 @@ class FlightResult:
         n = len(self.series["t"])
         return np.hstack([self.series[s.name].reshape(n, -1) for s in SERIES])
 
-
-# where each recorded column comes from at t_k: the plant side's outputs, the measurement, the
-# reference, the input
-_FROM_PLANT = ("p", "v", "q", "euler", "omega", "wind", "rho", "f_aero")
-_FROM_MEAS = ("p_m", "v_m", "euler_m", "omega_m")
-_FROM_REF = ("p_r", "euler_r", "q_r")
+    @classmethod
+    def of_table(cls, kpis: RunKpis, table: np.ndarray | None) -> "FlightResult":
+        """A result from a recorded table (rows of :data:`~tedhr_fmu.signals.SERIES`; None: KPIs only),
+        its series as views of the table's columns."""
+        if table is None:
+            return cls(kpis)
+        cols = SERIES.slices
+        return cls(kpis, {s.name: table[:, cols[s.name]] if s.size > 1 else table[:, cols[s.name].start]
+                          for s in SERIES})
 
 
 def _indices(slices: dict[str, slice], names: tuple[str, ...]) -> np.ndarray:
@@ -199,10 +200,11 @@ def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, durat
     sums = acc.acc
     rec = np.full((n, SERIES.size), np.nan) if record else None
     cols = SERIES.slices
-    gather = {src: (_indices(cols, names), _indices(src.slices, names))
-              for src, names in ((PLANT_SIDE, _FROM_PLANT), (MEASUREMENT, _FROM_MEAS), (REFERENCE, _FROM_REF))}
-    (c_y, i_y), (c_m, i_m), (c_r, i_r) = gather[PLANT_SIDE], gather[MEASUREMENT], gather[REFERENCE]
+    # (columns, indices in the source) for the plant side's outputs, the measurement, the reference
+    (c_y, i_y), (c_m, i_m), (c_r, i_r) = ((_indices(cols, names), _indices(src.slices, names))
+                                          for src, names in SERIES_SOURCES)
     c_t, c_u, c_uapp = cols["t"].start, cols["u"], cols["u_applied"]
+    p_k, q_k = np.empty(3), np.empty(4)  # the state at t_k, kept for the KPIs across the interval
     p_r_at, q_r_at = REFERENCE["p_r"], REFERENCE["q_r"]
     per_second = int(rate)
     y = tl.start()
@@ -221,7 +223,8 @@ def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, durat
             row[c_u] = u
         # what the KPIs need of t_k until the plant says which input it applied: the plant side's
         # buffer is rewritten by the next interval, the reference and u are not until t_k+1
-        p_k, q_k = y[_P].copy(), y[_Q].copy()
+        p_k[:] = y[_P]
+        q_k[:] = y[_Q]
         if not all_finite(u):  # never handed to the plant; counted with u as applied
             kpi_add_into(sums, t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u, spin_max, diverge_distance)
             break
@@ -232,11 +235,7 @@ def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, durat
         # the compiled accumulation on the sides' float64 vectors (KpiAccumulator.add converts each)
         if kpi_add_into(sums, t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u_app, spin_max, diverge_distance):
             break
-    series = {}
-    if rec is not None:
-        rec = rec[: last + 1]
-        series = {s.name: rec[:, cols[s.name]] if s.size > 1 else rec[:, cols[s.name].start] for s in SERIES}
-    return FlightResult(acc.result(), series)
+    return FlightResult.of_table(acc.result(), None if rec is None else rec[: last + 1])
 
 
 __all__ = ["PlantSide", "ControlSide", "Timeline", "event_stream", "event_schedule", "fly", "FlightResult",

@@ -15,6 +15,19 @@
  * It calls the FMU's own exported functions through the pointers the master passes, so it works
  * for any FMI 2.0 co-simulation FMU, not only ours. Nothing here knows of Python or of TedHR.
  * orchestrator/program.py runs the same operations in Python where this cannot be compiled.
+ *
+ * The two sides of the timeline (src/tedhr_fmu/timeline.py) are a stage each, with the rule that
+ * gives the stage its (t, h) pairs:
+ *
+ *   tedhr_plant_advance(side, t0, t1)  the plant interval [t0, t1]: the wind stepped from where it
+ *             is to t0 (sampled at t0 with the plant's p, v there, then held), the plant (t0, t1 - t0);
+ *             the first interval keeps the wind's start outputs (the wind is at t0 already)
+ *   tedhr_control_step(side, t)        the control instant t: sensors (t, dt), the reference from the
+ *             previous instant to t (at the first instant: its start outputs), the controller (t, dt)
+ *
+ * Both are called by the master's sides (orchestrator/master.py) one ctypes call per interval or
+ * instant, and by the compiled timeline (tedhr_fmu.sides.fly_into) as C functions: one definition
+ * of the rule for both drivers.
  */
 #include <stddef.h>
 #include <string.h>
@@ -73,4 +86,83 @@ int tedhr_run(const Op *ops, size_t n, const double *th, int *where)
         worst = st > worst ? st : worst;
     }
     return worst;
+}
+
+
+/* A plant side: the first interval's stage, the others' stage, the wind FMU's time. */
+typedef struct {
+    const Op *first;
+    size_t n_first;
+    const Op *interval;
+    size_t n_interval;
+    double t_wind;
+    int status;                     /* of the last call */
+    int where[3];                   /* at a failure: the stage (0 first, 1 interval), then tedhr_run's where */
+} PlantSide;
+
+/* The plant interval [t0, t1] (the FMI status of tedhr_run). (t, h) slots: wind 0, plant 1. */
+int tedhr_plant_advance(PlantSide *s, double t0, double t1)
+{
+    double th[4];
+    int st;
+    if (t0 > s->t_wind + 1e-12) {
+        th[0] = s->t_wind;
+        th[1] = t0 - s->t_wind;
+        th[2] = t0;
+        th[3] = t1 - t0;
+        s->where[0] = 1;
+        st = tedhr_run(s->interval, s->n_interval, th, s->where + 1);
+        if (st <= fmi2Warning)
+            s->t_wind = t0;
+    } else {
+        th[0] = 0.0;
+        th[1] = 0.0;
+        th[2] = t0;
+        th[3] = t1 - t0;
+        s->where[0] = 0;
+        st = tedhr_run(s->first, s->n_first, th, s->where + 1);
+    }
+    s->status = st;
+    return st;
+}
+
+/* A control side: the first instant's stage, the others' stage, the control period, the last instant. */
+typedef struct {
+    const Op *first;
+    size_t n_first;
+    const Op *control;
+    size_t n_control;
+    double dt;
+    double t_prev;
+    int started;                    /* 0 before the first instant of a flight */
+    int status;                     /* of the last call */
+    int where[3];                   /* at a failure: the stage (0 first, 1 control), then tedhr_run's where */
+} ControlSide;
+
+/* The control instant t. (t, h) slots: sensors 0, reference 1, controller 2. */
+int tedhr_control_step(ControlSide *s, double t)
+{
+    double th[6];
+    int st;
+    th[0] = t;
+    th[1] = s->dt;
+    th[4] = t;
+    th[5] = s->dt;
+    if (s->started) {
+        th[2] = s->t_prev;
+        th[3] = t - s->t_prev;
+        s->where[0] = 1;
+        st = tedhr_run(s->control, s->n_control, th, s->where + 1);
+    } else {
+        th[2] = 0.0;
+        th[3] = 0.0;
+        s->where[0] = 0;
+        st = tedhr_run(s->first, s->n_first, th, s->where + 1);
+    }
+    if (st <= fmi2Warning) {
+        s->t_prev = t;
+        s->started = 1;
+    }
+    s->status = st;
+    return st;
 }

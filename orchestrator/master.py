@@ -43,7 +43,7 @@ from tedhr_fmu.sensors import measurement_of
 from tedhr_fmu.signals import INPUT, MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, STATE, WIND
 from tedhr_fmu.timeline import FlightResult, fly
 
-from .program import ENV, Link, Stage, StageFailed, copy, exchange, get, kernel
+from .program import ENV, ControlStages, Link, PlantStages, Stage, StageFailed, copy, exchange, get, kernel
 
 MODELS = ("TedhrPlant", "TedhrWind", "TedhrReference", "TedhrSensors", "TedhrFC", "TedhrHC")
 _EPS = 1e-12
@@ -403,23 +403,25 @@ class FmuPlantSide:
         out = [copy(lp.aout, self.y[:n]), copy(lw.aout, self.y[n:])]
         stage = plant.stage
         self.start_stage = stage([get(lp), get(lw)] + out)
-        self.first_interval = stage([copy(lw.aout, lp.ain[6:]), exchange(lp, 1)] + out)  # slots: wind 0, plant 1
-        self.interval = stage([copy(lp.aout[0:6], lw.ain), exchange(lw, 0), copy(lw.aout, lp.ain[6:]),
-                               exchange(lp, 1)] + out)
+        self.stages = PlantStages(
+            stage([copy(lw.aout, lp.ain[6:]), exchange(lp, 1)] + out),  # slots: wind 0, plant 1
+            stage([copy(lp.aout[0:6], lw.ain), exchange(lw, 0), copy(lw.aout, lp.ain[6:]), exchange(lp, 1)] + out),
+            kernel(plant.path.parent)[0])
+
+    @property
+    def t_wind(self) -> float:
+        """The wind FMU's time."""
+        return self.stages.t_wind
 
     def start(self) -> np.ndarray:
         self.start_stage()
-        self.t_wind = 0.0
+        self.stages.restart()
         return self.y
 
     def advance(self, t0: float, t1: float, u: np.ndarray) -> np.ndarray:
         if u is not self.fused_u:
             self.u_in[:] = u
-        if t0 > self.t_wind + _EPS:
-            self.interval(self.t_wind, t0 - self.t_wind, t0, t1 - t0)
-            self.t_wind = t0
-        else:
-            self.first_interval(0.0, 0.0, t0, t1 - t0)
+        self.stages.advance(t0, t1)
         return self.y
 
 
@@ -450,23 +452,18 @@ class FmuControlSide:
         if external is not None:  # the controller is outside: u comes back through Python
             to_ctrl = []
         stage = sens.stage
-        self.first_control = stage([exchange(ls, 0), get(lr)] + to_ctrl, slots=3)
-        self.control = stage([exchange(ls, 0), exchange(lr, 1)] + to_ctrl, slots=3)
+        self.stages = ControlStages(stage([exchange(ls, 0), get(lr)] + to_ctrl, slots=3),
+                                    stage([exchange(ls, 0), exchange(lr, 1)] + to_ctrl, slots=3),
+                                    kernel(sens.path.parent)[0])
 
     def start(self) -> None:
-        self.dt = 1.0 / self.rate
-        self.t_prev = None
+        self.stages.restart(1.0 / self.rate)
         if self.external is not None:
             self.external.reset()
 
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         self.sample_in[:] = sample
-        dt = self.dt
-        if self.t_prev is None:
-            self.first_control(t, dt, 0.0, 0.0, t, dt)
-        else:
-            self.control(t, dt, self.t_prev, t - self.t_prev, t, dt)
-        self.t_prev = t
+        self.stages.step(t)
         if self.external is None:
             return self.u, self.meas, self.r
         u = np.asarray(self.external.step(t, measurement_of(self.meas), ref_sample_of(self.r)), dtype=float)
@@ -529,18 +526,53 @@ class FmuSystem:
         self.sens.start(sc.sensors.to_dict())
         self.ctrl.start({**sc.vehicle.to_dict(), "rate": sc.timing.rate, **sc.gains(self.controller).to_dict()})
 
-    def fly(self, sc: Scenario, progress: Callable[[float], None] | None = None, record: bool = True) -> FlightResult:
+    def fly(self, sc: Scenario, progress: Callable[[float], None] | None = None, record: bool = True,
+            compiled: bool | None = None) -> FlightResult:
+        """One flight. ``compiled``: the timeline in one compiled call over the sides' C functions
+        (:func:`tedhr_fmu.compiled_flight.fly_external`; the default where it can: the C kernel, numba,
+        the controller FMU, no progress callback), or on the timeline's driver (False); the same
+        results bit for bit."""
         from fmpy.fmi1 import FMICallException
+        can = self.can_compile and progress is None
+        if compiled and not can:
+            raise ValueError("a compiled FMU flight needs the C kernel, numba (TEDHR_JIT unset) and the controller "
+                             "FMU, and no progress callback; use compiled=False for this one")
         for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl):
             f.messages.clear()
         try:
             self._start(sc)
             t = sc.timing
+            if can if compiled is None else compiled:
+                return self._fly_compiled(sc, record)
             return fly(self.plant_side, self.control_side, t.rate, t.delay, t.duration, sc.vehicle.spin_max,
                        sc.kpi.diverge_distance, record, progress)
         except (FMICallException, StageFailed) as exc:
             log = "; ".join(m for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl) for m in f.messages)
             raise RuntimeError(f"an FMU reported an error ({exc}): {log}") from None
+
+    @property
+    def can_compile(self) -> bool:
+        """True when a flight can run as one compiled call over the sides' C functions."""
+        from tedhr_fmu._jit import ENABLED
+        ps, cs = self.plant_side.stages, self.control_side.stages
+        return ENABLED and self.external is None and ps.function is not None and cs.function is not None
+
+    def _fly_compiled(self, sc: Scenario, record: bool) -> FlightResult:
+        from tedhr_fmu.compiled_flight import fly_external
+        ps, cs = self.plant_side, self.control_side
+        y = ps.start()
+        cs.start()
+        t = sc.timing
+        result, _ = fly_external((ps.stages.function, ps.stages.context), (cs.stages.function, cs.stages.context),
+                                 y, cs.sample_in, cs.meas, cs.r, cs.u, t.rate, t.delay, t.duration,
+                                 sc.vehicle.spin_max, sc.kpi.diverge_distance, record)
+        if result is None:  # a side's C function failed: which stage, operation and call it says
+            for stages in (ps.stages, cs.stages):
+                st = stages.c.status
+                if st > 1:
+                    raise stages.failure(st)
+            raise RuntimeError("a compiled FMU flight stopped on a failure no side reports")
+        return result
 
 
 _SYSTEMS: dict[tuple, FmuSystem] = {}

@@ -14,6 +14,11 @@ which calls the FMUs' exported functions directly: a plant interval or a control
 ctypes call instead of up to nine calls and the copies between them. Where no C compiler is
 found (or ``TEDHR_MASTER_KERNEL=python``) the same operations run in Python with the same
 results, bit for bit (tests/test_master.py).
+
+:class:`PlantStages` and :class:`ControlStages` are the timeline's two sides as pairs of stages
+(the first interval or instant of a flight, and the others) with the rule that gives them their
+times; in C (``tedhr_plant_advance``, ``tedhr_control_step``) they are also the C functions the
+compiled timeline calls (:func:`tedhr_fmu.compiled_flight.fly_external`).
 """
 
 from __future__ import annotations
@@ -40,6 +45,20 @@ class _Op(ctypes.Structure):
                 ("set_real", ctypes.c_void_p), ("do_step", ctypes.c_void_p), ("get_real", ctypes.c_void_p),
                 ("vin", ctypes.c_void_p), ("nin", ctypes.c_size_t), ("in_", ctypes.c_void_p),
                 ("vout", ctypes.c_void_p), ("nout", ctypes.c_size_t), ("out", ctypes.c_void_p)]
+
+
+class _PlantSideC(ctypes.Structure):
+    """``PlantSide`` of fmi2_program.c."""
+    _fields_ = [("first", ctypes.c_void_p), ("n_first", ctypes.c_size_t), ("interval", ctypes.c_void_p),
+                ("n_interval", ctypes.c_size_t), ("t_wind", ctypes.c_double), ("status", ctypes.c_int),
+                ("where", ctypes.c_int * 3)]
+
+
+class _ControlSideC(ctypes.Structure):
+    """``ControlSide`` of fmi2_program.c."""
+    _fields_ = [("first", ctypes.c_void_p), ("n_first", ctypes.c_size_t), ("control", ctypes.c_void_p),
+                ("n_control", ctypes.c_size_t), ("dt", ctypes.c_double), ("t_prev", ctypes.c_double),
+                ("started", ctypes.c_int), ("status", ctypes.c_int), ("where", ctypes.c_int * 3)]
 
 
 class Link:
@@ -106,8 +125,9 @@ class Stage:
         self._th = (ctypes.c_double * max(2 * self.slots, 1))()
         self._where = (ctypes.c_int * 2)()
         self._run = self._run_c if kernel is not None else self._run_py
+        self.table = None
         if kernel is not None:
-            self._table = (_Op * len(ops))(*map(self._c_op, ops))
+            self.table = self._table = (_Op * len(ops))(*map(self._c_op, ops))
             self._n = ctypes.c_size_t(len(ops))
             self._kernel = kernel.tedhr_run
             self._kernel.restype = ctypes.c_int
@@ -136,8 +156,11 @@ class Stage:
             buf[i] = x
         st = self._kernel(self._table, self._n, buf, self._where)
         if st > 1:
-            op = self.ops[self._where[0]]
-            raise StageFailed(op.link, CALLS[self._where[1]], st)
+            raise self.failure(self._where[0], self._where[1], st)
+
+    def failure(self, op: int, call: int, status: int) -> StageFailed:
+        """The error of the ``op``-th operation's ``call`` (0 set, 1 doStep, 2 get) returning ``status``."""
+        return StageFailed(self.ops[op].link, CALLS[call], status)
 
     def _run_py(self, th) -> None:
         c_double = ctypes.c_double
@@ -158,6 +181,108 @@ class Stage:
     def _check(link: Link, function: str, status: int) -> None:
         if status > 1:
             raise StageFailed(link, function, status)
+
+
+def _c_side(kernel: ctypes.CDLL, name: str, argtypes: list) -> ctypes._CFuncPtr:
+    f = getattr(kernel, name)
+    f.restype = ctypes.c_int
+    f.argtypes = argtypes
+    return f
+
+
+class _Side:
+    """Two stages (the first of a flight, the others) run by a C side function or, without the
+    kernel, by the same rule in Python. ``function``, ``context``: the C function's address and
+    its argument's (None without the kernel), for a compiled driver."""
+
+    def __init__(self, first: Stage, other: Stage, kernel: ctypes.CDLL | None, struct, name: str,
+                 argtypes: list) -> None:
+        self.stages = first, other
+        self.c = None
+        self.function = self.context = None
+        if kernel is not None and first.table is not None and other.table is not None:
+            self.c = struct(ctypes.cast(first.table, ctypes.c_void_p), len(first.ops),
+                            ctypes.cast(other.table, ctypes.c_void_p), len(other.ops))
+            self._fn = _c_side(kernel, name, [ctypes.c_void_p] + argtypes)
+            self._ref = ctypes.byref(self.c)
+            self.function = ctypes.cast(self._fn, ctypes.c_void_p).value
+            self.context = ctypes.addressof(self.c)
+
+    def failure(self, status: int) -> StageFailed:
+        """The error of the C side's last call that returned ``status`` (> fmi2Warning)."""
+        stage, op, call = self.c.where
+        return self.stages[stage].failure(op, call, status)
+
+
+class PlantStages(_Side):
+    """The plant side's stages: ``first(0, 0, t0, t1 - t0)`` (the plant with the wind's start outputs
+    held) and ``interval(t_w, t0 - t_w, t0, t1 - t0)`` (the wind from its time t_w to t0, then the
+    plant): the wind is sampled at the start of each interval and held over it."""
+
+    def __init__(self, first: Stage, interval: Stage, kernel: ctypes.CDLL | None) -> None:
+        super().__init__(first, interval, kernel, _PlantSideC, "tedhr_plant_advance",
+                         [ctypes.c_double, ctypes.c_double])
+        self.restart()
+
+    def restart(self) -> None:
+        """A new flight: the wind FMU at t = 0."""
+        self.t_wind = 0.0
+        if self.c is not None:
+            self.c.status = 0
+
+    @property
+    def t_wind(self) -> float:
+        """The wind FMU's time."""
+        return self.c.t_wind if self.c is not None else self._t_wind
+
+    @t_wind.setter
+    def t_wind(self, t: float) -> None:
+        self._t_wind = t
+        if self.c is not None:
+            self.c.t_wind = t
+
+    def advance(self, t0: float, t1: float) -> None:
+        if self.c is not None:
+            st = self._fn(self._ref, t0, t1)
+            if st > 1:
+                raise self.failure(st)
+            return
+        first, interval = self.stages  # tedhr_plant_advance, in Python
+        if t0 > self._t_wind + 1e-12:
+            interval(self._t_wind, t0 - self._t_wind, t0, t1 - t0)
+            self._t_wind = t0
+        else:
+            first(0.0, 0.0, t0, t1 - t0)
+
+
+class ControlStages(_Side):
+    """The control side's stages: ``first(t, dt, 0, 0, t, dt)`` and ``control(t, dt, t_prev, t -
+    t_prev, t, dt)``, slots sensors, reference (from the previous instant), controller."""
+
+    def __init__(self, first: Stage, control: Stage, kernel: ctypes.CDLL | None) -> None:
+        super().__init__(first, control, kernel, _ControlSideC, "tedhr_control_step", [ctypes.c_double])
+        self.restart(0.01)
+
+    def restart(self, dt: float) -> None:
+        """A new flight with control period ``dt``: the next instant is its first."""
+        self.dt = float(dt)
+        self._t_prev: float | None = None
+        if self.c is not None:
+            self.c.dt, self.c.started, self.c.t_prev, self.c.status = self.dt, 0, 0.0, 0
+
+    def step(self, t: float) -> None:
+        if self.c is not None:
+            st = self._fn(self._ref, t)
+            if st > 1:
+                raise self.failure(st)
+            return
+        first, control = self.stages  # tedhr_control_step, in Python
+        dt = self.dt
+        if self._t_prev is None:
+            first(t, dt, 0.0, 0.0, t, dt)
+        else:
+            control(t, dt, self._t_prev, t - self._t_prev, t, dt)
+        self._t_prev = t
 
 
 _KERNELS: dict[tuple[str, str], tuple[ctypes.CDLL | None, str]] = {}

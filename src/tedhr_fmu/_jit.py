@@ -25,3 +25,50 @@ def jit(fn: F) -> F:
     if not ENABLED:
         return fn
     return _numba.njit(cache=True, nogil=True)(fn)  # type: ignore[return-value]
+
+
+# C functions called by address from compiled code: the sides of a timeline implemented outside
+# the core (the FMU master's stages, orchestrator/fmi2_program.c) are C functions ``int f(void *side,
+# double t0, double t1)`` and ``int f(void *side, double t)``. The address is an argument, not a
+# constant, so the compiled caller stays cacheable across processes.
+def _ctypes_call(fn: int, ctx: int, *ts: float) -> int:
+    import ctypes
+    proto = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, *(ctypes.c_double for _ in ts))
+    return int(proto(fn)(ctx, *ts))
+
+
+def call_c2(fn: int, ctx: int, t0: float, t1: float) -> int:
+    """``((int (*)(void *, double, double)) fn)(ctx, t0, t1)``."""
+    return _ctypes_call(fn, ctx, t0, t1)
+
+
+def call_c1(fn: int, ctx: int, t: float) -> int:
+    """``((int (*)(void *, double)) fn)(ctx, t)``."""
+    return _ctypes_call(fn, ctx, t)
+
+
+if ENABLED:
+    from llvmlite import ir as _ir
+    from numba import types as _types
+    from numba.extending import intrinsic as _intrinsic
+
+    def _c_caller(n_doubles: int):
+        def typer(typingctx, fn, ctx, *ts):
+            sig = _types.int32(_types.intp, _types.intp, *(_types.float64 for _ in range(n_doubles)))
+
+            def codegen(context, builder, signature, args):
+                voidp = _ir.IntType(8).as_pointer()
+                fnty = _ir.FunctionType(_ir.IntType(32), [voidp] + [_ir.DoubleType()] * n_doubles)
+                f = builder.inttoptr(args[0], fnty.as_pointer())
+                return builder.call(f, [builder.inttoptr(args[1], voidp), *args[2:]])
+            return sig, codegen
+        return typer
+
+    def _c2(typingctx, fn, ctx, t0, t1):
+        return _c_caller(2)(typingctx, fn, ctx, t0, t1)
+
+    def _c1(typingctx, fn, ctx, t):
+        return _c_caller(1)(typingctx, fn, ctx, t)
+
+    call_c2 = _intrinsic(_c2)  # type: ignore[assignment]  # noqa: F811
+    call_c1 = _intrinsic(_c1)  # type: ignore[assignment]  # noqa: F811

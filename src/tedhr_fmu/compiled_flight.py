@@ -18,8 +18,8 @@ import numpy as np
 
 from .atmosphere import H_MAX, H_MIN
 from .kpis import KpiAccumulator, new_accumulator
-from .signals import SERIES
-from .sides import fly_into
+from .signals import MEASUREMENT, PLANT_SIDE, REFERENCE, SERIES, STATE
+from .sides import CORE_FC, CORE_HC, EXTERNAL, SIDE_FAILED, fly_into
 from .timeline import FlightResult, event_schedule
 from .wind import TS_K, WIND_ALTITUDE, WP_TURB
 
@@ -63,13 +63,14 @@ def fly_compiled(plant, control, rate: float, delay: float, duration: float, spi
         sens.noise = _blocks(sens.refill, lambda: sens.noise, n)
         sens.k[0] = 0
     hc = control.kind == "hc"
-    hc_args = control.ctrl_args if hc else (np.zeros(9), np.zeros(7), np.zeros(49))
-    fc_args = control.ctrl_args if not hc else (np.zeros((6, 12)), np.zeros(47))
     acc = new_accumulator()
     rec = np.full((n, SERIES.size), np.nan) if record else np.empty((0, SERIES.size))
-    last, code = fly_into(ev, kind, ks, n, float(rate), p.x.copy(), p.consts, p.max_step,
-                          wf.state, tb.turb, tb.noise, wf.packed, sens.noise, sens.k, noisy,
-                          *control.ref_args, hc, *hc_args, *fc_args, float(spin_max),
+    plant_args = (p.x.copy(), p.consts, p.max_step, wf.state, tb.turb, tb.noise, wf.packed)
+    sens_ref = (sens.noise, sens.k, noisy, *control.ref_args)
+    last, code = fly_into(ev, kind, ks, n, float(rate), CORE_HC if hc else CORE_FC, np.empty(PLANT_SIDE.size),
+                          np.empty(STATE.size), np.empty(MEASUREMENT.size), np.empty(REFERENCE.size), np.zeros(6),
+                          plant_args, sens_ref, control.ctrl_args if hc else _NO_HC,
+                          control.ctrl_args if not hc else _NO_FC, _NO_EXT, float(spin_max),
                           float(diverge_distance), acc, bool(record), rec)
     if code == WIND_ALTITUDE:
         raise ValueError(f"the vehicle left the 1976 Standard Atmosphere's altitude range [{H_MIN:g}, {H_MAX:g}] m "
@@ -77,9 +78,52 @@ def fly_compiled(plant, control, rate: float, delay: float, duration: float, spi
                          f"check altitude_home and the initial state")
     if code != 0:  # not reached: the schedule is sorted and the blocks hold every row the flight can use
         raise RuntimeError(f"compiled flight stopped with code {code} after control step {last}")
+    return _result(acc, spin_max, diverge_distance, rec[: last + 1] if record else None)
+
+
+# the arguments of the sides a flight does not use, of the types of those it does (one compilation)
+_NO_HC = (np.zeros(9), np.zeros(7), np.zeros(49))
+_NO_FC = (np.zeros((6, 12)), np.zeros(47))
+_NO_EXT = (0, 0, 0, 0)
+
+
+def _result(acc: np.ndarray, spin_max: float, diverge_distance: float, table: np.ndarray | None) -> FlightResult:
     result = KpiAccumulator(spin_max, diverge_distance)
     result.acc = acc
-    return FlightResult.of_table(result.result(), rec[: last + 1] if record else None)
+    return FlightResult.of_table(result.result(), table)
+
+
+def fly_external(advance: tuple[int, int], step: tuple[int, int], y: np.ndarray, sample: np.ndarray,
+                 meas: np.ndarray, ref: np.ndarray, u: np.ndarray, rate: float, delay: float, duration: float,
+                 spin_max: float, diverge_distance: float, record: bool = True) -> tuple[FlightResult | None, int]:
+    """:func:`tedhr_fmu.timeline.fly` over two sides implemented in C, in one compiled call: ``advance``
+    = (address of ``int f(void *plant, double t0, double t1)``, plant), ``step`` = (address of
+    ``int f(void *control, double t)``, control), exchanging through the float64 vectors they read and
+    write: ``y`` the plant side's outputs (signals.PLANT_SIDE, at t = 0 on entry), ``sample`` the
+    delayed state the control side reads, ``meas``, ``ref`` and ``u`` what it writes (u, the input the
+    plant side applies, is the same vector for both). Returns (the result, -1), or (None, the index of
+    the control step before the one at which a side failed): ask the side what failed."""
+    for name, a, size in (("y", y, PLANT_SIDE.size), ("sample", sample, STATE.size),
+                          ("meas", meas, MEASUREMENT.size), ("ref", ref, REFERENCE.size), ("u", u, 6)):
+        if a.dtype != np.float64 or a.shape != (size,) or not a.flags.c_contiguous:
+            raise ValueError(f"{name}: a contiguous float64 vector of {size} values, not {a.dtype} {a.shape}")
+    ev, kind, ks = _events(rate, delay, duration)
+    n = int(round(duration * rate))
+    acc = new_accumulator()
+    rec = np.full((n, SERIES.size), np.nan) if record else np.empty((0, SERIES.size))
+    last, code = fly_into(ev, kind, ks, n, float(rate), EXTERNAL, y, sample, meas, ref, u, _NO_PLANT, _NO_SENS_REF,
+                          _NO_HC, _NO_FC, (int(advance[0]), int(advance[1]), int(step[0]), int(step[1])),
+                          float(spin_max), float(diverge_distance), acc, bool(record), rec)
+    if code == SIDE_FAILED:
+        return None, last
+    if code != 0:
+        raise RuntimeError(f"compiled flight stopped with code {code} after control step {last}")
+    return _result(acc, spin_max, diverge_distance, rec[: last + 1] if record else None), -1
+
+
+_NO_PLANT = (np.zeros(STATE.size), np.zeros(1), 0.0, np.zeros(1), np.zeros(1), np.zeros((1, 1)), np.zeros(1))
+_NO_SENS_REF = (np.zeros((1, 1)), np.zeros(1, dtype=np.int64), False, np.zeros(1), np.zeros((1, 1)), np.zeros(1),
+                np.zeros((1, 1)), np.zeros((1, 1)))
 
 
 def simulate_compiled(controller, reference, vehicle=None, wind=None, sensors=None, timing=None, kpi=None,
@@ -94,4 +138,4 @@ def simulate_compiled(controller, reference, vehicle=None, wind=None, sensors=No
     return simulate(controller, reference, vehicle, wind, sensors, timing, kpi, x0, record, compiled=True)
 
 
-__all__ = ["fly_compiled", "simulate_compiled"]
+__all__ = ["fly_compiled", "fly_external", "simulate_compiled"]

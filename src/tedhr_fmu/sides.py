@@ -28,10 +28,10 @@ from __future__ import annotations
 import numpy as np
 
 from ._checks import all_finite
-from ._jit import jit
+from ._jit import call_c1, call_c2, jit
 from .controllers.fc import fc_step_into
 from .controllers.hc import hc_step_into
-from .dynamics import RK4_WORK, plant_outputs, rk4_advance_into, saturate_into
+from .dynamics import RK4_WORK, plant_outputs, rk4_advance_into
 from .kpis import kpi_add_into
 from .references import REF_WORK, reference_sample_into
 from .sensors import sensors_measure_into
@@ -41,11 +41,12 @@ from .wind import WIND_ALTITUDE, WIND_BACKWARDS, WIND_NEED_NOISE, WIND_OK, wind_
 NEED_WIND_NOISE = WIND_NEED_NOISE
 _NX, _N_OUT, _N_SIDE = STATE.size, PLANT_OUTPUTS.size, PLANT_SIDE.size
 _N_MEAS, _N_REF = MEASUREMENT.size, REFERENCE.size
-(_X_P0, _X_P1), (_X_Q0, _X_Q1) = ((STATE[n].start, STATE[n].stop) for n in ("p", "q"))
+(_Y_P0, _Y_P1), (_Y_Q0, _Y_Q1), (_Y_U0, _Y_U1) = ((PLANT_SIDE[n].start, PLANT_SIDE[n].stop)
+                                                 for n in ("p", "q", "u_applied"))
 (_R_P0, _R_P1), (_R_Q0, _R_Q1) = ((REFERENCE[n].start, REFERENCE[n].stop) for n in ("p_r", "q_r"))
 NEED_SENSOR_NOISE = 4
 __all__ = ["plant_side_into", "control_side_hc_into", "control_side_fc_into", "fly_into", "series_row_into",
-           "NEED_WIND_NOISE",
+           "NEED_WIND_NOISE", "CORE_HC", "CORE_FC", "EXTERNAL", "SIDE_FAILED",
            "NEED_SENSOR_NOISE", "WIND_BACKWARDS", "WIND_ALTITUDE", "WIND_OK"]
 
 
@@ -107,87 +108,132 @@ def control_side_fc_into(t: float, xs: np.ndarray, s_noise: np.ndarray, s_k: np.
     return 0
 
 
-@jit
-def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, rate: float, x0: np.ndarray,
-             consts: np.ndarray, max_step: float, w_state: np.ndarray, w_turb: np.ndarray, w_noise: np.ndarray,
-             w_params: np.ndarray, s_noise: np.ndarray, s_k: np.ndarray, noisy: bool, shape: np.ndarray,
-             coef: np.ndarray, times: np.ndarray, angles: np.ndarray, rates: np.ndarray, use_hc: bool,
-             hc_state: np.ndarray, hc_gains: np.ndarray, hc_consts: np.ndarray, fc_K: np.ndarray,
-             fc_consts: np.ndarray, spin_max: float, diverge_distance: float, acc: np.ndarray, record: bool,
-             rec: np.ndarray) -> tuple[int, int]:
-    """A whole flight in one compiled call: the timeline of ``loop.simulate`` (events ev_* of
-    loop.event_schedule: SAMPLE 0 / CONTROL 1 at ev_t; the plant advanced between consecutive event
-    times by :func:`plant_side_into`; at each CONTROL k the delayed sample, :func:`control_side_hc_into` or
-    :func:`control_side_fc_into`, u_sat, the series row (loop.SERIES_COLUMNS order) into rec[k] and
-    kpis.kpi_add_into; stop at divergence or a non-finite u; after the last step the plant to n / rate).
+CORE_HC, CORE_FC, EXTERNAL = 0, 1, 2
+"""Sides of :func:`fly_into`: the core plant with the core HC/HC+ or FC control side, or two
+external sides given as C functions (``int advance(void *plant, double t0, double t1)``, ``int
+step(void *control, double t)``; 0 or 1 is success, as FMI's OK and Warning)."""
+SIDE_FAILED = 5
+"""The code of :func:`fly_into` when an external side's C function reported a failure."""
 
-    The noise blocks ``w_noise`` and ``s_noise`` hold every row the flight may use (drawn in advance
-    from the same PCG64 streams, in the same order). Returns (index of the last control step, code):
-    code 0, or a code of :func:`plant_side_into` / NEED_SENSOR_NOISE at which the flight stopped."""
+
+@jit
+def _advance(side: int, t0: float, t1: float, u: np.ndarray, y: np.ndarray, plant: tuple, ext: tuple,
+             f_ext: np.ndarray, work: np.ndarray) -> int:
+    """The plant side over [t0, t1]: its outputs into ``y`` (signals.PLANT_SIDE)."""
+    if side == EXTERNAL:
+        return 0 if call_c2(ext[0], ext[1], t0, t1) <= 1 else SIDE_FAILED
+    x, consts, max_step, w_state, w_turb, w_noise, w_params = plant
+    return plant_side_into(t0, t1, u, x, consts, max_step, f_ext, w_state, w_turb, w_noise, w_params, work,
+                           y[_N_OUT:], y[:_N_OUT])
+
+
+@jit
+def _control(side: int, t: float, xs: np.ndarray, sample: np.ndarray, meas: np.ndarray, ref: np.ndarray,
+             u: np.ndarray, sens_ref: tuple, hc: tuple, fc: tuple, ext: tuple, f_delta: np.ndarray,
+             rwork: np.ndarray) -> int:
+    """The control side at t on the delayed sample ``xs``: measurement, reference and u into their vectors."""
+    if side == EXTERNAL:
+        for i in range(_NX):
+            sample[i] = xs[i]
+        return 0 if call_c1(ext[2], ext[3], t) <= 1 else SIDE_FAILED
+    s_noise, s_k, noisy, shape, coef, times, angles, rates = sens_ref
+    if side == CORE_HC:
+        return control_side_hc_into(t, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, hc[0], hc[1],
+                                    hc[2], meas, ref, u, f_delta, rwork)
+    return control_side_fc_into(t, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, fc[0], fc[1], meas,
+                                ref, u, rwork)
+
+
+@jit
+def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, rate: float, side: int,
+             y: np.ndarray, sample: np.ndarray, meas: np.ndarray, ref: np.ndarray, u: np.ndarray, plant: tuple,
+             sens_ref: tuple, hc: tuple, fc: tuple, ext: tuple, spin_max: float, diverge_distance: float,
+             acc: np.ndarray, record: bool, rec: np.ndarray) -> tuple[int, int]:
+    """A whole flight in one compiled call: the timeline of :func:`tedhr_fmu.timeline.fly` (events ev_* of
+    timeline.event_schedule: SAMPLE 0 / CONTROL 1 at ev_t; the plant advanced between consecutive event
+    times, the delayed sample kept at SAMPLE k; at CONTROL k the control side on it, the series row into
+    rec[k]; once the plant has applied u over [t_k, t_k+1), u_applied and kpis.kpi_add_into; stop at
+    divergence or a non-finite u, which never reaches the plant; after the last step the plant to n / rate).
+
+    ``side``: CORE_HC / CORE_FC: the core sides, :func:`plant_side_into` on ``plant`` = (x, consts,
+    max_step, w_state, w_turb, w_noise, w_params) and :func:`control_side_hc_into` /
+    :func:`control_side_fc_into` on ``sens_ref`` = (s_noise, s_k, noisy, shape, coef, times, angles,
+    rates) with ``hc`` = (state, gains, consts) / ``fc`` = (K, consts); y is computed at t = 0 from x.
+    EXTERNAL: ``ext`` = (advance, plant, step, control) C functions and their arguments, which
+    read ``sample`` and u and write ``y``, ``meas``, ``ref`` and u (y holds the outputs at t = 0).
+    The noise blocks hold every row the flight may use (drawn in advance from the same PCG64 streams,
+    in the same order). Returns (index of the last control step, code): code 0, or the code of a side
+    (:func:`plant_side_into`, NEED_SENSOR_NOISE, SIDE_FAILED) at which the flight stopped."""
     eps = 1e-12
-    x = x0.copy()
     buf = np.empty((n, _NX))
     sampled = np.zeros(n, dtype=np.bool_)
-    u = np.zeros(6)
-    u_app = np.empty(6)
     f_ext = np.zeros(3)
     f_delta = np.zeros(3)
-    y = np.empty(_N_SIDE)  # the plant side's outputs: the plant's, then the [wind, rho] held
-    out, wind = y[:_N_OUT], y[_N_OUT:]
-    meas = np.empty(_N_MEAS)
-    ref = np.empty(_N_REF)
+    p_k = np.empty(3)  # the state at t_k, kept for the KPIs until the plant has applied u
+    q_k = np.empty(4)
     work = np.empty(RK4_WORK)
     rwork = np.empty(REF_WORK)
-    code = wind_sample_into(w_state, w_turb, w_noise, w_params, 0.0, x[0:3], x[3:6], wind)
-    if code != WIND_OK:
-        return -1, code
-    plant_outputs(x, u, wind[0:3], wind[3], consts, out)
+    if side != EXTERNAL:
+        x = plant[0]
+        wind = y[_N_OUT:]
+        code = wind_sample_into(plant[3], plant[4], plant[5], plant[6], 0.0, x[0:3], x[3:6], wind)
+        if code != WIND_OK:
+            return -1, code
+        plant_outputs(x, u, wind[0:3], wind[3], plant[1], y[:_N_OUT])
+    x_init = y[0:_NX].copy()
     t_cur = 0.0
     last = -1
-    stopped = False
+    pending = False  # the KPIs of step `last` wait for the input the plant applied
     for e in range(len(ev_t)):
         te, k = ev_t[e], ev_k[e]
         if te > t_cur + eps:
-            code = plant_side_into(t_cur, te, u, x, consts, max_step, f_ext, w_state, w_turb, w_noise, w_params,
-                                   work, wind, out)
-            if code != WIND_OK:
+            code = _advance(side, t_cur, te, u, y, plant, ext, f_ext, work)
+            if code != 0:
                 return last, code
             t_cur = te
         if ev_kind[e] == 0:
-            buf[k] = x
+            buf[k] = y[0:_NX]
             sampled[k] = True
             continue
-        xs = buf[k] if sampled[k] else x0
+        if pending:
+            pending = False
+            if _applied(acc, last / rate, p_k, q_k, y, ref, u, spin_max, diverge_distance, record, rec, last):
+                return last, 0
         t_k = k / rate
-        if use_hc:
-            code = control_side_hc_into(t_k, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, hc_state,
-                                        hc_gains, hc_consts, meas, ref, u, f_delta, rwork)
-        else:
-            code = control_side_fc_into(t_k, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, fc_K,
-                                        fc_consts, meas, ref, u, rwork)
+        code = _control(side, t_k, buf[k] if sampled[k] else x_init, sample, meas, ref, u, sens_ref, hc, fc,
+                        ext, f_delta, rwork)
         if code != 0:
             return last, code
-        finite = all_finite(u)
-        if finite:
-            saturate_into(u, consts, u_app)
-        else:
-            for i in range(6):
-                u_app[i] = u[i]
         last = k
         if record:
-            series_row_into(rec[k], t_k, y, meas, ref, u, u_app)
-        if kpi_add_into(acc, t_k, x[_X_P0:_X_P1], ref[_R_P0:_R_P1], x[_X_Q0:_X_Q1], ref[_R_Q0:_R_Q1], u, u_app, spin_max,
-                        diverge_distance) or not finite:
-            stopped = True
-            break
-    if not stopped:
-        end = n / rate
-        if end > t_cur + eps:
-            code = plant_side_into(t_cur, end, u, x, consts, max_step, f_ext, w_state, w_turb, w_noise, w_params,
-                                   work, wind, out)
-            if code != WIND_OK:
-                return last, code
+            series_row_into(rec[k], t_k, y, meas, ref, u)
+        p_k[:] = y[_Y_P0:_Y_P1]
+        q_k[:] = y[_Y_Q0:_Y_Q1]
+        if not all_finite(u):  # never handed to the plant; counted with u as applied
+            kpi_add_into(acc, t_k, p_k, ref[_R_P0:_R_P1], q_k, ref[_R_Q0:_R_Q1], u, u, spin_max, diverge_distance)
+            return last, 0
+        pending = True
+    end = n / rate
+    if end > t_cur + eps:
+        code = _advance(side, t_cur, end, u, y, plant, ext, f_ext, work)
+        if code != 0:
+            return last, code
+    if pending:
+        _applied(acc, last / rate, p_k, q_k, y, ref, u, spin_max, diverge_distance, record, rec, last)
     return last, 0
+
+
+@jit
+def _applied(acc: np.ndarray, t_k: float, p_k: np.ndarray, q_k: np.ndarray, y: np.ndarray, ref: np.ndarray,
+             u: np.ndarray, spin_max: float, diverge_distance: float, record: bool, rec: np.ndarray,
+             k: int) -> bool:
+    """Step k's input as the plant applied it (y's u_applied) into its row and the KPIs; True: diverged."""
+    u_app = y[_Y_U0:_Y_U1]
+    if record:
+        for i in range(6):
+            rec[k, _C_U_APPLIED + i] = u_app[i]
+    return kpi_add_into(acc, t_k, p_k, ref[_R_P0:_R_P1], q_k, ref[_R_Q0:_R_Q1], u, u_app, spin_max,
+                        diverge_distance)
 
 
 # where each recorded column comes from (signals.SERIES_SOURCES): (column, source, offset, size), the
@@ -198,11 +244,11 @@ _C_T, _C_U, _C_U_APPLIED = SERIES["t"].start, SERIES["u"].start, SERIES["u_appli
 
 
 @jit
-def series_row_into(r: np.ndarray, t: float, y: np.ndarray, meas: np.ndarray, ref: np.ndarray, u: np.ndarray,
-                    u_app: np.ndarray) -> None:
+def series_row_into(r: np.ndarray, t: float, y: np.ndarray, meas: np.ndarray, ref: np.ndarray,
+                    u: np.ndarray) -> None:
     """One row of the recorded series (:data:`tedhr_fmu.signals.SERIES`) at t_k: the plant side's
     outputs ``y`` (:data:`~tedhr_fmu.signals.PLANT_SIDE`), the measurement, the reference, the input
-    commanded and applied."""
+    commanded (the input applied is known once the plant has applied it)."""
     r[_C_T] = t
     for c, src, o, w in _ROW:
         a = y if src == 0 else meas if src == 1 else ref
@@ -210,4 +256,3 @@ def series_row_into(r: np.ndarray, t: float, y: np.ndarray, meas: np.ndarray, re
             r[c + i] = a[o + i]
     for i in range(6):
         r[_C_U + i] = u[i]
-        r[_C_U_APPLIED + i] = u_app[i]

@@ -39,8 +39,18 @@ def test_driver_flight_is_the_golden_one(config, profile):
 
 @pytest.mark.parametrize("config", golden.CONFIGS)
 def test_fmu_flight_is_the_golden_one(config):
-    """Through the six FMUs' binaries and the fmpy master, on the default profile."""
+    """Through the six FMUs' binaries and the fmpy master, on the default profile: the timeline one
+    compiled call over the master's C stages (what a campaign flies)."""
     assert golden.golden_flight(config, "paper", "fmu") == FIXTURE["flights"]["paper"][config]
+
+
+@pytest.mark.parametrize("config", golden.CONFIGS)
+def test_fmu_driver_flight_is_the_golden_one(config):
+    """Through the FMUs on the timeline's driver (a progress callback keeps the flight out of the
+    compiled call): the master's sides stepped from Python."""
+    seconds = []
+    assert golden.golden_flight(config, "paper", "fmu", seconds.append) == FIXTURE["flights"]["paper"][config]
+    assert len(seconds) == 60
 
 
 def test_the_digest_sees_one_bit():

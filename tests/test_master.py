@@ -86,6 +86,65 @@ def test_fmu_system_serves_many_flights():
         system.close()
 
 
+@pytest.mark.parametrize("controller,scenario,delay,diverge", [
+    ("hc", "B", 0.012, 10.0), ("fc", "B", 0.013, 0.02), ("hcplus", "C", 0.0, 10.0)])
+def test_compiled_fmu_flight_is_the_drivers(controller, scenario, delay, diverge):
+    """The timeline as one compiled call over the master's C sides and on the Python driver over the
+    same sides: the same KPIs and every recorded sample bit for bit, a divergence (2 cm bound) at the
+    same step, with or without series."""
+    sc = apply_overrides(load_scenario(scenario), seed=7, duration=8.0, delay=delay)
+    sc = dataclasses.replace(sc, kpi=dataclasses.replace(sc.kpi, diverge_distance=diverge))
+    system = FmuSystem(controller)
+    try:
+        assert system.can_compile
+        a, b = system.fly(sc, compiled=True), system.fly(sc, compiled=False)
+        assert a.kpis == b.kpis and (a.kpis.diverged == (diverge < 1.0))
+        assert np.array_equal(a.table().view(np.uint64), b.table().view(np.uint64))
+        assert system.fly(sc, record=False).kpis == a.kpis
+    finally:
+        system.close()
+
+
+def test_a_failing_fmu_call_in_a_compiled_flight_is_named():
+    """A control stage with a NaN input to the sensors FMU from its second instant on: fmi2SetReal
+    returns fmi2Error, the compiled flight stops there and raises the driver's error, word for word;
+    the system flies the next flight normally."""
+    from tedhr_fmu.orchestrator.program import ControlStages, exchange, kernel
+    sc = apply_overrides(load_scenario("A"), seed=1, duration=2.0)
+    system = FmuSystem("hc")
+    try:
+        side = system.control_side
+        good = side.stages
+        bad = system.sens.link(["p[1]"], [])
+        bad.ain[0] = float("nan")
+        lib = kernel(system.plant.path.parent)[0]
+        first, other = good.stages
+        side.stages = ControlStages(first, system.sens.stage([exchange(bad, 0)] + other.ops, slots=3), lib)
+        errors = []
+        for compiled in (True, False):
+            with pytest.raises(RuntimeError) as e:
+                system.fly(sc, compiled=compiled)
+            errors.append(str(e.value))
+        assert errors[0] == errors[1]
+        assert "TedhrSensors.fmu: fmi2SetReal returned status 3" in errors[0] and "not finite" in errors[0]
+        side.stages = good
+        assert system.fly(sc).kpis.samples == 200
+    finally:
+        system.close()
+
+
+def test_compiled_fmu_flight_refuses_what_it_cannot_fly():
+    system = FmuSystem("hc")
+    try:
+        sc = apply_overrides(load_scenario("A"), seed=1, duration=1.0)
+        with pytest.raises(ValueError, match="no progress callback; use compiled=False"):
+            system.fly(sc, progress=lambda f: None, compiled=True)
+        seconds = []
+        assert system.fly(sc, progress=seconds.append).kpis == system.fly(sc).kpis and seconds == [0.0]
+    finally:
+        system.close()
+
+
 # ------------------------------------------------------------------ FMUs the master must not use
 def _rezip(src, dst, replace: dict, add: dict | None = None) -> None:
     """A copy of the FMU ``src`` with members replaced (bytes), dropped (None) or added."""

@@ -30,6 +30,12 @@ class Progress:
         self.fraction = 0.0
         self.note = ""
 
+    @property
+    def live(self) -> bool:
+        """True when calls with a fraction can show anything (a bar on a terminal): a caller that
+        would pay for reporting progress (a flight leaves its one compiled call) can skip it."""
+        return self.tty and not self.quiet
+
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
 

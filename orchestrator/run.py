@@ -92,7 +92,8 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
     results: dict[str, FlightResult] = {}
     for c in configs:
         bar = Progress(c.name, quiet=quiet or as_json)
-        results[c.name] = fly(c.controller, scenarios[c.name], backend, bar, fmu_dir, hil)
+        # a flight that reports progress runs on the timeline's driver: only where a bar is drawn
+        results[c.name] = fly(c.controller, scenarios[c.name], backend, bar if bar.live else None, fmu_dir, hil)
         bar.done()
     kpis = {name: r.kpis.to_dict() for name, r in results.items()}
     if out is not None:

@@ -25,6 +25,7 @@ def test_log_file_gets_one_line_and_no_carriage_returns(tmp_path):
     """Before: a carriage-return update per simulated second went into a log that is not a terminal."""
     log = tmp_path / "log.txt"
     with open(log, "w") as f:
+        assert not Progress("fc-A", stream=f).live  # a flight need not report to it (it stays compiled)
         _feed(Progress("fc-A", delay=0.0, stream=f))
     text = log.read_text()
     assert "\r" not in text
@@ -37,6 +38,7 @@ def test_terminal_gets_a_redrawn_bar(tmp_path):
     try:
         with os.fdopen(slave, "w", closefd=True) as tty:
             assert tty.isatty()
+            assert Progress("fc-A", stream=tty).live and not Progress("fc-A", quiet=True, stream=tty).live
             _feed(Progress("fc-A", delay=0.0, stream=tty))
         out = b""
         while True:

@@ -252,8 +252,8 @@ def plot_heatmaps(atlas: dict, path: Path) -> Path:
             (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0))
         for col, c in enumerate(ctrls):
             ax = axes[row, col]
-            cmap = plt.get_cmap("magma_r" if metric == "divergence_rate" else "viridis").copy()
-            cmap.set_bad("lightgrey")  # a cell where every flight diverged has no e_p
+            # a cell where every flight diverged has no e_p: grey
+            cmap = plt.get_cmap("magma_r" if metric == "divergence_rate" else "viridis").with_extremes(bad="lightgrey")
             im = ax.imshow(np.ma.masked_invalid(grids[c]), origin="lower", aspect="auto", cmap=cmap,
                            vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1e-12)
             for (i, j), v in np.ndenumerate(grids[c]):

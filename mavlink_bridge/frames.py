@@ -67,6 +67,10 @@ def flu_to_frd(v) -> np.ndarray:
 frd_to_flu = flu_to_frd
 
 
+_Q_NED_TO_ENU = quat_conj(Q_ENU_TO_NED)  # the inverses, once (the HIL lockstep converts every step)
+_Q_FRD_TO_FLU = quat_conj(Q_FLU_TO_FRD)
+
+
 def quat_enu_to_ned(q) -> np.ndarray:
     """Attitude q (FLU body -> ENU world) to q (FRD body -> NED world), scalar first."""
     q = quat_mul(quat_mul(Q_ENU_TO_NED, np.asarray(q, dtype=float)), Q_FLU_TO_FRD)
@@ -75,7 +79,7 @@ def quat_enu_to_ned(q) -> np.ndarray:
 
 def quat_ned_to_enu(q) -> np.ndarray:
     """Attitude q (FRD -> NED) to q (FLU -> ENU), scalar first, eta >= 0."""
-    q = quat_mul(quat_mul(quat_conj(Q_ENU_TO_NED), np.asarray(q, dtype=float)), quat_conj(Q_FLU_TO_FRD))
+    q = quat_mul(quat_mul(_Q_NED_TO_ENU, np.asarray(q, dtype=float)), _Q_FRD_TO_FLU)
     return q if q[0] >= 0.0 else -q
 
 

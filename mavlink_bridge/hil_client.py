@@ -31,12 +31,14 @@ from pymavlink import mavutil  # noqa: E402
 from tedhr_fmu.params import VehicleParams  # noqa: E402
 from tedhr_fmu.references import RefSample, make_reference  # noqa: E402
 from tedhr_fmu.sensors import Measurement  # noqa: E402
+from tedhr_fmu.signals import REFERENCE  # noqa: E402
 
 from .frames import Home, enu_to_ned, flu_to_frd, quat_enu_to_ned  # noqa: E402
-from .link import parse_endpoint, wait_readable  # noqa: E402
+from .link import decode_datagram, parse_endpoint, wait_readable  # noqa: E402
 from .parameters import CONTROLLERS, PARAM_TYPE_INT32, SCENARIOS, decode_value, encode_value  # noqa: E402
 
 M = mavutil.mavlink
+_P_R, _EULER_R = REFERENCE["p_r"], REFERENCE["euler_r"]  # what check_reference compares
 
 
 class _Collector:
@@ -77,6 +79,10 @@ class HilController:
         self._ref = make_reference(scenario) if check_reference else None
         self.round_trips = 0
         self._pending: list = []
+        self._collector = _Collector()
+        self._lpos = M.MAVLink_local_position_ned_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._state = M.MAVLink_hil_state_quaternion_message(0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0,
+                                                             0, 0, 0, 0, 0)
         self._connect(controller, scenario)
         self.reset()
 
@@ -126,51 +132,60 @@ class HilController:
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
         if self._ref is not None:
-            mine = self._ref.sample(t)
-            if float(np.max(np.abs(mine.p - ref.p))) > 1e-9 or float(np.max(np.abs(mine.euler - ref.euler))) > 1e-9:
+            mine = self._ref.sample_vector(t)
+            if max(map(abs, (mine[_P_R] - ref.p).tolist() + (mine[_EULER_R] - ref.euler).tolist())) > 1e-9:
                 raise ValueError(f"reference mismatch at t = {t}: the hil bridge flies scenario {self.scenario!r}")
         t_us = int(round(t * 1e6))
         if self._last_us is not None and t_us <= self._last_us:
             raise ValueError("HilController.step: time must increase within a run (call reset())")
         self._last_us = t_us
-        p, v = enu_to_ned(meas.p), enu_to_ned(meas.v)
-        q = quat_enu_to_ned(meas.q)
-        w = flu_to_frd(meas.omega)
+        p, v = enu_to_ned(meas.p).tolist(), enu_to_ned(meas.v).tolist()
+        q = quat_enu_to_ned(meas.q).tolist()
+        w = flu_to_frd(meas.omega).tolist()
         lat, lon, alt = self.home.enu_to_geodetic(meas.p)
-        # both messages in one datagram (one wake-up of the bridge per step)
-        lpos = M.MAVLink_local_position_ned_message((t_us // 1000) & 0xFFFFFFFF, *p, *v)
-        state = M.MAVLink_hil_state_quaternion_message(
-            t_us, list(q), w[0], w[1], w[2], int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
-            *(int(max(-32768, min(32767, round(c * 100)))) for c in v), 0, 0, 0, 0, 0)
-        real_file, self.mav.file = self.mav.file, _Collector()
+        # the two messages of a step, re-packed from their attributes (no new message objects)
+        lpos, state = self._lpos, self._state
+        lpos.time_boot_ms = (t_us // 1000) & 0xFFFFFFFF
+        lpos.x, lpos.y, lpos.z = p
+        lpos.vx, lpos.vy, lpos.vz = v
+        state.time_usec = t_us
+        state.attitude_quaternion = q
+        state.rollspeed, state.pitchspeed, state.yawspeed = w
+        state.lat, state.lon, state.alt = round(lat * 1e7), round(lon * 1e7), round(alt * 1e3)
+        state.vx, state.vy, state.vz = (max(-32768, min(32767, round(c * 100))) for c in v)
+        # both in one datagram (one wake-up of the bridge per step); mav.send keeps the stream's seq
+        mav, col = self.mav, self._collector
+        col.buf = bytearray()
+        real_file, mav.file = mav.file, col
         try:
-            self.mav.send(lpos)
-            self.mav.send(state)
-            data = bytes(self.mav.file.buf)
+            mav.send(lpos)
+            mav.send(state)
         finally:
-            self.mav.file = real_file
-        self.conn.write(data)
+            mav.file = real_file
+        self.conn.write(col.buf)
         m = self._await_controls(t_us, time.monotonic() + self.timeout)
         if m is None:
             raise HilTimeout(f"no HIL_ACTUATOR_CONTROLS for t = {t} s within {self.timeout} s")
         self.round_trips += 1
-        c = np.asarray(m.controls, dtype=float)
-        return (c[0:6] + c[6:12]) * self.u_max
+        c = m.controls
+        return (np.array(c[0:6]) + np.array(c[6:12])) * self.u_max
 
     def _await_controls(self, t_us: int, deadline: float):
         """Lean receive path (no recv_match bookkeeping): the answer for ``t_us`` or None."""
         sock = self.conn.port
+        fds = [sock]
+        target = self.target
         while True:
             for m in self._pending:
                 if m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_us \
-                        and m.get_srcSystem() == self.target:
+                        and m.get_srcSystem() == target:
                     self._pending = []
                     return m
             self._pending = []
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
-            r = wait_readable([sock], remaining, spin=0.002)
+            r = wait_readable(fds, remaining, spin=0.002)
             if not r:
                 continue
             try:
@@ -180,7 +195,7 @@ class HilController:
             if self.conn.udp_server:
                 self.conn.clients.add(addr)
                 self.conn.clients_last_alive[addr] = time.time()
-            self._pending = self.mav.parse_buffer(data) or []
+            self._pending = decode_datagram(self.mav, data)
 
     def close(self) -> None:
         self.conn.close()

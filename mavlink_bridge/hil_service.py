@@ -23,11 +23,13 @@ Wire format (both directions NED/FRD, converted here):
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from tedhr_fmu.references import make_reference
+from tedhr_fmu._checks import all_finite
 
 from .control_sides import HilControl
 from .frames import frd_to_flu, ned_to_enu, quat_ned_to_enu
@@ -46,6 +48,9 @@ class HilLockstep:
         self.scenario = bridge.params.scenario()
         # the control side it steps, on the scenario's reference
         self.control = HilControl(bridge.controller, make_reference(self.scenario))
+        # the answer, one message object re-packed every step (pymavlink packs from its attributes)
+        self._answer = M.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 1)
+        self._zeros = [0.0] * 4
 
     def follow_scenario(self) -> None:
         """A changed TEDHR_SCENARIO: the reference of the new one (0.4 ms: only when it changed)."""
@@ -62,9 +67,10 @@ class HilLockstep:
         if b.cfg.mode != "hil":
             return
         t_us = int(m.time_usec)
-        q_ned = np.asarray(m.attitude_quaternion, dtype=float)
-        nq = float(np.linalg.norm(q_ned))
-        if not (np.all(np.isfinite(q_ned)) and 0.5 < nq < 1.5):
+        # scalars, not small arrays: this runs once per lockstep step
+        q0, q1, q2, q3 = m.attitude_quaternion
+        nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)  # = np.linalg.norm, summed in the same order
+        if not 0.5 < nq < 1.5:  # also refuses NaN and inf
             b.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: bad quaternion", link)
             return
         lp = self.lpos
@@ -74,19 +80,22 @@ class HilLockstep:
         else:
             p = b.cfg.home.geodetic_to_enu(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
             v = ned_to_enu((m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
-        q = quat_ned_to_enu(q_ned / nq)
+        q = quat_ned_to_enu(np.array((q0 / nq, q1 / nq, q2 / nq, q3 / nq)))
         w = frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed))
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
+        x = np.concatenate((p, v, q, w))
+        if not all_finite(x):
             b.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: not finite", link)
             return
         t = t_us * 1e-6
-        x = np.concatenate([p, v, q, w])
         u, _, _ = self.control.step(t, x)  # a state not after the last one starts a new run
         c = u / b.u_max
         hi = c.astype(np.float32)
-        lo = (c - hi.astype(np.float64)).astype(np.float32)
-        controls = [float(x) for x in hi] + [float(x) for x in lo] + [0.0] * 4
-        b.out.send(M.MAVLink_hil_actuator_controls_message(t_us, controls, b.telemetry.base_mode(), 1), link)
+        lo = (c - hi).astype(np.float32)  # float32 - float64 is computed in float64
+        a = self._answer
+        a.time_usec = t_us
+        a.controls = hi.tolist() + lo.tolist() + self._zeros
+        a.mode = b.telemetry.base_mode()
+        link.send(a)
         b.u = u
         b.x = x
         b.t = t

@@ -245,21 +245,7 @@ class Link:
         return True
 
     def _parse(self, data: bytes, out: list) -> None:
-        # MAVLink frames never span UDP datagrams: start every datagram with an empty parser,
-        # so that a truncated frame cannot swallow the bytes of the next (good) datagram.
-        if self.mav.buf_len() > 0:
-            self.bad += 1
-        self.mav.buf = bytearray()
-        self.mav.buf_index = 0
-        self.mav.expected_length = 8  # HEADER_LEN_V1 + 2, the parser's initial value
-        try:
-            msgs = self.mav.parse_buffer(data)
-        except Exception:  # noqa: BLE001
-            self.bad += 1
-            self.mav.buf = bytearray()
-            self.mav.buf_index = 0
-            return
-        for m in msgs or ():
+        for m in decode_datagram(self.mav, data):
             self._count(m, out)
 
     def _count(self, m, out: list) -> None:
@@ -290,8 +276,81 @@ def _refuse_unsigned(mav, msg_id: int) -> bool:
     return False
 
 
+_V1, _V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
+_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+_SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+_MAVError, _BadData = mavlink.MAVError, mavlink.MAVLink_bad_data
+
+
+def frames_of(data: bytes) -> list[bytearray] | None:
+    """The frames of a datagram that is whole MAVLink frames back to back (each length from its
+    header: MAVLink 2 ``10 + len + 2`` and ``+ 13`` when signed, MAVLink 1 ``6 + len + 2``), or None
+    when it is anything else (a stray byte, a truncated or over-long frame, an unknown
+    incompatibility flag)."""
+    frames = []
+    i, n = 0, len(data)
+    while i < n:
+        if n - i < 3:
+            return None
+        magic = data[i]
+        if magic == _V2:
+            flags = data[i + 2]
+            if flags & ~_SIGNED:
+                return None
+            end = i + data[i + 1] + (24 if flags else 12)  # 10 + 2, and the 13-byte signature
+        elif magic == _V1:
+            end = i + data[i + 1] + 8
+        else:
+            return None
+        if end > n:
+            return None
+        frames.append(bytearray(data[i:end]))
+        i = end
+    return frames
+
+
+def decode_datagram(mav, data: bytes) -> list:
+    """The messages of one UDP datagram; what is not a valid frame comes back as BAD_DATA.
+
+    MAVLink frames never span UDP datagrams, so a datagram of whole frames (:func:`frames_of`, the
+    lockstep's case) is decoded frame by frame with pymavlink's ``MAVLink.decode``, which checks the
+    length, the CRC (with the message's CRC extra) and the signature, as its byte-wise parser
+    (``parse_buffer``) would after finding the same frame boundaries -- without stepping that state
+    machine once per frame. Anything else goes through ``parse_buffer`` (``mav`` parses robustly, as
+    every :class:`Link`'s does), started empty for the datagram, so a truncated frame cannot swallow
+    the bytes of the next (good) datagram.
+    """
+    frames = frames_of(data)
+    if frames is not None:
+        out = []
+        for f in frames:
+            try:
+                out.append(mav.decode(f))
+            except _MAVError as e:  # bad CRC, length or signature: what parse_buffer reports too
+                mav.total_receive_errors += 1
+                out.append(_BadData(f, e.message))
+            except Exception as e:  # noqa: BLE001 - nothing a peer sends may raise into the loop
+                mav.total_receive_errors += 1
+                out.append(_BadData(f, f"{type(e).__name__}: {e}"))
+        mav.total_packets_received += len(frames)
+        mav.total_bytes_received += len(data)
+        return out
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2  # the parser's initial state
+    try:
+        msgs = mav.parse_buffer(data) or []
+    except Exception as e:  # noqa: BLE001 - whatever the parser raises, the datagram is bad data
+        msgs = [_BadData(bytearray(data), f"{type(e).__name__}: {e}")]
+    if mav.buf_len() > 0:  # a frame cut short at the end of the datagram
+        msgs.append(_BadData(mav.buf[mav.buf_index:], "truncated frame"))
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    return msgs
+
+
 __all__ = ["Link", "load_key", "safe_check_signature", "mavlink", "mavutil", "clamp_fields", "parse_endpoint",
-           "local_address_for", "PEER_IDLE"]
+           "local_address_for", "PEER_IDLE", "frames_of", "decode_datagram"]
 
 
 def wait_readable(fds, timeout: float, spin: float = 0.0) -> list:

@@ -4,10 +4,17 @@
    (median, 99th percentile, max) and missed steps (more than one period late), while a ground
    station in another process arms, takes off and streams offboard set-points at 20 Hz.
 2. hil lockstep throughput: tedhr_fmu.loop.simulate (plant, delay, noise, KPIs in this process)
-   with the HC on a --mode hil bridge in another process, in steps per second and x real time;
-   and the agreement with the in-process controller.
+   with the HC on a ``--mode hil`` bridge in another process (its default backend: the controller
+   FMU), in steps per second, microseconds per step and x real time, ``--runs`` times; and the
+   agreement with the in-process controller. ``--baseline REV`` measures a git revision the same way
+   (exported as benchmarks/compare.py does), interleaved with the current tree, the side that goes
+   first alternating: each side is one long-lived process with its own bridge, idle (blocked in
+   ``select``) while the other side flies.
 
-    python benchmarks/bench_bridge.py [--sitl-seconds 60] [--hil-seconds 30]
+    python benchmarks/bench_bridge.py [--sitl-seconds 60] [--hil-seconds 30] [--runs 3]
+    python benchmarks/bench_bridge.py --sitl-seconds 0 --hil-seconds 20 --baseline 3f1b62d --runs 5
+
+No target is asserted: the figures are for reading (the machine is shared; see the load average).
 """
 
 from __future__ import annotations
@@ -15,14 +22,19 @@ from __future__ import annotations
 import argparse
 import os
 import socket
+import statistics
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 
 os.environ["MAVLINK20"] = "1"
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # compare.py: the baseline's tree and sides
 
 
 def free_port() -> int:
@@ -85,63 +97,153 @@ def bench_sitl(seconds: float) -> dict:
     return s
 
 
-def bench_hil(seconds: float) -> dict:
-    from tedhr_fmu.mavlink_bridge.hil_client import HilController
-    from tedhr_fmu.controllers import make_controller
-    from tedhr_fmu.loop import simulate
-    from tedhr_fmu.params import TimingParams
-    from tedhr_fmu.references import make_reference
+# The measuring process of one side, run in either tree (the packages under the project's namespace, or at
+# the top level before issue 15): a hil bridge of that tree in a child process, the HC flown through it by
+# the core loop; one JSON line per line of stdin.
+_HIL_SIDE = r'''
+import importlib, json, os, socket, subprocess, sys, time, warnings
+from pathlib import Path
+warnings.simplefilter("ignore")
+os.environ["MAVLINK20"] = "1"
+ROOT, SECONDS = Path(sys.argv[1]).resolve(), float(sys.argv[2])
 
+def imp(name):
+    for full in ("tedhr_fmu." + name, name):
+        try:
+            mod = importlib.import_module(full)
+        except ImportError:
+            continue
+        if ROOT in Path(mod.__file__).resolve().parents:
+            return mod
+    raise SystemExit(f"bench_bridge: {name} does not import from {ROOT}")
+
+bridge_pkg, hil_client = imp("mavlink_bridge"), imp("mavlink_bridge.hil_client")
+from tedhr_fmu.controllers import make_controller
+from tedhr_fmu.loop import simulate
+from tedhr_fmu.params import TimingParams
+from tedhr_fmu.references import make_reference
+try:  # the bridge flies its default profile's vehicle and gains: so does the plant here
     from tedhr_fmu.profiles import DEFAULT_PROFILE, load_profile
-
-    # the bridge flies its default profile's vehicle and gains: so does the plant here
     profile = load_profile(DEFAULT_PROFILE)
-    vehicle, gains = profile.vehicle_params(), profile.hc_gains()
-    port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--mode", "hil", "--endpoint",
-                             f"udpin:127.0.0.1:{port}", "--profile", DEFAULT_PROFILE], stdout=subprocess.DEVNULL)
+    vehicle, gains, choose = profile.vehicle_params(), profile.hc_gains(), ["--profile", DEFAULT_PROFILE]
+except ImportError:  # a tree before profiles: the defaults on both sides
+    vehicle, gains, choose = None, None, []
+
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+port = s.getsockname()[1]
+s.close()
+bridge = subprocess.Popen([sys.executable, "-m", bridge_pkg.__name__, "--mode", "hil", "--endpoint",
+                           f"udpin:127.0.0.1:{port}", *choose], stdout=subprocess.DEVNULL, cwd=ROOT)
+try:
+    import inspect
+    wait = {"connect_timeout": 120.0} if "connect_timeout" in inspect.signature(hil_client.HilController).parameters else {}
+    ctrl = hil_client.HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", vehicle=vehicle, timeout=10.0, **wait)
+    ref = make_reference("steps")
+    timing = TimingParams(duration=SECONDS)
+    fly = lambda c, t: simulate(c, ref, vehicle=vehicle, timing=t)
+    fly(ctrl, TimingParams(duration=1.0))  # warm-up: both processes' code paths once
+    inproc = make_controller("hc", vehicle, gains)
+    fly(inproc, TimingParams(duration=1.0))  # the in-process loop's compilation, not timed
+    w0 = time.perf_counter()
+    r_in = fly(inproc, timing)
+    wall_in = time.perf_counter() - w0
+    r_hil = fly(ctrl, timing)
+    agree = {key: float(abs(r_hil.series[key] - r_in.series[key]).max()) for key in ("p", "euler", "u")}
+    print(json.dumps({"ready": True, "agree": agree, "inprocess_steps_per_s": len(r_in.series["t"]) / wall_in}),
+          flush=True)
+    for line in sys.stdin:
+        w0, c0 = time.perf_counter(), time.thread_time()
+        r = fly(ctrl, timing)
+        wall, cpu = time.perf_counter() - w0, time.thread_time() - c0
+        print(json.dumps({"wall": wall, "cpu": cpu, "steps": len(r.series["t"]),
+                          "load": os.getloadavg()[0]}), flush=True)
+    ctrl.close()
+finally:
+    bridge.terminate()
+    bridge.wait(10)
+'''
+
+
+def _hil_figures(m: dict, seconds: float) -> str:
+    return (f"{m['steps'] / m['wall']:6.0f} steps/s, {m['wall'] / m['steps'] * 1e6:5.1f} us/step, "
+            f"{seconds / m['wall']:5.1f} x real time (load {m['load']:.2f})")
+
+
+def _spread(xs: list[float], fmt: str = "{:.1f}") -> str:
+    return f"median {fmt.format(statistics.median(xs))}, range {fmt.format(min(xs))}-{fmt.format(max(xs))}"
+
+
+def bench_hil(seconds: float, runs: int, baseline: str | None = None) -> None:
+    """Print the hil lockstep figures of this tree (and of ``baseline``, interleaved)."""
+    from compare import CompareError, Side, baseline_python, baseline_tree, git
+
+    logs = Path(tempfile.mkdtemp(prefix="tedhr-bench-bridge-"))
+    here = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    sides: list[tuple[str, str, dict, Path]] = [("current", sys.executable, here, ROOT)]
+    if baseline:
+        try:
+            tree, sha = baseline_tree(baseline, Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+                                      / "tedhr-fmu-compare")
+            python, env, how = baseline_python(tree, False)
+        except CompareError as exc:
+            raise SystemExit(f"bench_bridge: error: {exc}") from None
+        print(f"  baseline {baseline} = {sha[:12]} in {tree} ({how}); current {git('rev-parse', '--short', 'HEAD').strip()}"
+              f"{' + uncommitted changes' if git('status', '--porcelain', '--untracked-files=no').strip() else ''}")
+        sides.insert(0, ("baseline", python, env, tree))
+    started = []
     try:
-        ctrl = HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", vehicle=vehicle, timeout=10.0)
-        ref = make_reference("steps")
-        simulate(ctrl, ref, vehicle=vehicle, timing=TimingParams(duration=1.0))  # warm-up
-        timing = TimingParams(duration=seconds)
-        t0 = time.perf_counter()
-        r_hil = simulate(ctrl, ref, vehicle=vehicle, timing=timing)
-        wall = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        r_in = simulate(make_controller("hc", vehicle, gains), ref, vehicle=vehicle, timing=timing)
-        wall_in = time.perf_counter() - t0
-        ctrl.close()
+        for label, python, env, tree in sides:
+            side = Side(label, python, env, tree, seconds, logs / f"{label}.log", script=_HIL_SIDE)
+            started.append(side)
+            ready = side.ready
+            a = ready["agree"]
+            print(f"  {label}: vs the in-process loop max |dp| {a['p']:.2e} m, max |d euler| {a['euler']:.2e} rad, "
+                  f"max |du| {a['u']:.2e} Hz^2; in-process loop {ready['inprocess_steps_per_s']:.0f} steps/s",
+                  flush=True)
+        got: dict[str, list[dict]] = {side.label: [] for side in started}
+        for k in range(runs):
+            order = started if k % 2 == 0 else started[::-1]
+            for side in order:
+                m = side.ask("time", "hil")
+                got[side.label].append(m)
+                print(f"  run {k + 1:2d} {side.label:8s} {_hil_figures(m, seconds)}", flush=True)
+        for side in started:
+            xs = [seconds / m["wall"] for m in got[side.label]]
+            us = [m["wall"] / m["steps"] * 1e6 for m in got[side.label]]
+            print(f"  {side.label}: x real time {_spread(xs)}; us/step {_spread(us)} (target >= 60 x)")
+        if baseline:
+            ratios = [b["wall"] / c["wall"] for b, c in zip(got["baseline"], got["current"])]
+            print(f"  speed-up current/baseline per run: {_spread(ratios, '{:.2f}')}")
+    except CompareError as exc:
+        raise SystemExit(f"bench_bridge: error: {exc}") from None
     finally:
-        proc.terminate()
-        proc.wait(5)
-    n = len(r_hil.series["t"])
-    return {"steps": n, "wall": wall, "steps_per_s": n / wall, "x_realtime": seconds / wall,
-            "inprocess_steps_per_s": n / wall_in,
-            "dp_max": float(np.abs(r_hil.series["p"] - r_in.series["p"]).max()),
-            "de_max": float(np.abs(r_hil.series["euler"] - r_in.series["euler"]).max()),
-            "du_max": float(np.abs(r_hil.series["u"] - r_in.series["u"]).max())}
+        for side in started:
+            side.close()
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--sitl-seconds", type=float, default=60.0)
-    ap.add_argument("--hil-seconds", type=float, default=30.0)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sitl-seconds", type=float, default=60.0, help="0: skip the sitl figure")
+    ap.add_argument("--hil-seconds", type=float, default=30.0, help="0: skip the hil figures")
+    ap.add_argument("--runs", type=int, default=3, help="hil flights per side")
+    ap.add_argument("--baseline", metavar="REV", help="also measure this git revision's hil lockstep, interleaved")
     args = ap.parse_args()
-    print(f"sitl: {args.sitl_seconds:g} s at --speed 1, 100 Hz, GCS streaming offboard set-points at 20 Hz")
-    s = bench_sitl(args.sitl_seconds)
-    print(f"  steps {s['steps']}, lateness median {s['median_ms']:.3f} ms, p99 {s['p99_ms']:.3f} ms, "
-          f"max {s['max_ms']:.3f} ms, missed steps {s['missed']} (target: p99 <= 2 ms, none missed)")
-    if s["missed_at"]:
-        print(f"  missed steps at sim times [s]: {s['missed_at']}")
-    print(f"  messages handled {s['handled']}, bad frames {s['bad_frames']}, final altitude {s['z_end']:.3f} m, "
-          f"mode {s['mode']}")
-    print(f"hil lockstep: HC, scenario A (delay + noise), {args.hil_seconds:g} s, bridge in another process")
-    h = bench_hil(args.hil_seconds)
-    print(f"  {h['steps']} steps in {h['wall']:.2f} s: {h['steps_per_s']:.0f} steps/s = {h['x_realtime']:.1f} x real "
-          f"time (target >= 20 x); in-process loop {h['inprocess_steps_per_s']:.0f} steps/s")
-    print(f"  vs in-process: max |dp| {h['dp_max']:.2e} m, max |d euler| {h['de_max']:.2e} rad, "
-          f"max |du| {h['du_max']:.2e} Hz^2")
+    if args.runs < 1:
+        ap.error(f"--runs {args.runs}: need at least one run")
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} (1, 5, 15 min)")
+    if args.sitl_seconds > 0:
+        print(f"sitl: {args.sitl_seconds:g} s at --speed 1, 100 Hz, GCS streaming offboard set-points at 20 Hz")
+        s = bench_sitl(args.sitl_seconds)
+        print(f"  steps {s['steps']}, lateness median {s['median_ms']:.3f} ms, p99 {s['p99_ms']:.3f} ms, "
+              f"max {s['max_ms']:.3f} ms, missed steps {s['missed']} (target: p99 <= 2 ms, none missed)")
+        if s["missed_at"]:
+            print(f"  missed steps at sim times [s]: {s['missed_at']}")
+        print(f"  messages handled {s['handled']}, bad frames {s['bad_frames']}, final altitude {s['z_end']:.3f} m, "
+              f"mode {s['mode']}")
+    if args.hil_seconds > 0:
+        print(f"hil lockstep: HC, scenario A (delay + noise), {args.hil_seconds:g} s, bridge in another process")
+        bench_hil(args.hil_seconds, args.runs, args.baseline)
 
 
 if __name__ == "__main__":

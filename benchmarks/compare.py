@@ -173,12 +173,15 @@ def baseline_python(tree: Path, own_venv: bool) -> tuple[str, dict, str]:
 class Side:
     """One long-lived measuring process in one tree."""
 
-    def __init__(self, label: str, python: str, env: dict, tree: Path, runs: int, log: Path) -> None:
+    def __init__(self, label: str, python: str, env: dict, tree: Path, runs: float, log: Path,
+                 script: str = _SERVER) -> None:
+        """``script``: the measuring process's source (argv: tree, ``runs``); it answers each line of
+        stdin with one JSON line (benchmarks/bench_bridge.py brings its own)."""
         self.label, self.log = label, log
         self.err = open(log, "w")
-        self.proc = subprocess.Popen([python, "-c", _SERVER, str(tree), str(runs)], stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([python, "-c", script, str(tree), str(runs)], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self.err, text=True, env=env, cwd=tree)
-        self._read()
+        self.ready = self._read()  # the script's first line
 
     def _read(self) -> dict:
         line = self.proc.stdout.readline()

@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from tedhr_fmu.references import ref_sample_of
-from tedhr_fmu.sensors import exact_measurement_vector, measurement_of
-from tedhr_fmu.signals import MEASUREMENT, X_OMEGA, X_P, X_Q, X_V
+from tedhr_fmu.references import REF_WORK, ref_sample_of, reference_sample_into
+from tedhr_fmu.sensors import measurement_of, measurement_vector
+from tedhr_fmu.signals import MEASUREMENT, REFERENCE, X_OMEGA, X_P, X_Q, X_V
 
 from .link import mavlink as M
+
+_NO_NOISE = np.zeros(12)  # the noise vector of an exact measurement (hil: the simulator's state as it is)
 
 CTRL_FAILURES_MAX = 3
 """Consecutive failed controller steps (after recovery attempts) before the motors are stopped."""
@@ -88,12 +90,17 @@ class SitlControl:
 
 class HilControl:
     """The control side in hil mode: the exact measurement of the state received, the scenario's
-    reference (``reference``, a core :class:`~tedhr_fmu.references.Reference`), the controller backend."""
+    reference (``reference``, a core :class:`~tedhr_fmu.references.Reference`), the controller backend.
+    The measurement and reference vectors it returns are its own, rewritten in place every step."""
 
     def __init__(self, controller, reference) -> None:
         self.controller = controller
         self.reference = reference
         self.t_last: float | None = None
+        self.m = np.empty(MEASUREMENT.size)
+        self.r = np.empty(REFERENCE.size)
+        self._work = np.empty(REF_WORK)
+        self._meas, self._ref = measurement_of(self.m), ref_sample_of(self.r)  # views of m and r
 
     def start(self) -> None:
         self.controller.reset()
@@ -102,7 +109,7 @@ class HilControl:
         if self.t_last is None or t <= self.t_last:  # a time that does not move on starts a new run
             self.start()
         self.t_last = t
-        m = exact_measurement_vector(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA])
-        r = self.reference.sample_vector(t)
-        u = np.asarray(self.controller.step(t, measurement_of(m), ref_sample_of(r)), dtype=float)
-        return u, m, r
+        measurement_vector(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA], _NO_NOISE, False, self.m)
+        reference_sample_into(t, *self.reference.kernel_args(), self.r, self._work)
+        u = np.asarray(self.controller.step(t, self._meas, self._ref), dtype=float)
+        return u, self.m, self.r

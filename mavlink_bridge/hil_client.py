@@ -29,7 +29,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
 from tedhr_fmu.params import VehicleParams  # noqa: E402
-from tedhr_fmu.references import RefSample, make_reference  # noqa: E402
+from tedhr_fmu.references import REF_WORK, RefSample, make_reference, reference_sample_into  # noqa: E402
 from tedhr_fmu.sensors import Measurement  # noqa: E402
 from tedhr_fmu.signals import REFERENCE  # noqa: E402
 
@@ -77,6 +77,9 @@ class HilController:
         self.mav = self.conn.mav
         self.scenario = scenario
         self._ref = make_reference(scenario) if check_reference else None
+        if self._ref is not None:  # the check's own buffers: one compiled call per step, no allocation
+            self._ref_args = self._ref.kernel_args()
+            self._mine, self._work, self._diff = np.empty(REFERENCE.size), np.empty(REF_WORK), np.empty(6)
         self.round_trips = 0
         self._pending: list = []
         self._collector = _Collector()
@@ -132,8 +135,11 @@ class HilController:
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
         if self._ref is not None:
-            mine = self._ref.sample_vector(t)
-            if max(map(abs, (mine[_P_R] - ref.p).tolist() + (mine[_EULER_R] - ref.euler).tolist())) > 1e-9:
+            mine, d = self._mine, self._diff
+            reference_sample_into(float(t), *self._ref_args, mine, self._work)
+            np.subtract(mine[_P_R], ref.p, out=d[:3])
+            np.subtract(mine[_EULER_R], ref.euler, out=d[3:])
+            if max(map(abs, d.tolist())) > 1e-9:
                 raise ValueError(f"reference mismatch at t = {t}: the hil bridge flies scenario {self.scenario!r}")
         t_us = int(round(t * 1e6))
         if self._last_us is not None and t_us <= self._last_us:

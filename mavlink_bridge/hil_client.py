@@ -36,6 +36,7 @@ from tedhr_fmu.signals import REFERENCE  # noqa: E402
 from .frames import Home, enu_to_ned, flu_to_frd, quat_enu_to_ned  # noqa: E402
 from .link import decode_datagram, parse_endpoint, wait_readable  # noqa: E402
 from .parameters import CONTROLLERS, PARAM_TYPE_INT32, SCENARIOS, decode_value, encode_value  # noqa: E402
+from .table_decoder import TableDecoder  # noqa: E402
 
 M = mavutil.mavlink
 _P_R, _EULER_R = REFERENCE["p_r"], REFERENCE["euler_r"]  # what check_reference compares
@@ -75,6 +76,7 @@ class HilController:
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.mav = self.conn.mav
+        self._decoder = TableDecoder(self.mav)
         self.scenario = scenario
         self._ref = make_reference(scenario) if check_reference else None
         if self._ref is not None:  # the check's own buffers: one compiled call per step, no allocation
@@ -201,7 +203,7 @@ class HilController:
             if self.conn.udp_server:
                 self.conn.clients.add(addr)
                 self.conn.clients_last_alive[addr] = time.time()
-            self._pending = decode_datagram(self.mav, data)
+            self._pending = decode_datagram(self._decoder, data)
 
     def close(self) -> None:
         self.conn.close()

@@ -43,6 +43,8 @@ from pathlib import Path
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+from .table_decoder import TableDecoder  # noqa: E402
+
 mavlink = mavutil.mavlink
 mavlink2 = mavlink  # the common dialect, MAVLink 2
 
@@ -173,6 +175,7 @@ class Link:
             raise ValueError(f"endpoint {url!r}: {e}") from None
         self.mav = self.conn.mav
         self.mav.robust_parsing = True
+        self.decoder = TableDecoder(self.mav)
         self.bad = 0
         self.received = 0
         self.foreign = 0            # datagrams from a source other than the peer, dropped
@@ -245,7 +248,7 @@ class Link:
         return True
 
     def _parse(self, data: bytes, out: list) -> None:
-        for m in decode_datagram(self.mav, data):
+        for m in decode_datagram(self.decoder, data):
             self._count(m, out)
 
     def _count(self, m, out: list) -> None:
@@ -297,7 +300,7 @@ def frames_of(data: bytes) -> list[bytearray] | None:
             flags = data[i + 2]
             if flags & ~_SIGNED:
                 return None
-            end = i + data[i + 1] + (24 if flags else 12)  # 10 + 2, and the 13-byte signature
+            end = i + data[i + 1] + (25 if flags else 12)  # header 10 + CRC 2, and a 13-byte signature
         elif magic == _V1:
             end = i + data[i + 1] + 8
         else:
@@ -309,23 +312,25 @@ def frames_of(data: bytes) -> list[bytearray] | None:
     return frames
 
 
-def decode_datagram(mav, data: bytes) -> list:
+def decode_datagram(decoder: TableDecoder, data: bytes) -> list:
     """The messages of one UDP datagram; what is not a valid frame comes back as BAD_DATA.
 
     MAVLink frames never span UDP datagrams, so a datagram of whole frames (:func:`frames_of`, the
-    lockstep's case) is decoded frame by frame with pymavlink's ``MAVLink.decode``, which checks the
+    lockstep's case) is decoded frame by frame as pymavlink's ``MAVLink.decode`` does
+    (``decoder``: a :class:`~.table_decoder.TableDecoder` of the link's ``MAVLink``), checking the
     length, the CRC (with the message's CRC extra) and the signature, as its byte-wise parser
     (``parse_buffer``) would after finding the same frame boundaries -- without stepping that state
-    machine once per frame. Anything else goes through ``parse_buffer`` (``mav`` parses robustly, as
-    every :class:`Link`'s does), started empty for the datagram, so a truncated frame cannot swallow
-    the bytes of the next (good) datagram.
+    machine once per frame. Anything else goes through ``parse_buffer`` (the ``MAVLink`` parses
+    robustly, as every :class:`Link`'s does), started empty for the datagram, so a truncated frame
+    cannot swallow the bytes of the next (good) datagram.
     """
+    mav = decoder.mav
     frames = frames_of(data)
     if frames is not None:
         out = []
         for f in frames:
             try:
-                out.append(mav.decode(f))
+                out.append(decoder.decode(f))
             except _MAVError as e:  # bad CRC, length or signature: what parse_buffer reports too
                 mav.total_receive_errors += 1
                 out.append(_BadData(f, e.message))

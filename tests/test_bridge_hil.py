@@ -7,11 +7,18 @@ max |d euler| ~ 2e-8 rad, max |du| ~ 1e-3 Hz^2 (1e-7 relative). Stated tolerance
 
 from __future__ import annotations
 
+import json
 import os
+import socket
 import sys
+import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import BridgeThread  # noqa: E402
@@ -95,3 +102,130 @@ def test_orchestrator_with_hil_bridge_in_place_of_controller_fmu(hil_bridge):
         err = np.abs(r_hil.series[key] - r_fmu.series[key]).max()
         assert err < tol, (key, err)
     assert r_hil.kpis.e_p == pytest.approx(r_fmu.kpis.e_p, abs=1e-6)
+
+
+class Relay:
+    """A UDP relay between a hil client and a bridge that hands every datagram, each way, to a fresh
+    pymavlink parser of its own (non-robust: a stray byte, a bad CRC or a cut frame raises)."""
+
+    def __init__(self, bridge_port: int) -> None:
+        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the client's side
+        self.front.bind(("127.0.0.1", 0))
+        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # the bridge's side
+        self.back.connect(("127.0.0.1", bridge_port))
+        for s in (self.front, self.back):
+            s.settimeout(0.05)
+        self.port = self.front.getsockname()[1]
+        self.parsers = {"client": mavutil.mavlink.MAVLink(None), "bridge": mavutil.mavlink.MAVLink(None)}
+        self.frames: dict[str, list] = {"client": [], "bridge": []}
+        self.errors: list[str] = []
+        self.client_addr = None
+        self.stop = threading.Event()
+        self.threads = [threading.Thread(target=self._pump, args=(self.front, "client"), daemon=True),
+                        threading.Thread(target=self._pump, args=(self.back, "bridge"), daemon=True)]
+        for t in self.threads:
+            t.start()
+
+    def _pump(self, sock: socket.socket, who: str) -> None:
+        parser = self.parsers[who]
+        while not self.stop.is_set():
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (socket.timeout, ConnectionRefusedError):
+                continue
+            try:
+                msgs = parser.parse_buffer(data) or []
+                if parser.buf_len():
+                    raise ValueError(f"{parser.buf_len()} bytes left over")
+                n = 0
+                at = 0
+                for m in msgs:  # every frame MAVLink 2, back to back, nothing between
+                    raw = bytes(m.get_msgbuf())
+                    if raw[0] != 0xFD or data[at:at + len(raw)] != raw:
+                        raise ValueError(f"not a MAVLink 2 frame at byte {at}")
+                    at += len(raw)
+                    n += 1
+                if at != len(data) or n == 0:
+                    raise ValueError("datagram is not whole frames")
+                self.frames[who].extend(msgs)
+            except Exception as e:  # noqa: BLE001 - recorded, the test asserts there is none
+                self.errors.append(f"{who}: {type(e).__name__}: {e} in {data.hex()}")
+            if who == "client":
+                self.client_addr = addr
+                self.back.send(data)
+            elif self.client_addr is not None:
+                self.front.sendto(data, self.client_addr)
+
+    def close(self) -> None:
+        self.stop.set()
+        for t in self.threads:
+            t.join(2.0)
+        self.front.close()
+        self.back.close()
+
+
+def test_every_frame_on_the_wire_parses_with_a_fresh_pymavlink_parser():
+    """Through a real UDP relay: every datagram of the client and of the bridge -- set-up, lockstep,
+    telemetry -- is whole, valid MAVLink 2 frames for an independent pymavlink parser, and the
+    lockstep's three messages per step are there with the values the two sides used. (A bridge of
+    its own: the relay becomes that bridge's peer.)"""
+    with _hil() as bt:
+        _through_relay(bt)
+
+
+def _through_relay(hil_bridge) -> None:
+    relay = Relay(hil_bridge.port)
+    try:
+        ctrl = HilController(f"udpout:127.0.0.1:{relay.port}", "hc", "steps", timeout=5.0)
+        try:
+            r = simulate(ctrl, make_reference("steps"), timing=TimingParams(duration=1.0))
+        finally:
+            ctrl.close()
+        n = len(r.series["t"])
+        assert n == 100
+    finally:
+        relay.close()
+    # the relay records a datagram before it passes it on: all the client got back is recorded
+    got = {who: {} for who in relay.frames}
+    for who, msgs in relay.frames.items():
+        for m in msgs:
+            got[who].setdefault(m.get_type(), []).append(m)
+    assert not relay.errors, relay.errors[:3]
+    assert len(got["client"]["HIL_STATE_QUATERNION"]) == len(got["client"]["LOCAL_POSITION_NED"]) == n
+    assert {"HEARTBEAT", "PARAM_SET"} <= set(got["client"])
+    assert len(got["bridge"]["HIL_ACTUATOR_CONTROLS"]) == n
+    assert {"HEARTBEAT", "PARAM_VALUE"} <= set(got["bridge"])
+    # the values on the wire are the ones flown: the decoded controls give the recorded commands
+    u_max = hil_bridge.bridge.u_max
+    u_wire = np.array([(np.array(m.controls[:6]) + np.array(m.controls[6:12])) * u_max
+                       for m in got["bridge"]["HIL_ACTUATOR_CONTROLS"]])
+    assert np.array_equal(u_wire, r.series["u"])
+    states = got["client"]["HIL_STATE_QUATERNION"]
+    assert [m.time_usec for m in states] == [round(t * 1e6) for t in r.series["t"]]
+    for m in states:
+        assert abs(np.linalg.norm(m.attitude_quaternion) - 1.0) < 1e-6
+
+
+def test_golden_hc_a_flight_through_the_hil_bridge(hil_bridge):
+    """The golden hc-A flight (tests/fixtures/golden_flights.json, seed 1) on the legacy-design profile
+    -- the parameter classes' defaults, which this module's bridge flies: the FMU master with the
+    bridge's controller over MAVLink in place of the controller FMU reproduces its KPIs to the
+    float32 limit of the wire (e_p to 1e-6 m, e_a to 1e-4 deg, u_n to 1e-6 relative, u_e to 1e-6 Hz;
+    the same number of samples, not diverged)."""
+    from tedhr_fmu.orchestrator.configs import parse_config
+    from tedhr_fmu.orchestrator.run import apply_overrides, fly
+    from tedhr_fmu.orchestrator.scenarios import load_scenario
+    from tedhr_fmu.params import HCGains, VehicleParams
+    from tedhr_fmu.profiles import load_profile
+    profile = load_profile("legacy-design")
+    assert profile.vehicle_params() == VehicleParams() and profile.hc_gains() == HCGains()  # the bridge's
+    fixture = json.loads((Path(__file__).parent / "fixtures" / "golden_flights.json").read_text())
+    golden = fixture["flights"]["legacy-design"]["hc-A"]["kpis"]
+    c = parse_config("hc-A")
+    sc = apply_overrides(load_scenario(c.scenario, profile), seed=fixture["seed"])
+    k = fly(c.controller, sc, "fmu", hil=f"udpout:127.0.0.1:{hil_bridge.port}", record=False).kpis.to_dict()
+    assert k["samples"] == golden["samples"] and k["diverged"] is golden["diverged"] is False
+    assert k["e_p"] == pytest.approx(golden["e_p"], abs=1e-6)
+    assert k["e_a"] == pytest.approx(golden["e_a"], abs=1e-4)
+    assert k["u_n"] == pytest.approx(golden["u_n"], rel=1e-6)  # Hz^2
+    assert k["u_e"] == pytest.approx(golden["u_e"], abs=1e-6)  # Hz (mean excess spin rate, ~5e-5 here)

@@ -60,7 +60,7 @@ from .control_sides import SitlControl
 from .frames import Home
 from .ftp_service import FtpNak
 from .hil_service import HilLockstep
-from .link import Link, mavlink, wait_readable
+from .link import Link, LockstepWait, mavlink, wait_readable
 from .mission_service import MissionService
 from .offboard_service import OffboardService
 from .outbox import Outbox
@@ -169,6 +169,7 @@ class Bridge:
             self.close()
             raise
         self._last_step_error = 0.0
+        self._hil_wait = LockstepWait()
         self.stats = LoopStats()
         self.k = 0
         self.t = 0.0
@@ -342,8 +343,8 @@ class Bridge:
             if remaining <= 0 and not first:
                 return
             first = False
-            try:  # hil: spin briefly, the next lockstep state follows within microseconds
-                ready = wait_readable(fds, max(remaining, 0.0), spin=0.002 if hil else 0.0)
+            try:  # hil: poll while the next lockstep state follows within microseconds (LockstepWait)
+                ready = (self._hil_wait.wait if hil else wait_readable)(fds, max(remaining, 0.0))
             except (OSError, ValueError):
                 return
             if not ready:

@@ -34,7 +34,7 @@ from tedhr_fmu.sensors import Measurement  # noqa: E402
 from tedhr_fmu.signals import REFERENCE  # noqa: E402
 
 from .frames import Home, enu_to_ned, flu_to_frd, quat_enu_to_ned  # noqa: E402
-from .link import decode_datagram, parse_endpoint, wait_readable  # noqa: E402
+from .link import LockstepWait, decode_datagram, parse_endpoint  # noqa: E402
 from .parameters import CONTROLLERS, PARAM_TYPE_INT32, SCENARIOS, decode_value, encode_value  # noqa: E402
 from .table_decoder import TableDecoder  # noqa: E402
 
@@ -77,6 +77,7 @@ class HilController:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.mav = self.conn.mav
         self._decoder = TableDecoder(self.mav)
+        self._wait = LockstepWait()  # polls for the answer while that pays, else sleeps in select
         self.scenario = scenario
         self._ref = make_reference(scenario) if check_reference else None
         if self._ref is not None:  # the check's own buffers: one compiled call per step, no allocation
@@ -193,7 +194,7 @@ class HilController:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
-            r = wait_readable(fds, remaining, spin=0.002)
+            r = self._wait.wait(fds, remaining)
             if not r:
                 continue
             try:

@@ -355,28 +355,73 @@ def decode_datagram(decoder: TableDecoder, data: bytes) -> list:
 
 
 __all__ = ["Link", "load_key", "safe_check_signature", "mavlink", "mavutil", "clamp_fields", "parse_endpoint",
-           "local_address_for", "PEER_IDLE", "frames_of", "decode_datagram"]
+           "local_address_for", "PEER_IDLE", "frames_of", "decode_datagram", "wait_readable", "LockstepWait"]
 
 
-def wait_readable(fds, timeout: float, spin: float = 0.0) -> list:
-    """``select`` for reading, polling without sleeping for the first ``spin`` seconds.
+def wait_readable(fds, timeout: float) -> list:
+    """``select`` for reading: the fds readable within ``timeout`` seconds ([] when none)."""
+    return select.select(fds, [], [], timeout)[0]
 
-    Lockstep (hil) peers answer within tens of microseconds; a sleeping ``select`` costs a
-    scheduler wake-up (50-200 us on a loaded machine) on every step, a short spin does not. The
-    spin yields the core between polls: where the peer waits to run on this core, a plain spin
-    burnt its whole length every step (HIL lockstep 1.5-2.9x real time with the machine's two
-    cores loaded, 5-19x yielding).
+
+def _poll(fds, spin: float, lost_max: float) -> tuple[list, bool]:
+    """(the fds readable within ``spin`` seconds of polling, whether others ran on this core for more
+    than ``lost_max`` s of it). The polls (``select`` with no timeout) yield the core between them:
+    where the peer waits to run on this core, a plain spin burnt its whole length every step (HIL
+    lockstep 1.5-2.9x real time with the machine's two cores loaded, 5-19x yielding)."""
+    w0, c0 = time.perf_counter(), time.thread_time()
+    end = w0 + spin
+    while True:
+        ready = select.select(fds, [], [], 0.0)[0]
+        now = time.perf_counter()
+        lost = (now - w0) - (time.thread_time() - c0)  # wall time this thread did not run
+        if ready or now >= end or lost > lost_max:
+            return ready, lost > lost_max
+        os.sched_yield()
+
+
+class LockstepWait:
+    """Waits for a lockstep peer's next datagram, polling while polling pays and sleeping (``select``)
+    while it does not.
+
+    On a quiet machine each of the two lockstep processes has a core and the answer comes within
+    about a hundred microseconds: a poll catches it without a scheduler wake-up, which costs more
+    than the step itself here (hil lockstep 46-58x real time polling up to 2 ms, 16-20x sleeping;
+    10 s flights, load average 0.5). Where the cores are wanted by other work, a poller is a
+    runnable process the scheduler time-slices like the others, so the two lockstep processes are
+    rarely on a core at the same time: 2.6-4.2x polling, yielding or not, against 20-21x sleeping
+    with two busy loops beside (a woken sleeper runs at once). So a wait polls for up to ``spin``
+    seconds and then sleeps; when others ran on this core for more than ``lost_max`` seconds of a
+    poll (wall time less this thread's CPU time: the core is wanted), the poll ends there and the
+    next waits sleep at once -- 1, 2, 4, ... up to ``backoff_max`` of them -- before polling is
+    tried again; a poll that catches the datagram on a core of its own ends the back-off.
+    ``lost_max`` 300 us, measured per 10 s HC flight against polling alone (us per step): quiet
+    155-237 against 154-225, one busy loop beside 293-377 against 383-639, two busy loops 666-765
+    against 2767-3876 (50 us: 189-254, 221-241, 595-615).
     """
-    if spin > 0.0:
-        end = time.perf_counter() + min(spin, timeout)
-        while True:
-            ready = select.select(fds, [], [], 0.0)[0]
-            if ready or time.perf_counter() >= end:
-                break
-            # the peer may be waiting for this very core: a loaded machine (more runnable processes
-            # than cores) otherwise spends the spin instead of the answer
-            os.sched_yield()
+
+    def __init__(self, spin: float = 0.002, lost_max: float = 300e-6, backoff_max: int = 1024) -> None:
+        self.spin = spin
+        self.lost_max = lost_max
+        self.backoff_max = backoff_max
+        self.sleeps = 0      # waits left that sleep without polling
+        self.backoff = 1     # the sleeps after the next poll that finds the core wanted
+        self.caught = self.contended = self.slept = 0  # counts: polls that caught, that backed off; sleeps
+
+    def wait(self, fds, timeout: float) -> list:
+        """The fds readable within ``timeout`` seconds ([] when none)."""
+        if self.sleeps > 0:
+            self.sleeps -= 1
+            self.slept += 1
+            return select.select(fds, [], [], timeout)[0]
+        t0 = time.perf_counter()
+        ready, wanted = _poll(fds, min(self.spin, timeout), self.lost_max)
+        if wanted:
+            self.contended += 1
+            self.sleeps = self.backoff
+            self.backoff = min(2 * self.backoff, self.backoff_max)
+        elif ready:
+            self.caught += 1
+            self.backoff = 1
         if ready:
             return ready
-        timeout = max(timeout - spin, 0.0)
-    return select.select(fds, [], [], timeout)[0]
+        return select.select(fds, [], [], max(timeout - (time.perf_counter() - t0), 0.0))[0]

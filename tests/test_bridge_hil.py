@@ -229,3 +229,38 @@ def test_golden_hc_a_flight_through_the_hil_bridge(hil_bridge):
     assert k["e_a"] == pytest.approx(golden["e_a"], abs=1e-4)
     assert k["u_n"] == pytest.approx(golden["u_n"], rel=1e-6)  # Hz^2
     assert k["u_e"] == pytest.approx(golden["u_e"], abs=1e-6)  # Hz (mean excess spin rate, ~5e-5 here)
+
+
+def test_lockstep_wait_polls_on_a_free_core_and_backs_off_when_the_core_is_wanted():
+    """LockstepWait through a real socket pair: data waiting is returned by the poll; a poll that finds
+    the core wanted (here: lost_max < 0, every poll) makes the next 1, 2, 4, ... waits sleep in select
+    -- which still return the data that comes -- and a clean catch ends the back-off."""
+    from tedhr_fmu.mavlink_bridge.link import LockstepWait
+    rx, tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        tx.connect(rx.getsockname())
+
+        def one(w: LockstepWait) -> list:
+            tx.send(b"x")
+            got = w.wait([rx], 5.0)
+            rx.recv(16)
+            return got
+
+        w = LockstepWait(lost_max=1.0)  # the core counts as free whatever the machine's load
+        assert one(w) == [rx] and (w.caught, w.contended, w.slept) == (1, 0, 0)
+        assert w.wait([rx], 0.01) == [] and w.sleeps == 0  # nothing came: no back-off for a quiet wait
+        wanted = LockstepWait(lost_max=-1.0)
+        pattern = []
+        for _ in range(12):
+            before = wanted.slept
+            assert one(wanted) == [rx]
+            pattern.append("s" if wanted.slept > before else "p")
+        assert "".join(pattern) == "pspsspssssps"  # a poll, then 1, 2, 4 sleeps between polls
+        wanted.lost_max = 1.0  # the core free again: the next poll that catches ends the back-off
+        while wanted.sleeps:
+            one(wanted)
+        assert one(wanted) == [rx] and wanted.backoff == 1
+    finally:
+        rx.close()
+        tx.close()

@@ -35,6 +35,7 @@ import numpy as np
 os.environ["MAVLINK20"] = "1"
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # compare.py: the baseline's tree and sides
+from compare import TREE_IMPORT  # noqa: E402
 
 
 def free_port() -> int:
@@ -100,22 +101,11 @@ def bench_sitl(seconds: float) -> dict:
 # The measuring process of one side, run in either tree (the packages under the project's namespace, or at
 # the top level before issue 15): a hil bridge of that tree in a child process, the HC flown through it by
 # the core loop; one JSON line per line of stdin.
-_HIL_SIDE = r'''
-import importlib, json, os, socket, subprocess, sys, time, warnings
-from pathlib import Path
+_HIL_SIDE = TREE_IMPORT + r'''
+import json, os, socket, subprocess, time, warnings
 warnings.simplefilter("ignore")
 os.environ["MAVLINK20"] = "1"
-ROOT, SECONDS = Path(sys.argv[1]).resolve(), float(sys.argv[2])
-
-def imp(name):
-    for full in ("tedhr_fmu." + name, name):
-        try:
-            mod = importlib.import_module(full)
-        except ImportError:
-            continue
-        if ROOT in Path(mod.__file__).resolve().parents:
-            return mod
-    raise SystemExit(f"bench_bridge: {name} does not import from {ROOT}")
+SECONDS = float(sys.argv[2])
 
 bridge_pkg, hil_client = imp("mavlink_bridge"), imp("mavlink_bridge.hil_client")
 from tedhr_fmu.controllers import make_controller

@@ -52,15 +52,13 @@ BENCHES = {
     "campaign-core": "campaign of R flights each of hc-A and fc-B, --backend core, 2 workers, incl. start-up",
 }
 
-# The measuring process, run in either tree: only APIs both have (flight, campaign); the packages are
-# looked up under the project's namespace first, then at the top level (the layout before issue 15),
-# and a module that does not come from the tree under test is refused rather than measured.
-_SERVER = r'''
-import importlib, json, os, sys, tempfile, time, warnings
+# The head of a measuring process run in either tree (argv[1]): ``imp`` looks a package up under the
+# project's namespace first, then at the top level (the layout before issue 15), and refuses a module
+# that does not come from the tree under test rather than measure it (benchmarks/bench_bridge.py too).
+TREE_IMPORT = r'''
+import importlib, sys
 from pathlib import Path
-warnings.simplefilter("ignore")
 ROOT = Path(sys.argv[1]).resolve()
-RUNS = int(sys.argv[2])
 
 def imp(name):
     for full in ("tedhr_fmu." + name, name):
@@ -70,7 +68,14 @@ def imp(name):
             continue
         if ROOT in Path(mod.__file__).resolve().parents:
             return mod
-    raise SystemExit(f"compare: {name} does not import from {ROOT}")
+    raise SystemExit(f"{Path(sys.argv[0]).name}: {name} does not import from {ROOT}")
+'''
+
+# The measuring process, run in either tree: only APIs both have (flight, campaign).
+_SERVER = TREE_IMPORT + r'''
+import json, os, tempfile, time, warnings
+warnings.simplefilter("ignore")
+RUNS = int(sys.argv[2])
 
 def main():
     # (package, module): "orchestrator" is tedhr_fmu.orchestrator today and a top-level package before

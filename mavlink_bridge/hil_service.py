@@ -28,8 +28,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tedhr_fmu.references import make_reference
 from tedhr_fmu._checks import all_finite
+from tedhr_fmu.references import make_reference
 
 from .control_sides import HilControl
 from .frames import frd_to_flu, ned_to_enu, quat_ned_to_enu
@@ -69,7 +69,7 @@ class HilLockstep:
         t_us = int(m.time_usec)
         # scalars, not small arrays: this runs once per lockstep step
         q0, q1, q2, q3 = m.attitude_quaternion
-        nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)  # = np.linalg.norm, summed in the same order
+        nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)  # np.linalg.norm's value (lockstep series bit-identical)
         if not 0.5 < nq < 1.5:  # also refuses NaN and inf
             b.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: bad quaternion", link)
             return
@@ -90,7 +90,7 @@ class HilLockstep:
         u, _, _ = self.control.step(t, x)  # a state not after the last one starts a new run
         c = u / b.u_max
         hi = c.astype(np.float32)
-        lo = (c - hi).astype(np.float32)  # float32 - float64 is computed in float64
+        lo = (c - hi).astype(np.float32)  # the residual in float64 (hi is converted exactly)
         a = self._answer
         a.time_usec = t_us
         a.controls = hi.tolist() + lo.tolist() + self._zeros

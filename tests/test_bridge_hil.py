@@ -264,3 +264,26 @@ def test_lockstep_wait_polls_on_a_free_core_and_backs_off_when_the_core_is_wante
     finally:
         rx.close()
         tx.close()
+
+
+def test_bad_hil_states_are_refused_with_a_status_text_and_no_step():
+    """A state whose quaternion is not a rotation (norm 0, NaN) or whose rates are not finite is refused
+    (STATUSTEXT, no HIL_ACTUATOR_CONTROLS, no step); a good one after it is answered."""
+    from test_bridge_helpers import Gcs
+    with _hil() as bt:
+        g = Gcs(0, url=f"udpout:127.0.0.1:{bt.port}")
+        try:
+            g.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            assert g.wait_heartbeat() is not None
+            nan = float("nan")
+            for q, w, why in (([0.0, 0, 0, 0], 0.0, "bad quaternion"), ([nan, 0, 0, 0], 0.0, "bad quaternion"),
+                              ([1.0, 0, 0, 0], nan, "not finite"), ([1.0, 0, 0, 0], float("inf"), "not finite")):
+                g.mav.hil_state_quaternion_send(10000, q, w, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+                st = g.recv("STATUSTEXT", 3.0, lambda m: "HIL state refused" in m.text)
+                assert st is not None and why in st.text, why
+            assert bt.bridge.stats.hil_steps == 0
+            g.mav.hil_state_quaternion_send(10000, [1.0, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+            ans = g.recv("HIL_ACTUATOR_CONTROLS", 3.0, lambda m: m.time_usec == 10000)
+            assert ans is not None and all(np.isfinite(ans.controls))
+        finally:
+            g.close()

@@ -127,7 +127,8 @@ bridge = subprocess.Popen([sys.executable, "-m", bridge_pkg.__name__, "--mode", 
                            f"udpin:127.0.0.1:{port}", *choose], stdout=subprocess.DEVNULL, cwd=ROOT)
 try:
     import inspect
-    wait = {"connect_timeout": 120.0} if "connect_timeout" in inspect.signature(hil_client.HilController).parameters else {}
+    takes = inspect.signature(hil_client.HilController).parameters
+    wait = {"connect_timeout": 120.0} if "connect_timeout" in takes else {}  # the bridge's first start builds FMUs
     ctrl = hil_client.HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", vehicle=vehicle, timeout=10.0, **wait)
     ref = make_reference("steps")
     timing = TimingParams(duration=SECONDS)
@@ -178,7 +179,8 @@ def bench_hil(seconds: float, runs: int, baseline: str | None = None) -> None:
             python, env, how = baseline_python(tree, False)
         except CompareError as exc:
             raise SystemExit(f"bench_bridge: error: {exc}") from None
-        print(f"  baseline {baseline} = {sha[:12]} in {tree} ({how}); current {git('rev-parse', '--short', 'HEAD').strip()}"
+        head = git("rev-parse", "--short", "HEAD").strip()
+        print(f"  baseline {baseline} = {sha[:12]} in {tree} ({how}); current {head}"
               f"{' + uncommitted changes' if git('status', '--porcelain', '--untracked-files=no').strip() else ''}")
         sides.insert(0, ("baseline", python, env, tree))
     started = []

@@ -52,15 +52,13 @@ BENCHES = {
     "campaign-core": "campaign of R flights each of hc-A and fc-B, --backend core, 2 workers, incl. start-up",
 }
 
-# The measuring process, run in either tree: only APIs both have (flight, campaign); the packages are
-# looked up under the project's namespace first, then at the top level (the layout before issue 15),
-# and a module that does not come from the tree under test is refused rather than measured.
-_SERVER = r'''
-import importlib, json, os, sys, tempfile, time, warnings
+# The head of a measuring process run in either tree (argv[1]): ``imp`` looks a package up under the
+# project's namespace first, then at the top level (the layout before issue 15), and refuses a module
+# that does not come from the tree under test rather than measure it (benchmarks/bench_bridge.py too).
+TREE_IMPORT = r'''
+import importlib, sys
 from pathlib import Path
-warnings.simplefilter("ignore")
 ROOT = Path(sys.argv[1]).resolve()
-RUNS = int(sys.argv[2])
 
 def imp(name):
     for full in ("tedhr_fmu." + name, name):
@@ -70,7 +68,14 @@ def imp(name):
             continue
         if ROOT in Path(mod.__file__).resolve().parents:
             return mod
-    raise SystemExit(f"compare: {name} does not import from {ROOT}")
+    raise SystemExit(f"{Path(sys.argv[0]).name}: {name} does not import from {ROOT}")
+'''
+
+# The measuring process, run in either tree: only APIs both have (flight, campaign).
+_SERVER = TREE_IMPORT + r'''
+import json, os, tempfile, time, warnings
+warnings.simplefilter("ignore")
+RUNS = int(sys.argv[2])
 
 def main():
     # (package, module): "orchestrator" is tedhr_fmu.orchestrator today and a top-level package before
@@ -173,12 +178,15 @@ def baseline_python(tree: Path, own_venv: bool) -> tuple[str, dict, str]:
 class Side:
     """One long-lived measuring process in one tree."""
 
-    def __init__(self, label: str, python: str, env: dict, tree: Path, runs: int, log: Path) -> None:
+    def __init__(self, label: str, python: str, env: dict, tree: Path, runs: float, log: Path,
+                 script: str = _SERVER) -> None:
+        """``script``: the measuring process's source (argv: tree, ``runs``); it answers each line of
+        stdin with one JSON line (benchmarks/bench_bridge.py brings its own)."""
         self.label, self.log = label, log
         self.err = open(log, "w")
-        self.proc = subprocess.Popen([python, "-c", _SERVER, str(tree), str(runs)], stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([python, "-c", script, str(tree), str(runs)], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self.err, text=True, env=env, cwd=tree)
-        self._read()
+        self.ready = self._read()  # the script's first line
 
     def _read(self) -> dict:
         line = self.proc.stdout.readline()

@@ -89,3 +89,37 @@ def test_table_columns_have_units():
     names = r.column_names()
     assert names[0] == "t [s]" and "p[1] [m]" in names and "u[6] [Hz2]" in names
     assert r.table().shape == (10, len(names))
+
+
+class Wrapped:
+    """A core controller behind a plain object: the loop steps it through its method, as it steps a
+    HIL client, with the measurement and the reference of the compiled control side."""
+
+    def __init__(self, inner):
+        self.inner, self.rate = inner, inner.rate
+        self.refs = []
+
+    def reset(self):
+        self.inner.reset()
+        self.refs = []
+
+    def step(self, t, meas, ref):
+        self.refs.append(np.array(ref.q))  # a copy: the fields are views, rewritten at the next step
+        return self.inner.step(t, meas, ref)
+
+
+@pytest.mark.parametrize("name", ["hc", "fc"])
+def test_a_controller_stepped_through_its_method_flies_the_compiled_flight(name):
+    """Noise (more draws than one block of sensor noise), delay, a 20 s steps reference: a core
+    controller behind a plain object flies bit for bit the flight of the one compiled call, and the
+    reference it is shown at t_k is the reference at t_k."""
+    from tedhr_fmu.controllers import make_controller
+    from tedhr_fmu.params import TimingParams
+    kw = dict(sensors=SensorParams(seed=3), timing=TimingParams(duration=20.0, delay=0.012))
+    wrapped = Wrapped(make_controller(name))
+    a = simulate(wrapped, make_reference("steps"), **kw)
+    b = simulate(make_controller(name), make_reference("steps"), **kw)
+    assert a.kpis == b.kpis and np.array_equal(a.table().view(np.uint64), b.table().view(np.uint64))
+    ref = make_reference("steps")
+    assert len(wrapped.refs) == 2000
+    assert np.array_equal(wrapped.refs[1234], ref.sample(12.34).q)

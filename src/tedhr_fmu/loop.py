@@ -22,9 +22,10 @@ from .controllers.fc import FlatnessController
 from .controllers.hc import HierarchicalController
 from .dynamics import RK4_WORK, Plant
 from .params import KpiParams, SensorParams, TimingParams, VehicleParams, WindParams
-from .references import REF_WORK, Reference
+from .references import REF_WORK, Reference, ref_sample_of
 from .sensors import Sensors, measurement_of
-from .sides import NEED_SENSOR_NOISE, NEED_WIND_NOISE, control_side_fc_into, control_side_hc_into, plant_side_into
+from .sides import (NEED_SENSOR_NOISE, NEED_WIND_NOISE, control_side_fc_into, control_side_hc_into,
+                    measure_and_reference_into, plant_side_into)
 from .signals import MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, X_OMEGA, X_P, X_Q, X_V
 from .timeline import CONTROL, SAMPLE, FlightResult, event_schedule, fly
 from .wind import WindField
@@ -89,7 +90,8 @@ class CoreControl:
         self.sensors = Sensors(sensors)
         # the compiled step takes a core controller and a core reference; anything with their
         # interfaces (a HIL client, a test's constant reference) is stepped through its methods
-        self.kind = (None if not isinstance(reference, Reference) else
+        self.core_reference = isinstance(reference, Reference)
+        self.kind = (None if not self.core_reference else
                      "hc" if isinstance(controller, HierarchicalController) else
                      "fc" if isinstance(controller, FlatnessController) else None)
         self.m = np.empty(MEASUREMENT.size)
@@ -98,21 +100,32 @@ class CoreControl:
         self._f_delta = np.empty(3)
         self._work = np.empty(REF_WORK)
         self._meas = measurement_of(self.m)  # views, rewritten in place
+        self._ref = ref_sample_of(self.r)
 
     def start(self) -> None:
         self.sensors.reset()
         self.controller.reset()
         # the arrays the compiled step takes (a reset may give the controller new ones)
-        if self.kind is not None:
+        if self.core_reference:
             self.ref_args = self.reference.kernel_args()
+        if self.kind is not None:
             self.ctrl_args = self.controller.kernel_args()
 
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self.kind is None:
-            self.sensors.measure_into(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA], self.m)
-            ref = self.reference.sample(t)
-            for sl, value in zip(_REF_SLICES, ref):
-                self.r[sl] = value
+        if self.kind is None:  # a controller stepped through its method (a HIL client, a test's)
+            if self.core_reference:  # measurement and reference in one compiled call, as views
+                s = self.sensors
+                for _ in range(2):  # a used-up block of sensor noise (nothing changed): the next one, and again
+                    if measure_and_reference_into(t, sample, s.noise, s.k, s.params.enabled, *self.ref_args,
+                                                  self.m, self.r, self._work) != NEED_SENSOR_NOISE:
+                        break
+                    s.refill()
+                ref = self._ref
+            else:
+                self.sensors.measure_into(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA], self.m)
+                ref = self.reference.sample(t)
+                for sl, value in zip(_REF_SLICES, ref):
+                    self.r[sl] = value
             return np.asarray(self.controller.step(t, self._meas, ref), dtype=float), self.m, self.r
         s = self.sensors
         for _ in range(2):  # a used-up block of sensor noise: the next one, and again

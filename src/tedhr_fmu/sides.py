@@ -45,7 +45,8 @@ _N_MEAS, _N_REF = MEASUREMENT.size, REFERENCE.size
                                                  for n in ("p", "q", "u_applied"))
 (_R_P0, _R_P1), (_R_Q0, _R_Q1) = ((REFERENCE[n].start, REFERENCE[n].stop) for n in ("p_r", "q_r"))
 NEED_SENSOR_NOISE = 4
-__all__ = ["plant_side_into", "control_side_hc_into", "control_side_fc_into", "fly_into", "series_row_into",
+__all__ = ["plant_side_into", "control_side_hc_into", "control_side_fc_into", "measure_and_reference_into",
+           "fly_into", "series_row_into",
            "NEED_WIND_NOISE", "CORE_HC", "CORE_FC", "EXTERNAL", "SIDE_FAILED",
            "NEED_SENSOR_NOISE", "WIND_BACKWARDS", "WIND_ALTITUDE", "WIND_OK"]
 
@@ -69,9 +70,11 @@ def plant_side_into(t0: float, t1: float, u: np.ndarray, x: np.ndarray, consts: 
 
 
 @jit
-def _measure_and_reference(t: float, xs: np.ndarray, s_noise: np.ndarray, s_k: np.ndarray, noisy: bool,
-                           shape: np.ndarray, coef: np.ndarray, times: np.ndarray, angles: np.ndarray,
-                           rates: np.ndarray, meas: np.ndarray, ref: np.ndarray, work: np.ndarray) -> int:
+def measure_and_reference_into(t: float, xs: np.ndarray, s_noise: np.ndarray, s_k: np.ndarray, noisy: bool,
+                               shape: np.ndarray, coef: np.ndarray, times: np.ndarray, angles: np.ndarray,
+                               rates: np.ndarray, meas: np.ndarray, ref: np.ndarray, work: np.ndarray) -> int:
+    """The control side without its controller: the measurement of ``xs`` into ``meas`` and the
+    reference at t into ``ref`` (arguments as :func:`control_side_hc_into`); 0 or NEED_SENSOR_NOISE."""
     if sensors_measure_into(xs[0:3], xs[3:6], xs[6:10], xs[10:13], s_noise, s_k, noisy, meas) != 0:
         return NEED_SENSOR_NOISE
     reference_sample_into(t, shape, coef, times, angles, rates, ref, work)
@@ -88,7 +91,7 @@ def control_side_hc_into(t: float, xs: np.ndarray, s_noise: np.ndarray, s_k: np.
     ``s_noise``, row index ``s_k``, ``noisy`` = Sensors.params.enabled), the reference into ``ref`` (31,)
     (Reference.kernel_args()), the HC/HC+ step into ``u`` (6,) and ``f_delta`` (3,) (state, gains,
     consts: HierarchicalController.kernel_args()). work: references.REF_WORK floats."""
-    code = _measure_and_reference(t, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, meas, ref, work)
+    code = measure_and_reference_into(t, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, meas, ref, work)
     if code != 0:
         return code
     hc_step_into(meas, ref, state, gains, consts, u, f_delta)
@@ -101,7 +104,7 @@ def control_side_fc_into(t: float, xs: np.ndarray, s_noise: np.ndarray, s_k: np.
                          rates: np.ndarray, K: np.ndarray, consts: np.ndarray, meas: np.ndarray,
                          ref: np.ndarray, u: np.ndarray, work: np.ndarray) -> int:
     """:func:`control_side_hc_into` with the FC step (K, consts: FlatnessController.kernel_args())."""
-    code = _measure_and_reference(t, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, meas, ref, work)
+    code = measure_and_reference_into(t, xs, s_noise, s_k, noisy, shape, coef, times, angles, rates, meas, ref, work)
     if code != 0:
         return code
     fc_step_into(meas, ref, K, consts, u)

@@ -6,7 +6,10 @@
 plant with the bridge's controller over MAVLink, in lockstep: each ``step`` sends the
 measured state (LOCAL_POSITION_NED for float32 position/velocity, then
 HIL_STATE_QUATERNION, both NED/FRD) and blocks until the bridge's HIL_ACTUATOR_CONTROLS with
-the same time_usec comes back (decoding u = (controls[i] + controls[6 + i]) u_max).
+the same time_usec comes back (decoding u = (controls[i] + controls[6 + i]) u_max). ``step`` is
+``submit`` then ``collect``; the in-process loop submits each step as soon as its delayed sample
+is known (at t_k - t_f) and collects u at t_k, so the bridge computes while the plant is
+integrated (the plant still never passes t_k without u_k).
 
 Consistency: the bridge flies the reference of its own scenario (parameter TEDHR_SCENARIO)
 with its own controller (TEDHR_CTRL); on connecting, the client sets both to what it was
@@ -22,6 +25,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections import deque
 
 import numpy as np
 
@@ -129,6 +133,7 @@ class HilController:
     # -- the controller interface --
     def reset(self) -> None:
         self._last_us: int | None = None
+        self._submitted: deque[int] = deque()  # time_usec of the steps submitted, not collected yet
 
     def get_state(self) -> tuple:
         return ()
@@ -137,6 +142,14 @@ class HilController:
         raise NotImplementedError("the controller state lives in the bridge")
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
+        """One lockstep step: :meth:`submit`, then :meth:`collect`."""
+        self.submit(t, meas, ref)
+        return self.collect(t)
+
+    def submit(self, t: float, meas: Measurement, ref: RefSample) -> None:
+        """Send the step at t (the bridge steps its controller when the state arrives); its u is
+        :meth:`collect`'s. Steps may be submitted ahead (in time order) and collected in the same order:
+        the bridge answers each state in the order it gets them."""
         if self._ref is not None:
             mine, d = self._mine, self._diff
             reference_sample_into(float(t), *self._ref_args, mine, self._work)
@@ -172,6 +185,16 @@ class HilController:
         finally:
             mav.file = real_file
         self.conn.write(col.buf)
+        self._submitted.append(t_us)
+
+    def collect(self, t: float) -> np.ndarray:
+        """u of the step at t, the oldest submitted and not collected yet (blocks until the bridge's
+        HIL_ACTUATOR_CONTROLS for it arrives)."""
+        t_us = int(round(t * 1e6))
+        if not self._submitted or self._submitted[0] != t_us:
+            raise ValueError(f"HilController.collect: the step at t = {t} s is not the oldest submitted "
+                             f"({[s / 1e6 for s in self._submitted]})")
+        self._submitted.popleft()
         m = self._await_controls(t_us, time.monotonic() + self.timeout)
         if m is None:
             raise HilTimeout(f"no HIL_ACTUATOR_CONTROLS for t = {t} s within {self.timeout} s")

@@ -69,6 +69,51 @@ def test_hil_lockstep_matches_in_process(hil_bridge, name, scenario):
         ctrl.close()
 
 
+class OneByOne:
+    """The HIL client behind its ``step`` only: the loop cannot hand it a step ahead."""
+
+    def __init__(self, ctrl):
+        self.ctrl, self.rate = ctrl, ctrl.rate
+
+    def reset(self):
+        self.ctrl.reset()
+
+    def step(self, t, meas, ref):
+        return self.ctrl.step(t, meas, ref)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.012, 0.035])
+def test_steps_handed_ahead_fly_the_step_by_step_flight(hil_bridge, delay):
+    """The loop submits each step to the bridge as soon as its sample is known (t_k - t_f: up to 4
+    steps ahead at 35 ms) and collects u at t_k: bit for bit the flight of one blocking step at a
+    time, noise and reference included; a run that stops early (divergence, steps still out) leaves
+    nothing behind for the next run."""
+    from tedhr_fmu.params import KpiParams, SensorParams
+    ctrl = HilController(f"udpout:127.0.0.1:{hil_bridge.port}", "hc", "steps", timeout=5.0)
+    try:
+        ref = make_reference("steps")
+        kw = dict(timing=TimingParams(duration=4.0, delay=delay), sensors=SensorParams(seed=2))
+        ahead = simulate(ctrl, ref, **kw)
+        one = simulate(OneByOne(ctrl), ref, **kw)
+        assert ctrl.round_trips == len(ahead.series["t"]) + len(one.series["t"]) == 800
+        assert ahead.kpis == one.kpis and np.array_equal(ahead.table().view(np.uint64), one.table().view(np.uint64))
+        stopped = simulate(ctrl, ref, **kw, kpi=KpiParams(diverge_distance=0.003))
+        assert stopped.kpis.diverged and len(stopped.series["t"]) < 400
+        again = simulate(ctrl, ref, **kw)
+        assert again.kpis == ahead.kpis and np.array_equal(again.table().view(np.uint64), ahead.table().view(np.uint64))
+    finally:
+        ctrl.close()
+
+
+def test_collect_refuses_a_step_not_submitted(hil_bridge):
+    ctrl = HilController(f"udpout:127.0.0.1:{hil_bridge.port}", "hc", "steps", timeout=5.0)
+    try:
+        with pytest.raises(ValueError, match="not the oldest submitted"):
+            ctrl.collect(0.0)
+    finally:
+        ctrl.close()
+
+
 def test_hil_reference_mismatch_is_detected(hil_bridge):
     ctrl = HilController(f"udpout:127.0.0.1:{hil_bridge.port}", "hc", "steps", timeout=5.0)
     try:

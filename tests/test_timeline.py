@@ -149,3 +149,50 @@ def test_stepping_by_hand_is_the_same_timeline():
     def upto(iv):
         return [(t0, t1) for t0, t1, _ in iv if t1 <= 0.28 + 1e-9]
     assert upto(a.intervals) == upto(b.intervals) and len(upto(a.intervals)) > 50
+
+
+class AnnouncedControl(CountingControl):
+    """A control side that is told each step's sample ahead (``sampled``) and records when."""
+
+    def __init__(self, plant):
+        super().__init__()
+        self.plant = plant
+
+    def start(self):
+        super().start()
+        self.announced = []
+
+    def sampled(self, k, t, sample):
+        # when: the plant's time then ('position' of the clock plant)
+        self.announced.append((k, t, sample.copy(), self.plant.y[0]))
+
+    def step(self, t, sample):
+        k = len(self.seen)
+        assert [a[0] for a in self.announced[:k + 1]] == list(range(k + 1))  # every step announced, in order
+        return super().step(t, sample)
+
+
+@pytest.mark.parametrize("delay", DELAYS + [0.05])
+def test_each_sample_is_announced_in_order_as_soon_as_it_is_known(delay):
+    """``sampled(k, t_k, sample)``: every k once, in order, before its step, with the sample the step
+    gets; at the sampling instant t_k - t_f (the plant is there), or, for the steps before the first
+    sampling instant (initial state), no later than the announcement of a later step or its own step."""
+    plant = ClockPlant()
+    control = AnnouncedControl(plant)
+    n = 30
+    r = fly(plant, control, RATE, delay, n / RATE, 1e9, 1e9)
+    assert r.kpis.samples == n
+    assert [a[0] for a in control.announced] == list(range(n))
+    for (k, t, sample, when), (t_step, seen) in zip(control.announced, control.seen):
+        assert t == t_step == k / RATE and np.array_equal(sample, seen)
+        due = k / RATE - delay
+        if due >= -1e-12:
+            assert when == pytest.approx(max(due, 0.0), abs=1e-12)  # at its sampling instant
+        else:
+            assert np.array_equal(sample, control.seen[0][1])  # the initial state
+            assert when <= k / RATE + 1e-12
+    # announced ahead: with a delay of more than a period, step k's sample is out before step k - 1 runs
+    if delay > 1 / RATE:
+        lead = int(np.floor(delay * RATE + 1e-9))
+        assert all(when <= (k - lead) / RATE + 1e-12 for k, _, _, when in control.announced
+                   if k / RATE - delay >= -1e-12)

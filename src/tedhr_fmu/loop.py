@@ -13,6 +13,7 @@ flight needs no Python inside it; both give the same results bit for bit.
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Callable
 
 import numpy as np
@@ -101,25 +102,51 @@ class CoreControl:
         self._work = np.empty(REF_WORK)
         self._meas = measurement_of(self.m)  # views, rewritten in place
         self._ref = ref_sample_of(self.r)
+        # a controller that can be handed a step's inputs ahead (``submit(t, meas, ref)``, later
+        # ``collect(t) -> u``, e.g. a HIL client) gets them as soon as the timeline knows the sample
+        # (at t_k - t_f): it works while the plant is integrated up to t_k
+        self.pipelined = (self.kind is None and self.core_reference and callable(getattr(controller, "submit", None))
+                          and callable(getattr(controller, "collect", None)))
+        if self.pipelined:
+            self.sampled = self._sampled
+        self._ahead: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
 
     def start(self) -> None:
         self.sensors.reset()
         self.controller.reset()
+        self._ahead.clear()
         # the arrays the compiled step takes (a reset may give the controller new ones)
         if self.core_reference:
             self.ref_args = self.reference.kernel_args()
         if self.kind is not None:
             self.ctrl_args = self.controller.kernel_args()
 
+    def _measure_and_reference(self, t: float, sample: np.ndarray) -> None:
+        """The measurement and a core reference into ``m`` and ``r``, in one compiled call."""
+        s = self.sensors
+        for _ in range(2):  # a used-up block of sensor noise (nothing changed): the next one, and again
+            if measure_and_reference_into(t, sample, s.noise, s.k, s.params.enabled, *self.ref_args,
+                                          self.m, self.r, self._work) != NEED_SENSOR_NOISE:
+                break
+            s.refill()
+
+    def _sampled(self, k: int, t: float, sample: np.ndarray) -> None:
+        """The timeline's announcement of step k's sample (every k in order, before its ``step``):
+        the step's measurement and reference, handed to the controller now and kept for ``step``.
+        The sensors draw their noise in the order of k, as when measured at t_k: the same results."""
+        self._measure_and_reference(t, sample)
+        self.controller.submit(t, self._meas, self._ref)
+        self._ahead.append((t, self.m.copy(), self.r.copy()))
+
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.pipelined:
+            t_k, m, r = self._ahead.popleft()
+            if t_k != t:
+                raise RuntimeError(f"control step at t = {t} s, but the inputs handed ahead are those of {t_k} s")
+            return np.asarray(self.controller.collect(t), dtype=float), m, r
         if self.kind is None:  # a controller stepped through its method (a HIL client, a test's)
             if self.core_reference:  # measurement and reference in one compiled call, as views
-                s = self.sensors
-                for _ in range(2):  # a used-up block of sensor noise (nothing changed): the next one, and again
-                    if measure_and_reference_into(t, sample, s.noise, s.k, s.params.enabled, *self.ref_args,
-                                                  self.m, self.r, self._work) != NEED_SENSOR_NOISE:
-                        break
-                    s.refill()
+                self._measure_and_reference(t, sample)
                 ref = self._ref
             else:
                 self.sensors.measure_into(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA], self.m)

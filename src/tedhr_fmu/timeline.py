@@ -62,7 +62,13 @@ class ControlSide(Protocol):
         """``(u, measurement, reference)`` at the control instant t from the delayed true state
         ``sample`` (:data:`~tedhr_fmu.signals.STATE`); measurement and reference as
         :data:`~tedhr_fmu.signals.MEASUREMENT` and :data:`~tedhr_fmu.signals.REFERENCE` vectors
-        (buffers valid until the next call)."""
+        (buffers valid until the next call).
+
+        A side may also have ``sampled(k, t_k, sample)``: the timeline then announces each control
+        step's sample as soon as it is known (at t_k - t_f, the initial state for the steps before
+        the first sampling instant), every k in order and before ``step`` of the same k, so that a
+        side can start on it early (a remote controller works while the plant is integrated up to
+        t_k)."""
 
 
 def _key(event: tuple[float, int, int]) -> tuple[float, int]:
@@ -116,6 +122,8 @@ class Timeline:
         self.y = self.plant_side.start()
         self.x_init = self.y[_X].copy()
         self.control_side.start()
+        self._announce = getattr(self.control_side, "sampled", None)
+        self._announced = 0   # the next control step to announce
         self._buffer: dict[int, np.ndarray] = {}
         self.t = 0.0          # the plant's time
         self.u = np.zeros(6)
@@ -130,6 +138,8 @@ class Timeline:
                 self.t = te
             if kind == SAMPLE:
                 self._buffer[k] = self.y[_X].copy()
+                if self._announce is not None:
+                    self._announce_to(k)
             else:
                 return k
         if self.steps is not None:
@@ -138,6 +148,14 @@ class Timeline:
                 self.y = self.plant_side.advance(self.t, end, self.u)
                 self.t = end
         return None
+
+    def _announce_to(self, k: int) -> None:
+        """``sampled`` for every control step up to k not announced yet, in order (a step without a
+        sampling instant, before the first, samples the initial state)."""
+        while self._announced <= k:
+            j = self._announced
+            self._announce(j, j / self.rate, self._buffer.get(j, self.x_init))
+            self._announced = j + 1
 
     @property
     def done(self) -> bool:
@@ -148,6 +166,8 @@ class Timeline:
         (``self.y``) until :meth:`advance`."""
         k = self._next
         t_k = k / self.rate
+        if self._announce is not None:
+            self._announce_to(k)
         u, meas, ref = self.control_side.step(t_k, self._buffer.pop(k, self.x_init))
         self.u = u
         return k, t_k, u, meas, ref

@@ -105,22 +105,22 @@ def test_steps_handed_ahead_fly_the_step_by_step_flight(hil_bridge, delay):
         ctrl.close()
 
 
-def test_collect_refuses_a_step_not_submitted(hil_bridge):
+@pytest.fixture
+def hc_steps(hil_bridge):
+    """A HIL client of the bridge's HC on the steps scenario."""
     ctrl = HilController(f"udpout:127.0.0.1:{hil_bridge.port}", "hc", "steps", timeout=5.0)
-    try:
-        with pytest.raises(ValueError, match="not the oldest submitted"):
-            ctrl.collect(0.0)
-    finally:
-        ctrl.close()
+    yield ctrl
+    ctrl.close()
 
 
-def test_hil_reference_mismatch_is_detected(hil_bridge):
-    ctrl = HilController(f"udpout:127.0.0.1:{hil_bridge.port}", "hc", "steps", timeout=5.0)
-    try:
-        with pytest.raises(ValueError, match="reference mismatch"):
-            simulate(ctrl, make_reference("ramps"), timing=TimingParams(duration=15.0))
-    finally:
-        ctrl.close()
+def test_collect_refuses_a_step_not_submitted(hc_steps):
+    with pytest.raises(ValueError, match="not the oldest submitted"):
+        hc_steps.collect(0.0)
+
+
+def test_hil_reference_mismatch_is_detected(hc_steps):
+    with pytest.raises(ValueError, match="reference mismatch"):
+        simulate(hc_steps, make_reference("ramps"), timing=TimingParams(duration=15.0))
 
 
 def test_hil_actuator_encoding_is_lossless(hil_bridge):

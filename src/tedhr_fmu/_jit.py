@@ -37,16 +37,6 @@ def _ctypes_call(fn: int, ctx: int, *ts: float) -> int:
     return int(proto(fn)(ctx, *ts))
 
 
-def call_c2(fn: int, ctx: int, t0: float, t1: float) -> int:
-    """``((int (*)(void *, double, double)) fn)(ctx, t0, t1)``."""
-    return _ctypes_call(fn, ctx, t0, t1)
-
-
-def call_c1(fn: int, ctx: int, t: float) -> int:
-    """``((int (*)(void *, double)) fn)(ctx, t)``."""
-    return _ctypes_call(fn, ctx, t)
-
-
 if ENABLED:
     from llvmlite import ir as _ir
     from numba import types as _types
@@ -64,11 +54,20 @@ if ENABLED:
             return sig, codegen
         return typer
 
-    def _c2(typingctx, fn, ctx, t0, t1):
+    @_intrinsic
+    def call_c2(typingctx, fn, ctx, t0, t1):
+        """``((int (*)(void *, double, double)) fn)(ctx, t0, t1)``."""
         return _c_caller(2)(typingctx, fn, ctx, t0, t1)
 
-    def _c1(typingctx, fn, ctx, t):
+    @_intrinsic
+    def call_c1(typingctx, fn, ctx, t):
+        """``((int (*)(void *, double)) fn)(ctx, t)``."""
         return _c_caller(1)(typingctx, fn, ctx, t)
+else:
+    def call_c2(fn: int, ctx: int, t0: float, t1: float) -> int:
+        """``((int (*)(void *, double, double)) fn)(ctx, t0, t1)``."""
+        return _ctypes_call(fn, ctx, t0, t1)
 
-    call_c2 = _intrinsic(_c2)  # type: ignore[assignment]  # noqa: F811
-    call_c1 = _intrinsic(_c1)  # type: ignore[assignment]  # noqa: F811
+    def call_c1(fn: int, ctx: int, t: float) -> int:
+        """``((int (*)(void *, double)) fn)(ctx, t)``."""
+        return _ctypes_call(fn, ctx, t)

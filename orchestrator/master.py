@@ -41,7 +41,7 @@ from tedhr_fmu.references import SCHEDULES, ref_sample_of
 from tedhr_fmu.scenarios import Scenario
 from tedhr_fmu.sensors import measurement_of
 from tedhr_fmu.signals import INPUT, MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, STATE, WIND
-from tedhr_fmu.timeline import FlightResult, fly
+from tedhr_fmu.timeline import FlightResult, StepsAhead, fly
 
 from .program import ENV, ControlStages, Link, PlantStages, Stage, StageFailed, copy, exchange, get, kernel
 
@@ -455,19 +455,39 @@ class FmuControlSide:
         self.stages = ControlStages(stage([exchange(ls, 0), get(lr)] + to_ctrl, slots=3),
                                     stage([exchange(ls, 0), exchange(lr, 1)] + to_ctrl, slots=3),
                                     kernel(sens.path.parent)[0])
+        self._views = measurement_of(self.meas), ref_sample_of(self.r)
+        # an external controller that takes a step's inputs ahead (submit/collect: the HIL client) gets
+        # them when the timeline knows the sample (t_k - t_f) and works while the plant FMUs step to t_k
+        self.pipelined = external is not None and all(callable(getattr(external, f, None))
+                                                       for f in ("submit", "collect"))
+        if self.pipelined:
+            self.sampled = self._sampled
+        self._ahead = StepsAhead()
 
     def start(self) -> None:
         self.stages.restart(1.0 / self.rate)
+        self._ahead.clear()
         if self.external is not None:
             self.external.reset()
 
+    def _sampled(self, k: int, t: float, sample: np.ndarray) -> None:
+        """The timeline's announcement of step k's sample (every k in order, before its step): the
+        sensors and reference FMUs step at t_k now (their communication points are those of t_k, in
+        the same order), the controller gets the step, measurement and reference are kept for it."""
+        self.sample_in[:] = sample
+        self.stages.step(t)
+        self.external.submit(t, *self._views)
+        self._ahead.put(t, self.meas, self.r)
+
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.pipelined:
+            m, r = self._ahead.take(t)
+            return np.asarray(self.external.collect(t), dtype=float), m, r
         self.sample_in[:] = sample
         self.stages.step(t)
         if self.external is None:
             return self.u, self.meas, self.r
-        u = np.asarray(self.external.step(t, measurement_of(self.meas), ref_sample_of(self.r)), dtype=float)
-        return u, self.meas, self.r
+        return np.asarray(self.external.step(t, *self._views), dtype=float), self.meas, self.r
 
 
 class FmuSystem:

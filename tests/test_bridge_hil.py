@@ -105,6 +105,30 @@ def test_steps_handed_ahead_fly_the_step_by_step_flight(hil_bridge, delay):
         ctrl.close()
 
 
+def test_fmu_master_hands_the_hil_bridge_its_steps_ahead(hil_bridge):
+    """`tedhr run --hil-bridge`'s path: the FMU master submits each step as its sample is known (the
+    sensors and reference FMUs step at t_k then) and collects u at t_k: bit for bit the flight of one
+    blocking step at a time."""
+    from tedhr_fmu.orchestrator.master import FmuSystem
+    from tedhr_fmu.orchestrator.run import apply_overrides
+    from tedhr_fmu.orchestrator.scenarios import load_scenario
+    sc = apply_overrides(load_scenario("A"), seed=4, duration=3.0, delay=0.025)
+    url = f"udpout:127.0.0.1:{hil_bridge.port}"
+    runs = []
+    for wrap in (False, True):
+        ctrl = HilController(url, "hc", sc.reference.attitude, vehicle=sc.vehicle, timeout=5.0)
+        system = FmuSystem("hc", external=OneByOne(ctrl) if wrap else ctrl)
+        try:
+            assert system.control_side.pipelined is not wrap
+            runs.append(system.fly(sc))
+        finally:
+            system.close()
+            ctrl.close()
+    a, b = runs
+    assert a.kpis == b.kpis and len(a.series["t"]) == 300
+    assert np.array_equal(a.table().view(np.uint64), b.table().view(np.uint64))
+
+
 @pytest.fixture
 def hc_steps(hil_bridge):
     """A HIL client of the bridge's HC on the steps scenario."""

@@ -13,7 +13,6 @@ flight needs no Python inside it; both give the same results bit for bit.
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Callable
 
 import numpy as np
@@ -28,7 +27,7 @@ from .sensors import Sensors, measurement_of
 from .sides import (NEED_SENSOR_NOISE, NEED_WIND_NOISE, control_side_fc_into, control_side_hc_into,
                     measure_and_reference_into, plant_side_into)
 from .signals import MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, X_OMEGA, X_P, X_Q, X_V
-from .timeline import CONTROL, SAMPLE, FlightResult, event_schedule, fly
+from .timeline import CONTROL, SAMPLE, FlightResult, StepsAhead, event_schedule, fly
 from .wind import WindField
 
 _N_OUT = PLANT_OUTPUTS.size
@@ -109,7 +108,7 @@ class CoreControl:
                           and callable(getattr(controller, "collect", None)))
         if self.pipelined:
             self.sampled = self._sampled
-        self._ahead: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self._ahead = StepsAhead()
 
     def start(self) -> None:
         self.sensors.reset()
@@ -136,13 +135,11 @@ class CoreControl:
         The sensors draw their noise in the order of k, as when measured at t_k: the same results."""
         self._measure_and_reference(t, sample)
         self.controller.submit(t, self._meas, self._ref)
-        self._ahead.append((t, self.m.copy(), self.r.copy()))
+        self._ahead.put(t, self.m, self.r)
 
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.pipelined:
-            t_k, m, r = self._ahead.popleft()
-            if t_k != t:
-                raise RuntimeError(f"control step at t = {t} s, but the inputs handed ahead are those of {t_k} s")
+            m, r = self._ahead.take(t)
             return np.asarray(self.controller.collect(t), dtype=float), m, r
         if self.kind is None:  # a controller stepped through its method (a HIL client, a test's)
             if self.core_reference:  # measurement and reference in one compiled call, as views

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from collections import deque
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Callable, Iterator, Protocol
@@ -178,6 +179,27 @@ class Timeline:
         return self.y
 
 
+class StepsAhead:
+    """A control side's record of the steps it handed its controller ahead (at ``sampled``): the
+    measurement and reference of each, kept (copied) until its ``step`` takes them, in order."""
+
+    def __init__(self) -> None:
+        self._steps: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+
+    def clear(self) -> None:
+        self._steps.clear()
+
+    def put(self, t: float, meas: np.ndarray, ref: np.ndarray) -> None:
+        self._steps.append((t, meas.copy(), ref.copy()))
+
+    def take(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(measurement, reference) of the step at t, the oldest one put."""
+        t_k, meas, ref = self._steps.popleft()
+        if t_k != t:
+            raise RuntimeError(f"control step at t = {t} s, but the inputs handed ahead are those of {t_k} s")
+        return meas, ref
+
+
 @dataclass
 class FlightResult:
     kpis: RunKpis
@@ -258,5 +280,5 @@ def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, durat
     return FlightResult.of_table(acc.result(), None if rec is None else rec[: last + 1])
 
 
-__all__ = ["PlantSide", "ControlSide", "Timeline", "event_stream", "event_schedule", "fly", "FlightResult",
+__all__ = ["PlantSide", "ControlSide", "Timeline", "StepsAhead", "event_stream", "event_schedule", "fly", "FlightResult",
            "SAMPLE", "CONTROL"]

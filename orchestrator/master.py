@@ -46,7 +46,6 @@ from tedhr_fmu.timeline import FlightResult, StepsAhead, fly
 from .program import ENV, ControlStages, Link, PlantStages, Stage, StageFailed, copy, exchange, get, kernel
 
 MODELS = ("TedhrPlant", "TedhrWind", "TedhrReference", "TedhrSensors", "TedhrFC", "TedhrHC")
-_EPS = 1e-12
 
 
 class FmuMissing(RuntimeError):
@@ -458,11 +457,10 @@ class FmuControlSide:
         self._views = measurement_of(self.meas), ref_sample_of(self.r)
         # an external controller that takes a step's inputs ahead (submit/collect: the HIL client) gets
         # them when the timeline knows the sample (t_k - t_f) and works while the plant FMUs step to t_k
-        self.pipelined = external is not None and all(callable(getattr(external, f, None))
-                                                       for f in ("submit", "collect"))
+        self.pipelined = external is not None and StepsAhead.accepts(external)
         if self.pipelined:
             self.sampled = self._sampled
-        self._ahead = StepsAhead()
+        self._ahead = StepsAhead(external)
 
     def start(self) -> None:
         self.stages.restart(1.0 / self.rate)
@@ -476,13 +474,11 @@ class FmuControlSide:
         the same order), the controller gets the step, measurement and reference are kept for it."""
         self.sample_in[:] = sample
         self.stages.step(t)
-        self.external.submit(t, *self._views)
-        self._ahead.put(t, self.meas, self.r)
+        self._ahead.submit(t, self._views, self.meas, self.r)
 
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.pipelined:
-            m, r = self._ahead.take(t)
-            return np.asarray(self.external.collect(t), dtype=float), m, r
+            return self._ahead.collect(t)
         self.sample_in[:] = sample
         self.stages.step(t)
         if self.external is None:
@@ -583,7 +579,7 @@ class FmuSystem:
         y = ps.start()
         cs.start()
         t = sc.timing
-        result, _ = fly_external((ps.stages.function, ps.stages.context), (cs.stages.function, cs.stages.context),
+        result = fly_external((ps.stages.function, ps.stages.context), (cs.stages.function, cs.stages.context),
                                  y, cs.sample_in, cs.meas, cs.r, cs.u, t.rate, t.delay, t.duration,
                                  sc.vehicle.spin_max, sc.kpi.diverge_distance, record)
         if result is None:  # a side's C function failed: which stage, operation and call it says

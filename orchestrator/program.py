@@ -200,7 +200,7 @@ class _Side:
         self.stages = first, other
         self.c = None
         self.function = self.context = None
-        if kernel is not None and first.table is not None and other.table is not None:
+        if kernel is not None:
             self.c = struct(ctypes.cast(first.table, ctypes.c_void_p), len(first.ops),
                             ctypes.cast(other.table, ctypes.c_void_p), len(other.ops))
             self._fn = _c_side(kernel, name, [ctypes.c_void_p] + argtypes)
@@ -226,20 +226,14 @@ class PlantStages(_Side):
 
     def restart(self) -> None:
         """A new flight: the wind FMU at t = 0."""
-        self.t_wind = 0.0
+        self._t_wind = 0.0
         if self.c is not None:
-            self.c.status = 0
+            self.c.t_wind, self.c.status = 0.0, 0
 
     @property
     def t_wind(self) -> float:
         """The wind FMU's time."""
         return self.c.t_wind if self.c is not None else self._t_wind
-
-    @t_wind.setter
-    def t_wind(self, t: float) -> None:
-        self._t_wind = t
-        if self.c is not None:
-            self.c.t_wind = t
 
     def advance(self, t0: float, t1: float) -> None:
         if self.c is not None:

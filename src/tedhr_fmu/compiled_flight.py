@@ -95,14 +95,14 @@ def _result(acc: np.ndarray, spin_max: float, diverge_distance: float, table: np
 
 def fly_external(advance: tuple[int, int], step: tuple[int, int], y: np.ndarray, sample: np.ndarray,
                  meas: np.ndarray, ref: np.ndarray, u: np.ndarray, rate: float, delay: float, duration: float,
-                 spin_max: float, diverge_distance: float, record: bool = True) -> tuple[FlightResult | None, int]:
+                 spin_max: float, diverge_distance: float, record: bool = True) -> FlightResult | None:
     """:func:`tedhr_fmu.timeline.fly` over two sides implemented in C, in one compiled call: ``advance``
     = (address of ``int f(void *plant, double t0, double t1)``, plant), ``step`` = (address of
     ``int f(void *control, double t)``, control), exchanging through the float64 vectors they read and
     write: ``y`` the plant side's outputs (signals.PLANT_SIDE, at t = 0 on entry), ``sample`` the
     delayed state the control side reads, ``meas``, ``ref`` and ``u`` what it writes (u, the input the
-    plant side applies, is the same vector for both). Returns (the result, -1), or (None, the index of
-    the control step before the one at which a side failed): ask the side what failed."""
+    plant side applies, is the same vector for both). Returns the result, or None when a side's C
+    function failed: ask the side what failed."""
     for name, a, size in (("y", y, PLANT_SIDE.size), ("sample", sample, STATE.size),
                           ("meas", meas, MEASUREMENT.size), ("ref", ref, REFERENCE.size), ("u", u, 6)):
         if a.dtype != np.float64 or a.shape != (size,) or not a.flags.c_contiguous:
@@ -115,10 +115,10 @@ def fly_external(advance: tuple[int, int], step: tuple[int, int], y: np.ndarray,
                           _NO_HC, _NO_FC, (int(advance[0]), int(advance[1]), int(step[0]), int(step[1])),
                           float(spin_max), float(diverge_distance), acc, bool(record), rec)
     if code == SIDE_FAILED:
-        return None, last
+        return None
     if code != 0:
         raise RuntimeError(f"compiled flight stopped with code {code} after control step {last}")
-    return _result(acc, spin_max, diverge_distance, rec[: last + 1] if record else None), -1
+    return _result(acc, spin_max, diverge_distance, rec[: last + 1] if record else None)
 
 
 _NO_PLANT = (np.zeros(STATE.size), np.zeros(1), 0.0, np.zeros(1), np.zeros(1), np.zeros((1, 1)), np.zeros(1))

@@ -104,11 +104,10 @@ class CoreControl:
         # a controller that can be handed a step's inputs ahead (``submit(t, meas, ref)``, later
         # ``collect(t) -> u``, e.g. a HIL client) gets them as soon as the timeline knows the sample
         # (at t_k - t_f): it works while the plant is integrated up to t_k
-        self.pipelined = (self.kind is None and self.core_reference and callable(getattr(controller, "submit", None))
-                          and callable(getattr(controller, "collect", None)))
+        self.pipelined = self.kind is None and self.core_reference and StepsAhead.accepts(controller)
         if self.pipelined:
             self.sampled = self._sampled
-        self._ahead = StepsAhead()
+        self._ahead = StepsAhead(controller)
 
     def start(self) -> None:
         self.sensors.reset()
@@ -134,13 +133,11 @@ class CoreControl:
         the step's measurement and reference, handed to the controller now and kept for ``step``.
         The sensors draw their noise in the order of k, as when measured at t_k: the same results."""
         self._measure_and_reference(t, sample)
-        self.controller.submit(t, self._meas, self._ref)
-        self._ahead.put(t, self.m, self.r)
+        self._ahead.submit(t, (self._meas, self._ref), self.m, self.r)
 
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.pipelined:
-            m, r = self._ahead.take(t)
-            return np.asarray(self.controller.collect(t), dtype=float), m, r
+            return self._ahead.collect(t)
         if self.kind is None:  # a controller stepped through its method (a HIL client, a test's)
             if self.core_reference:  # measurement and reference in one compiled call, as views
                 self._measure_and_reference(t, sample)

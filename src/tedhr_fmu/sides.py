@@ -35,12 +35,11 @@ from .dynamics import RK4_WORK, plant_outputs, rk4_advance_into
 from .kpis import kpi_add_into
 from .references import REF_WORK, reference_sample_into
 from .sensors import sensors_measure_into
-from .signals import MEASUREMENT, PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, SERIES_SOURCES, STATE
+from .signals import PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, SERIES_SOURCES, STATE
 from .wind import WIND_ALTITUDE, WIND_BACKWARDS, WIND_NEED_NOISE, WIND_OK, wind_sample_into
 
 NEED_WIND_NOISE = WIND_NEED_NOISE
-_NX, _N_OUT, _N_SIDE = STATE.size, PLANT_OUTPUTS.size, PLANT_SIDE.size
-_N_MEAS, _N_REF = MEASUREMENT.size, REFERENCE.size
+_NX, _N_OUT = STATE.size, PLANT_OUTPUTS.size
 (_Y_P0, _Y_P1), (_Y_Q0, _Y_Q1), (_Y_U0, _Y_U1) = ((PLANT_SIDE[n].start, PLANT_SIDE[n].stop)
                                                  for n in ("p", "q", "u_applied"))
 (_R_P0, _R_P1), (_R_Q0, _R_Q1) = ((REFERENCE[n].start, REFERENCE[n].stop) for n in ("p_r", "q_r"))

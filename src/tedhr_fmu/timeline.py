@@ -180,24 +180,34 @@ class Timeline:
 
 
 class StepsAhead:
-    """A control side's record of the steps it handed its controller ahead (at ``sampled``): the
-    measurement and reference of each, kept (copied) until its ``step`` takes them, in order."""
+    """A control side's steps handed ahead to a controller that takes them so (``submit(t, meas, ref)``
+    at ``sampled``, ``collect(t) -> u`` at the step, in the same order: a HIL client), with the
+    measurement and reference of each kept (copied) until its step."""
 
-    def __init__(self) -> None:
+    def __init__(self, controller) -> None:
+        self.controller = controller
         self._steps: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+
+    @staticmethod
+    def accepts(controller) -> bool:
+        """True when ``controller`` can be handed its steps ahead."""
+        return all(callable(getattr(controller, f, None)) for f in ("submit", "collect"))
 
     def clear(self) -> None:
         self._steps.clear()
 
-    def put(self, t: float, meas: np.ndarray, ref: np.ndarray) -> None:
+    def submit(self, t: float, views: tuple, meas: np.ndarray, ref: np.ndarray) -> None:
+        """The step at t to the controller (``views``: what it is given, the Measurement and RefSample
+        of the vectors ``meas`` and ``ref``, which are kept for :meth:`collect`)."""
+        self.controller.submit(t, *views)
         self._steps.append((t, meas.copy(), ref.copy()))
 
-    def take(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(measurement, reference) of the step at t, the oldest one put."""
+    def collect(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(u, measurement, reference)`` of the step at t, the oldest one submitted."""
         t_k, meas, ref = self._steps.popleft()
         if t_k != t:
             raise RuntimeError(f"control step at t = {t} s, but the inputs handed ahead are those of {t_k} s")
-        return meas, ref
+        return np.asarray(self.controller.collect(t), dtype=float), meas, ref
 
 
 @dataclass

@@ -35,7 +35,7 @@ import numpy as np
 os.environ["MAVLINK20"] = "1"
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # compare.py: the baseline's tree and sides
-from compare import TREE_IMPORT  # noqa: E402
+from compare import RUN_MODULE, TREE_IMPORT  # noqa: E402
 
 
 def free_port() -> int:
@@ -101,7 +101,7 @@ def bench_sitl(seconds: float) -> dict:
 # The measuring process of one side, run in either tree (the packages under the project's namespace, or at
 # the top level before issue 15): a hil bridge of that tree in a child process, the HC flown through it by
 # the core loop; one JSON line per line of stdin.
-_HIL_SIDE = TREE_IMPORT + r'''
+_HIL_SIDE = TREE_IMPORT + f"RUN_MODULE = {RUN_MODULE!r}\n" + r'''
 import json, os, socket, subprocess, time, warnings
 warnings.simplefilter("ignore")
 os.environ["MAVLINK20"] = "1"
@@ -123,8 +123,8 @@ s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.bind(("127.0.0.1", 0))
 port = s.getsockname()[1]
 s.close()
-bridge = subprocess.Popen([sys.executable, "-m", bridge_pkg.__name__, "--mode", "hil", "--endpoint",
-                           f"udpin:127.0.0.1:{port}", *choose], stdout=subprocess.DEVNULL, cwd=ROOT)
+bridge = subprocess.Popen([sys.executable, "-c", RUN_MODULE, str(ROOT), bridge_pkg.__name__, "--mode", "hil",
+                           "--endpoint", f"udpin:127.0.0.1:{port}", *choose], stdout=subprocess.DEVNULL, cwd=ROOT)
 try:
     import inspect
     takes = inspect.signature(hil_client.HilController).parameters

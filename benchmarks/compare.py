@@ -60,6 +60,29 @@ import importlib, sys
 from pathlib import Path
 ROOT = Path(sys.argv[1]).resolve()
 
+def _map_tree():
+    # the tree's own [tool.setuptools.package-dir] (tedhr_fmu.orchestrator = "orchestrator", ...): its
+    # sub-packages from its folders, not from the installed tree's editable finder, in this process and
+    # in the processes it starts with CHILD
+    import importlib.abc, importlib.util, tomllib
+    try:
+        dirs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    except (OSError, ValueError, KeyError):
+        return
+    mapped = {name: ROOT / folder for name, folder in dirs.items() if "." in name}
+
+    class TreeFinder(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            folder = mapped.get(name)
+            if folder is None or not (folder / "__init__.py").is_file():
+                return None
+            return importlib.util.spec_from_file_location(name, folder / "__init__.py",
+                                                          submodule_search_locations=[str(folder)])
+    if mapped:
+        sys.meta_path.insert(0, TreeFinder())
+
+_map_tree()
+
 def imp(name):
     for full in ("tedhr_fmu." + name, name):
         try:
@@ -70,6 +93,14 @@ def imp(name):
             return mod
     raise SystemExit(f"{Path(sys.argv[0]).name}: {name} does not import from {ROOT}")
 '''
+
+RUN_MODULE = TREE_IMPORT + r'''
+import runpy
+name = sys.argv[2]
+sys.argv = [name] + sys.argv[3:]
+runpy.run_module(name, run_name="__main__", alter_sys=True)
+'''
+"""``python -c RUN_MODULE TREE MODULE ARGS...``: ``python -m MODULE ARGS...`` with the tree's packages."""
 
 # The measuring process, run in either tree: only APIs both have (flight, campaign).
 _SERVER = TREE_IMPORT + r'''

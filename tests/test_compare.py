@@ -47,3 +47,23 @@ def test_bad_arguments_are_refused(compare, capsys):
     assert exc.value.code == 2 and "unknown benchmark nosuch" in capsys.readouterr().err
     assert compare.main(["core-flight", "--baseline", "no-such-revision", "--cache", "/nonexistent/x"]) == 2
     assert "compare: error: git rev-parse" in capsys.readouterr().err
+
+
+def test_tree_import_maps_the_tree_s_own_sub_packages(compare, tmp_path):
+    """A tree with the package namespace (tedhr_fmu.orchestrator from orchestrator/, as pyproject's
+    package-dir says): the measuring processes and the processes they start (RUN_MODULE) import its
+    sub-packages from its folders. Before, the installed tree's editable finder supplied
+    tedhr_fmu.orchestrator, and a baseline's hil bridge ran the current master on the baseline's core."""
+    tree = tmp_path / "tree"
+    (tree / "src" / "tedhr_fmu").mkdir(parents=True)
+    (tree / "src" / "tedhr_fmu" / "__init__.py").write_text("")
+    (tree / "orchestrator").mkdir()
+    (tree / "orchestrator" / "__init__.py").write_text("")
+    (tree / "orchestrator" / "probe.py").write_text("import sys\nprint(__file__)\n")
+    (tree / "pyproject.toml").write_text('[tool.setuptools.package-dir]\n"" = "src"\n'
+                                         '"tedhr_fmu.orchestrator" = "orchestrator"\n')
+    env = {**__import__("os").environ, "PYTHONPATH": str(tree / "src")}
+    out = subprocess.run([sys.executable, "-c", compare.RUN_MODULE, str(tree), "tedhr_fmu.orchestrator.probe"],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert Path(out.stdout.strip()).resolve() == (tree / "orchestrator" / "probe.py").resolve()

@@ -214,11 +214,11 @@ class VehicleParams(_Params):
     tilt_alpha: float = math.radians(25.0)  # alpha [rad], tilt about the arm
     tilt_beta: float = math.radians(10.0)   # beta [rad], tilt normal to the arm
     arm_length: float = 0.28               # l [m]
-    inertia: tuple[float, ...] = (0.06, 0.0, 0.0, 0.0, 0.06, 0.0, 0.0, 0.0, 0.11)  # J row-major [kg m^2]
+    inertia: tuple[float, ...] = (0.03, 0.0, 0.0, 0.0, 0.03, 0.0, 0.0, 0.0, 0.036)  # J row-major [kg m^2]
     c_f: float = 3.9156e-3                 # thrust coefficient [N/Hz^2]
     c_tau_ratio: float = 0.015             # c_tau / c_f [m]
-    rotor_azimuth_offset: float = 0.0      # psi_0 [rad], azimuth of rotor 1 from x_B (0: on x_B; pi/6: Hexa-X)
-    rotor1_spin: int = 1                   # s: +1 rotor 1 counter-clockwise about z_P1 (drag -z_P1), -1 clockwise
+    rotor_azimuth_offset: float = math.pi / 6  # psi_0 [rad], azimuth of rotor 1 from x_B (0: on x_B; pi/6: Hexa-X)
+    rotor1_spin: int = -1                  # s: +1 rotor 1 counter-clockwise about z_P1 (drag -z_P1), -1 clockwise
     spin_min: float = 0.0                  # rotor spin-rate bounds [Hz]
     spin_max: float = 83.5
     area_lateral: float = 0.111            # A_l [m^2]
@@ -340,10 +340,10 @@ class FCGains(_Params):
     flat model eqn:model:ss:full linearised at hover (W(delta) = I).
     """
 
-    q_p: float = 400.0
-    q_v: float = 20.0
-    q_att: float = 60.0
-    q_omega: float = 10.0
+    q_p: float = 41.6758
+    q_v: float = 6.4045
+    q_att: float = 1662.7052
+    q_omega: float = 1.5374
     r_f: float = 0.05
     r_tau: float = 1.0
 
@@ -353,12 +353,12 @@ class HCGains(_Params):
     """Gains of the hierarchical controller (eq:HC:f_r, eq:HC:omega_d_dot_f, eq:HC:nu) and
     of its inner attitude loop (docs/controllers.md). ``rate_feedforward`` turns HC into HC+."""
 
-    k_pp: float = 31.5         # position gain [N/m]
-    k_pd: float = 21.0         # velocity gain [N s/m]
-    k_delta: float = 10.0      # force-mismatch decay rate [1/s]
-    k_q: float = 4.0           # q_d -> q_r rate about d* [1/s]
-    k_att: float = 400.0       # inner loop: J^-1 tau per unit eps_Delta [1/s^2]
-    k_rate: float = 30.0       # inner loop: J^-1 tau per unit rate error [1/s]
+    k_pp: float = 53.9298      # position gain [N/m]
+    k_pd: float = 48.3889      # velocity gain [N s/m]
+    k_delta: float = 12.3393   # force-mismatch decay rate [1/s]
+    k_q: float = 31.3833       # q_d -> q_r rate about d* [1/s]
+    k_att: float = 941.6478    # inner loop: J^-1 tau per unit eps_Delta [1/s^2]
+    k_rate: float = 53.7713    # inner loop: J^-1 tau per unit rate error [1/s]
     f_min_ratio: float = 0.1   # guard: f_c >= f_min_ratio m g
     rate_feedforward: bool = False  # HC+: reference body rate and its derivative as feed-forward
 

@@ -1,11 +1,10 @@
 """The whole flight as one compiled call (tedhr_fmu.compiled_flight): the golden flights of
-tests/fixtures/golden_flights.json (recorded from ``loop.simulate`` before the core was compiled)
-bit for bit, on both profiles, and the timeline driver's result (``loop.simulate(..., compiled=False)``)
-for flights it does not pin."""
+tests/fixtures/golden_flights.json to their stated tolerances (scripts/record_golden.py: why not bit
+for bit across machines) on both profiles, and bit for bit the timeline driver's result
+(``loop.simulate(..., compiled=False)``) in the same process."""
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import json
 from pathlib import Path
@@ -26,23 +25,25 @@ _spec.loader.exec_module(golden)
 FIXTURE = json.loads(golden.FIXTURE.read_text())
 
 
-def _golden_compiled(config: str, profile: str) -> dict:
-    """golden.golden_flight with the compiled flight in place of the loop."""
+def _flights(config: str, profile: str):
+    """The golden configuration flown by simulate_compiled and by the timeline's driver."""
     c = golden.parse_config(config)
     sc = golden.apply_overrides(golden.load_scenario(c.scenario, golden.load_profile(profile)), seed=golden.SEED)
-    r = simulate_compiled(make_controller(c.controller, sc.vehicle, sc.gains(c.controller), sc.timing.rate),
-                          sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors,
-                          timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state())
-    table = r.table()
-    return {"kpis": r.kpis.to_dict(), "rows": int(table.shape[0]), "columns_sha256":
-            hashlib.sha256("\n".join(r.column_names()).encode()).hexdigest(),
-            "series_sha256": golden.series_digest(table)}
+    kw = dict(vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
+              x0=sc.initial.state())
+
+    def ctrl():
+        return make_controller(c.controller, sc.vehicle, sc.gains(c.controller), sc.timing.rate)
+    return (simulate_compiled(ctrl(), sc.reference.build(), **kw),
+            simulate(ctrl(), sc.reference.build(), compiled=False, **kw))
 
 
 @pytest.mark.parametrize("profile", golden.PROFILES)
 @pytest.mark.parametrize("config", golden.CONFIGS)
 def test_compiled_flight_is_the_golden_one(config, profile):
-    assert _golden_compiled(config, profile) == FIXTURE["flights"][profile][config]
+    a, b = _flights(config, profile)
+    assert golden.differences(golden.summary(a), FIXTURE["flights"][profile][config]) == []
+    assert a.kpis == b.kpis and np.array_equal(a.table().view(np.uint64), b.table().view(np.uint64))
 
 
 def test_diverging_flight_stops_where_the_loop_stops():

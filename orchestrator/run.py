@@ -6,8 +6,9 @@ Results folder layout (``--out``, default ``results/<timestamp>``):
     <configuration>.csv       time series, one header row of names with units (the name with any
                               character that could leave the folder, such as "/", made "_")
     pose.png, mismatch.png    figures like the paper's, configurations side by side
-    run.json                  the settings of the run: configurations, overrides, CSV file names and
-                              every section of every scenario, written last
+    run.json                  the settings of the run: configurations, overrides, CSV file names,
+                              every section of every scenario and where each value came from
+                              ("sources": default, profile NAME, scenario NAME or option --X), written last
 The folder is written whole: into a hidden ``.<name>.part-<pid>`` beside it that replaces it
 when complete (:func:`tedhr_fmu.orchestrator.results.staged_folder`), so a reused ``--out`` holds only the
 last run's files and a killed run leaves only that hidden folder, swept by the next run.
@@ -33,13 +34,30 @@ from tedhr_fmu.scenarios import Scenario
 from .configs import DEFAULT_RUN, PAPER_TABLE, Config, parse_config
 from .progress import Progress
 from .results import check_results_folder, file_name, kpi_table, staged_folder, write_json, write_series_csv
-from .scenarios import ScenarioError, builtin_names, load_scenario
+from .scenarios import ScenarioError, builtin_names, load_scenario, scenario_sources
 
 BACKENDS = ("fmu", "core")
 
 
 class RunError(RuntimeError):
     """A run cannot proceed; the message says what to do."""
+
+
+OVERRIDDEN = {"seed": (("wind", "seed"), ("sensors", "seed")), "delay": (("timing", "delay"),),
+              "duration": (("timing", "duration"),), "no_noise": (("sensors", "enabled"),),
+              "no_wind": (("wind", "w20"), ("wind", "gust_amplitude"))}
+"""The scenario values each option of :func:`apply_overrides` sets (for run.json's sources)."""
+
+
+def override_sources(sources: dict[str, dict[str, str]], overrides: dict[str, Any]) -> dict[str, dict[str, str]]:
+    """``sources`` (:func:`~tedhr_fmu.orchestrator.scenarios.scenario_sources`) with the values that
+    ``overrides`` set named after the option, e.g. ``"option --seed"``."""
+    out = {section: dict(keys) for section, keys in sources.items()}
+    for option, value in overrides.items():
+        if value is not None and value is not False:
+            for section, key in OVERRIDDEN[option]:
+                out[section][key] = f"option --{option.replace('_', '-')}"
+    return out
 
 
 def apply_overrides(sc: Scenario, seed: int | None = None, delay: float | None = None,
@@ -111,7 +129,9 @@ def run(configs: list[Config], overrides: dict[str, Any], out: Path | None, back
             write_json(stage / "kpis.json", kpis)
             write_json(stage / "run.json", {"configs": [c.name for c in configs], "backend": backend,
                                              "overrides": overrides, "files": files, "profile": profile.to_dict(),
-                                             "scenarios": {n: _scenario_dict(s) for n, s in scenarios.items()}})
+                                             "scenarios": {n: _scenario_dict(s) for n, s in scenarios.items()},
+                                             "sources": {c.name: override_sources(scenario_sources(c.scenario, profile),
+                                                                                  overrides) for c in configs}})
     return kpis
 
 
@@ -195,4 +215,14 @@ def main(args: argparse.Namespace) -> int:
     elif not args.quiet:
         print(kpi_table(kpis, PAPER_TABLE))
         print(f"\n{len(configs)} flight(s) in {time.perf_counter() - t0:.1f} s; results in {out}/")
+        for path in written_files(out):
+            print(f"  {path}")
     return 0
+
+
+def written_files(out: Path) -> list[Path]:
+    """The files of the results folder ``out`` as the run left them (CSVs, kpis.json, figures, run.json;
+    the folder holds this run's files only, :func:`~tedhr_fmu.orchestrator.results.staged_folder`)."""
+    order = {".csv": 0, ".json": 1, ".png": 2}
+    files = [p for p in Path(out).iterdir() if p.is_file()] if Path(out).is_dir() else []
+    return sorted(files, key=lambda p: (order.get(p.suffix, 3), p.name == "run.json", p.name))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from tedhr_fmu.params import ParameterError
 from tedhr_fmu.profiles import Profile
-from tedhr_fmu.scenarios import Scenario
+from tedhr_fmu.scenarios import Scenario, value_sources
 from tedhr_fmu.tomlfiles import read_table
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
@@ -28,16 +28,26 @@ def builtin_names() -> list[str]:
 def load_scenario(name_or_path: str, profile: Profile | None = None) -> Scenario:
     """A built-in scenario by name (hover, A, B, C, ideal) or a TOML file by path, on the vehicle and
     gains of ``profile`` (:mod:`tedhr_fmu.profiles`; the scenario file's own keys win). Without a
-    profile the parameter classes' defaults apply (the legacy-design values); the commands pass
-    the default profile (``load_profile()``, ``paper``)."""
+    profile the parameter classes' defaults apply, which are the default profile's (``paper``)."""
+    path, data = _read(name_or_path)
+    try:
+        return Scenario.from_dict(data, name=path.stem, profile=profile)
+    except ParameterError as exc:
+        raise ScenarioError(f"scenario file {path}: {exc}") from None
+
+
+def scenario_sources(name_or_path: str, profile: Profile | None = None) -> dict[str, dict[str, str]]:
+    """Where each value of ``load_scenario(name_or_path, profile)`` comes from
+    (:func:`tedhr_fmu.scenarios.value_sources`): the scenario file, the profile, or the default."""
+    path, data = _read(name_or_path)
+    return value_sources(data, path.stem, profile)
+
+
+def _read(name_or_path: str) -> tuple[Path, dict]:
     path = SCENARIO_DIR / f"{name_or_path}.toml"
     if not path.is_file():
         path = Path(name_or_path)
         if not path.is_file():
             raise ScenarioError(f"unknown scenario {name_or_path!r}: not a built-in "
                                 f"({', '.join(builtin_names())}) and no such file")
-    data = read_table(path, "scenario", ScenarioError)
-    try:
-        return Scenario.from_dict(data, name=path.stem, profile=profile)
-    except ParameterError as exc:
-        raise ScenarioError(f"scenario file {path}: {exc}") from None
+    return path, read_table(path, "scenario", ScenarioError)

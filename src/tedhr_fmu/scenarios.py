@@ -127,6 +127,20 @@ _SECTIONS = {f.name: f.default_factory for f in fields(Scenario) if f.default_fa
 """The sections of a scenario file and their classes: every parameter-class field of Scenario."""
 
 
+def value_sources(data: dict[str, Any], name: str, profile=None) -> dict[str, dict[str, str]]:
+    """Where each value of ``Scenario.from_dict(data, name, profile)`` comes from, by section and field:
+    ``"scenario NAME"`` (the file sets it), ``"profile NAME"`` (:meth:`~tedhr_fmu.profiles.Profile.sources`)
+    or ``"default"`` (the parameter class's default); HC's ``rate_feedforward`` is the controller's."""
+    by_profile = profile.sources() if profile is not None else {}
+    out: dict[str, dict[str, str]] = {}
+    for key, kind in _SECTIONS.items():
+        own = data.get(key) if isinstance(data.get(key), dict) else {}
+        out[key] = {f.name: (f"scenario {name}" if f.name in own else by_profile.get(key, {}).get(f.name, "default"))
+                    for f in fields(kind)}
+    out["hc"]["rate_feedforward"] = "controller (hc or hcplus)"
+    return out
+
+
 def _plain(x: Any) -> Any:
     if isinstance(x, dict):
         return {k: _plain(v) for k, v in x.items()}

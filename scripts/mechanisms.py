@@ -63,18 +63,17 @@ E3 = np.array([0.0, 0.0, 1.0])
 
 # --------------------------------------------------------------------------- set-up
 class Setup:
-    """Vehicle and gains of a profile (or today's defaults) and a helper that flies one run."""
+    """Vehicle and gains of a profile (default: the default profile, as every command) and a helper
+    that flies one run."""
 
     def __init__(self, profile: str | None = None) -> None:
-        self.name = profile or "defaults"
-        self.vehicle, self.fc, self.hc = VehicleParams(), FCGains(), HCGains()
-        if profile:
-            from tedhr_fmu.profiles import ProfileError, load_profile
-            try:
-                prof = load_profile(profile)
-            except ProfileError as exc:
-                raise SystemExit(f"error: {exc}") from None
-            self.vehicle, self.fc, self.hc = prof.vehicle_params(), prof.fc_gains(), prof.hc_gains()
+        from tedhr_fmu.profiles import ProfileError, load_profile
+        try:
+            prof = load_profile(profile)
+        except ProfileError as exc:
+            raise SystemExit(f"error: {exc}") from None
+        self.name = prof.name
+        self.vehicle, self.fc, self.hc = prof.vehicle_params(), prof.fc_gains(), prof.hc_gains()
 
     def scenario(self, name: str, seed: int | None = None, **vehicle_changes):
         sc = load_scenario(name)
@@ -442,7 +441,7 @@ COMMANDS = {"splits": cmd_splits, "wind": cmd_wind, "qd-angle": cmd_qd_angle, "y
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("command", choices=[*COMMANDS, "all"])
-    p.add_argument("--profile", default=None, help="profile name or TOML file (default: today's parameters)")
+    p.add_argument("--profile", default=None, help="profile name or TOML file (default: the default profile, paper)")
     p.add_argument("--seeds", type=int, default=3, help="seeds 1..N (default 3)")
     args = p.parse_args(argv)
     s = Setup(args.profile)

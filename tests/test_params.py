@@ -394,6 +394,17 @@ def test_gains_beyond_the_range_do_destabilise(cls, name, value):
         cls(**{name: value})
 
 
+def doc_default(value) -> str:
+    """A default as docs/parameters.md writes it (numbers to 6 significant digits)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (tuple, list)):
+        return "[" + ", ".join(f"{x:g}" for x in value) + "]"
+    if isinstance(value, str):
+        return repr(value)
+    return f"{value:g}"
+
+
 def test_docs_list_every_bound():
     """docs/parameters.md lists every field with the allowed values and the reason of BOUNDS."""
     from pathlib import Path
@@ -408,6 +419,8 @@ def test_docs_list_every_bound():
             rows[(section, cells[0].strip("`"))] = cells
     for cls, f in _typed_fields():
         assert (cls.__name__, f.name) in rows, f"{cls.__name__}.{f.name} missing in docs/parameters.md"
+        # the default column is the class's default (the default profile's value)
+        assert rows[(cls.__name__, f.name)][2] == doc_default(getattr(cls(), f.name)), (cls.__name__, f.name)
         b = P.parameter_bound(cls, f.name)
         if b is not None:
             cells = rows[(cls.__name__, f.name)]

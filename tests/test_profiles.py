@@ -49,13 +49,53 @@ def tedhr(*args, timeout=300):
     return subprocess.run([str(BIN), *args], capture_output=True, text=True, timeout=timeout)
 
 
-def test_builtins_and_legacy_design_is_todays_vehicle():
+def test_builtins_the_default_profile_is_the_classes_defaults():
     assert {"legacy-design", "paper"} <= set(builtin_names())
-    p = load_profile("legacy-design")
-    assert p.vehicle_params() == VehicleParams() and p.fc_gains() == FCGains() and p.hc_gains() == HCGains()
     assert load_profile(None).name == "paper"  # the default: the calibrated vehicle (docs/reproduction.md)
     paper = load_profile("paper")
-    assert paper.description and isinstance(paper.vehicle_params(), VehicleParams)
+    assert paper.description and paper.sections() == {"vehicle": {}, "fc": {}, "hc": {}}
+    assert paper.vehicle_params() == VehicleParams() and paper.fc_gains() == FCGains() and paper.hc_gains() == HCGains()
+    legacy = load_profile("legacy-design")  # the first design, every value written out
+    assert legacy.vehicle_params().rotor_azimuth_offset == 0.0 and legacy.vehicle_params().rotor1_spin == 1
+    assert np.array_equal(legacy.vehicle_params().J, np.diag([0.06, 0.06, 0.11])) and legacy.hc_gains().k_pp == 31.5
+    assert set(legacy.sources()["vehicle"].values()) == {"profile legacy-design"}
+
+
+def test_profiles_layer_with_extends(tmp_path):
+    """A profile changes only the keys it names, on top of the defaults or of the profile it extends
+    (a built-in or a file relative to it), and says where each value came from."""
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "base.toml").write_text('extends = "legacy-design"\n[hc]\nk_pp = 40.0\n')
+    top = tmp_path / "top.toml"
+    top.write_text('extends = "sub/base.toml"\n[fc]\nq_att = 100.0\n[hc]\nk_pd = 30.0\n')
+    p = load_profile(str(top))
+    legacy = load_profile("legacy-design")
+    assert p.vehicle_params() == legacy.vehicle_params() and p.extends == ("base", "legacy-design")
+    assert p.fc_gains() == legacy.fc_gains().replace(q_att=100.0)
+    assert p.hc_gains() == legacy.hc_gains().replace(k_pp=40.0, k_pd=30.0)
+    src = p.sources()
+    assert src["hc"]["k_pp"] == "profile base" and src["hc"]["k_pd"] == "profile top"
+    assert src["fc"]["q_att"] == "profile top" and src["fc"]["q_p"] == "profile legacy-design"
+    # without extends: on top of the default profile
+    plain = tmp_path / "plain.toml"
+    plain.write_text("[hc]\nk_pp = 50.0\n")
+    q = load_profile(str(plain))
+    assert q.vehicle_params() == VehicleParams() and q.fc_gains() == FCGains() and q.hc_gains() == HCGains(k_pp=50.0)
+    assert src["vehicle"]["mass"] == "profile legacy-design" and q.sources()["vehicle"]["mass"] == "default"
+
+
+@pytest.mark.parametrize("text, message", [
+    ('extends = "nope"\n', r"profile 'a' .*extends 'nope', which is not a built-in"),
+    ("extends = 3\n", r"extends = 3 must name a profile"),
+    ('extends = "a.toml"\n', r"extends 'a.toml', which extends it again \(a cycle"),
+    ('extends = "b.toml"\n', r"which extends it again \(a cycle: .*a.toml -> .*b.toml -> .*a.toml"),
+    ('extends = "legacy-design"\n[vehicle]\nrotor1_spin = 0\n', r"profile 'a' .*\[vehicle\] rotor1_spin = 0"),
+])
+def test_extends_errors_name_the_problem(tmp_path, text, message):
+    (tmp_path / "b.toml").write_text('extends = "a.toml"\n')
+    (tmp_path / "a.toml").write_text(text)
+    with pytest.raises(ProfileError, match=message):
+        load_profile(str(tmp_path / "a.toml"))
 
 
 def test_profile_values_and_layering_under_a_scenario(profile_file, tmp_path):

@@ -141,8 +141,13 @@ def _field_descriptions(cls: type) -> dict[str, str]:
 
 
 START_VALUES_FILE = "tedhr_start_values.json"
-"""In the resources of an FMU built with ``tedhr build-fmus --profile``: ``{class name: {field: value}}``,
-the profile's values, which replace the core's defaults as the parameters' start values."""
+"""In the resources of an FMU built with start values other than the core's defaults (``tedhr build-fmus
+--profile``, the FMUs ``tedhr export-ssp`` packs): ``{class name: {field: value}}``, a profile's values
+by params dataclass, which replace the core's defaults as the parameters' start values, and
+:data:`START_VARIABLES` ``{slave class name: {variable name: value}}``, start values by FMU variable
+name (a vector's scalars as ``name[i]``), which win over both: the SSP's parameter bindings."""
+START_VARIABLES = "variables"
+"""The key of the per-variable start values in :data:`START_VALUES_FILE` (no params class has this name)."""
 
 
 def read_start_values(resources: str | None) -> dict[str, dict[str, Any]]:
@@ -159,6 +164,19 @@ def start_values(cls: type, given: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The start values of a params dataclass's fields: the core's defaults, or the profile's ``given``."""
     mine = {k: tuple(v) if isinstance(v, list) else v for k, v in given.get(cls.__name__, {}).items()}
     return {**field_defaults(cls), **mine}
+
+
+def _start_value(model: str, vname: str, kind: type, value: Any) -> Any:
+    """A per-variable start value of :data:`START_VARIABLES` as the variable's type (no silent conversion:
+    1.5 is no Integer, "true" no Boolean)."""
+    ok = (isinstance(value, bool) if kind is bool else
+          isinstance(value, int) and not isinstance(value, bool) if kind is int else
+          isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else
+          isinstance(value, str))
+    if not ok:
+        what = {bool: "a Boolean", int: "an Integer", float: "a Real", str: "a String"}[kind]
+        raise FmuError(f"{model}: start value {vname} = {value!r} in {START_VALUES_FILE} is not {what}")
+    return kind(value)
 
 
 def field_defaults(cls: type) -> dict[str, Any]:
@@ -206,7 +224,13 @@ class TedhrSlave(Fmi2Slave):
         self._core: dict[str, Any] = {}
         self._real_slots: list[tuple[int, str, str, int | None, str]] = []
         self._start_values = read_start_values(self.resources)
+        self._start_vars: dict[str, Any] = dict(self._start_values.get(START_VARIABLES, {}).get(type(self).__name__, {}))
+        self._start_used: set[str] = set()
         self._define()
+        unknown = sorted(set(self._start_vars) - self._start_used)
+        if unknown:  # a misspelt or stale entry would otherwise be ignored without a word
+            raise FmuError(f"{type(self).__name__}: {START_VALUES_FILE} gives start values for "
+                           f"{', '.join(unknown)}, which are no parameters or inputs of this model")
         self._index_reals()
         # what _reset puts back: the start values of the parameters, inputs (and zero outputs)
         self._start_params = _copy_tree(self._params)
@@ -267,12 +291,21 @@ class TedhrSlave(Fmi2Slave):
                 assert a.size == sig.size and a.ctypes.data - base == 8 * (at + layout[sig.name].start), sig.name
         assert self._rbuf.shape == (inputs.size + outputs.size,)
 
+    def _start_of(self, vname: str, kind: type, value: Any) -> Any:
+        """The start value of the variable ``vname``: its :data:`START_VARIABLES` entry, else ``value``."""
+        if vname not in self._start_vars:
+            return value
+        self._start_used.add(vname)
+        return _start_value(type(self).__name__, vname, kind, self._start_vars[vname])
+
     def add_parameter(self, name: str, value: Any, description: str) -> None:
-        """A parameter (fixed); a tuple value becomes Real ``name[1..n]``."""
+        """A parameter (fixed); a tuple value becomes Real ``name[1..n]``. Its start value is ``value``
+        unless the FMU's :data:`START_VALUES_FILE` gives one for the variable (:data:`START_VARIABLES`)."""
         kw = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
                   initial=Fmi2Initial.exact, description=description)
         if isinstance(value, tuple):
-            self._params[name] = [float(x) for x in value]
+            self._params[name] = [self._start_of(vname, float, float(x))
+                                  for vname, x in zip(indexed(name, len(value)), value)]
             self._param_kind[name] = tuple
             for i, vname in enumerate(indexed(name, len(value))):
                 self._real_slots.append((len(self.vars), "param", name, i, vname))
@@ -291,7 +324,7 @@ class TedhrSlave(Fmi2Slave):
             kind, cls = str, String
         else:
             raise TypeError(f"parameter {name}: unsupported type {type(value).__name__}")
-        self._params[name] = kind(value)
+        self._params[name] = self._start_of(name, kind, kind(value))
         self._param_kind[name] = kind
         if cls is Real:
             self._real_slots.append((len(self.vars), "param", name, None, name))
@@ -313,8 +346,11 @@ class TedhrSlave(Fmi2Slave):
 
     def add_input(self, name: str, n: int, description: str, start: tuple[float, ...] | None = None) -> None:
         start = tuple(start) if start is not None else (0.0,) * n
-        self._in[name] = np.array(start, dtype=float)
         names = [name] if n == 1 else indexed(name, n)
+        self._in[name] = np.array(start, dtype=float)
+        for i, vname in enumerate(names):  # a start value of the file is checked as a set value is
+            if vname in self._start_vars:
+                self._set_input(name, i, vname, self._start_of(vname, float, None))
         for i, vname in enumerate(names):
             self._real_slots.append((len(self.vars), "input", name, i, vname))
             self.register_variable(Real(

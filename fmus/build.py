@@ -43,7 +43,7 @@ from pythonfmu.builder import FmuBuilder
 import tedhr_fmu
 
 from . import native, stamp
-from ._base import START_VALUES_FILE
+from ._base import START_VALUES_FILE, START_VARIABLES
 from .units import UNITS, unit_of
 
 HERE = Path(__file__).resolve().parent
@@ -208,10 +208,12 @@ def profile_start_values(profile) -> dict[str, dict]:
             "HCGains": hc}
 
 
-def build_all(out: str | Path | None = None, names: list[str] | None = None, profile=None) -> list[Path]:
+def build_all(out: str | Path | None = None, names: list[str] | None = None, profile=None,
+              variables: dict[str, dict] | None = None) -> list[Path]:
     """Build every FMU (or those named) into ``out`` (default ``fmus/build/``); returns the paths.
     ``profile`` (a :class:`~tedhr_fmu.profiles.Profile`): its values become the parameters' start values
-    (``resources/tedhr_start_values.json``, read by the slaves)."""
+    (``resources/tedhr_start_values.json``, read by the slaves); ``variables`` ``{model: {variable name:
+    value}}``: start values by FMU variable name (``inertia[1]``), over the profile's."""
     from .slaves import SLAVES
     out = Path(out) if out is not None else DEFAULT_OUT
     selected = [c for c in SLAVES if names is None or c.__name__ in names]
@@ -230,8 +232,11 @@ def build_all(out: str | Path | None = None, names: list[str] | None = None, pro
             what = f"pythonfmu {pythonfmu.__version__}"
         manifest = stage(workdir, fmi_binary=what)
         tag = "".join(manifest["packages"][name]["hash"][:6] for name in stamp.PACKAGES)
-        if profile is not None:  # the builder instantiates each slave with workdir as its resources
-            (workdir / START_VALUES_FILE).write_text(json.dumps(profile_start_values(profile), indent=1))
+        start = profile_start_values(profile) if profile is not None else {}
+        if variables:
+            start[START_VARIABLES] = {m: dict(v) for m, v in variables.items()}
+        if start:  # the builder instantiates each slave with workdir as its resources
+            (workdir / START_VALUES_FILE).write_text(json.dumps(start, indent=1))
         return [build_one(cls, workdir, out, tag, binary) for cls in selected]
 
 

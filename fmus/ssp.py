@@ -17,6 +17,12 @@ Components (their names are the orchestrator's instance names):
   p, v -> wind p, v;
 - ``wind``      TedhrWind:       wind, rho -> plant wind, rho.
 
+Parameter bindings (``--profile``, ``--param``, HC+'s ``rate_feedforward``) are written into the SSD and
+also carried by the packaged FMUs as their start values (:func:`carrying_bindings`: the FMU's
+``resources/tedhr_start_values.json`` and its ``modelDescription.xml``), so a master that ignores the
+SSD's bindings (fmpy's ``simulate_ssp`` applies only a ``parameter_set`` it is given) flies the same
+loop as one that applies them. A bad value is refused before anything is written.
+
 Timing. SSP 1.0 has no way to state a transport delay: a plain SSP master connects the
 plant outputs to the sensors without delay. The paper's exact 12 ms feedback delay (not a
 multiple of the 10 ms control step) is the master's job: ``tedhr run --backend fmu`` steps
@@ -36,6 +42,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import io
+import re
 import sys
 import tempfile
 import zipfile
@@ -187,11 +194,11 @@ def _value_text(kind: str, value: Any) -> str:
     return str(value)
 
 
-def _parameter_set(parent: ET.Element, component: str, params: dict[str, Any], variables: dict[str, Variable]):
-    binding = _sub(_sub(parent, "ssd", "ParameterBindings"), "ssd", "ParameterBinding")
-    pset = _sub(_sub(binding, "ssd", "ParameterValues"), "ssv", "ParameterSet", version="1.0",
-                name=f"{component}-parameters")
-    plist = _sub(pset, "ssv", "Parameters")
+def _scalar_bindings(component: str, params: dict[str, Any],
+                     variables: dict[str, Variable]) -> list[tuple[Variable, str]]:
+    """The bindings ``params`` of ``component`` scalar by scalar (vectors as ``name[1..n]``), each with
+    the text of its value; an unknown name or a value of the wrong type is an :class:`SspError`."""
+    out = []
     for name, value in params.items():
         scalars = ([(name, value)] if not isinstance(value, (tuple, list))
                    else [(f"{name}[{i + 1}]", x) for i, x in enumerate(value)])
@@ -200,11 +207,49 @@ def _parameter_set(parent: ET.Element, component: str, params: dict[str, Any], v
             if var is None or var.causality not in ("parameter", "input"):
                 raise SspError(f"component {component} has no parameter {sname!r}")
             try:
-                text = _value_text(var.type, x)
+                out.append((var, _value_text(var.type, x)))
             except (TypeError, ValueError) as e:
                 raise SspError(f"parameter {component}.{sname} ({var.type}): {e}") from None
-            _sub(_sub(plist, "ssv", "Parameter", name=sname), "ssv", var.type, value=text,
-                 unit=var.unit if var.type == "Real" else None)
+    return out
+
+
+def _typed(kind: str, text: str) -> Any:
+    """The value of an SSD value text as Python (and JSON) has it: what a master that applies it sets."""
+    return {"Real": float, "Integer": int, "Boolean": lambda s: s == "true"}.get(kind, str)(text)
+
+
+def _parameter_set(parent: ET.Element, component: str, params: dict[str, Any], variables: dict[str, Variable]):
+    binding = _sub(_sub(parent, "ssd", "ParameterBindings"), "ssd", "ParameterBinding")
+    pset = _sub(_sub(binding, "ssd", "ParameterValues"), "ssv", "ParameterSet", version="1.0",
+                name=f"{component}-parameters")
+    plist = _sub(pset, "ssv", "Parameters")
+    for var, text in _scalar_bindings(component, params, variables):
+        _sub(_sub(plist, "ssv", "Parameter", name=var.name), "ssv", var.type, value=text,
+             unit=var.unit if var.type == "Real" else None)
+
+
+def _component_variables(controller: str, fmu_dir: Path) -> dict[str, dict[str, Variable]]:
+    """``{component: {variable name: Variable}}`` of the loop's FMUs in ``fmu_dir``."""
+    out = {}
+    for c in COMPONENTS:
+        path = fmu_dir / f"{model_of(c, controller)}.fmu"
+        if not path.is_file():
+            raise SspError(f"missing {path}; build the FMUs with `tedhr build-fmus --out {fmu_dir}`")
+        out[c] = {v.name: v for v in fmu_variables(path)}
+    return out
+
+
+def component_bindings(controller: str, parameters: dict[str, dict[str, Any]] | None = None
+                       ) -> dict[str, dict[str, Any]]:
+    """The parameter bindings of every component: ``parameters`` over the controller's own
+    (:data:`CONTROLLER_PARAMETERS`); an unknown component is an :class:`SspError`."""
+    model_of("controller", controller)  # an unknown controller is named first
+    unknown = set(parameters or {}) - set(COMPONENTS)
+    if unknown:
+        raise SspError(f"unknown component(s) {sorted(unknown)}; the components are {', '.join(COMPONENTS)}")
+    bindings = {c: dict((parameters or {}).get(c, {})) for c in COMPONENTS}
+    bindings["controller"] = {**CONTROLLER_PARAMETERS[controller], **bindings["controller"]}
+    return bindings
 
 
 def system_structure(controller: str, fmu_dir: str | Path,
@@ -217,18 +262,9 @@ def system_structure(controller: str, fmu_dir: str | Path,
     from tedhr_fmu.params import TimingParams
     fmu_dir = Path(fmu_dir)
     models = {c: model_of(c, controller) for c in COMPONENTS}
-    unknown = set(parameters or {}) - set(COMPONENTS)
-    if unknown:
-        raise SspError(f"unknown component(s) {sorted(unknown)}; the components are {', '.join(COMPONENTS)}")
-    variables = {}
-    for c, m in models.items():
-        path = fmu_dir / f"{m}.fmu"
-        if not path.is_file():
-            raise SspError(f"missing {path}; build the FMUs with `tedhr build-fmus --out {fmu_dir}`")
-        variables[c] = {v.name: v for v in fmu_variables(path)}
+    bindings = component_bindings(controller, parameters)
+    variables = _component_variables(controller, fmu_dir)
     conns = _expand(controller, variables)
-    bindings = {c: dict((parameters or {}).get(c, {})) for c in COMPONENTS}
-    bindings["controller"] = {**CONTROLLER_PARAMETERS[controller], **bindings["controller"]}
     timing = TimingParams()
 
     for p, uri in NS.items():
@@ -303,14 +339,98 @@ def profile_bindings(profile, controller: str) -> dict[str, dict[str, Any]]:
     return {"plant": vehicle, "controller": {**vehicle, **gains}}
 
 
+# ---------------------------------------------------------------------- bindings as start values
+def carrying_bindings(fmu: str | Path, component: str, values: dict[str, Any], dest: str | Path) -> Path:
+    """A copy at ``dest`` of the built FMU ``fmu`` whose variables ``values`` (``{variable name: value}``,
+    scalar names, values as a master that applies the SSD's bindings sets them) start at those values.
+
+    The copy's ``resources/tedhr_start_values.json`` gets them as per-variable start values (read by the
+    slave at instantiation, :data:`tedhr_fmu.fmus._base.START_VARIABLES`), and every ``start`` attribute
+    of its ``modelDescription.xml`` is written as the build writes it: from an instance of this
+    installation's slave class on that file (the outputs' starts follow the parameters, e.g. the wind
+    at t = 0), so the description and the binary agree, and the values are checked by the slave's own
+    checks (an out-of-range binding is an :class:`SspError` naming component and parameters). That needs
+    the FMU to carry this installation's code (else: rebuild). The copy has a GUID of its own (in the
+    description and the manifest), derived from the FMU's and the values."""
+    import importlib
+    import json
+    import uuid
+
+    from . import slaves, stamp
+    from ._base import START_VALUES_FILE, START_VARIABLES
+    fmu, dest = Path(fmu), Path(dest)
+    model = fmu.stem
+    names = ", ".join(f"{component}.{k}" for k in values)
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            members = {i.filename: (i, z.read(i.filename)) for i in z.infolist()}
+        manifest = json.loads(members[f"resources/{stamp.MANIFEST}"][1])
+        root = ET.fromstring(members["modelDescription.xml"][1])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, ET.ParseError) as e:
+        raise SspError(f"cannot read {fmu} to give it the bindings {names} as start values: {e!r}") from None
+    for name in stamp.PACKAGES:
+        here = stamp.package_hash(Path(importlib.import_module(name).__file__).parent)
+        if manifest.get("packages", {}).get(name, {}).get("hash") != here:
+            raise SspError(f"{fmu} carries other {name} code than this installation, so its start values cannot be "
+                           f"set to the bindings {names}: rebuild the FMUs (`tedhr build-fmus --out {fmu.parent}`) "
+                           "or export without --fmus")
+    start = members.get(f"resources/{START_VALUES_FILE}")
+    given = json.loads(start[1]) if start else {}
+    given.setdefault(START_VARIABLES, {}).setdefault(model, {}).update(values)
+    text = json.dumps(given, indent=1, sort_keys=True)
+    with tempfile.TemporaryDirectory(prefix="tedhr_start_") as res:  # as the FMU's binary instantiates it
+        (Path(res) / START_VALUES_FILE).write_text(text)
+        try:
+            slave = getattr(slaves, model)(instance_name=component, resources=res)
+            want = slave.to_xml()
+        except Exception as e:  # noqa: BLE001 - the slave's checks of the values (FmuError, ParameterError, ...)
+            # the bindings the message names (the core's messages name the field), else all of them
+            named = [k for k in values if re.search(rf"\b{re.escape(k.split('[')[0])}\b", str(e))] or list(values)
+            shown = ", ".join(f"{component}.{k} = {values[k]!r}" for k in named[:8]) + (" ..." if len(named) > 8 else "")
+            raise SspError(f"component {component} ({model}): bad parameter binding {shown}: {e}") from None
+
+    def starts(node: ET.Element) -> list[tuple[tuple, ET.Element]]:
+        out = []
+        for sv in node.iter("ScalarVariable"):
+            typ = next(c for c in sv if c.tag in ("Real", "Integer", "Boolean", "String", "Enumeration"))
+            out.append(((sv.get("name"), sv.get("valueReference"), sv.get("causality"), typ.tag), typ))
+        return out
+    got, new = starts(root), starts(want)
+    if [k for k, _ in got] != [k for k, _ in new]:
+        raise SspError(f"{fmu}: its model description does not list the variables of its code; rebuild the FMUs")
+    for (_, typ), (_, ref) in zip(got, new):
+        if ref.get("start") is None:
+            typ.attrib.pop("start", None)
+        else:
+            typ.set("start", ref.get("start"))
+    guid = str(uuid.uuid5(uuid.UUID(root.get("guid")), text))
+    root.set("guid", guid)
+    manifest["guid"] = guid
+    ET.indent(root, space="  ")
+    replaced = {"modelDescription.xml": ET.tostring(root, encoding="UTF-8", xml_declaration=True),
+                f"resources/{stamp.MANIFEST}": json.dumps(manifest, indent=2).encode(),
+                f"resources/{START_VALUES_FILE}": text.encode()}
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, (info, data) in members.items():
+            z.writestr(info, replaced.pop(name, data))
+        for name, data in replaced.items():  # the start values file of an FMU built without one
+            z.writestr(name, data)
+    return dest
+
+
 def export_ssp(controller: str, out: str | Path | None = None, fmu_dir: str | Path | None = None,
                parameters: dict[str, dict[str, Any]] | None = None, check: bool | None = None,
                profile=None) -> Path:
     """Write the SSP package of the closed loop; the FMUs are built afresh unless ``fmu_dir`` is given.
 
     ``profile`` (a :class:`~tedhr_fmu.profiles.Profile`): the plant and controller get its vehicle and
-    gains as parameter bindings (under ``parameters``, which win), and FMUs built afresh get them as their
-    start values too.
+    gains as parameter bindings (under ``parameters``, which win).
+
+    The FMUs in the package carry every binding of their component as start values
+    (:func:`carrying_bindings`), so a master that ignores the SSD's bindings (fmpy's ``simulate_ssp``
+    applies only a ``parameter_set`` it is given) flies the same loop as one that applies them. The
+    FMUs of ``fmu_dir`` are left as they are.
 
     The SSD is validated against the SSP 1.0 schemas first when ``check`` is true, or, by
     default (None), when lxml is installed; an invalid SSD is not written.
@@ -335,13 +455,20 @@ def export_ssp(controller: str, out: str | Path | None = None, fmu_dir: str | Pa
             problems = validate(ssd)
             if problems:
                 raise SspError("the SSD does not validate against the SSP 1.0 schema: " + "; ".join(problems))
+        sources = {m: Path(fmu_dir) / f"{m}.fmu" for m in models}
+        variables = _component_variables(controller, Path(fmu_dir))
+        for c, params in component_bindings(controller, parameters).items():
+            if params:
+                m = model_of(c, controller)
+                values = {var.name: _typed(var.type, text) for var, text in _scalar_bindings(c, params, variables[c])}
+                sources[m] = carrying_bindings(sources[m], c, values, Path(tmp) / "carrying" / f"{m}.fmu")
         part = out.with_name(out.name + ".part")
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
             with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
                 z.writestr(SSD_NAME, ssd)
                 for m in models:
-                    z.write(Path(fmu_dir) / f"{m}.fmu", f"resources/{m}.fmu")
+                    z.write(sources[m], f"resources/{m}.fmu")
             part.replace(out)
         except OSError as e:  # an unwritable folder, a full disk: no half-written package left behind
             if part.is_file():
@@ -446,10 +573,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fmus", default=None, metavar="DIR",
                         help="take the built FMUs from DIR (default: build them afresh)")
     parser.add_argument("--param", action="append", default=[], type=_parse_param, metavar="COMPONENT.NAME=VALUE",
-                        help="an extra parameter binding, e.g. sensors.enabled=false or wind.w20=10 (repeatable)")
+                        help="an extra parameter binding, e.g. sensors.enabled=false or wind.w20=10 (repeatable); "
+                             "the packaged FMU carries it as its start value too")
     parser.add_argument("--profile", default=None, metavar="NAME|FILE",
                         help="bind a profile's vehicle and gains (built-in name or TOML file) to the plant and the "
-                             "controller; FMUs built afresh get them as start values too")
+                             "controller; the packaged FMUs carry them as start values too")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -305,3 +305,206 @@ def test_container_fmu_of_the_loop_with_fmpy_0326(packages, fmpy_0326, tmp_path)
     # simulate_ssp labels the state after the step [t, t + h] with t, simulate_fmu with t + h
     n = min(len(p) - 1, len(p_ssp))
     assert np.abs(p[1:n + 1] - p_ssp[:n]).max() < 1e-3
+
+
+# ------------------------------------------------------------------ the packaged FMUs carry the bindings
+def _packaged(pkg: Path, model: str, dest: Path) -> Path:
+    """The FMU ``model`` of an SSP package, extracted to ``dest``."""
+    with zipfile.ZipFile(pkg) as z:
+        dest.write_bytes(z.read(f"resources/{model}.fmu"))
+    return dest
+
+
+def _starts(fmu: Path) -> dict[str, object]:
+    """The start values of an FMU's variables as its modelDescription.xml states them (read by fmpy)."""
+    conv = {"Real": float, "Integer": int, "Boolean": lambda s: {"true": True, "false": False}[s], "String": str}
+    return {v.name: conv[v.type](v.start) for v in read_model_description(str(fmu)).modelVariables
+            if v.start is not None}
+
+
+def _series(r, name: str, n: int) -> np.ndarray:
+    return np.column_stack([r[f"{name}[{i}]"] for i in range(1, n + 1)])
+
+
+@pytest.fixture(scope="module")
+def windy(built, tmp_path_factory) -> Path:
+    """`tedhr export-ssp --controller hc --fmus BUILT --param wind.w20=10` (the CLI, as a user runs it)."""
+    from tedhr_fmu.orchestrator.cli import main
+    out = tmp_path_factory.mktemp("windy") / "windy.ssp"
+    assert main(["export-ssp", "--controller", "hc", "--fmus", str(built), "--out", str(out),
+                 "--param", "wind.w20=10"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def legacy(built, tmp_path_factory) -> Path:
+    from tedhr_fmu.profiles import load_profile
+    out = tmp_path_factory.mktemp("legacy") / "legacy.ssp"
+    return ssp.export_ssp("hc", out, fmu_dir=built, profile=load_profile("legacy-design"))
+
+
+def test_fmpy_simulate_ssp_flies_scenario_a_like_the_in_process_loop(packages, capsys):
+    """e_a of fmpy's simulate_ssp over 60 s of the default HC package, computed from its result
+    columns with the project's KPI code (plant.q against reference.q_r, both the values at t + h
+    in fmpy's row t), against the in-process flight of scenario A.
+
+    Timing. simulate_ssp is a Jacobi master: it steps every component on the outputs of the last
+    step, then copies all connections, so each connection lags one 0.01 s step. The measurement of
+    the state at t - h reaches the controller at t, whose u acts on the plant from t + h: two steps,
+    20 ms from the state to the input that answers it, where the paper's loop has its 12 ms delay.
+    HC is near its delay margin there (in process, e_a = 0.80 deg at 12 ms, 1.81 deg at 20 ms,
+    8.9 deg at 25 ms), so the reference is `tedhr run --config hc-A --delay 0.02`, i.e. the same
+    loop with the delay fmpy's scheme has. Measured: fmpy 1.811 deg, in process 1.813 deg. The 10 %
+    cover what still differs: the sensors' noise (the FMU's default seed 0, the CLI's seed 1 gives
+    the sensors seed 3), the reference reaching the controller one step late, and fmpy's first
+    step (inputs 0.0, the controller holds the hover input)."""
+    from fmpy.ssp.simulation import simulate_ssp
+
+    from tedhr_fmu.kpis import kpis_from_series
+    from tedhr_fmu.orchestrator.run import apply_overrides, fly
+    from tedhr_fmu.orchestrator.scenarios import load_scenario
+    assert ssp.read_parameters(packages["hc"]) == {}  # the FMUs' defaults are scenario A's (profile paper)
+    r = simulate_ssp(str(packages["hc"]), stop_time=60.0, step_size=0.01)
+    capsys.readouterr()
+    got = kpis_from_series(r["time"], _series(r, "plant.p", 3), _series(r, "reference.p_r", 3),
+                           _series(r, "plant.q", 4), _series(r, "reference.q_r", 4),
+                           _series(r, "controller.u", 6), _series(r, "plant.u_applied", 6))
+    want = fly("hc", apply_overrides(load_scenario("A"), seed=1, delay=0.02), "core", record=False).kpis
+    assert not got.diverged and got.samples == 6001 and want.samples == 6000
+    assert got.e_a == pytest.approx(want.e_a, rel=0.10), (got.e_a, want.e_a)
+
+
+def test_bindings_are_the_packaged_fmus_start_values(windy, legacy, packages, built, tmp_path):
+    """Every parameter binding of an export is the start value of that component's packaged FMU;
+    the FMUs of --fmus are left as they were built."""
+    for pkg in (windy, legacy, packages["hcplus"]):
+        comps = ssp.read_components(pkg)
+        for comp, values in ssp.read_parameters(pkg).items():
+            model = Path(comps[comp]).stem
+            starts = _starts(_packaged(pkg, model, tmp_path / f"{model}.fmu"))
+            for k, v in values.items():  # pythonfmu writes 16 digits (tilt_beta = 10 deg: 1 ulp off)
+                assert starts[k] == (pytest.approx(v, rel=1e-15, abs=0) if isinstance(v, float) else v), (pkg, k)
+    assert _starts(_packaged(windy, "TedhrWind", tmp_path / "w.fmu"))["w20"] == 10.0
+    assert _starts(_packaged(legacy, "TedhrPlant", tmp_path / "p.fmu"))["inertia[1]"] == 0.06
+    assert _starts(_packaged(legacy, "TedhrHC", tmp_path / "c.fmu"))["inertia[1]"] == 0.06
+    assert _starts(_packaged(packages["hcplus"], "TedhrHC", tmp_path / "h.fmu"))["rate_feedforward"] is True
+    assert _starts(built / "TedhrWind.fmu")["w20"] == 0.0 and _starts(built / "TedhrPlant.fmu")["inertia[1]"] == 0.03
+    # a component without bindings keeps the FMU as built, byte for byte
+    with zipfile.ZipFile(windy) as z:
+        assert z.read("resources/TedhrPlant.fmu") == (built / "TedhrPlant.fmu").read_bytes()
+
+
+def test_fmpy_simulate_ssp_flies_the_bound_wind(windy, built, tmp_path, capsys):
+    """With --param wind.w20=10 fmpy's simulate_ssp (which ignores the SSD's bindings) flies wind, and
+    exactly the loop that fmpy flies when it is given the binding as its parameter_set on the FMUs as
+    built (w20 = 0 there): a master that applies the bindings and one that ignores them agree."""
+    from types import SimpleNamespace
+
+    from fmpy.ssp.simulation import simulate_ssp
+    r = simulate_ssp(str(windy), stop_time=6.0, step_size=0.01)
+    wind = _series(r, "wind.wind", 3)
+    speed = np.linalg.norm(wind, axis=1)
+    assert np.isfinite(wind).all() and speed[r["time"] > 1.0].min() > 0.1 and speed[-1] > 1.0, speed
+    # the same SSD with the FMUs as built, and the binding applied by fmpy itself
+    plain = tmp_path / "plain.ssp"
+    with zipfile.ZipFile(windy) as zin, zipfile.ZipFile(plain, "w") as zout:
+        zout.writestr("SystemStructure.ssd", zin.read("SystemStructure.ssd"))
+        for m in ("TedhrReference", "TedhrSensors", "TedhrHC", "TedhrPlant", "TedhrWind"):
+            zout.write(built / f"{m}.fmu", f"resources/{m}.fmu")
+    ignored = simulate_ssp(str(plain), stop_time=6.0, step_size=0.01)
+    assert np.abs(_series(ignored, "wind.wind", 3)).max() == 0.0  # the issue: the binding was not flown
+    applied = simulate_ssp(str(plain), stop_time=6.0, step_size=0.01,
+                           parameter_set=SimpleNamespace(parameters=[SimpleNamespace(name="wind.w20", value=10.0)]))
+    capsys.readouterr()
+    for name in r.dtype.names:
+        np.testing.assert_array_equal(r[name], applied[name], err_msg=name)
+
+
+def test_rewritten_fmus_are_those_a_build_with_the_values_makes(windy, legacy, built, tmp_path):
+    """The packaged FMUs' model descriptions have the start values (every variable's, the outputs'
+    too: the wind and the reference at t = 0 follow the parameters) of FMUs built afresh with the same
+    values, the wind's given by variable name and the vehicle's by the profile (the build's other
+    path); each has a GUID of its own that its manifest and binary agree with (fmpy instantiates it,
+    the orchestrator's checks accept it) and that the original's GUID does not open."""
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy import extract
+
+    from tedhr_fmu.fmus.build import build_all
+    from tedhr_fmu.orchestrator.master import fmu_problem
+    from tedhr_fmu.profiles import load_profile
+    fresh = tmp_path / "fresh"
+    build_all(fresh, ["TedhrWind", "TedhrPlant", "TedhrHC"], profile=load_profile("legacy-design"),
+              variables={"TedhrWind": {"w20": 10.0}})
+    for pkg, model in ((windy, "TedhrWind"), (legacy, "TedhrPlant"), (legacy, "TedhrHC")):
+        fmu = _packaged(pkg, model, tmp_path / f"{model}.fmu")
+        assert _starts(fmu) == _starts(fresh / f"{model}.fmu"), model
+        assert _starts(fmu) != _starts(built / f"{model}.fmu"), model
+        assert fmu_problem(fmu) is None
+        md, orig = read_model_description(str(fmu)), read_model_description(str(built / f"{model}.fmu"))
+        assert md.guid != orig.guid
+        unzipped = extract(str(fmu))
+        for guid, ok in ((md.guid, True), (orig.guid, False)):
+            s = FMU2Slave(guid=guid, unzipDirectory=unzipped, modelIdentifier=model, instanceName="x")
+            if not ok:
+                with pytest.raises(Exception, match="instantiate"):
+                    s.instantiate()
+                continue
+            s.instantiate()
+            vrs = {v.name: v.valueReference for v in md.modelVariables}
+            name = "w20" if model == "TedhrWind" else "inertia[1]"
+            assert s.getReal([vrs[name]]) == [10.0 if model == "TedhrWind" else 0.06]  # the binary's value
+            s.terminate()
+            s.freeInstance()
+
+
+def test_bad_bindings_are_refused_before_a_package_is_written(built, tmp_path, capsys):
+    """A binding the component's model refuses (out of range, wrong type) is an error naming the
+    component and the parameter, and nothing is written; so is an FMU of other code than this
+    installation when it would have to carry bindings (its slave would not read them as this one)."""
+    from tedhr_fmu.orchestrator.cli import main
+    out = tmp_path / "bad.ssp"
+    for param, words in (("wind.w20=-1", ("wind", "w20")), ("plant.mass=0", ("plant", "mass")),
+                         ("sensors.seed=1.5", ("sensors.seed",)), ("reference.scenario=7", ("reference", "scenario"))):
+        assert main(["export-ssp", "--controller", "hc", "--fmus", str(built), "--out", str(out),
+                     "--param", param]) == 2, param
+        err = capsys.readouterr().err
+        assert all(w in err for w in words) and "Traceback" not in err, (param, err)
+        assert list(tmp_path.iterdir()) == [], param
+    # FMUs of other code: refused when they must carry bindings, used as they are when not
+    other = tmp_path / "other"
+    other.mkdir()
+    for m in ("TedhrReference", "TedhrSensors", "TedhrHC", "TedhrPlant", "TedhrWind"):
+        src = built / f"{m}.fmu"
+        with zipfile.ZipFile(src) as zin, zipfile.ZipFile(other / src.name, "w") as zout:
+            for info in zin.infolist():
+                data = zin.read(info.filename)
+                if info.filename == "resources/tedhr_manifest.json":
+                    data = data.replace(b'"hash": "', b'"hash": "0', 1)
+                zout.writestr(info, data)
+    with pytest.raises(ssp.SspError, match="other tedhr_fmu code than this installation"):
+        ssp.export_ssp("hc", out, fmu_dir=other, parameters={"wind": {"w20": 10.0}})
+    assert not out.exists() and not out.with_name(out.name + ".part").exists()
+    assert ssp.export_ssp("hc", out, fmu_dir=other) == out
+
+
+def test_slave_start_values_by_variable_name(tmp_path):
+    """The slaves read start values by FMU variable name from their resources (what the packaged FMUs
+    carry): parameters and inputs, vector scalars one by one; a wrong type or an unknown name fails."""
+    import json
+
+    from tedhr_fmu.fmus._base import START_VALUES_FILE, FmuError
+    from tedhr_fmu.fmus.slaves import TedhrPlant
+
+    def plant(values):
+        (tmp_path / START_VALUES_FILE).write_text(json.dumps({"variables": {"TedhrPlant": values}}))
+        return TedhrPlant(instance_name="p", resources=str(tmp_path))
+
+    p = plant({"inertia[1]": 0.06, "rotor1_spin": 1, "rho": 1.0, "p_start[3]": 2.0})
+    assert p.param("inertia")[:2] == (0.06, 0.0) and p.param("rotor1_spin") == 1
+    assert p._in["rho"][0] == 1.0 and p.param("p_start") == (0.0, 0.0, 2.0)
+    with pytest.raises(FmuError, match="rotor1_spin = 1.5 .* not an Integer"):
+        plant({"rotor1_spin": 1.5})
+    with pytest.raises(FmuError, match="inertia\\[10\\]"):
+        plant({"inertia[10]": 1.0})
+    with pytest.raises(FmuError, match="rho = -1.0"):
+        plant({"rho": -1.0})

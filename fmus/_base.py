@@ -69,7 +69,8 @@ from typing import Any, Callable
 import numpy as np
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
-from pythonfmu.variables import Boolean, Integer, Real, String
+from pythonfmu.variables import Boolean, Integer, String
+from pythonfmu.variables import Real as _PythonfmuReal
 
 import tedhr_fmu
 
@@ -82,6 +83,19 @@ from .units import indexed
 AUTHOR = "tedhr-fmu"
 _INF = math.inf
 LICENSE = "MIT"
+
+
+class Real(_PythonfmuReal):
+    """pythonfmu's Real, whose ``start`` in modelDescription.xml is the shortest text that reads back as
+    the same double (``repr``): pythonfmu writes 16 significant digits, which is not always enough
+    (0.17453292519943295, 10 deg, became 0.1745329251994329, one ulp off), so a host that sets the
+    start values it reads would fly another vehicle than the FMU's own."""
+
+    def to_xml(self):
+        parent = super().to_xml()
+        if self.start is not None:
+            parent.find("Real").set("start", repr(float(self.start)))
+        return parent
 
 
 class FmuError(Exception):

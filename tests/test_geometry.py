@@ -12,6 +12,11 @@ import pytest
 
 from tedhr_fmu import geometry
 from tedhr_fmu.params import ParameterError, VehicleParams
+from tedhr_fmu.profiles import load_profile
+
+LEGACY = load_profile("legacy-design").vehicle_params()
+"""The first design (rotor 1 on x_B, s = +1), which these formulas' defaults psi_0 = 0, s = 1 describe;
+the default vehicle is the Hexa-X layout with s = -1 (test_the_default_vehicle_is_hexa_x_with_s_minus_1)."""
 
 
 def _Rx(a):
@@ -39,7 +44,7 @@ def design_FM(alpha, beta, l=0.28, c_f=3.9156e-3, c_tau_ratio=0.015, psi0=0.0, s
     return F, M
 
 
-VP = VehicleParams()
+VP = LEGACY
 ALPHA, BETA = math.radians(25), math.radians(10)
 
 
@@ -50,7 +55,7 @@ def test_force_and_moment_matrices_match_design_formulas():
 
 
 def test_other_vehicle_matches_design_formulas():
-    vp = VehicleParams(tilt_alpha=-0.3, tilt_beta=0.05, arm_length=0.4, c_f=2e-3, c_tau_ratio=0.02)
+    vp = LEGACY.replace(tilt_alpha=-0.3, tilt_beta=0.05, arm_length=0.4, c_f=2e-3, c_tau_ratio=0.02)
     F, M = design_FM(-0.3, 0.05, 0.4, 2e-3, 0.02)
     np.testing.assert_allclose(geometry.force_matrix(vp), F, atol=1e-15)
     np.testing.assert_allclose(geometry.moment_matrix(vp), M, atol=1e-15)
@@ -67,7 +72,7 @@ def test_rotor_positions_and_axes():
 
 @pytest.mark.parametrize("psi0, s", [(math.pi / 6, 1), (math.pi / 6, -1), (-1.0, -1), (math.pi, 1)])
 def test_layout_offset_and_spin_match_design_formulas(psi0, s):
-    vp = VehicleParams(rotor_azimuth_offset=psi0, rotor1_spin=s)
+    vp = LEGACY.replace(rotor_azimuth_offset=psi0, rotor1_spin=s)
     F, M = design_FM(ALPHA, BETA, psi0=psi0, s=s)
     np.testing.assert_allclose(geometry.force_matrix(vp), F, rtol=0, atol=1e-15)
     np.testing.assert_allclose(geometry.moment_matrix(vp), M, rtol=0, atol=1e-15)
@@ -76,7 +81,7 @@ def test_layout_offset_and_spin_match_design_formulas(psi0, s):
 
 def test_hexa_x_layout_has_no_arm_on_x():
     """psi_0 = 30 deg is PX4's Hexa X: rotors at +-30, +-90, +-150 deg, x_B between rotors 1 and 6."""
-    P = geometry.rotor_positions(VehicleParams(rotor_azimuth_offset=math.radians(30)))
+    P = geometry.rotor_positions(LEGACY.replace(rotor_azimuth_offset=math.radians(30)))
     az = np.degrees(np.arctan2(P[:, 1], P[:, 0]))
     np.testing.assert_allclose(az, [30, 90, 150, -150, -90, -30], atol=1e-12)
 
@@ -84,13 +89,13 @@ def test_hexa_x_layout_has_no_arm_on_x():
 def test_turning_the_layout_by_120_deg_renumbers_the_rotors():
     """psi_0 = 2 pi/3 keeps every rotor's tilt and spin parity: rotor i takes the place of rotor i + 2."""
     F0, M0 = geometry.force_matrix(VP), geometry.moment_matrix(VP)
-    vp = VehicleParams(rotor_azimuth_offset=2 * math.pi / 3)
+    vp = LEGACY.replace(rotor_azimuth_offset=2 * math.pi / 3)
     np.testing.assert_allclose(geometry.force_matrix(vp), np.roll(F0, -2, axis=1), atol=1e-15)
     np.testing.assert_allclose(geometry.moment_matrix(vp), np.roll(M0, -2, axis=1), atol=1e-15)
 
 
 def test_spin_flip_changes_only_the_drag_torque():
-    flipped = VehicleParams(rotor1_spin=-1)
+    flipped = LEGACY.replace(rotor1_spin=-1)
     np.testing.assert_array_equal(geometry.force_matrix(flipped), geometry.force_matrix(VP))
     thrust_moment = VP.c_f * np.cross(geometry.rotor_positions(VP), geometry.rotor_axes(VP)).T
     np.testing.assert_allclose(geometry.moment_matrix(flipped) + geometry.moment_matrix(VP), 2 * thrust_moment,
@@ -100,15 +105,27 @@ def test_spin_flip_changes_only_the_drag_torque():
                                2 * drag * [(-1) ** i for i in range(1, 7)], rtol=0, atol=1e-15)
 
 
-def test_default_layout_is_the_first_design():
-    """Defaults psi_0 = 0, s = +1: rotor 1 exactly on x_B and turning counter-clockwise (drag along -z_P1)."""
+def test_the_default_vehicle_is_hexa_x_with_s_minus_1():
+    """The default profile: psi_0 = 30 deg (x_B between rotors 1 and 6, PX4's Hexa X), rotor 1 clockwise."""
+    v = VehicleParams()
+    assert v.rotor_azimuth_offset == math.pi / 6 and v.rotor1_spin == -1
+    np.testing.assert_allclose(geometry.rotor_azimuths(v), [math.pi / 6 + k * np.pi / 3.0 for k in range(6)],
+                               rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(geometry.drag_signs(v), [1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+    F, M = design_FM(ALPHA, BETA, psi0=math.pi / 6, s=-1)
+    np.testing.assert_allclose(geometry.force_matrix(v), F, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(geometry.moment_matrix(v), M, rtol=0, atol=1e-15)
+
+
+def test_legacy_design_layout_is_the_first_design():
+    """legacy-design: psi_0 = 0, s = +1: rotor 1 exactly on x_B and turning counter-clockwise (drag along -z_P1)."""
     assert VP.rotor_azimuth_offset == 0.0 and VP.rotor1_spin == 1
     np.testing.assert_array_equal(geometry.rotor_azimuths(VP), [k * np.pi / 3.0 for k in range(6)])
     np.testing.assert_array_equal(geometry.drag_signs(VP), [-1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
 
 
-def test_default_layout_is_bit_identical_to_the_code_before_the_layout_parameters():
-    """The F and M of the defaults, with the arithmetic (same operations, same order) the geometry had
+def test_legacy_layout_is_bit_identical_to_the_code_before_the_layout_parameters():
+    """The F and M of the legacy design, with the arithmetic (same operations, same order) the geometry had
     before psi_0 and s existed: every flight of the first design stays the same bit for bit."""
     from tedhr_fmu.rotations import Rx, Ry, Rz
     P = np.array([VP.arm_length * Rz(i * np.pi / 3.0) @ np.array([1.0, 0.0, 0.0]) for i in range(6)])
@@ -130,15 +147,15 @@ def test_full_rank_at_design_tilt():
 
 def test_coplanar_vehicle_is_refused_and_rank_deficient():
     with pytest.raises(ParameterError, match="tilt"):
-        VehicleParams(tilt_alpha=0.0, tilt_beta=0.0)
+        LEGACY.replace(tilt_alpha=0.0, tilt_beta=0.0)
     F, M = design_FM(0.0, 0.0)
     assert np.linalg.matrix_rank(np.vstack([F, M])) == 4   # no lateral force: rank 6 - 2
     assert np.linalg.matrix_rank(F) == 1
 
 
 def test_nearly_coplanar_is_not_fully_actuated():
-    assert not geometry.is_fully_actuated(VehicleParams(tilt_alpha=0.0, tilt_beta=1e-12))
-    assert geometry.is_fully_actuated(VehicleParams(tilt_alpha=0.0, tilt_beta=0.1))
+    assert not geometry.is_fully_actuated(LEGACY.replace(tilt_alpha=0.0, tilt_beta=1e-12))
+    assert geometry.is_fully_actuated(LEGACY.replace(tilt_alpha=0.0, tilt_beta=0.1))
 
 
 def test_equal_inputs_give_vertical_force_and_zero_moment():

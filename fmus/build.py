@@ -35,6 +35,7 @@ import sys
 import tempfile
 import zipfile
 from pathlib import Path
+from typing import Callable
 from xml.etree import ElementTree as ET
 
 import pythonfmu
@@ -209,11 +210,14 @@ def profile_start_values(profile) -> dict[str, dict]:
 
 
 def build_all(out: str | Path | None = None, names: list[str] | None = None, profile=None,
-              variables: dict[str, dict] | None = None) -> list[Path]:
+              variables: dict[str, dict] | None = None,
+              on_built: Callable[[Path], None] | None = None) -> list[Path]:
     """Build every FMU (or those named) into ``out`` (default ``fmus/build/``); returns the paths.
     ``profile`` (a :class:`~tedhr_fmu.profiles.Profile`): its values become the parameters' start values
     (``resources/tedhr_start_values.json``, read by the slaves); ``variables`` ``{model: {variable name:
-    value}}``: start values by FMU variable name (``inertia[1]``), over the profile's."""
+    value}}``: start values by FMU variable name (``inertia[1]``), over the profile's.
+    ``on_built(path)``: called with each FMU's path as soon as it is built, in order (a caller's
+    progress: a build takes seconds per FMU, more with a cold numba cache)."""
     from .slaves import SLAVES
     out = Path(out) if out is not None else DEFAULT_OUT
     selected = [c for c in SLAVES if names is None or c.__name__ in names]
@@ -237,7 +241,12 @@ def build_all(out: str | Path | None = None, names: list[str] | None = None, pro
             start[START_VARIABLES] = {m: dict(v) for m, v in variables.items()}
         if start:  # the builder instantiates each slave with workdir as its resources
             (workdir / START_VALUES_FILE).write_text(json.dumps(start, indent=1))
-        return [build_one(cls, workdir, out, tag, binary) for cls in selected]
+        paths = []
+        for cls in selected:
+            paths.append(build_one(cls, workdir, out, tag, binary))
+            if on_built is not None:
+                on_built(paths[-1])
+        return paths
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -68,9 +68,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    from tedhr_fmu.orchestrator.progress import quiet_notices
     for name, module, entry, _, _ in COMMANDS:
         if args.command == name:
-            return getattr(importlib.import_module(module), entry)(args)
+            # --quiet (and --json, which implies no progress) also silences notices written below
+            # the command (the FMUs' build)
+            with quiet_notices(bool(getattr(args, "quiet", False) or getattr(args, "json", False))):
+                return getattr(importlib.import_module(module), entry)(args)
     return 0
 
 

@@ -52,7 +52,17 @@ class FmuMissing(RuntimeError):
     pass
 
 
+FMU_DIR_ENV = "TEDHR_FMU_DIR"
+"""The folder of built FMUs used when none is given (default ``fmus/build``); unlike an explicit
+``--fmu-dir`` it is (re)built when missing or stale, like the default one."""
+
+
 def default_fmu_dir() -> Path:
+    """``$TEDHR_FMU_DIR`` if set, else ``fmus/build`` of the installed package."""
+    import os
+    env = os.environ.get(FMU_DIR_ENV, "").strip()
+    if env:
+        return Path(env).expanduser().resolve()
     from tedhr_fmu import fmus
     return Path(fmus.__file__).resolve().parent / "build"
 
@@ -133,38 +143,86 @@ def fmu_problem(fmu: Path) -> str | None:
     return None
 
 
+def _problems(d: Path) -> dict[str, str]:
+    """What is wrong with each model's FMU in ``d`` (:func:`fmu_problem`), the usable ones left out."""
+    found = {m: f"{m}.fmu is missing" if not (d / f"{m}.fmu").is_file() else fmu_problem(d / f"{m}.fmu")
+             for m in MODELS}
+    return {m: p for m, p in found.items() if p}
+
+
+def _why(problems: dict[str, str]) -> str:
+    """The build notice's words for what is wrong (``problems``: :func:`_problems`)."""
+    if len(problems) == len(MODELS) and all(p.endswith(" is missing") for p in problems.values()):
+        return "building the FMUs (first use)"
+    if any(p.endswith("(out of date)") for p in problems.values()):
+        return "rebuilding the FMUs (the code changed)"
+    if len(problems) == 1:
+        return f"rebuilding the FMUs ({next(iter(problems.values()))})"
+    return f"rebuilding the FMUs ({len(problems)} of them are missing or unusable)"
+
+
 def _rebuild(d: Path) -> None:
-    """Build the FMUs into ``d`` under a file lock, through a temporary folder and atomic renames,
-    so that concurrent processes (Dask workers on one machine) neither race nor see half a file."""
+    """Build the FMUs of ``d`` that are missing or unusable, under a file lock, through a temporary
+    folder and atomic renames, so that concurrent processes (Dask workers on one machine) neither race
+    nor see half a file.
+
+    A build says so on stderr (unless :func:`~tedhr_fmu.orchestrator.progress.notices_quiet`): why
+    (first use, the code changed, ...), one line per FMU as it is built with the seconds it took, and
+    the total; nothing when another process built them meanwhile."""
     import fcntl
     import os
     import tempfile
+    import time
 
     from tedhr_fmu.fmus.build import build_all
+
+    from .progress import Progress, notices_quiet
     d.mkdir(parents=True, exist_ok=True)
+    note = Progress("FMUs", quiet=notices_quiet(), delay=0.0)
     with open(d / ".build.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if all((d / f"{m}.fmu").is_file() and is_current(d / f"{m}.fmu") for m in MODELS):
-            return  # another process built them while we waited
+        waited = False
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            waited = True
+            note.line(f"tedhr: waiting for another process that builds the FMUs in {d}")
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        problems = _problems(d)
+        if not problems:  # another process built them while we waited
+            if waited:
+                note.line(f"tedhr: the FMUs in {d} are built ({note.elapsed():.1f} s)")
+            return
+        todo = [m for m in MODELS if m in problems]
+        note.total = len(todo)
+        note.line(f"tedhr: {_why(problems)} in {d}")
+        t0 = last = time.perf_counter()
+
+        def built(path: Path) -> None:
+            nonlocal last
+            os.replace(path, d / Path(path).name)
+            now, k = time.perf_counter(), todo.index(Path(path).stem) + 1
+            note.line(f"  {Path(path).name} ({k}/{len(todo)}) ... {now - last:.1f} s")
+            last = now
+            note.count(k, f"{todo[k]}.fmu" if k < len(todo) else "")
+
         with tempfile.TemporaryDirectory(prefix=".build-", dir=d) as tmp:
-            for path in build_all(Path(tmp)):
-                os.replace(path, d / Path(path).name)
+            note.count(0, f"{todo[0]}.fmu")
+            build_all(Path(tmp), names=todo, on_built=built)
+        note.done(f"tedhr: {len(todo)} FMU(s) built in {time.perf_counter() - t0:.1f} s", bar=False)
 
 
 def ensure_fmus(fmu_dir: Path | None) -> Path:
-    """The folder of built FMUs. The default folder is (re)built when missing or stale."""
+    """The folder of built FMUs: ``fmu_dir``, else :func:`default_fmu_dir`, which is (re)built
+    (:func:`_rebuild`, with a notice on stderr) when FMUs are missing or stale."""
     explicit = fmu_dir is not None
     d = Path(fmu_dir) if explicit else default_fmu_dir()
-    def problems() -> list[str]:
-        found = [f"{m}.fmu is missing" if not (d / f"{m}.fmu").is_file() else fmu_problem(d / f"{m}.fmu")
-                 for m in MODELS]
-        return [p for p in found if p]
-    stale = problems()
+    stale = _problems(d)
     if stale and not explicit:
         _rebuild(d)
-        stale = problems()
+        stale = _problems(d)
     if stale:
-        raise FmuMissing(f"unusable FMU(s) in {d}: {'; '.join(stale)}; build them with `tedhr build-fmus --out {d}`")
+        raise FmuMissing(f"unusable FMU(s) in {d}: {'; '.join(stale.values())}; "
+                         f"build them with `tedhr build-fmus --out {d}`")
     return d
 
 

@@ -4,15 +4,47 @@ On a terminal a bar is redrawn in place (carriage return), shown only for work t
 longer than ``delay`` seconds. Anywhere else (a log file, a pipe, CI) nothing is redrawn: the
 helper writes whole lines only, one when a piece of work (a configuration) is done, so a log
 holds readable lines instead of hundreds of carriage-return updates.
+
+Notices that code deep below a command writes on its own (the master's "building the FMUs" when
+they are missing or stale) follow :func:`notices_quiet`: the command line's ``--quiet`` sets it
+for the command (:func:`quiet_notices`) through an environment variable, so the processes the
+command starts (a campaign's Dask workers) keep quiet too.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 import time
-from typing import TextIO
+from typing import Iterator, TextIO
 
 _WIDTH = 30
+
+QUIET_ENV = "TEDHR_QUIET"
+"""Set (to ``1``) while a command runs with ``--quiet``: notices such as the FMU build's stay off."""
+
+
+def notices_quiet() -> bool:
+    """True when notices written on their own (not through a command's own output) are to stay off."""
+    return os.environ.get(QUIET_ENV, "").strip().lower() not in ("", "0", "no", "off")
+
+
+@contextlib.contextmanager
+def quiet_notices(quiet: bool) -> Iterator[None]:
+    """While inside: :func:`notices_quiet` is True if ``quiet`` (else as it was); restored after."""
+    if not quiet:
+        yield
+        return
+    before = os.environ.get(QUIET_ENV)
+    os.environ[QUIET_ENV] = "1"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(QUIET_ENV, None)
+        else:
+            os.environ[QUIET_ENV] = before
 
 
 class Progress:
@@ -72,17 +104,22 @@ class Progress:
             self.shown = False
             self(self.fraction)
 
-    def done(self, summary: str = "") -> None:
-        """End of the work: the finished bar on a terminal, one line elsewhere."""
+    def done(self, summary: str = "", bar: bool = True) -> None:
+        """End of the work: the finished bar on a terminal (wiped instead if not ``bar``), then
+        ``summary`` if given; one line elsewhere."""
         if self.quiet:
             return
         text = summary or f"{self.label}: done in {self.elapsed():.1f} s"
         if self.tty:
             if self.shown:
-                self.note = ""
-                self(1.0)
-                self.stream.write("\n")
+                if bar:
+                    self.note = ""
+                    self(1.0)
+                    self.stream.write("\n")
+                else:
+                    self.stream.write("\r\x1b[K")
                 self.stream.flush()
+                self.shown = False  # not drawn again below the summary
             if summary:
                 self.line(summary)
         else:

@@ -20,6 +20,7 @@ from test_bridge_helpers import HOME_ALT, M, bridge_gcs  # noqa: E402,F401 (brid
 
 from tedhr_fmu.mavlink_bridge import flight as fl  # noqa: E402
 from tedhr_fmu.mavlink_bridge.frames import Home  # noqa: E402
+from tedhr_fmu.params import HCGains  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -54,7 +55,7 @@ def test_integer_parameters_bytewise_like_px4(bridge_gcs):
     assert pv.param_type == M.MAV_PARAM_TYPE_INT32 and _as_int32(pv.param_value) == 1
     g.mav.param_request_read_send(1, 1, b"HC_K_PP", -1)
     pv = g.recv("PARAM_VALUE", 3, lambda m: m.param_id == "HC_K_PP")
-    assert pv.param_type == M.MAV_PARAM_TYPE_REAL32 and pv.param_value == pytest.approx(31.5)
+    assert pv.param_type == M.MAV_PARAM_TYPE_REAL32 and pv.param_value == pytest.approx(HCGains().k_pp)
     # set byte-wise (what QGC and MAVSDK send): 2 (hcplus), echoed byte-wise
     g.mav.param_set_send(1, 1, b"TEDHR_CTRL", _as_wire(2), M.MAV_PARAM_TYPE_INT32)
     pv = g.recv("PARAM_VALUE", 3, lambda m: m.param_id == "TEDHR_CTRL")

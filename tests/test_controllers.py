@@ -210,7 +210,9 @@ def test_scenario_c_ramp_error(scenario_c):
     """Paper, scenario C: HC's steady yaw error grows with the ramp slope; HC+ removes it.
 
     Mean |psi - psi_r| over the last 5 s of the 9 deg/s (20-25 s) and 36 deg/s (55-60 s) ramps.
-    Measured: HC 4.44 and 17.9 deg (ratio 4.0, the slope ratio), HC+ 0.035 and 0.034 deg.
+    HC's steady yaw lag is 2 psi_r' / k_q (eq:HC:omega_d_dot_f moves q_d towards q_r at rate k_q on
+    the quaternion's half angle): 0.57 and 2.29 deg at the default k_q = 31.4 1/s, measured 0.54 and
+    2.2 deg; on legacy-design (k_q = 4) 4.5 and 18 deg, measured 4.44 and 17.9. HC+ removes it.
     """
     def ramp_error(series, a, b):
         t = series["t"]
@@ -219,7 +221,7 @@ def test_scenario_c_ramp_error(scenario_c):
 
     hc, hcp = scenario_c["hc"].series, scenario_c["hcplus"].series
     e9, e36 = ramp_error(hc, 20, 25), ramp_error(hc, 55, 60)
-    assert e9 > 1.0
+    assert e9 == pytest.approx(2 * 9.0 / HCGains().k_q, rel=0.15)
     assert 3.0 < e36 / e9 < 5.0
     assert ramp_error(hcp, 20, 25) < 0.1 * e9
     assert ramp_error(hcp, 55, 60) < 0.1 * e36
@@ -228,7 +230,8 @@ def test_scenario_c_ramp_error(scenario_c):
 
 
 def test_constant_lateral_force():
-    """A 5 N lateral force (world y) from 15 s to 25 s in ideal scenario A.
+    """A 5 N lateral force (world y) from 15 s to 25 s in ideal scenario A, on the legacy-design profile
+    (its stiffer FC position weights; the bounds below are of its gains).
 
     HC has no integral action: under the force its position error settles near
     5 N / k_pp plus the attitude coupling (measured 0.24 m), stays bounded (< 0.4 m) and
@@ -240,8 +243,12 @@ def test_constant_lateral_force():
     def dist(t):
         return np.array([0.0, 5.0, 0.0]) if 15.0 <= t < 25.0 else np.zeros(3)
 
+    from tedhr_fmu.profiles import load_profile
+    legacy = load_profile("legacy-design")
+    vp = legacy.vehicle_params()
     for name, bound, offset in (("hc", 0.4, 0.1), ("fc", 0.1, 0.03)):
-        r = simulate(make_controller(name), ref, sensors=SensorParams(enabled=False),
+        gains = legacy.fc_gains() if name == "fc" else legacy.hc_gains()
+        r = simulate(make_controller(name, vp, gains), ref, vehicle=vp, sensors=SensorParams(enabled=False),
                      timing=TimingParams(delay=0.0, duration=35.0), disturbance=dist)
         t = r.series["t"]
         e = np.linalg.norm(r.series["p"] - r.series["p_r"], axis=1)

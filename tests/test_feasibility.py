@@ -21,10 +21,12 @@ from scipy.spatial import ConvexHull
 from tedhr_fmu import feasibility as fz
 from tedhr_fmu.geometry import allocation, hover_input
 from tedhr_fmu.params import VehicleParams
+from tedhr_fmu.profiles import load_profile
 from tedhr_fmu.references import make_reference
 
-VP = VehicleParams()
-HEXA_X = VehicleParams(rotor_azimuth_offset=math.radians(30.0))
+VP = load_profile("legacy-design").vehicle_params()
+"""The first design (rotor 1 on x_B, J = diag(0.06, 0.06, 0.11)): the facts below marked "legacy" are its."""
+HEXA_X = VP.replace(rotor_azimuth_offset=math.radians(30.0))
 BIN = Path(sys.executable).parent / "tedhr"
 
 
@@ -49,7 +51,7 @@ def random_wrenches(vp: VehicleParams, n: int, seed: int) -> np.ndarray:
     return fz.hover_wrench(vp) + rng.standard_normal((n, 6)) * scale
 
 
-@pytest.mark.parametrize("vp", [VP, HEXA_X, VehicleParams(rotor1_spin=-1, spin_min=10.0)], ids=["plus", "x", "spin"])
+@pytest.mark.parametrize("vp", [VP, HEXA_X, VP.replace(rotor1_spin=-1, spin_min=10.0)], ids=["plus", "x", "spin"])
 def test_margin_equals_convex_hull_of_the_box_corners(vp):
     W = random_wrenches(vp, 200, 1)
     np.testing.assert_allclose(fz.margins(vp, W).margin, hull_margin(vp, W), rtol=1e-9)
@@ -117,13 +119,13 @@ def test_a_vehicle_that_cannot_hover_is_refused():
 
 
 def test_hover_capacities_layout_and_spin():
-    """Lateral force at hover 8.0-15.8 N, yaw torque 3.97 N m with today's spins and 5.0 N m with the
+    """Legacy design: lateral force at hover 8.0-15.8 N, yaw torque 3.97 N m with its spins and 5.0 N m with the
     opposite assignment (re-measured; the issue's probe found the same)."""
     c = fz.hover_capacities(VP)
     assert c["lateral_force_min_N"] == pytest.approx(8.04, abs=0.01)
     assert c["lateral_force_max_N"] == pytest.approx(15.80, abs=0.01)
     assert c["yaw_torque_positive_N_m"] == pytest.approx(3.968, abs=1e-3)
-    assert fz.hover_capacities(VehicleParams(rotor1_spin=-1))["yaw_torque_positive_N_m"] == pytest.approx(4.998,
+    assert fz.hover_capacities(VP.replace(rotor1_spin=-1))["yaw_torque_positive_N_m"] == pytest.approx(4.998,
                                                                                                         abs=1e-3)
     # turning the layout by 30 deg turns the weak lateral directions by 30 deg, same values
     cx = fz.hover_capacities(HEXA_X)
@@ -131,7 +133,7 @@ def test_hover_capacities_layout_and_spin():
 
 
 def test_scenario_a_last_set_point_infeasible_unless_the_layout_is_turned():
-    """Today's layout: the last set-point [7, 7, 270] deg asks, while circling, for more lateral force
+    """Legacy design's layout: the last set-point [7, 7, 270] deg asks, while circling, for more lateral force
     than the rotors have around 135-140 deg body azimuth (margin 0.93). Hexa-X layout: every segment of
     A feasible with margin >= 1.12."""
     ref = make_reference("steps")

@@ -74,7 +74,9 @@ def test_vehicle_defaults_are_design_values():
     assert vp.mass == 3.5
     assert vp.tilt_alpha == pytest.approx(math.radians(25)) and vp.tilt_beta == pytest.approx(math.radians(10))
     assert vp.arm_length == 0.28
-    np.testing.assert_array_equal(vp.J, np.diag([0.06, 0.06, 0.11]))
+    # the default profile's (calibrated) inertia and layout: Hexa-X, rotor 1 clockwise
+    np.testing.assert_array_equal(vp.J, np.diag([0.03, 0.03, 0.036]))
+    assert vp.rotor_azimuth_offset == math.pi / 6 and vp.rotor1_spin == -1
     assert vp.c_f == 3.9156e-3 and vp.c_tau_ratio == 0.015
     assert vp.u_min == 0.0 and vp.u_max == pytest.approx(6972.25)
     assert vp.area_lateral == 0.111 and vp.area_upper == 0.885

@@ -124,7 +124,7 @@ def test_profile_values_and_layering_under_a_scenario(profile_file, tmp_path):
                                                 r"\[-3.14"),
     ("[vehicle]\nrotor1_spin = 0\n", r"\[vehicle\] rotor1_spin = 0; allowed one of 1, -1"),
     ("[hc]\nrate_feedforward = true\n", r"rate_feedforward is chosen by the controller"),
-    ("[wind]\nw20 = 3.0\n", r"unknown section\(s\) \['wind'\]; a profile has \[vehicle\], \[fc\] and \[hc\]"),
+    ("[wind]\nw20 = 3.0\n", r"unknown section\(s\) \['wind'\]; a profile has description, extends, \[vehicle\], \[fc\] and \[hc\]"),
     ("[vehicle\n", r"bad TOML in profile file"),
     ("vehicle = 3\n", r"\[vehicle\] must be a table"),
 ])

@@ -56,7 +56,11 @@ takes about 11 minutes of one core.
 Usage::
 
     python scripts/calibrate_paper.py                    # search, print the table, write nothing
-    python scripts/calibrate_paper.py --write            # ... and write src/tedhr_fmu/profiles/paper.toml
+    python scripts/calibrate_paper.py --write cal.toml   # ... and write the result as a profile file
+    python scripts/calibrate_paper.py --check cal.toml   # evaluate it; adopting it as the default means
+                                                         # copying its values into the parameter classes'
+                                                         # defaults (src/tedhr_fmu/params.py), which are
+                                                         # the default profile ``paper``
     python scripts/calibrate_paper.py --check paper      # evaluate a profile (no search)
 """
 
@@ -346,7 +350,7 @@ def table(k: dict) -> str:
 
 
 def profile_toml(vehicle: VehicleParams, fc: FCGains, hc: HCGains, command: str) -> str:
-    """The ``paper`` profile file: every value written out (as the legacy-design profile)."""
+    """A calibrated profile file: every value written out (as the legacy-design profile)."""
     v = vehicle
     J = [float(x) for x in np.diag(v.J)]
     lines = [
@@ -391,7 +395,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="seeds per candidate (default 1 2)")
     p.add_argument("--maxfev", type=int, default=40, help="evaluations per Nelder-Mead stage (default 40)")
-    p.add_argument("--write", action="store_true", help="write src/tedhr_fmu/profiles/paper.toml")
+    p.add_argument("--write", type=Path, metavar="FILE",
+                   help="write the calibrated vehicle and gains as a profile file (to adopt them as the default, "
+                        "set them as the defaults of VehicleParams, FCGains and HCGains in src/tedhr_fmu/params.py)")
     p.add_argument("--check", metavar="PROFILE", help="only evaluate this profile (name or file)")
     p.add_argument("--log", type=Path, help="append every evaluation as a JSON line to this file")
     p.add_argument("--inertia", type=float, nargs=2, action="append", metavar=("J_X", "J_Z"),
@@ -440,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
             i = given.index("--log")
             del given[i:i + 2]
         cmd = "python scripts/calibrate_paper.py " + " ".join(given)
-        path = ROOT / "src" / "tedhr_fmu" / "profiles" / "paper.toml"
+        path = args.write
         path.write_text(profile_toml(b["vehicle"], b["fc"], b["hc"], cmd.strip()))
         print(f"wrote {path}")
     return 0

@@ -276,8 +276,8 @@ def _through_relay(hil_bridge) -> None:
 
 
 def test_golden_hc_a_flight_through_the_hil_bridge(hil_bridge):
-    """The golden hc-A flight (tests/fixtures/golden_flights.json, seed 1) on the legacy-design profile
-    -- the parameter classes' defaults, which this module's bridge flies: the FMU master with the
+    """The golden hc-A flight (tests/fixtures/golden_flights.json, seed 1) on the default profile
+    (paper) -- the parameter classes' defaults, which this module's bridge flies: the FMU master with the
     bridge's controller over MAVLink in place of the controller FMU reproduces its KPIs to the
     float32 limit of the wire (e_p to 1e-6 m, e_a to 1e-4 deg, u_n to 1e-6 relative, u_e to 1e-6 Hz;
     the same number of samples, not diverged)."""
@@ -286,10 +286,10 @@ def test_golden_hc_a_flight_through_the_hil_bridge(hil_bridge):
     from tedhr_fmu.orchestrator.scenarios import load_scenario
     from tedhr_fmu.params import HCGains, VehicleParams
     from tedhr_fmu.profiles import load_profile
-    profile = load_profile("legacy-design")
+    profile = load_profile("paper")
     assert profile.vehicle_params() == VehicleParams() and profile.hc_gains() == HCGains()  # the bridge's
     fixture = json.loads((Path(__file__).parent / "fixtures" / "golden_flights.json").read_text())
-    golden = fixture["flights"]["legacy-design"]["hc-A"]["kpis"]
+    golden = fixture["flights"]["paper"]["hc-A"]["kpis"]
     c = parse_config("hc-A")
     sc = apply_overrides(load_scenario(c.scenario, profile), seed=fixture["seed"])
     k = fly(c.controller, sc, "fmu", hil=f"udpout:127.0.0.1:{hil_bridge.port}", record=False).kpis.to_dict()

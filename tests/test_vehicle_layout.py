@@ -17,12 +17,14 @@ from tedhr_fmu.orchestrator.master import ensure_fmus
 from tedhr_fmu.orchestrator.run import apply_overrides, fly
 from tedhr_fmu.orchestrator.scenarios import load_scenario
 
-LAYOUT = {"rotor_azimuth_offset": math.radians(30.0), "rotor1_spin": -1}
+LAYOUT = {"rotor_azimuth_offset": 0.0, "rotor1_spin": 1}
+"""The legacy design's layout (rotor 1 on x_B, counter-clockwise): not the default vehicle's Hexa-X with
+s = -1, so a flight that has it differs from the default one."""
 
 
 @pytest.mark.parametrize("controller", ["fc", "hc"])
 def test_layout_through_the_fmus_equals_the_core(controller):
-    """Hexa-X layout with the opposite spins: the FMU loop and the core loop agree bit for bit,
+    """The legacy layout and spins on the default vehicle: the FMU loop and the core loop agree bit for bit,
     and the flight differs from the default vehicle's (the parameters really reach both FMUs)."""
     sc = apply_overrides(load_scenario("A"), seed=3, duration=12.0)
     turned = dataclasses.replace(sc, vehicle=sc.vehicle.replace(**LAYOUT))
@@ -41,8 +43,9 @@ def test_fmus_declare_the_layout_parameters():
     for model in ("TedhrPlant", "TedhrFC", "TedhrHC"):
         md = {v.name: v for v in read_model_description(str(d / f"{model}.fmu")).modelVariables}
         off, spin = md["rotor_azimuth_offset"], md["rotor1_spin"]
-        assert (off.type, off.causality, float(off.start), off.unit) == ("Real", "parameter", 0.0, "rad"), model
-        assert (spin.type, spin.causality, int(spin.start)) == ("Integer", "parameter", 1), model
+        # the default vehicle's: Hexa-X (psi_0 = 30 deg, written exactly), rotor 1 clockwise
+        assert (off.type, off.causality, float(off.start), off.unit) == ("Real", "parameter", math.pi / 6, "rad"), model
+        assert (spin.type, spin.causality, int(spin.start)) == ("Integer", "parameter", -1), model
 
 
 def test_ssp_binds_the_layout_parameters():
@@ -51,8 +54,8 @@ def test_ssp_binds_the_layout_parameters():
     xml = ssp.system_structure("hc", d, {"plant": dict(LAYOUT), "controller": dict(LAYOUT)})
     got = ssp.read_parameters(xml)
     for comp in ("plant", "controller"):
-        assert got[comp]["rotor1_spin"] == -1 and isinstance(got[comp]["rotor1_spin"], int)
-        assert got[comp]["rotor_azimuth_offset"] == pytest.approx(math.radians(30.0), rel=0, abs=0)
+        assert got[comp]["rotor1_spin"] == 1 and isinstance(got[comp]["rotor1_spin"], int)
+        assert got[comp]["rotor_azimuth_offset"] == 0.0
     if ssp.has_validator():
         assert ssp.validate(xml) == []
     with pytest.raises(ssp.SspError, match="rotor1_spin"):
@@ -75,10 +78,11 @@ def test_bridge_layout_parameters(tmp_path):
     with pytest.raises(ParameterError, match="TEDHR_ROT_AZ"):
         st.set("TEDHR_ROT_AZ", 4.0)
     st.set("TEDHR_ROT_AZ", LAYOUT["rotor_azimuth_offset"])
-    st.set("TEDHR_ROT1_DIR", -1)
+    st.set("TEDHR_ROT1_DIR", LAYOUT["rotor1_spin"])
     assert st.flush()  # the writer thread has written the file
     st.close()
-    assert json.loads(path.read_text()) == {"TEDHR_ROT1_DIR": -1.0, "TEDHR_ROT_AZ": LAYOUT["rotor_azimuth_offset"]}
+    assert json.loads(path.read_text()) == {"TEDHR_ROT1_DIR": float(LAYOUT["rotor1_spin"]),
+                                            "TEDHR_ROT_AZ": LAYOUT["rotor_azimuth_offset"]}
     bridge = Bridge(BridgeConfig(endpoints=("udpout:127.0.0.1:9",), params_file=str(path)))
     try:
         want = VehicleParams(**LAYOUT)

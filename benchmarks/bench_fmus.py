@@ -85,7 +85,7 @@ def _fmu_round_trip(path: Path, params: dict, n: int) -> float:
         fmu.getReal(outs)
 
     cost = _best(once, n)
-    # the same with preallocated ctypes arrays and the bare ctypes functions, as orchestrator/master.py calls them
+    # the same with preallocated ctypes arrays and the bare ctypes functions, as orchestrator/host/fmu.py calls them
     from fmpy.fmi2 import fmi2Real, fmi2ValueReference
     c_vin, c_xin = (fmi2ValueReference * len(vin))(*vin), (fmi2Real * len(xin))(*xin)
     c_outs, c_out = (fmi2ValueReference * len(outs))(*outs), (fmi2Real * len(outs))()
@@ -104,8 +104,8 @@ def _fmu_round_trip(path: Path, params: dict, n: int) -> float:
 
 
 def _stage_round_trip(path: Path, params: dict, ins: list[str], xin: list[float], n: int) -> float:
-    from tedhr_fmu.orchestrator import program
-    from tedhr_fmu.orchestrator.master import Fmu
+    from tedhr_fmu.orchestrator.host import program
+    from tedhr_fmu.orchestrator.host.fmu import Fmu
     f = Fmu(path, "bench-stage")
     f.start(params)
     ln = f.link(ins, [v.name for v in f.md.modelVariables if v.causality == "output"])

@@ -18,7 +18,8 @@ import pstats
 import statistics
 import time
 
-from tedhr_fmu.orchestrator.master import FmuSystem, ensure_fmus
+from tedhr_fmu.orchestrator.host.system import FmuSystem
+from tedhr_fmu.orchestrator.host.builds import ensure_fmus
 from tedhr_fmu.orchestrator.run import apply_overrides
 from tedhr_fmu.orchestrator.scenarios import load_scenario
 from tedhr_fmu.controllers import make_controller

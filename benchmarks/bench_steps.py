@@ -16,7 +16,7 @@ thread-CPU time is divided by the number of control steps: us per 100 Hz step. C
   flight     tedhr_fmu.loop.simulate, the whole flight (ms)
   sides flight  the same flight on the timeline's driver, the sides one compiled call each
              (``loop.simulate(..., compiled=False)``, :func:`fly_sides`; ms)
-  compiled flight  tedhr_fmu.compiled_flight.simulate_compiled: the whole flight in one call (ms)
+  compiled flight  tedhr_fmu.loop.simulate_compiled: the whole flight in one call (ms)
 
 Thread-CPU time (``time.thread_time``) and best of ``--rounds`` keep the figures stable on a
 shared machine. ``--baseline REV`` also measures the tedhr_fmu of a git revision (its ``src/``
@@ -172,7 +172,7 @@ def fly_sides(config: str, sc=None):
 
 
 def _compiled(config: str):
-    from tedhr_fmu.compiled_flight import simulate_compiled
+    from tedhr_fmu.loop import simulate_compiled
     name, sc = _scenario(config)
 
     def fly():

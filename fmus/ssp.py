@@ -4,7 +4,7 @@ The package (``.ssp``, a zip) holds ``SystemStructure.ssd`` and the five FMUs of
 under ``resources/``. The SSD is the one description of the wiring: :data:`WIRING` lists
 it signal by signal, :func:`system_structure` expands it into scalar connections from the
 FMUs' own model descriptions (names, causalities, types and units are read, never
-re-typed), the exporter writes it, and the fmpy orchestrator (:mod:`tedhr_fmu.orchestrator.master`)
+re-typed), the exporter writes it, and the fmpy orchestrator (:mod:`tedhr_fmu.orchestrator.host`)
 parses the same document (:class:`Wiring`) and takes the inputs it sets from it.
 
 Components (their names are the orchestrator's instance names):

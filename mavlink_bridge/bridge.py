@@ -52,15 +52,16 @@ from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.sensors import exact_measurement
 from tedhr_fmu.signals import X_OMEGA, X_P, X_Q, X_V
 from tedhr_fmu.timeline import Timeline
+from tedhr_fmu.orchestrator.host.frames import Home
+from tedhr_fmu.orchestrator.host.wire import LockstepWait, wait_readable
 
 from . import flight as fl
 from .backends import make_backends
 from .command_service import CommandService
 from .control_sides import SitlControl
-from .frames import Home
 from .ftp_service import FtpNak
 from .hil_service import HilLockstep
-from .link import Link, LockstepWait, mavlink, wait_readable
+from .link import Link, mavlink
 from .mission_service import MissionService
 from .offboard_service import OffboardService
 from .outbox import Outbox

@@ -1,4 +1,5 @@
-"""``tedhr bridge``: options and entry point (wired into the ``tedhr`` CLI by ``orchestrator/cli.py``).
+"""``tedhr bridge``: options and entry point (a ``tedhr_fmu.commands`` entry point in pyproject.toml
+adds it to the ``tedhr`` CLI).
 
     tedhr bridge [--controller {fc,hc,hcplus}] [--mode {sitl,hil}] [--endpoint URL]...
                  [--speed X] [--signing-key FILE] [--params FILE] [--home LAT,LON,ALT]
@@ -20,6 +21,11 @@ from tedhr_fmu.params import ParameterError
 from tedhr_fmu.profiles import DEFAULT_PROFILE, ProfileError, builtin_names, load_profile
 
 from .parameters import CONTROLLERS
+
+HELP = "the controller as a PX4-like vehicle over MAVLink 2/UDP (sitl or hil)"
+DESCRIPTION = ("Run the TedHR controller as flight software over MAVLink 2 (common dialect): sitl simulates the "
+               "vehicle here at 100 Hz in real time (--speed), hil steps the controller in lockstep with "
+               "HIL_STATE_QUATERNION from an external simulator. See mavlink_bridge/README.md.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_config(args: argparse.Namespace):
     from .bridge import DEFAULT_ENDPOINTS, BridgeConfig
-    from .frames import Home
+    from tedhr_fmu.orchestrator.host.frames import Home
     from .link import load_key
 
     overrides = {}

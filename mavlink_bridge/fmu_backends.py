@@ -1,7 +1,7 @@
 """The FMU backend: the plant, wind and sensors FMUs as the world, the controller FMU as flight software.
 
 Same interface as the in-process backend (:mod:`.backends`), driven through fmpy with the
-orchestrator's FMU wrapper (:class:`tedhr_fmu.orchestrator.master.Fmu`). Timing as in the orchestrator:
+orchestrator's FMU wrapper (:class:`tedhr_fmu.orchestrator.host.fmu.Fmu`). Timing as in the orchestrator:
 the wind FMU is stepped to the start of each world step with the current p, v, then the plant
 over the step with u, wind and rho held. Changing the wind or the controller restarts that
 FMU (fmi2Reset, new parameters, start time = now): an FMU's parameters are fixed once
@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tedhr_fmu.orchestrator.master import Fmu, FmuPlantSide, ensure_fmus
+from tedhr_fmu.orchestrator.host.fmu import Fmu
+from tedhr_fmu.orchestrator.host.sides import FmuPlantSide
+from tedhr_fmu.orchestrator.host.builds import ensure_fmus
 from tedhr_fmu.controllers import NAMES
 from tedhr_fmu.dynamics import pack_constants, saturate
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, VehicleParams, WindParams

@@ -32,7 +32,7 @@ from tedhr_fmu._checks import all_finite
 from tedhr_fmu.references import make_reference
 
 from .control_sides import HilControl
-from .frames import frd_to_flu, ned_to_enu, quat_ned_to_enu
+from tedhr_fmu.orchestrator.host.frames import frd_to_flu, ned_to_enu, quat_ned_to_enu
 from .link import mavlink as M
 
 if TYPE_CHECKING:  # annotations only: the bridge imports this module

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import flight as fl
-from .frames import yaw_ned_to_enu
+from tedhr_fmu.orchestrator.host.frames import yaw_ned_to_enu
 from .link import mavlink as M
 from .validation import AMSL_FRAMES, RELATIVE_FRAMES, Refused, check_geofence, finite
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from tedhr_fmu.rotations import quat_to_euler
 
-from .frames import ned_to_enu, quat_ned_to_enu, yaw_ned_to_enu
+from tedhr_fmu.orchestrator.host.frames import ned_to_enu, quat_ned_to_enu, yaw_ned_to_enu
 from .link import mavlink as M
 from .validation import Refused, check_geofence, finite
 

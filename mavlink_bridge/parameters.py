@@ -35,7 +35,6 @@ import json
 import math
 import os
 import stat
-import struct
 import tempfile
 import threading
 import time
@@ -43,6 +42,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
 
+from tedhr_fmu.orchestrator.host.wire import (CONTROLLERS, PARAM_TYPE_INT32, PARAM_TYPE_REAL32,  # noqa: F401
+                                              SCENARIOS, decode_value, encode_value)
 from tedhr_fmu.params import FCGains, HCGains, ParameterError, VehicleParams, WindParams
 
 try:
@@ -52,33 +53,6 @@ except ModuleNotFoundError:  # Python 3.10: tomli, the package tomllib was made 
 
 WRITE_INTERVAL = 0.2
 """[s] shortest time between two writes of the parameter file (later sets are coalesced)."""
-
-CONTROLLERS = ("fc", "hc", "hcplus")
-SCENARIOS = ("steps", "ramps", "level")
-
-# MAV_PARAM_TYPE values (common.xml) and the struct format of each integer type
-PARAM_TYPE_REAL32 = 9
-PARAM_TYPE_INT32 = 6
-_INT_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}  # UINT8 .. INT32
-
-
-def encode_value(value: float, param_type: int) -> float:
-    """The float carried in PARAM_VALUE.param_value: byte-wise for integer types (as PX4)."""
-    if param_type == PARAM_TYPE_REAL32:
-        return float(value)
-    fmt = _INT_FORMATS[param_type]
-    raw = struct.pack(fmt, int(value)).ljust(4, b"\0")
-    return struct.unpack("<f", raw)[0]
-
-
-def decode_value(wire: float, param_type: int) -> float:
-    """The value a PARAM_SET carries: byte-wise integer types decoded, REAL32 (and unknown) as is."""
-    fmt = _INT_FORMATS.get(int(param_type))
-    if fmt is None:
-        return float(wire)
-    raw = struct.pack("<f", wire)[:struct.calcsize(fmt)]
-    return float(struct.unpack(fmt, raw)[0])
-
 
 @dataclass(frozen=True)
 class ParamDef:

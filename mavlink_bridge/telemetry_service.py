@@ -23,7 +23,7 @@ from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.signals import X_OMEGA, X_P, X_Q, X_V
 
 from . import flight as fl
-from .frames import enu_to_ned, euler_ned, flu_to_frd, quat_enu_to_ned, yaw_enu_to_ned
+from tedhr_fmu.orchestrator.host.frames import enu_to_ned, euler_ned, flu_to_frd, quat_enu_to_ned, yaw_enu_to_ned
 from .link import Link, mavlink as M
 from .validation import Refused, finite
 

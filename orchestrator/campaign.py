@@ -32,7 +32,8 @@ from tedhr_fmu.scenarios import Scenario
 from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
 from .progress import Progress
 from .results import atomic_write, sweep_temporaries, write_json
-from .run import BACKENDS, _scenario_dict, add_profile_argument, apply_overrides, feasibility_warnings, fly
+from .options import add_profile_argument, apply_overrides
+from .run import BACKENDS, _scenario_dict, feasibility_warnings, fly
 from .scenarios import ScenarioError, load_scenario
 from .store import KPI_NAMES, Store, StoreError
 

@@ -42,12 +42,24 @@ COMMANDS: tuple[tuple[str, str, str, str, str], ...] = (
      "their connectors (types, units), connections, parameter bindings and the default experiment; validated "
      "against the SSP 1.0 schema. The 12 ms feedback delay is not part of SSP 1.0: a plain SSP master "
      "connects the feedback without it."),
-    ("bridge", "tedhr_fmu.mavlink_bridge.cli", "main",
-     "the controller as a PX4-like vehicle over MAVLink 2/UDP (sitl or hil)",
-     "Run the TedHR controller as flight software over MAVLink 2 (common dialect): sitl simulates the vehicle "
-     "here at 100 Hz in real time (--speed), hil steps the controller in lockstep with HIL_STATE_QUATERNION "
-     "from an external simulator. See mavlink_bridge/README.md."),
 )
+
+PLUGIN_GROUP = "tedhr_fmu.commands"
+"""Entry points of this group add subcommands: each names a module with ``add_arguments(parser)``,
+``main(args)``, ``HELP`` and ``DESCRIPTION`` (the MAVLink bridge adds ``tedhr bridge`` so, which keeps
+the orchestrator from importing the bridge; pyproject.toml declares it)."""
+
+
+def commands() -> tuple[tuple[str, str, str, str, str], ...]:
+    """:data:`COMMANDS` and those of the :data:`PLUGIN_GROUP` entry points, by name after them."""
+    from importlib.metadata import entry_points
+    extra = []
+    for ep in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
+        if any(ep.name == c[0] for c in COMMANDS + tuple(extra)):
+            continue  # a second installation's entry point of the same command
+        module = importlib.import_module(ep.value)
+        extra.append((ep.name, ep.value, "main", module.HELP, module.DESCRIPTION))
+    return COMMANDS + tuple(extra)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "hierarchical controllers, an fmpy orchestrator and a MAVLink bridge.")
     parser.add_argument("--version", action="version", version=f"tedhr-fmu {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, module, _, help_, description in COMMANDS:
+    for name, module, _, help_, description in commands():
         importlib.import_module(module).add_arguments(sub.add_parser(name, help=help_, description=description))
     return parser
 
@@ -69,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     from tedhr_fmu.orchestrator.progress import quiet_notices
-    for name, module, entry, _, _ in COMMANDS:
+    for name, module, entry, _, _ in commands():
         if args.command == name:
             # --quiet (and --json, which implies no progress) also silences notices written below
             # the command (the FMUs' build)

@@ -103,7 +103,7 @@ def plot_margins(report: FeasibilityReport, path: Path, title: str = "") -> None
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="A", help=f"built-in scenario ({', '.join(builtin_names())}) or a TOML "
                                                    "file (default A)")
-    from .run import add_profile_argument
+    from .options import add_profile_argument
     add_profile_argument(p)
     p.add_argument("--duration", type=float, default=None, help="analysed duration [s] (default: the scenario's)")
     p.add_argument("--method", default="exact", choices=("exact", "lp"),
@@ -114,7 +114,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from .run import apply_overrides
+    from .options import apply_overrides
     try:
         profile = load_profile(args.profile)
         sc = apply_overrides(load_scenario(args.scenario, profile), duration=args.duration)

@@ -20,20 +20,19 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from tedhr_fmu.controllers import make_controller
 from tedhr_fmu.loop import FlightResult, simulate
 from tedhr_fmu.params import ParameterError, VehicleParams
-from tedhr_fmu.profiles import DEFAULT_PROFILE, Profile, ProfileError, load_profile
-from tedhr_fmu.profiles import builtin_names as profile_names
+from tedhr_fmu.profiles import Profile, ProfileError, load_profile
 from tedhr_fmu.scenarios import Scenario
 
 from .configs import DEFAULT_RUN, PAPER_TABLE, Config, parse_config
 from .progress import Progress
 from .results import check_results_folder, file_name, kpi_table, staged_folder, write_json, write_series_csv
+from .options import add_profile_argument, apply_overrides, override_sources
 from .scenarios import ScenarioError, builtin_names, load_scenario, scenario_sources
 
 BACKENDS = ("fmu", "core")
@@ -41,40 +40,6 @@ BACKENDS = ("fmu", "core")
 
 class RunError(RuntimeError):
     """A run cannot proceed; the message says what to do."""
-
-
-OVERRIDDEN = {"seed": (("wind", "seed"), ("sensors", "seed")), "delay": (("timing", "delay"),),
-              "duration": (("timing", "duration"),), "no_noise": (("sensors", "enabled"),),
-              "no_wind": (("wind", "w20"), ("wind", "gust_amplitude"))}
-"""The scenario values each option of :func:`apply_overrides` sets (for run.json's sources)."""
-
-
-def override_sources(sources: dict[str, dict[str, str]], overrides: dict[str, Any]) -> dict[str, dict[str, str]]:
-    """``sources`` (:func:`~tedhr_fmu.orchestrator.scenarios.scenario_sources`) with the values that
-    ``overrides`` set named after the option, e.g. ``"option --seed"``."""
-    out = {section: dict(keys) for section, keys in sources.items()}
-    for option, value in overrides.items():
-        if value is not None and value is not False:
-            for section, key in OVERRIDDEN[option]:
-                out[section][key] = f"option --{option.replace('_', '-')}"
-    return out
-
-
-def apply_overrides(sc: Scenario, seed: int | None = None, delay: float | None = None,
-                    duration: float | None = None, no_noise: bool = False, no_wind: bool = False) -> Scenario:
-    if seed is not None:
-        sc = sc.with_seed(seed)
-    timing = sc.timing
-    if delay is not None:
-        timing = timing.replace(delay=delay)
-    if duration is not None:
-        timing = timing.replace(duration=duration)
-    sc = replace(sc, timing=timing)
-    if no_noise:
-        sc = replace(sc, sensors=sc.sensors.replace(enabled=False))
-    if no_wind:
-        sc = replace(sc, wind=sc.wind.replace(w20=0.0, gust_amplitude=(0.0, 0.0, 0.0)))
-    return sc
 
 
 def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu_dir: Path | None = None,
@@ -93,7 +58,7 @@ def fly(controller: str, sc: Scenario, backend: str = "core", progress=None, fmu
                         vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi,
                         x0=sc.initial.state(), progress=progress, record=record)
     if backend == "fmu":
-        from .master import fly_fmus
+        from .host.cache import fly_fmus
         return fly_fmus(controller, sc, fmu_dir=fmu_dir, progress=progress, hil=hil, record=record)
     raise RunError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
 
@@ -151,13 +116,6 @@ def _scenario_dict(sc: Scenario) -> dict:
     """The whole scenario, every section and field (:meth:`Scenario.to_dict`): what run.json records
     and a campaign fingerprints, so a changed vehicle, timing or sensor value is never mixed in."""
     return sc.to_dict()
-
-
-def add_profile_argument(p: argparse.ArgumentParser) -> None:
-    """``--profile NAME|FILE``, the same on every command that builds a vehicle."""
-    p.add_argument("--profile", default=None, metavar="NAME|FILE",
-                   help=f"vehicle and gains: a built-in profile ({', '.join(profile_names())}) or a TOML file "
-                        f"(default {DEFAULT_PROFILE})")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

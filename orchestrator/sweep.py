@@ -46,7 +46,8 @@ from .campaign import CampaignError, Flights, check_counts, fly_missing, summari
 from .configs import parse_config
 from .feasibility import analyse_scenario
 from .results import atomic_write, sweep_temporaries, write_json
-from .run import BACKENDS, add_profile_argument, apply_overrides
+from .options import add_profile_argument, apply_overrides
+from .run import BACKENDS
 from .scenarios import ScenarioError, load_scenario
 from .store import KPI_NAMES, Store, StoreError
 

@@ -12,5 +12,5 @@ class FreeFmusAtClose(WorkerPlugin):
     name = "tedhr-free-fmus"
 
     def teardown(self, worker) -> None:
-        from .master import close_all
+        from .host.cache import close_all
         close_all()

@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import HOME_ALT, Gcs, M, bridge_gcs, free_port, mode_of  # noqa: E402,F401
 
 from tedhr_fmu.mavlink_bridge import flight as fl  # noqa: E402
-from tedhr_fmu.mavlink_bridge.frames import (Home, enu_to_ned, euler_ned, flu_to_frd, ned_to_enu, quat_enu_to_ned,  # noqa: E402
+from tedhr_fmu.orchestrator.host.frames import (Home, enu_to_ned, euler_ned, flu_to_frd, ned_to_enu, quat_enu_to_ned,  # noqa: E402
                                    quat_ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu)
 from tedhr_fmu.mavlink_bridge.parameters import ParamStore  # noqa: E402
 from tedhr_fmu.params import ParameterError  # noqa: E402

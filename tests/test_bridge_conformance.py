@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import HOME_ALT, M, bridge_gcs  # noqa: E402,F401 (bridge_gcs: a fixture)
 
 from tedhr_fmu.mavlink_bridge import flight as fl  # noqa: E402
-from tedhr_fmu.mavlink_bridge.frames import Home  # noqa: E402
+from tedhr_fmu.orchestrator.host.frames import Home  # noqa: E402
 from tedhr_fmu.params import HCGains  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)

@@ -23,7 +23,7 @@ from pymavlink import mavutil  # noqa: E402
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import BridgeThread  # noqa: E402
 
-from tedhr_fmu.mavlink_bridge.hil_client import HilController  # noqa: E402
+from tedhr_fmu.orchestrator.host.hil_client import HilController  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402
 from tedhr_fmu.loop import simulate  # noqa: E402
 from tedhr_fmu.params import TimingParams  # noqa: E402
@@ -109,7 +109,7 @@ def test_fmu_master_hands_the_hil_bridge_its_steps_ahead(hil_bridge):
     """`tedhr run --hil-bridge`'s path: the FMU master submits each step as its sample is known (the
     sensors and reference FMUs step at t_k then) and collects u at t_k: bit for bit the flight of one
     blocking step at a time."""
-    from tedhr_fmu.orchestrator.master import FmuSystem
+    from tedhr_fmu.orchestrator.host.system import FmuSystem
     from tedhr_fmu.orchestrator.run import apply_overrides
     from tedhr_fmu.orchestrator.scenarios import load_scenario
     sc = apply_overrides(load_scenario("A"), seed=4, duration=3.0, delay=0.025)
@@ -304,7 +304,7 @@ def test_lockstep_wait_polls_on_a_free_core_and_backs_off_when_the_core_is_wante
     """LockstepWait through a real socket pair: data waiting is returned by the poll; a poll that finds
     the core wanted (here: lost_max < 0, every poll) makes the next 1, 2, 4, ... waits sleep in select
     -- which still return the data that comes -- and a clean catch ends the back-off."""
-    from tedhr_fmu.mavlink_bridge.link import LockstepWait
+    from tedhr_fmu.orchestrator.host.wire import LockstepWait
     rx, tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         rx.bind(("127.0.0.1", 0))

@@ -23,7 +23,7 @@ from test_bridge_helpers import HOME_ALT, BridgeThread, Gcs, M, bridge_gcs, free
 
 from tedhr_fmu.mavlink_bridge import flight as fl  # noqa: E402
 from tedhr_fmu.mavlink_bridge.bridge import Bridge, BridgeConfig  # noqa: E402
-from tedhr_fmu.mavlink_bridge.frames import Home  # noqa: E402
+from tedhr_fmu.orchestrator.host.frames import Home  # noqa: E402
 from tedhr_fmu.mavlink_bridge.link import clamp_fields  # noqa: E402
 from tedhr_fmu.mavlink_bridge.parameters import ParamStore  # noqa: E402
 from tedhr_fmu.params import FCGains, HCGains  # noqa: E402
@@ -231,7 +231,7 @@ def test_hil_second_client_cannot_reset_the_lockstep_controller():
     the lockstep controller of the running simulation. Now an udpin endpoint stays with its peer."""
     port = free_port()
     with BridgeThread(mode="hil", endpoints=(f"udpin:127.0.0.1:{port}",)) as bt:
-        from tedhr_fmu.mavlink_bridge.hil_client import HilController
+        from tedhr_fmu.orchestrator.host.hil_client import HilController
         from tedhr_fmu.references import make_reference
         from tedhr_fmu.sensors import exact_measurement
         ctrl = HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", timeout=5.0)
@@ -378,7 +378,7 @@ def test_cli_messages_for_bad_duration_and_endpoint():
 
 def test_hil_client_to_nothing_says_it_waits_and_times_out(capfd):
     """Before: `tedhr run --hil-bridge URL` with no bridge waited 55 s silently."""
-    from tedhr_fmu.mavlink_bridge.hil_client import HilController, HilTimeout
+    from tedhr_fmu.orchestrator.host.hil_client import HilController, HilTimeout
     t0 = time.monotonic()
     with pytest.raises(HilTimeout, match="no hil bridge answered at udpout:127.0.0.1:.* within 2 s: start"):
         HilController(f"udpout:127.0.0.1:{free_port()}", connect_timeout=2.0)

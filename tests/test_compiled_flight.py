@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tedhr_fmu.compiled_flight import simulate_compiled
+from tedhr_fmu.loop import simulate_compiled
 from tedhr_fmu.controllers import make_controller
 from tedhr_fmu.loop import simulate
 from tedhr_fmu.params import KpiParams, TimingParams, WindParams

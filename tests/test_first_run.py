@@ -18,7 +18,7 @@ import pytest
 
 from tedhr_fmu.fmus import stamp
 from tedhr_fmu.fmus.stamp import MANIFEST
-from tedhr_fmu.orchestrator.master import FMU_DIR_ENV, MODELS
+from tedhr_fmu.orchestrator.host.builds import FMU_DIR_ENV, MODELS
 
 BIN = Path(sys.executable).parent / "tedhr"
 FLIGHT = ("run", "--config", "fc-hover", "--duration", "1", "--no-plots")

@@ -9,7 +9,8 @@ import inspect
 
 import pytest
 
-from tedhr_fmu.orchestrator.master import FmuSystem, ensure_fmus
+from tedhr_fmu.orchestrator.host.system import FmuSystem
+from tedhr_fmu.orchestrator.host.builds import ensure_fmus
 from tedhr_fmu.orchestrator.run import apply_overrides
 from tedhr_fmu.orchestrator.scenarios import load_scenario
 from tedhr_fmu.controllers import fc
@@ -61,7 +62,7 @@ def test_reset_reuses_the_slave_and_leaves_a_fresh_instance(monkeypatch):
     is a new one's: the serialised FMU state equals that of a fresh instantiation, bit for bit, after a
     flight with other parameters and inputs."""
     import pythonfmu
-    from tedhr_fmu.orchestrator.master import Fmu
+    from tedhr_fmu.orchestrator.host.fmu import Fmu
     path = ensure_fmus(None) / "TedhrWind.fmu"
     fresh = Fmu(path, "fresh")
     used = Fmu(path, "used")
@@ -90,7 +91,7 @@ def test_a_restored_state_gives_back_vector_parameters():
     """Before: fmi2SetFMUstate put a vector parameter's values into a new list, while fmi2GetReal of
     its components kept reading the old one (the value table's reference), so p_start[3] read 5.0
     after restoring a state taken with 0.0."""
-    from tedhr_fmu.orchestrator.master import Fmu
+    from tedhr_fmu.orchestrator.host.fmu import Fmu
     f = Fmu(ensure_fmus(None) / "TedhrPlant.fmu", "restore")
     try:
         vr = f.vars["p_start[3]"].valueReference

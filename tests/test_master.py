@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tedhr_fmu.orchestrator.master import FmuSystem
+from tedhr_fmu.orchestrator.host.system import FmuSystem
 from tedhr_fmu.orchestrator.run import apply_overrides, fly
 from tedhr_fmu.orchestrator.scenarios import load_scenario
 from tedhr_fmu.params import KpiParams, VehicleParams
@@ -109,7 +109,7 @@ def test_a_failing_fmu_call_in_a_compiled_flight_is_named():
     """A control stage with a NaN input to the sensors FMU from its second instant on: fmi2SetReal
     returns fmi2Error, the compiled flight stops there and raises the driver's error, word for word;
     the system flies the next flight normally."""
-    from tedhr_fmu.orchestrator.program import ControlStages, exchange, kernel
+    from tedhr_fmu.orchestrator.host.program import ControlStages, exchange, kernel
     sc = apply_overrides(load_scenario("A"), seed=1, duration=2.0)
     system = FmuSystem("hc")
     try:
@@ -177,7 +177,7 @@ def test_tampered_fmus_are_refused_with_a_message(tmp_path):
     import sys
     import zipfile
 
-    from tedhr_fmu.orchestrator.master import FmuMissing, ensure_fmus
+    from tedhr_fmu.orchestrator.host.builds import FmuMissing, ensure_fmus
     good = ensure_fmus(None)
     plant = good / "TedhrPlant.fmu"
     with zipfile.ZipFile(plant) as z:

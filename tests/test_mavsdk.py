@@ -29,7 +29,7 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa:
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import free_port  # noqa: E402
 
-from tedhr_fmu.mavlink_bridge.frames import Home  # noqa: E402
+from tedhr_fmu.orchestrator.host.frames import Home  # noqa: E402
 
 pytestmark = pytest.mark.timeout(300)
 SPEED = 8.0

@@ -118,13 +118,13 @@ def test_installed_wheel_entry_points_and_imports(venv, tmp_path):
     script = textwrap.dedent(f"""
         import importlib.util, json
         from pathlib import Path
-        import tedhr_fmu, tedhr_fmu.fmus, tedhr_fmu.orchestrator.master
+        import tedhr_fmu, tedhr_fmu.fmus, tedhr_fmu.orchestrator.host.system
         from tedhr_fmu.fmus import native, ssp, stamp
-        from tedhr_fmu.orchestrator import program
+        from tedhr_fmu.orchestrator.host import program
         from tedhr_fmu.orchestrator.scenarios import load_scenario
         from tedhr_fmu.profiles import load_profile
         print(json.dumps({{
-            "files": [m.__file__ for m in (tedhr_fmu, tedhr_fmu.fmus, tedhr_fmu.orchestrator.master)],
+            "files": [m.__file__ for m in (tedhr_fmu, tedhr_fmu.fmus, tedhr_fmu.orchestrator.host.system)],
             "old": [n for n in {list(OLD_TOP_LEVEL)!r} if importlib.util.find_spec(n) is not None],
             "scenario_A": load_scenario("A").name,
             "profile": load_profile("paper").name,
@@ -162,7 +162,7 @@ def test_fmu_built_from_the_checkout_runs_under_the_wheel(venv, tmp_path):
     script = textwrap.dedent(f"""
         import json, os, sys
         from pathlib import Path
-        from tedhr_fmu.orchestrator.master import fmu_problem
+        from tedhr_fmu.orchestrator.host.builds import fmu_problem
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import FMU2Slave
         path = {str(fmu)!r}

@@ -232,7 +232,7 @@ def test_build_fmus_with_a_profile_sets_the_start_values(profile_file, tmp_path)
 
 def test_export_ssp_binds_the_profile(profile_file, tmp_path):
     from tedhr_fmu.fmus import ssp
-    from tedhr_fmu.orchestrator.master import ensure_fmus
+    from tedhr_fmu.orchestrator.host.builds import ensure_fmus
     out = tmp_path / "loop.ssp"
     r = tedhr("export-ssp", "--controller", "fc", "--fmus", str(ensure_fmus(None)), "--profile", str(profile_file),
               "--param", "controller.q_p=50", "--out", str(out))

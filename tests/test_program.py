@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tedhr_fmu.orchestrator import program
-from tedhr_fmu.orchestrator.master import Fmu, FmuSystem, ensure_fmus
+from tedhr_fmu.orchestrator.host import program
+from tedhr_fmu.orchestrator.host.fmu import Fmu
+from tedhr_fmu.orchestrator.host.system import FmuSystem
+from tedhr_fmu.orchestrator.host.builds import ensure_fmus
 from tedhr_fmu.orchestrator.run import apply_overrides
 from tedhr_fmu.orchestrator.scenarios import load_scenario
 from tedhr_fmu.dynamics import Plant
@@ -199,9 +201,9 @@ def test_folders_of_killed_processes_are_swept(tmp_path, monkeypatch):
     import os
     import subprocess
 
-    from tedhr_fmu.orchestrator import master
+    from tedhr_fmu.orchestrator.host import unzip
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
-    monkeypatch.setattr(master, "_swept", False)
+    monkeypatch.setattr(unzip, "_swept", False)
     gone = subprocess.Popen(["true"])
     gone.wait()  # a pid that no longer runs
     dead = tmp_path / f"tedhr-fmu-{gone.pid}-abc"
@@ -209,6 +211,6 @@ def test_folders_of_killed_processes_are_swept(tmp_path, monkeypatch):
     other = tmp_path / "tedhr-fmu-notapid"
     for d in (dead, live, other):
         (d / "resources").mkdir(parents=True)
-    new = Path(master._unzip_dir())
+    new = Path(unzip.unzip_dir())
     assert not dead.exists() and live.exists() and other.exists()
     assert new.parent == tmp_path and new.name.startswith(f"tedhr-fmu-{os.getpid()}-")

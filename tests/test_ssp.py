@@ -186,7 +186,7 @@ def _without(doc: bytes, connector: str) -> bytes:
 
 
 def test_master_wiring_comes_from_the_ssp(packages, built, tmp_path):
-    from tedhr_fmu.orchestrator.master import FmuSystem
+    from tedhr_fmu.orchestrator.host.system import FmuSystem
     doc = ssp.read_ssd(packages["hc"])
     wiring = ssp.Wiring.of(doc)
     assert wiring.inputs("sensors", ["q_m[1]", "euler_m[3]"], "controller") == ["q[1]", "euler[3]"]
@@ -206,7 +206,7 @@ def test_master_wiring_comes_from_the_ssp(packages, built, tmp_path):
 
 
 def test_master_flies_bit_identically_from_the_exported_package(packages, built):
-    from tedhr_fmu.orchestrator.master import fly_fmus
+    from tedhr_fmu.orchestrator.host.cache import fly_fmus
     from tedhr_fmu.orchestrator.run import apply_overrides, fly
     from tedhr_fmu.orchestrator.scenarios import load_scenario
     sc = apply_overrides(load_scenario("B"), seed=3, duration=4.0)
@@ -444,7 +444,7 @@ def test_rewritten_fmus_are_those_a_build_with_the_values_makes(windy, legacy, b
     from fmpy import extract
 
     from tedhr_fmu.fmus.build import build_all
-    from tedhr_fmu.orchestrator.master import fmu_problem
+    from tedhr_fmu.orchestrator.host.builds import fmu_problem
     from tedhr_fmu.profiles import load_profile
     fresh = tmp_path / "fresh"
     build_all(fresh, ["TedhrWind", "TedhrPlant", "TedhrHC"], profile=load_profile("legacy-design"),

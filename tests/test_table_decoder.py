@@ -19,8 +19,9 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
-from tedhr_fmu.mavlink_bridge.link import decode_datagram, frames_of, safe_check_signature  # noqa: E402
-from tedhr_fmu.mavlink_bridge.table_decoder import TableDecoder  # noqa: E402
+from tedhr_fmu.mavlink_bridge.link import safe_check_signature  # noqa: E402
+from tedhr_fmu.orchestrator.host.wire import decode_datagram, frames_of  # noqa: E402
+from tedhr_fmu.orchestrator.host.table_decoder import TableDecoder  # noqa: E402
 
 M = mavutil.mavlink
 _INT = {"int8_t": (-2 ** 7, 2 ** 7 - 1), "uint8_t": (0, 2 ** 8 - 1), "int16_t": (-2 ** 15, 2 ** 15 - 1),

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from tedhr_fmu.orchestrator.master import ensure_fmus
+from tedhr_fmu.orchestrator.host.builds import ensure_fmus
 from tedhr_fmu.orchestrator.run import apply_overrides, fly
 from tedhr_fmu.orchestrator.scenarios import load_scenario
 

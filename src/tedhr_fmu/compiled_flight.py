@@ -126,16 +126,4 @@ _NO_SENS_REF = (np.zeros((1, 1)), np.zeros(1, dtype=np.int64), False, np.zeros(1
                 np.zeros((1, 1)), np.zeros((1, 1)))
 
 
-def simulate_compiled(controller, reference, vehicle=None, wind=None, sensors=None, timing=None, kpi=None,
-                      x0=None, record: bool = True) -> FlightResult:
-    """``loop.simulate(..., compiled=True)``: a core FC, HC or HC+ controller in one compiled call."""
-    from .controllers.fc import FlatnessController
-    from .controllers.hc import HierarchicalController
-    from .loop import simulate
-    if not isinstance(controller, (FlatnessController, HierarchicalController)):
-        raise TypeError(f"simulate_compiled flies the core controllers (make_controller: fc, hc, hcplus), "
-                        f"not {type(controller).__name__}; use loop.simulate for other controllers")
-    return simulate(controller, reference, vehicle, wind, sensors, timing, kpi, x0, record, compiled=True)
-
-
-__all__ = ["fly_compiled", "fly_external", "simulate_compiled"]
+__all__ = ["fly_compiled", "fly_external"]

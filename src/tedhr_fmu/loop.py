@@ -192,8 +192,19 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
                kpi.diverge_distance, record, progress)
 
 
+def simulate_compiled(controller, reference, vehicle=None, wind=None, sensors=None, timing=None, kpi=None,
+                      x0=None, record: bool = True) -> FlightResult:
+    """``loop.simulate(..., compiled=True)``: a core FC, HC or HC+ controller in one compiled call."""
+    from .controllers.fc import FlatnessController
+    from .controllers.hc import HierarchicalController
+    if not isinstance(controller, (FlatnessController, HierarchicalController)):
+        raise TypeError(f"simulate_compiled flies the core controllers (make_controller: fc, hc, hcplus), "
+                        f"not {type(controller).__name__}; use loop.simulate for other controllers")
+    return simulate(controller, reference, vehicle, wind, sensors, timing, kpi, x0, record, compiled=True)
+
+
 SERIES_COLUMNS = {s.name: (s.unit, s.size) for s in SERIES}
 """Recorded columns (name -> (unit, size)), from :data:`tedhr_fmu.signals.SERIES`."""
 
-__all__ = ["simulate", "CorePlant", "CoreControl", "event_schedule", "FlightResult", "SERIES_COLUMNS",
+__all__ = ["simulate", "simulate_compiled", "CorePlant", "CoreControl", "event_schedule", "FlightResult", "SERIES_COLUMNS",
            "SAMPLE", "CONTROL"]

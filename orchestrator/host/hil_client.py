@@ -38,8 +38,8 @@ from tedhr_fmu.sensors import Measurement  # noqa: E402
 from tedhr_fmu.signals import REFERENCE  # noqa: E402
 
 from .frames import Home, enu_to_ned, flu_to_frd, quat_enu_to_ned  # noqa: E402
-from .link import LockstepWait, decode_datagram, parse_endpoint  # noqa: E402
-from .parameters import CONTROLLERS, PARAM_TYPE_INT32, SCENARIOS, decode_value, encode_value  # noqa: E402
+from .wire import (CONTROLLERS, PARAM_TYPE_INT32, SCENARIOS, LockstepWait, decode_datagram, decode_value,  # noqa: E402
+                   encode_value, parse_endpoint)
 from .table_decoder import TableDecoder  # noqa: E402
 
 M = mavutil.mavlink

@@ -105,16 +105,10 @@ from tedhr_fmu.fmus.slaves import {model}  # noqa: E402
 '''
 
 
-def _copy_package(src: Path, dst: Path) -> None:
-    for f in stamp.package_files(src):
-        target = dst / f.relative_to(src)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(f, target)
-
-
 def stage(workdir: Path, fmi_binary: str = "") -> dict:
-    """Copy the packages into ``workdir`` (as below an import root) and write the manifest; returns it."""
-    roots = {name: Path(importlib.import_module(name).__file__).resolve().parent for name in stamp.PACKAGES}
+    """Copy the code the FMUs carry (:func:`tedhr_fmu.fmus.stamp.carried`: what the slaves import) into
+    ``workdir`` (as below an import root) and write the manifest; returns it."""
+    roots = stamp.installed_roots()
     manifest = {
         "generated_by": "tedhr build-fmus",
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -123,10 +117,16 @@ def stage(workdir: Path, fmi_binary: str = "") -> dict:
         "optional": list(OPTIONAL),
         "packages": {},
     }
-    for name, root in roots.items():
-        _copy_package(root, stamp.package_dir(workdir, name))
-        manifest["packages"][name] = {"version": tedhr_fmu.__version__,
-                                      "hash": stamp.package_hash(stamp.package_dir(workdir, name))}
+    for name, files in stamp.carried(roots).items():
+        for f in files:
+            target = stamp.package_dir(workdir, name) / f.relative_to(roots[name])
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(f, target)
+    hashes = stamp.package_hashes(stamp.roots_below(workdir))
+    if hashes != stamp.package_hashes(roots):  # the staged copy is the code that was followed
+        raise RuntimeError("the staged FMU code differs from the installed one; build again")
+    for name in roots:
+        manifest["packages"][name] = {"version": tedhr_fmu.__version__, "hash": hashes[name]}
     (workdir / stamp.MANIFEST).write_text(json.dumps(manifest, indent=2))
     return manifest
 

@@ -368,9 +368,9 @@ def carrying_bindings(fmu: str | Path, component: str, values: dict[str, Any], d
         root = ET.fromstring(members["modelDescription.xml"][1])
     except (OSError, KeyError, ValueError, zipfile.BadZipFile, ET.ParseError) as e:
         raise SspError(f"cannot read {fmu} to give it the bindings {names} as start values: {e!r}") from None
+    here = stamp.package_hashes(stamp.installed_roots())
     for name in stamp.PACKAGES:
-        here = stamp.package_hash(Path(importlib.import_module(name).__file__).parent)
-        if manifest.get("packages", {}).get(name, {}).get("hash") != here:
+        if manifest.get("packages", {}).get(name, {}).get("hash") != here[name]:
             raise SspError(f"{fmu} carries other {name} code than this installation, so its start values cannot be "
                            f"set to the bindings {names}: rebuild the FMUs (`tedhr build-fmus --out {fmu.parent}`) "
                            "or export without --fmus")

@@ -1,16 +1,18 @@
-"""Content stamp of the Python packages an FMU carries (stdlib only).
+"""Content stamp of the Python code an FMU carries (stdlib only).
 
 All pythonfmu FMUs loaded into one process share one ``sys.modules``: the first copy of
 ``tedhr_fmu`` (or of this ``tedhr_fmu.fmus`` package) that gets imported serves every FMU. The
 build writes :data:`MANIFEST` into each FMU's resources with the version and the hash of the
-copies it carries; at load time the slave script recomputes the hash of the copies that
-are actually imported and refuses to run on a mismatch (see ``fmus/build.py``).
+code it carries; at load time the slave script recomputes the hash of the code that is actually
+imported and refuses to run on a mismatch (see ``fmus/build.py``).
 
-An FMU carries the :data:`PACKAGES` in the namespace layout the imports need
-(``resources/tedhr_fmu/`` with ``resources/tedhr_fmu/fmus/`` inside it). The hash of a package
-covers exactly the files that define it: that of ``tedhr_fmu`` (the core) leaves out the
-:data:`SUBPACKAGES`, which an installed wheel places inside its folder and an editable install
-leaves in the repository's own folders, so that an FMU, a wheel and a checkout agree.
+An FMU carries the code its slaves import and nothing else: :func:`carried` follows every import
+(function-level ones included) from :data:`ENTRY` through the :data:`PACKAGES`, with their
+``__init__`` files, this module (the slave script loads it by path) and the FMI binary's C source.
+So editing what no FMU imports (``fmus/ssp.py``, ``fmus/build.py``, the orchestrator, the bridge,
+``tedhr_fmu/sweepspec.py``) leaves every built FMU up to date. The packages sit in the namespace
+layout the imports need (``resources/tedhr_fmu/`` with ``resources/tedhr_fmu/fmus/`` inside it);
+a file belongs to the longest package that holds it, so an FMU, a wheel and a checkout agree.
 
 This module is loaded by file path from the FMU's resources, so it must not import
 anything outside the standard library.
@@ -18,6 +20,7 @@ anything outside the standard library.
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import os
@@ -26,11 +29,11 @@ from pathlib import Path
 MANIFEST = "tedhr_manifest.json"
 PACKAGES = ("tedhr_fmu", "tedhr_fmu.fmus")
 """The packages an FMU carries, by import name; each at :func:`package_dir` of the resources folder."""
-SUBPACKAGES = ("fmus", "orchestrator", "mavlink_bridge")
-"""The subpackages of the ``tedhr_fmu`` namespace installed from folders of their own (pyproject's
-package-dir): never part of the hash of the folder they may sit in."""
-_EXCLUDE_DIRS = {"__pycache__", "build"}
-_cache: dict[str, str] = {}
+ENTRY = "tedhr_fmu.fmus.slaves"
+"""The module every FMU's entry script imports (its slave classes)."""
+ALWAYS = {"tedhr_fmu.fmus": ("stamp.py", "native/tedhr_fmi2.c")}
+"""Files an FMU carries besides the imports: this module (loaded by path) and the FMI binary's source."""
+_cache: dict[tuple, dict[str, list[Path]]] = {}
 
 
 def package_dir(root: str | os.PathLike, name: str) -> Path:
@@ -38,31 +41,86 @@ def package_dir(root: str | os.PathLike, name: str) -> Path:
     return Path(root, *name.split("."))
 
 
-def package_files(root: str | os.PathLike) -> list[Path]:
-    """The ``*.py`` (and ``*.c``: the FMI binary's source) files of a package directory, sorted,
-    without caches, build output and the :data:`SUBPACKAGES` folders directly below it (packages
-    of their own, wherever an installation puts them)."""
-    root = Path(root)
-    out = []
-    for dirpath, dirnames, filenames in os.walk(root):
-        top = Path(dirpath) == root
-        dirnames[:] = sorted(d for d in dirnames if d not in _EXCLUDE_DIRS and not (top and d in SUBPACKAGES))
-        for name in sorted(filenames):
-            if name.endswith((".py", ".c")):
-                out.append(Path(dirpath) / name)
+def roots_below(root: str | os.PathLike) -> dict[str, Path]:
+    """The :data:`PACKAGES` below one import root (an FMU's resources, a stable copy, a staging folder)."""
+    return {name: package_dir(root, name) for name in PACKAGES}
+
+
+def installed_roots() -> dict[str, Path]:
+    """The folders of the :data:`PACKAGES` this process imports."""
+    import importlib
+    return {name: Path(importlib.import_module(name).__file__).resolve().parent for name in PACKAGES}
+
+
+def _module_file(roots: dict[str, Path], name: str) -> tuple[str, Path] | None:
+    """(package, file) of module ``name`` under the longest of ``roots`` that holds it; None outside them."""
+    for pkg in sorted(roots, key=len, reverse=True):
+        if name == pkg or name.startswith(pkg + "."):
+            base = Path(roots[pkg], *name[len(pkg) + 1:].split(".")) if name != pkg else Path(roots[pkg])
+            for f in (base.with_suffix(".py"), base / "__init__.py"):
+                if name != pkg or f.name == "__init__.py":
+                    if f.is_file():
+                        return pkg, f
+            return None
+    return None
+
+
+def _imports(name: str, path: Path) -> set[str]:
+    """Every module name ``path`` (module ``name``) may import, function-level imports included: for
+    ``from M import a`` both ``M`` and ``M.a`` (``a`` may be a submodule)."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[:len(parts) - node.level + 1])
+                mod = f"{base}.{node.module}" if node.module else base
+            else:
+                mod = node.module or ""
+            out.add(mod)
+            out.update(f"{mod}.{a.name}" for a in node.names)
+    # importing a.b.c runs a/__init__.py and a/b/__init__.py first
+    return out | {".".join(m.split(".")[:i]) for m in out for i in range(1, m.count(".") + 1)}
+
+
+def carried(roots: dict[str, Path]) -> dict[str, list[Path]]:
+    """The files an FMU carries, by package: the import closure of :data:`ENTRY` within ``roots``
+    and :data:`ALWAYS`, sorted (cached per set of roots)."""
+    key = tuple(sorted((k, str(Path(v).resolve())) for k, v in roots.items()))
+    if key in _cache:
+        return _cache[key]
+    found: dict[str, set[Path]] = {name: set() for name in roots}
+    todo, seen = [ENTRY], set()
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        where = _module_file(roots, name)
+        if where is None:
+            continue  # the standard library, numpy, pythonfmu, ...: not carried
+        pkg, path = where
+        found[pkg].add(path)
+        todo.extend(_imports(name, path) - seen)
+    for pkg, files in ALWAYS.items():
+        found[pkg].update(Path(roots[pkg], f) for f in files if Path(roots[pkg], f).is_file())
+    _cache[key] = out = {pkg: sorted(files) for pkg, files in found.items()}
     return out
 
 
-def package_hash(root: str | os.PathLike) -> str:
-    """SHA-256 over the relative paths and contents of :func:`package_files` (cached per path)."""
-    key = str(Path(root).resolve())
-    if key not in _cache:
+def package_hashes(roots: dict[str, Path]) -> dict[str, str]:
+    """SHA-256 per package over the relative paths and contents of the files it carries (:func:`carried`)."""
+    out = {}
+    for pkg, files in carried(roots).items():
         h = hashlib.sha256()
-        for f in package_files(root):
-            h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        for f in files:
+            h.update(f.relative_to(roots[pkg]).as_posix().encode() + b"\0")
             h.update(f.read_bytes().replace(b"\r\n", b"\n") + b"\0")
-        _cache[key] = h.hexdigest()
-    return _cache[key]
+        out[pkg] = h.hexdigest()
+    return out
 
 
 def read_manifest(resources: str | os.PathLike) -> dict:
@@ -81,7 +139,7 @@ def check_loaded(manifest: dict) -> str | None:
             problems.append(f"cannot import {name}: {e!r}")
             continue
         version = getattr(mod, "__version__", None) if name == "tedhr_fmu" else want.get("version")
-        got = package_hash(Path(mod.__file__).parent)
+        got = package_hashes(installed_roots())[name]
         if version != want.get("version") or got != want["hash"]:
             problems.append(f"{name}: this FMU carries version {want.get('version')} (hash {want['hash'][:12]}), "
                             f"but the process already imported version {version} (hash {got[:12]}) "
@@ -131,19 +189,19 @@ def stable_copy(resources: str | os.PathLike, manifest: dict) -> Path | None:
             import tempfile
             tmp = Path(tempfile.mkdtemp(prefix=".part-", dir=root))
             try:
-                for name in PACKAGES:
-                    src = package_dir(resources, name)
-                    for f in package_files(src):
-                        target = package_dir(tmp, name) / f.relative_to(src)
+                src = roots_below(resources)
+                for name, files in carried(src).items():
+                    for f in files:
+                        target = package_dir(tmp, name) / f.relative_to(src[name])
                         target.parent.mkdir(parents=True, exist_ok=True)
                         shutil.copyfile(f, target)
                 os.rename(tmp, dest)  # atomic; fails if another process was first, which is as good
             except OSError:
                 shutil.rmtree(tmp, ignore_errors=True)
-        for name in PACKAGES:
-            _cache.pop(str(package_dir(dest, name).resolve()), None)
-            if package_hash(package_dir(dest, name)) != manifest["packages"][name]["hash"]:
-                return None
+        _cache.clear()  # the copy may have been written just now
+        got = package_hashes(roots_below(dest))
+        if any(got[name] != manifest["packages"][name]["hash"] for name in PACKAGES):
+            return None
         return dest
     except OSError:
         return None

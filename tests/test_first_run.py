@@ -35,9 +35,8 @@ def tedhr(fmu_dir: Path, *args: str) -> subprocess.CompletedProcess:
 
 def code_hashes() -> tuple[str, ...]:
     """The content hashes the FMUs are checked against, computed afresh (no per-process cache)."""
-    import importlib
     stamp._cache.clear()
-    return tuple(stamp.package_hash(Path(importlib.import_module(n).__file__).parent) for n in stamp.PACKAGES)
+    return tuple(stamp.package_hashes(stamp.installed_roots()).values())
 
 
 def unchanged_since(before: tuple[str, ...]) -> None:

@@ -130,8 +130,7 @@ def test_installed_wheel_entry_points_and_imports(venv, tmp_path):
             "profile": load_profile("paper").name,
             "c_sources": [native.SOURCE.is_file(), (Path(program.__file__).parent / "fmi2_program.c").is_file()],
             "schema": (Path(ssp.__file__).parent / "ssp_schema" / "SystemStructureDescription.xsd").is_file(),
-            "hashes": {{n: stamp.package_hash(Path(importlib.import_module(n).__file__).parent)
-                        for n in stamp.PACKAGES}},
+            "hashes": stamp.package_hashes(stamp.installed_roots()),
         }}))
     """)
     r = _run(venv, [python, "-c", script], tmp_path)
@@ -143,8 +142,7 @@ def test_installed_wheel_entry_points_and_imports(venv, tmp_path):
     assert got["old"] == []
     assert got["scenario_A"] == "A" and got["profile"] == "paper" and got["c_sources"] == [True, True] and got["schema"]
     from tedhr_fmu.fmus import stamp
-    assert got["hashes"] == {"tedhr_fmu": stamp.package_hash(ROOT / "src" / "tedhr_fmu"),
-                             "tedhr_fmu.fmus": stamp.package_hash(ROOT / "fmus")}
+    assert got["hashes"] == stamp.package_hashes({"tedhr_fmu": ROOT / "src" / "tedhr_fmu", "tedhr_fmu.fmus": ROOT / "fmus"})
 
 
 def test_fmu_built_from_the_checkout_runs_under_the_wheel(venv, tmp_path):

@@ -57,10 +57,8 @@ def fmu_problem(fmu: Path) -> str | None:
     valueReferences, causality, variability, type) are those the slave class declares (a
     description with swapped valueReferences would otherwise run, wrongly), and a binary for
     this platform."""
-    from tedhr_fmu import fmus
-    import tedhr_fmu
     from tedhr_fmu.fmus import native
-    from tedhr_fmu.fmus.stamp import MANIFEST, package_hash
+    from tedhr_fmu.fmus.stamp import MANIFEST, installed_roots, package_hashes
     from xml.etree import ElementTree as ET
     model = fmu.stem
     try:
@@ -78,9 +76,10 @@ def fmu_problem(fmu: Path) -> str | None:
         return f"{fmu.name} lacks {e.args[0]}" if e.args else f"{fmu.name} is incomplete"
     except (OSError, zipfile.BadZipFile, ValueError) as e:
         return f"{fmu.name} is not a readable FMU ({e})"
-    for m in (tedhr_fmu, fmus):
-        if manifest.get("packages", {}).get(m.__name__, {}).get("hash") != package_hash(Path(m.__file__).parent):
-            return f"{fmu.name} carries other {m.__name__} code than this installation (out of date)"
+    here = package_hashes(installed_roots())
+    for name, h in here.items():
+        if manifest.get("packages", {}).get(name, {}).get("hash") != h:
+            return f"{fmu.name} carries other {name} code than this installation (out of date)"
     cs = md.find("CoSimulation")
     ident = cs.get("modelIdentifier") if cs is not None else None
     if ident != model:

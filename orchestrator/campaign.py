@@ -30,7 +30,7 @@ from tedhr_fmu.profiles import Profile, ProfileError, load_profile
 from tedhr_fmu.scenarios import Scenario
 
 from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
-from .progress import Progress
+from .host.progress import Progress
 from .results import atomic_write, sweep_temporaries, write_json
 from .options import add_profile_argument, apply_overrides
 from .run import BACKENDS, _scenario_dict, feasibility_warnings, fly

@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    from tedhr_fmu.orchestrator.progress import quiet_notices
+    from tedhr_fmu.orchestrator.host.progress import quiet_notices
     for name, module, entry, _, _ in commands():
         if args.command == name:
             # --quiet (and --json, which implies no progress) also silences notices written below

@@ -30,7 +30,7 @@ from tedhr_fmu.profiles import Profile, ProfileError, load_profile
 from tedhr_fmu.scenarios import Scenario
 
 from .configs import DEFAULT_RUN, PAPER_TABLE, Config, parse_config
-from .progress import Progress
+from .host.progress import Progress
 from .results import check_results_folder, file_name, kpi_table, staged_folder, write_json, write_series_csv
 from .options import add_profile_argument, apply_overrides, override_sources
 from .scenarios import ScenarioError, builtin_names, load_scenario, scenario_sources

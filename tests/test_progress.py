@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tedhr_fmu.orchestrator.campaign import run_campaign
 from tedhr_fmu.orchestrator.configs import parse_config
-from tedhr_fmu.orchestrator.progress import Progress
+from tedhr_fmu.orchestrator.host.progress import Progress
 
 BIN = Path(sys.executable).parent / "tedhr"
 

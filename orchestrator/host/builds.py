@@ -126,7 +126,7 @@ def _rebuild(d: Path) -> None:
     folder and atomic renames, so that concurrent processes (Dask workers on one machine) neither race
     nor see half a file.
 
-    A build says so on stderr (unless :func:`~tedhr_fmu.orchestrator.progress.notices_quiet`): why
+    A build says so on stderr (unless :func:`~tedhr_fmu.orchestrator.host.progress.notices_quiet`): why
     (first use, the code changed, ...), one line per FMU as it is built with the seconds it took, and
     the total; nothing when another process built them meanwhile."""
     import fcntl
@@ -136,7 +136,7 @@ def _rebuild(d: Path) -> None:
 
     from tedhr_fmu.fmus.build import build_all
 
-    from tedhr_fmu.orchestrator.progress import Progress, notices_quiet
+    from .progress import Progress, notices_quiet
     d.mkdir(parents=True, exist_ok=True)
     note = Progress("FMUs", quiet=notices_quiet(), delay=0.0)
     with open(d / ".build.lock", "w") as lock:

@@ -41,8 +41,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import io
-import re
 import sys
 import tempfile
 import zipfile
@@ -53,20 +51,10 @@ from tedhr_fmu.signals import CONTROLLER_INPUTS, INPUT, MEASUREMENT, REFERENCE, 
 
 import tedhr_fmu
 
+from .ssp_bindings import carrying_bindings
+from .ssp_read import (NS, SCHEMA_DIR, SCHEMAS, SSD_NAME, Connection, SspError, Wiring, _q, read_components,  # noqa: F401
+                       read_connections, read_parameters, read_ssd, validate)
 from .units import UNITS
-
-HERE = Path(__file__).resolve().parent
-SCHEMA_DIR = HERE / "ssp_schema"
-SSD_NAME = "SystemStructure.ssd"
-
-NS = {
-    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
-    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
-    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
-    "tedhr": "urn:tedhr-fmu:ssp",
-}
-SCHEMAS = {"ssd": "SystemStructureDescription.xsd", "ssv": "SystemStructureParameterValues.xsd"}
 
 CONTROLLERS = ("fc", "hc", "hcplus")
 CONTROLLER_MODEL = {"fc": "TedhrFC", "hc": "TedhrHC", "hcplus": "TedhrHC"}
@@ -94,19 +82,6 @@ WIRING: tuple[tuple[str, str, str, str], ...] = (
 _DELAY_NOTE = ("feedback: the paper's 12 ms delay (TimingParams.delay, exact, not rounded to the control step) "
                "is not part of SSP 1.0; a plain SSP master connects it without delay, the tedhr orchestrator "
                "steps the plant at the delayed sampling instants")
-
-
-class SspError(ValueError):
-    """An SSP cannot be written or read; the message names the component, variable or file."""
-
-
-class Connection(NamedTuple):
-    """One scalar connection of the SSD."""
-
-    start_element: str
-    start_connector: str
-    end_element: str
-    end_connector: str
 
 
 class Variable(NamedTuple):
@@ -168,10 +143,6 @@ def _expand(controller: str, variables: dict[str, dict[str, Variable]]) -> list[
 
 
 # ---------------------------------------------------------------------- writing
-def _q(prefix: str, tag: str) -> str:
-    return f"{{{NS[prefix]}}}{tag}"
-
-
 def _sub(parent: ET.Element, prefix: str, tag: str, **attrs) -> ET.Element:
     return ET.SubElement(parent, _q(prefix, tag), {k: str(v) for k, v in attrs.items() if v is not None})
 
@@ -339,86 +310,6 @@ def profile_bindings(profile, controller: str) -> dict[str, dict[str, Any]]:
     return {"plant": vehicle, "controller": {**vehicle, **gains}}
 
 
-# ---------------------------------------------------------------------- bindings as start values
-def carrying_bindings(fmu: str | Path, component: str, values: dict[str, Any], dest: str | Path) -> Path:
-    """A copy at ``dest`` of the built FMU ``fmu`` whose variables ``values`` (``{variable name: value}``,
-    scalar names, values as a master that applies the SSD's bindings sets them) start at those values.
-
-    The copy's ``resources/tedhr_start_values.json`` gets them as per-variable start values (read by the
-    slave at instantiation, :data:`tedhr_fmu.fmus._base.START_VARIABLES`), and every ``start`` attribute
-    of its ``modelDescription.xml`` is written as the build writes it: from an instance of this
-    installation's slave class on that file (the outputs' starts follow the parameters, e.g. the wind
-    at t = 0), so the description and the binary agree, and the values are checked by the slave's own
-    checks (an out-of-range binding is an :class:`SspError` naming component and parameters). That needs
-    the FMU to carry this installation's code (else: rebuild). The copy has a GUID of its own (in the
-    description and the manifest), derived from the FMU's and the values."""
-    import importlib
-    import json
-    import uuid
-
-    from . import slaves, stamp
-    from ._base import START_VALUES_FILE, START_VARIABLES
-    fmu, dest = Path(fmu), Path(dest)
-    model = fmu.stem
-    names = ", ".join(f"{component}.{k}" for k in values)
-    try:
-        with zipfile.ZipFile(fmu) as z:
-            members = {i.filename: (i, z.read(i.filename)) for i in z.infolist()}
-        manifest = json.loads(members[f"resources/{stamp.MANIFEST}"][1])
-        root = ET.fromstring(members["modelDescription.xml"][1])
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile, ET.ParseError) as e:
-        raise SspError(f"cannot read {fmu} to give it the bindings {names} as start values: {e!r}") from None
-    here = stamp.package_hashes(stamp.installed_roots())
-    for name in stamp.PACKAGES:
-        if manifest.get("packages", {}).get(name, {}).get("hash") != here[name]:
-            raise SspError(f"{fmu} carries other {name} code than this installation, so its start values cannot be "
-                           f"set to the bindings {names}: rebuild the FMUs (`tedhr build-fmus --out {fmu.parent}`) "
-                           "or export without --fmus")
-    start = members.get(f"resources/{START_VALUES_FILE}")
-    given = json.loads(start[1]) if start else {}
-    given.setdefault(START_VARIABLES, {}).setdefault(model, {}).update(values)
-    text = json.dumps(given, indent=1, sort_keys=True)
-    with tempfile.TemporaryDirectory(prefix="tedhr_start_") as res:  # as the FMU's binary instantiates it
-        (Path(res) / START_VALUES_FILE).write_text(text)
-        try:
-            slave = getattr(slaves, model)(instance_name=component, resources=res)
-            want = slave.to_xml()
-        except Exception as e:  # noqa: BLE001 - the slave's checks of the values (FmuError, ParameterError, ...)
-            # the bindings the message names (the core's messages name the field), else all of them
-            named = [k for k in values if re.search(rf"\b{re.escape(k.split('[')[0])}\b", str(e))] or list(values)
-            shown = ", ".join(f"{component}.{k} = {values[k]!r}" for k in named[:8]) + (" ..." if len(named) > 8 else "")
-            raise SspError(f"component {component} ({model}): bad parameter binding {shown}: {e}") from None
-
-    def starts(node: ET.Element) -> list[tuple[tuple, ET.Element]]:
-        out = []
-        for sv in node.iter("ScalarVariable"):
-            typ = next(c for c in sv if c.tag in ("Real", "Integer", "Boolean", "String", "Enumeration"))
-            out.append(((sv.get("name"), sv.get("valueReference"), sv.get("causality"), typ.tag), typ))
-        return out
-    got, new = starts(root), starts(want)
-    if [k for k, _ in got] != [k for k, _ in new]:
-        raise SspError(f"{fmu}: its model description does not list the variables of its code; rebuild the FMUs")
-    for (_, typ), (_, ref) in zip(got, new):
-        if ref.get("start") is None:
-            typ.attrib.pop("start", None)
-        else:
-            typ.set("start", ref.get("start"))
-    guid = str(uuid.uuid5(uuid.UUID(root.get("guid")), text))
-    root.set("guid", guid)
-    manifest["guid"] = guid
-    ET.indent(root, space="  ")
-    replaced = {"modelDescription.xml": ET.tostring(root, encoding="UTF-8", xml_declaration=True),
-                f"resources/{stamp.MANIFEST}": json.dumps(manifest, indent=2).encode(),
-                f"resources/{START_VALUES_FILE}": text.encode()}
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, (info, data) in members.items():
-            z.writestr(info, replaced.pop(name, data))
-        for name, data in replaced.items():  # the start values file of an FMU built without one
-            z.writestr(name, data)
-    return dest
-
-
 def export_ssp(controller: str, out: str | Path | None = None, fmu_dir: str | Path | None = None,
                parameters: dict[str, dict[str, Any]] | None = None, check: bool | None = None,
                profile=None) -> Path:
@@ -478,85 +369,6 @@ def export_ssp(controller: str, out: str | Path | None = None, fmu_dir: str | Pa
 
 
 # ---------------------------------------------------------------------- reading
-def read_ssd(source: str | Path | bytes) -> bytes:
-    """The SSD document of an ``.ssp`` package, an ``.ssd`` file, or SSD bytes."""
-    if isinstance(source, (bytes, bytearray)):
-        return bytes(source)
-    path = Path(source)
-    try:
-        if zipfile.is_zipfile(path):
-            with zipfile.ZipFile(path) as z:
-                return z.read(SSD_NAME)
-        return path.read_bytes()
-    except (OSError, KeyError) as e:
-        raise SspError(f"cannot read the SSD of {path}: {e}") from None
-
-
-def _system(source) -> ET.Element:
-    try:
-        root = ET.fromstring(read_ssd(source))
-    except ET.ParseError as e:
-        raise SspError(f"SSD is not well-formed XML: {e}") from None
-    system = root.find("ssd:System", NS)
-    if root.tag != _q("ssd", "SystemStructureDescription") or system is None:
-        raise SspError("not an SSP 1.0 SystemStructureDescription")
-    return system
-
-
-def read_connections(source: str | Path | bytes) -> list[Connection]:
-    """The connections of the SSD's top-level system, in document order."""
-    out = []
-    for c in _system(source).iterfind("ssd:Connections/ssd:Connection", NS):
-        try:
-            out.append(Connection(c.attrib["startElement"], c.attrib["startConnector"],
-                                  c.attrib["endElement"], c.attrib["endConnector"]))
-        except KeyError as e:
-            raise SspError(f"connection without {e.args[0]} (system-level connectors are not used here)") from None
-    return out
-
-
-def read_components(source: str | Path | bytes) -> dict[str, str]:
-    """``{component name: source URI}`` of the top-level system."""
-    return {c.get("name"): c.get("source") for c in _system(source).iterfind("ssd:Elements/ssd:Component", NS)}
-
-
-def read_parameters(source: str | Path | bytes) -> dict[str, dict[str, Any]]:
-    """The inline parameter bindings, ``{component: {scalar name: value}}`` typed by their ssv element."""
-    out: dict[str, dict[str, Any]] = {}
-    conv = {"Real": float, "Integer": int, "Boolean": lambda s: s.strip() in ("true", "1"), "String": str}
-    for comp in _system(source).iterfind("ssd:Elements/ssd:Component", NS):
-        path = "ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet/ssv:Parameters/ssv:Parameter"
-        for p in comp.iterfind(path, NS):
-            for kind, f in conv.items():
-                v = p.find(f"ssv:{kind}", NS)
-                if v is not None:
-                    out.setdefault(comp.get("name"), {})[p.get("name")] = f(v.get("value"))
-    return out
-
-
-# ---------------------------------------------------------------------- validation
-def validate(source: str | Path | bytes) -> list[str]:
-    """Problems of the SSD against the official SSP 1.0 XML schemas (empty when valid); needs lxml.
-
-    The SystemStructureDescription schema validates inline parameter sets laxly; the
-    ParameterValues schema is loaded alongside, so ``ssv:ParameterSet`` content is validated too.
-    """
-    from lxml import etree
-    driver = ("<xs:schema xmlns:xs='http://www.w3.org/2001/XMLSchema'>"
-              + "".join(f"<xs:import namespace='{NS[p]}' schemaLocation='{f}'/>" for p, f in SCHEMAS.items())
-              + "</xs:schema>")
-    schema = etree.XMLSchema(etree.parse(io.BytesIO(driver.encode()), base_url=(SCHEMA_DIR / "driver.xsd").as_uri()))
-    try:
-        doc = etree.fromstring(read_ssd(source))
-    except etree.XMLSyntaxError as e:
-        return [f"not well-formed: {e}"]
-    if doc.tag != _q("ssd", "SystemStructureDescription"):
-        return [f"root element is {doc.tag}, not ssd:SystemStructureDescription"]
-    if schema.validate(doc):
-        return []
-    return [f"line {e.line}: {e.message}" for e in schema.error_log]
-
-
 # ---------------------------------------------------------------------- command line
 def _parse_param(text: str) -> tuple[str, str, Any]:
     try:
@@ -598,48 +410,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- the orchestrator's view
-class Wiring:
-    """The connections of an SSD as a master uses them: which input each output it reads feeds.
-
-    :meth:`inputs` maps outputs of one component, in the master's order, to the inputs of
-    another that the SSD connects them to; :meth:`check_complete` then fails if the master
-    left a connection of the SSD unrealised.
-    """
-
-    def __init__(self, connections: list[Connection]) -> None:
-        self.connections = list(connections)
-        self._by_start: dict[tuple[str, str, str], Connection] = {}
-        for c in self.connections:
-            key = (c.start_element, c.start_connector, c.end_element)
-            if key in self._by_start:
-                raise SspError(f"{c.start_element}.{c.start_connector} feeds two inputs of {c.end_element}: "
-                               f"{self._by_start[key].end_connector} and {c.end_connector}")
-            self._by_start[key] = c
-        self._unused = set(self.connections)
-
-    @classmethod
-    def of(cls, source: str | Path | bytes) -> "Wiring":
-        return cls(read_connections(source))
-
-    def inputs(self, start: str, outputs: list[str], end: str) -> list[str]:
-        """The inputs of ``end`` that the outputs ``outputs`` of ``start`` feed, in that order."""
-        out = []
-        for o in outputs:
-            c = self._by_start.get((start, o, end))
-            if c is None:
-                raise SspError(f"the SSP does not connect {start}.{o} to any input of {end}")
-            out.append(c.end_connector)
-            self._unused.discard(c)
-        return out
-
-    def check_complete(self) -> None:
-        if self._unused:
-            missing = sorted(f"{c.start_element}.{c.start_connector} -> {c.end_element}.{c.end_connector}"
-                             for c in self._unused)
-            raise SspError(f"the master does not realise {len(missing)} connection(s) of the SSP: "
-                           + ", ".join(missing[:8]) + (" ..." if len(missing) > 8 else ""))
-
-
 def check_system(source: str | Path | bytes, controller: str) -> None:
     """Fail unless the SSD's components are the models of ``controller``'s loop with its bindings."""
     comps = read_components(source)

@@ -43,7 +43,7 @@ from pythonfmu.builder import FmuBuilder
 import tedhr_fmu
 
 from . import native, stamp
-from ._base import START_VALUES_FILE, START_VARIABLES
+from .start_values import START_VALUES_FILE, START_VARIABLES
 from .units import UNITS, unit_of
 
 HERE = Path(__file__).resolve().parent

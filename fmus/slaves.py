@@ -45,7 +45,9 @@ from tedhr_fmu.signals import CONTROLLER_INPUTS, INPUT, MEASUREMENT, PLANT_OUTPU
 
 from pythonfmu.enums import Fmi2Status
 
-from ._base import FmuError, TedhrSlave, field_defaults
+from ._base import TedhrSlave
+from .errors import FmuError
+from .start_values import field_defaults
 
 Q_IDENTITY = (1.0, 0.0, 0.0, 0.0)
 SCENARIOS = ("steps", "ramps", "level")

@@ -17,7 +17,7 @@ def carrying_bindings(fmu: str | Path, component: str, values: dict[str, Any], d
     scalar names, values as a master that applies the SSD's bindings sets them) start at those values.
 
     The copy's ``resources/tedhr_start_values.json`` gets them as per-variable start values (read by the
-    slave at instantiation, :data:`tedhr_fmu.fmus._base.START_VARIABLES`), and every ``start`` attribute
+    slave at instantiation, :data:`tedhr_fmu.fmus.start_values.START_VARIABLES`), and every ``start`` attribute
     of its ``modelDescription.xml`` is written as the build writes it: from an instance of this
     installation's slave class on that file (the outputs' starts follow the parameters, e.g. the wind
     at t = 0), so the description and the binary agree, and the values are checked by the slave's own
@@ -28,7 +28,7 @@ def carrying_bindings(fmu: str | Path, component: str, values: dict[str, Any], d
     import uuid
 
     from . import slaves, stamp
-    from ._base import START_VALUES_FILE, START_VARIABLES
+    from .start_values import START_VALUES_FILE, START_VARIABLES
     fmu, dest = Path(fmu), Path(dest)
     model = fmu.stem
     names = ", ".join(f"{component}.{k}" for k in values)

@@ -14,7 +14,7 @@ import pytest
 from pythonfmu.fmi2slave import Fmi2Slave
 from pythonfmu.variables import Real
 
-from tedhr_fmu.fmus._base import FmuError
+from tedhr_fmu.fmus.errors import FmuError
 from tedhr_fmu.fmus.slaves import SLAVES, TedhrPlant
 
 

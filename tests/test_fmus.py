@@ -30,7 +30,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
                        fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2Error)
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from tedhr_fmu.fmus._base import FmuError  # noqa: E402
+from tedhr_fmu.fmus.errors import FmuError  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402
 from tedhr_fmu.geometry import hover_input  # noqa: E402
 from tedhr_fmu.params import SensorParams, VehicleParams  # noqa: E402

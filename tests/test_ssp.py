@@ -506,7 +506,8 @@ def test_slave_start_values_by_variable_name(tmp_path):
     carry): parameters and inputs, vector scalars one by one; a wrong type or an unknown name fails."""
     import json
 
-    from tedhr_fmu.fmus._base import START_VALUES_FILE, FmuError
+    from tedhr_fmu.fmus.errors import FmuError
+    from tedhr_fmu.fmus.start_values import START_VALUES_FILE
     from tedhr_fmu.fmus.slaves import TedhrPlant
 
     def plant(values):

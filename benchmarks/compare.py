@@ -61,10 +61,14 @@ from pathlib import Path
 ROOT = Path(sys.argv[1]).resolve()
 
 def _map_tree():
-    # the tree's own [tool.setuptools.package-dir] (tedhr_fmu.orchestrator = "orchestrator", ...): its
-    # sub-packages from its folders, not from the installed tree's editable finder, in this process and
-    # in the processes it starts with CHILD
+    # A tree whose tedhr_fmu/__init__.py adds the repository's folders to its __path__ (an importable
+    # checkout) finds its sub-packages itself. Older trees: their own [tool.setuptools.package-dir]
+    # (tedhr_fmu.orchestrator = "orchestrator", ...), so that the sub-packages come from their folders, not
+    # from the installed tree's editable finder, in this process and in the processes it starts with CHILD
     import importlib.abc, importlib.util, tomllib
+    init = ROOT / "src" / "tedhr_fmu" / "__init__.py"
+    if init.is_file() and "__path__.append" in init.read_text():
+        return
     try:
         dirs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
     except (OSError, ValueError, KeyError):

@@ -107,7 +107,11 @@ warnings.simplefilter("ignore")
 os.environ["MAVLINK20"] = "1"
 SECONDS = float(sys.argv[2])
 
-bridge_pkg, hil_client = imp("mavlink_bridge"), imp("mavlink_bridge.hil_client")
+bridge_pkg = imp("mavlink_bridge")
+try:  # the HIL client is in the FMI host layer since issue 25, in the bridge before
+    hil_client = imp("orchestrator.host.hil_client")
+except SystemExit:
+    hil_client = imp("mavlink_bridge.hil_client")
 from tedhr_fmu.controllers import make_controller
 from tedhr_fmu.loop import simulate
 from tedhr_fmu.params import TimingParams

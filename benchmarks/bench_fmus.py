@@ -2,7 +2,7 @@
 
 A round trip is fmi2SetReal(all inputs) + fmi2DoStep(h = 0.01 s) + fmi2GetReal(all outputs),
 timed through fmpy's FMU2Slave API (Python lists), through the bare ctypes functions with
-preallocated arrays, and as one stage of the master's C kernel (orchestrator/program.py: the
+preallocated arrays, and as one stage of the master's C kernel (orchestrator/host/program.py: the
 three calls made from C, as the master makes them).
 The physics share is the same core call timed alone in-process (Plant.advance,
 WindField.sample, Reference.sample, Sensors.measure, controller.step); the rest is the

@@ -63,7 +63,7 @@ def wheel(tmp_path_factory) -> Path:
 def test_wheel_carries_every_package_file(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     wanted = _data_files()
-    assert {"tedhr_fmu/orchestrator/fmi2_program.c", "tedhr_fmu/fmus/native/tedhr_fmi2.c",
+    assert {"tedhr_fmu/orchestrator/host/fmi2_program.c", "tedhr_fmu/fmus/native/tedhr_fmi2.c",
             "tedhr_fmu/orchestrator/scenarios/A.toml", "tedhr_fmu/controllers/hc.py",
             "tedhr_fmu/mavlink_bridge/examples/offboard.py", "tedhr_fmu/profiles/paper.toml",
             "tedhr_fmu/fmus/ssp_schema/SystemStructureDescription.xsd", "tedhr_fmu/mavlink_bridge/README.md",

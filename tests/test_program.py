@@ -1,4 +1,4 @@
-"""The master's stages (orchestrator/program.py): the C kernel and the Python runner against each
+"""The master's stages (orchestrator/host/program.py): the C kernel and the Python runner against each
 other and against the FMUs' own fmi2 calls, failures named, fallbacks, and the host left clean."""
 
 from __future__ import annotations

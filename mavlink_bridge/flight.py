@@ -1,9 +1,10 @@
 """Flight logic of the bridge: arming, PX4 modes, take-off, landing, offboard, missions, failsafe.
 
-Everything here is in the project's frames (ENU world, FLU body, SI, rad); the MAVLink side
-(:mod:`tedhr_fmu.mavlink_bridge.bridge`) converts before calling. The references the controllers fly
-come from :class:`tedhr_fmu.shaping.ShapedReference` (core): this module only decides
-which target to join and when.
+Everything here is in the project's frames (ENU world, FLU body, SI, rad); the MAVLink side (the
+bridge's services) converts before calling. The references the controllers fly come from
+:class:`tedhr_fmu.shaping.ShapedReference` (core): this module only decides which target to join
+and when. The PX4 mode numbers are :mod:`.modes`'s, the mission part of the class is
+:mod:`.flight_missions`'s (both re-exported here).
 
 Behaviour (PX4-like, with no RC):
 
@@ -33,7 +34,6 @@ Behaviour (PX4-like, with no RC):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -41,55 +41,20 @@ from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.shaping import ShapedReference, ShapingLimits, nearest_angle
 from tedhr_fmu.signals import X_P, X_Q, X_V
 
+from .flight_missions import MissionFlight, MissionItem  # noqa: F401 - MissionItem re-exported
+from .modes import (FORCE_DISARM_MAGIC, HOLD, IN_AIR, LANDED_UNDEFINED, LANDING, MAIN_ACRO,  # noqa: F401 - re-exported
+                    MAIN_ALTCTL, MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL, MAIN_STABILIZED, MODE_NAMES,
+                    ON_GROUND, SUB_LAND, SUB_LOITER, SUB_MISSION, SUB_READY, SUB_RTL, SUB_TAKEOFF, TAKING_OFF,
+                    custom_mode, decode_custom_mode, mode_name)
 from .parameters import ParamStore
-
-# PX4 custom modes (px4_custom_mode.h): main mode in byte 2, sub mode in byte 3.
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
-HOLD = (MAIN_AUTO, SUB_LOITER)
-MODE_NAMES = {(MAIN_MANUAL, 0): "MANUAL", (MAIN_ALTCTL, 0): "ALTCTL", (MAIN_POSCTL, 0): "POSCTL",
-              (MAIN_ACRO, 0): "ACRO", (MAIN_OFFBOARD, 0): "OFFBOARD", (MAIN_STABILIZED, 0): "STABILIZED",
-              (MAIN_AUTO, SUB_READY): "AUTO.READY", (MAIN_AUTO, SUB_TAKEOFF): "AUTO.TAKEOFF",
-              (MAIN_AUTO, SUB_LOITER): "AUTO.LOITER", (MAIN_AUTO, SUB_MISSION): "AUTO.MISSION",
-              (MAIN_AUTO, SUB_RTL): "AUTO.RTL", (MAIN_AUTO, SUB_LAND): "AUTO.LAND"}
-
-# MAV_LANDED_STATE
-LANDED_UNDEFINED, ON_GROUND, IN_AIR, TAKING_OFF, LANDING = 0, 1, 2, 3, 4
-FORCE_DISARM_MAGIC = 21196
-
-
-def custom_mode(main: int, sub: int = 0) -> int:
-    return ((main & 0xFF) << 16) | ((sub & 0xFF) << 24)
-
-
-def decode_custom_mode(cm: int) -> tuple[int, int]:
-    return (int(cm) >> 16) & 0xFF, (int(cm) >> 24) & 0xFF
-
-
-def mode_name(mode: tuple[int, int]) -> str:
-    return MODE_NAMES.get(mode, MODE_NAMES.get((mode[0], 0), f"{mode}"))
-
 
 FENCE_MARGIN = 0.5
 """[m] beyond GF_MAX_HOR_DIST / GF_MAX_VER_DIST before the vehicle counts as outside the fence
 (the shaped joins overshoot by millimetres)."""
 
 
-@dataclass
-class MissionItem:
-    """One mission step in ENU: kind 'waypoint' | 'takeoff' | 'land' | 'rtl' | 'loiter' | 'speed' | 'home'."""
-
-    kind: str
-    p: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # NaN: keep that component
-    yaw: float = math.nan        # ENU yaw [rad], NaN keep
-    hold: float = 0.0            # s at the waypoint
-    radius: float = 0.3          # acceptance radius [m]
-    speed: float = math.nan      # 'speed': the new bound [m/s] (NaN: back to the parameter)
-    vertical: bool = False       # 'speed': bounds climb/descent instead of horizontal speed
-
-
-class FlightLogic:
-    """The vehicle's behaviour; call :meth:`update` once per control step."""
+class FlightLogic(MissionFlight):
+    """The vehicle's behaviour; call :meth:`update` once per control step. Its missions: :class:`MissionFlight`."""
 
     def __init__(self, params: ParamStore, t: float = 0.0, x: np.ndarray | None = None) -> None:
         self.params = params
@@ -97,11 +62,8 @@ class FlightLogic:
         self.mode = HOLD
         self.ref = ShapedReference()
         self.messages: list[tuple[int, str]] = []   # (MAV_SEVERITY, text) for STATUSTEXT
-        self.reached: list[int] = []                # mission items reached (MISSION_ITEM_REACHED)
+        self._init_missions()                       # mission, mission_seq, mission_done, reached
         self.need_controller_reset = True
-        self.mission: list[MissionItem] = []
-        self.mission_seq = 0
-        self.mission_done = False
         self.fence_breached = False
         self.failsafe: str | None = None
         self._fs_land_at = math.inf
@@ -357,84 +319,6 @@ class FlightLogic:
             e[2] = nearest_angle(e[2], e_now[2])
             self.ref.attitude.set_target(t, e, np.zeros(3))
 
-    # ------------------------------------------------------------------ missions
-    def set_mission(self, items: list[MissionItem]) -> None:
-        self.mission = list(items)
-        self.mission_seq = 0
-        self.mission_done = False
-        if self.mode == (MAIN_AUTO, SUB_MISSION) and self.armed:
-            self.hold(t=self._phase_t)
-
-    def start_mission(self, t: float, seq: int = 0) -> tuple[bool, str]:
-        if not self.mission:
-            return False, "Mission denied: no mission uploaded"
-        if not self.armed:
-            return False, "Mission denied: disarmed (arm first)"
-        self.mission_seq = max(0, min(int(seq), len(self.mission) - 1))
-        self.mode = (MAIN_AUTO, SUB_MISSION)
-        self.failsafe = None
-        self.mission_done = False
-        self.apply_limits()
-        self._start_item(t)
-        return True, ""
-
-    def _item_done(self, t: float) -> None:
-        self.reached.append(self.mission_seq)
-        if self.mission_seq + 1 < len(self.mission):
-            self.mission_seq += 1
-            self._start_item(t)
-        else:
-            self.mission_done = True
-            self.say(6, "Mission finished, holding")
-            self.hold(t)
-
-    def _apply_speed(self, it: MissionItem) -> None:
-        p = self.params
-        vxy, vz, a = p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX"], p["MPC_ACC_HOR"]
-        v_now = np.broadcast_to(np.asarray(self.ref.position.limits.v_max, dtype=float), (3,))
-        cur_xy, cur_z = float(v_now[0]), float(v_now[2])  # a previous speed item on the other axis stays
-        if not math.isfinite(it.speed):  # "no change"
-            return
-        if it.vertical:
-            cur_z = min(it.speed, vz)
-        else:
-            cur_xy = min(it.speed, vxy)
-        self.ref.position.set_limits(ShapingLimits((cur_xy, cur_xy, cur_z), (a, a, a), (5 * a,) * 3))
-
-    def _start_item(self, t: float) -> None:
-        it = self.mission[self.mission_seq]
-        cur = self.ref.position(t)[0]
-        self._item_reached_t: float | None = None
-        if it.kind == "speed":  # takes effect for the legs that follow; done at once
-            self._apply_speed(it)
-            self._item_done(t)
-            return
-        if it.kind == "home":   # the WPL home row: where the vehicle already is
-            self._item_done(t)
-            return
-        if it.kind == "takeoff":
-            alt = it.p[2] if math.isfinite(it.p[2]) else self.params["MIS_TAKEOFF_ALT"]
-            self._goto(t, np.array([cur[0], cur[1], alt]), it.yaw)
-            self._level_attitude(t, it.yaw)
-            self._set_phase(t, "m_takeoff")
-        elif it.kind in ("waypoint", "loiter"):
-            self._goto(t, it.p, it.yaw)
-            self._set_phase(t, "m_wp")
-        elif it.kind == "land":
-            self._level_attitude(t)
-            if np.all(np.isfinite(it.p[:2])):
-                self._goto(t, np.array([it.p[0], it.p[1], cur[2]]))
-                self._set_phase(t, "land_approach")
-            else:
-                self._descend(t)
-        elif it.kind == "rtl":
-            self._level_attitude(t)
-            self._goto(t, np.array([0.0, 0.0, max(cur[2], 1.0)]))
-            self._set_phase(t, "rtl")
-
-    def _mission_target(self) -> np.ndarray:
-        return self.ref.position.target()[0]
-
     # ------------------------------------------------------------------ per step
     def update(self, t: float, wall: float, x: np.ndarray) -> None:
         """Advance phases (take-off done, landed, mission), failsafes; x the state the vehicle knows."""
@@ -482,12 +366,7 @@ class FlightLogic:
             else:
                 self._landed_since = None
         elif self._phase in ("m_takeoff", "m_wp"):
-            it = self.mission[self.mission_seq]
-            if settled and np.linalg.norm(p - self._mission_target()) < it.radius:
-                if self._item_reached_t is None:
-                    self._item_reached_t = t
-                if t - self._item_reached_t >= it.hold:
-                    self._item_done(t)
+            self._fly_item(t, p, settled)
 
     def reference(self, t: float):
         return self.ref.sample(t)

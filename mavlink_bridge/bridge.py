@@ -20,8 +20,10 @@ time_usec (wire format: :mod:`tedhr_fmu.mavlink_bridge.hil_service`).
 Services
 --------
 The :class:`Bridge` holds the set-up, the loops, the dispatch of incoming messages and the
-control step. Each MAVLink service is a module of its own, handed the bridge (or only what it
-uses) and answering through its :class:`~tedhr_fmu.mavlink_bridge.outbox.Outbox`:
+control step. Each MAVLink service is a module of its own, handed only the parts it uses
+(:mod:`.ports`: the :class:`~tedhr_fmu.mavlink_bridge.outbox.Outbox` it answers through, the
+vehicle's set-up and state or a clock, the flight logic, the parameter store, the telemetry);
+no service imports this module:
 
 - :mod:`.param_service`: PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET
   (the store itself: :mod:`.parameters`)
@@ -33,6 +35,7 @@ uses) and answering through its :class:`~tedhr_fmu.mavlink_bridge.outbox.Outbox`
   health, AUTOPILOT_VERSION
 - :mod:`.hil_service`: HIL lockstep; :mod:`.ftp_service`: MAVFTP NAKs; :mod:`.timesync_service`
 - :mod:`.validation`: Refused, the geofence check and altitude frames they share
+- :mod:`.ports`: the parts handed to the services (Setup, VehicleState, LoopStats, the Protocols)
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ from .offboard_service import OffboardService
 from .outbox import Outbox
 from .param_service import ParamService
 from .parameters import CONTROLLERS, ParamStore
+from .ports import LoopStats, Setup, VehicleState
 from .telemetry_service import Telemetry
 from .timesync_service import Timesync
 from .validation import Refused
@@ -77,6 +81,11 @@ M = mavlink
 U_PROBE_MAX = 10.0
 """A controller change in flight is refused when the new controller, stepped once at the current
 state, commands more than this many times u_max (or a non-finite value)."""
+
+
+def _in_state(name: str, doc: str) -> property:
+    """A Bridge attribute that is the field ``name`` of its :class:`~.ports.VehicleState`."""
+    return property(lambda self: getattr(self.state, name), lambda self, v: setattr(self.state, name, v), doc=doc)
 
 
 @dataclass
@@ -108,22 +117,6 @@ class BridgeConfig:
             raise ValueError("sysid must be in [1, 255] and compid in [0, 255]")
         if not self.endpoints:
             raise ValueError("at least one endpoint is needed")
-
-
-@dataclass
-class LoopStats:
-    lateness: list[float] = field(default_factory=list)   # [s] per step (sitl)
-    missed: int = 0
-    steps: int = 0
-    hil_steps: int = 0
-    bad_frames: int = 0
-    handled: int = 0
-
-    def summary(self) -> dict[str, float]:
-        lat = np.asarray(self.lateness) if self.lateness else np.zeros(1)
-        return {"steps": self.steps, "missed": self.missed, "median_ms": float(np.median(lat) * 1e3),
-                "p99_ms": float(np.percentile(lat, 99) * 1e3), "max_ms": float(lat.max() * 1e3),
-                "hil_steps": self.hil_steps, "bad_frames": self.bad_frames, "handled": self.handled}
 
 
 class Bridge:
@@ -173,24 +166,23 @@ class Bridge:
         self._hil_wait = LockstepWait()
         self.stats = LoopStats()
         self.k = 0
-        self.t = 0.0
-        self.u = np.zeros(6)
-        self.x = self.world.x.copy()
+        self.state = st = VehicleState(0.0, self.world.x.copy(), np.zeros(6))  # t, x, u: properties below
         self._lock = threading.RLock()
-        # the MAVLink services, one module each (see the module docstring)
-        self.out = Outbox(self.links)
-        self.telemetry = Telemetry(self)
-        self.param_service = ParamService(self.params, self.out)
-        self.commands = CommandService(self)
-        self.missions = MissionService(self)
-        self.offboard = OffboardService(self)
-        self.hil_lockstep = HilLockstep(self)
-        ftp, timesync = FtpNak(self.out), Timesync(self)
+        # the MAVLink services, one module each (see the module docstring), each given its parts
+        self.out = out = Outbox(self.links)
+        setup = Setup(cfg.mode, cfg.home, cfg.sysid, self.dt, self.u_max)
+        flight, params, clock = self.flight, self.params, st.now
+        self.telemetry = tm = Telemetry(out, setup, st, flight, self.stats, self.links, self.world.applied)
+        self.param_service = ParamService(params, out)
+        self.commands = CommandService(out, setup, clock, flight, params, tm, self.param_service.value)
+        self.missions = MissionService(out, setup, clock, flight, params, tm)
+        self.offboard = OffboardService(out, setup, clock, flight, params)
+        self.hil_lockstep = HilLockstep(out, setup, st, self.stats, params, self.controller, tm)
+        ftp, timesync = FtpNak(out), Timesync(out, clock)
         # the flight software on the core timeline: sitl, the world backend is its plant side and
         # SitlControl its control side; hil, the simulator outside owns the timeline and each state
         # received is one step of the hil lockstep's control side
-        self.wall = 0.0
-        self.sitl = SitlControl(self)
+        self.sitl = SitlControl(flight, self.world, self.controller, params, out.statustext)
         self.timeline = Timeline(self.world, self.sitl, cfg.rate, 0.0)
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": _ignore, "PARAM_REQUEST_LIST": self.param_service.on_request_list,
@@ -209,6 +201,11 @@ class Bridge:
         }
         self._warm_up()
         self._warm_up_controllers()
+
+    # the vehicle state, kept in the VehicleState the telemetry reads and the hil lockstep writes
+    t = _in_state("t", "sim time [s]")
+    x = _in_state("x", "the state (13: p, v, q, omega; ENU/FLU)")
+    u = _in_state("u", "the last command (6) [Hz^2]")
 
     # ================================================================ set-up
     def _warm_up(self) -> None:
@@ -382,13 +379,13 @@ class Bridge:
                 handler(link, m, wall)
         except Exception as e:  # noqa: BLE001 - nothing a peer sends may stop the loop
             self.stats.bad_frames += 1
-            self._statustext(M.MAV_SEVERITY_WARNING, f"ignored {m.get_type()}: {type(e).__name__}", link)
+            self.out.statustext(M.MAV_SEVERITY_WARNING, f"ignored {m.get_type()}: {type(e).__name__}", link)
 
     def _control_step(self) -> None:
         """One control step on the timeline (the flight software at t_k, then the world to t_k+1)."""
         wall = time.monotonic()
         with self._lock:
-            self.wall = wall
+            self.sitl.wall = wall
             tl = self.timeline
             try:
                 _, _, self.u, _, _ = tl.control()
@@ -396,22 +393,16 @@ class Bridge:
             except Exception as e:  # noqa: BLE001 - the loop never exits on a failing backend
                 if wall - self._last_step_error > 1.0:
                     self._last_step_error = wall
-                    self._statustext(M.MAV_SEVERITY_CRITICAL, f"step failed: {type(e).__name__}: {e}"[:50])
+                    self.out.statustext(M.MAV_SEVERITY_CRITICAL, f"step failed: {type(e).__name__}: {e}"[:50])
             self.k += 1  # the loop's pace; a failed step leaves the world where it is
             self.stats.steps += 1
             self.t = tl.t
             self.x = np.asarray(self.world.x, dtype=float).copy()
-            self._telemetry(self.t)
+            self.telemetry.send_due(self.t)
             self._periodic(wall)
 
     # ================================================================ outgoing
     # (the loop's own STATUSTEXTs and telemetry; the services send through self.out)
-    def _statustext(self, severity: int, text: str, link: Link | None = None) -> None:
-        self.out.statustext(severity, text, link)
-
-    def _telemetry(self, t: float) -> None:
-        self.telemetry.send_due(t)
-
     def _build(self, mid: int, t: float):
         """Telemetry message ``mid`` from the current state at time ``t`` (None if not built here)."""
         return self.telemetry.build(mid, t)
@@ -427,7 +418,7 @@ class Bridge:
         self.telemetry.send_heartbeat(wall)
         self.param_service.report_save_error()
         for sev, text in self.flight.messages:
-            self._statustext(sev, text)
+            self.out.statustext(sev, text)
         self.flight.messages.clear()
         self.missions.report_reached()
         self.param_service.send_queued()

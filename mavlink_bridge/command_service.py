@@ -22,17 +22,16 @@ a frame; both are handed to :meth:`CommandService.execute` as seven values plus 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Callable
 
 import numpy as np
 
 from . import flight as fl
 from tedhr_fmu.orchestrator.host.frames import yaw_ned_to_enu
 from .link import mavlink as M
+from .parameters import ParamStore
+from .ports import Clock, Sender, Setup, TelemetryPort
 from .validation import AMSL_FRAMES, RELATIVE_FRAMES, Refused, check_geofence, finite
-
-if TYPE_CHECKING:  # annotations only: the bridge imports this module
-    from .bridge import Bridge
 
 FLIGHT_COMMANDS = (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_DO_SET_MODE,
                    M.MAV_CMD_MISSION_START, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_DO_REPOSITION)
@@ -52,10 +51,14 @@ def accepted(ok_reason: tuple[bool, str]) -> int:
 
 
 class CommandService:
-    """COMMAND_LONG / COMMAND_INT for ``bridge``: its flight logic, parameters, telemetry."""
+    """COMMAND_LONG / COMMAND_INT, answered on ``out``: commands to the ``flight`` logic at the sim
+    time of ``clock``, parameters read from ``params`` (PARAM_VALUE messages from ``param_value(i)``),
+    message intervals and requests served by the ``telemetry``."""
 
-    def __init__(self, bridge: Bridge) -> None:
-        self.bridge = bridge
+    def __init__(self, out: Sender, setup: Setup, clock: Clock, flight: fl.FlightLogic, params: ParamStore,
+                 telemetry: TelemetryPort, param_value: Callable[[int], object]) -> None:
+        self.out, self.setup, self.clock, self.flight = out, setup, clock, flight
+        self.params, self.telemetry, self.param_value = params, telemetry, param_value
 
     def on_command_long(self, link, m, wall) -> None:
         p = [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7]
@@ -67,7 +70,7 @@ class CommandService:
 
     def command(self, link, m, cmd: int, p: list, frame: int | None, wall: float) -> None:
         """Execute ``cmd`` and send its COMMAND_ACK (DENIED with a STATUSTEXT when refused)."""
-        out = self.bridge.out
+        out = self.out
         try:
             result = self.execute(link, m, cmd, p, frame, wall)
         except Refused as e:
@@ -82,9 +85,8 @@ class CommandService:
 
     def execute(self, link, m, cmd: int, p: list, frame: int | None, wall: float) -> int:
         """The MAV_RESULT of ``cmd`` with params ``p`` (frame None: COMMAND_LONG); Refused when denied."""
-        b = self.bridge
-        f, t, home = b.flight, b.t, b.cfg.home
-        if b.cfg.mode == "hil" and cmd in FLIGHT_COMMANDS:
+        f, t, home, params, out = self.flight, self.clock(), self.setup.home, self.params, self.out
+        if self.setup.mode == "hil" and cmd in FLIGHT_COMMANDS:
             raise Refused("hil mode: the scenario flies the vehicle")
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
@@ -95,7 +97,7 @@ class CommandService:
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
             alt = self.altitude(p[6], frame)
             if alt is None:
-                alt = b.params["MIS_TAKEOFF_ALT"]
+                alt = params["MIS_TAKEOFF_ALT"]
             yaw = yaw_ned_to_enu(math.radians(p[3])) if finite(p[3]) else math.nan
             return accepted(f.takeoff(t, alt, yaw))
         if cmd == M.MAV_CMD_NAV_LAND:
@@ -105,7 +107,7 @@ class CommandService:
             elif frame is None and finite(p[4]) and finite(p[5]) and (p[4] != 0 or p[5] != 0):
                 xy = home.geodetic_to_enu(p[4], p[5], home.alt)[:2]
             if xy is not None:
-                check_geofence(b.params, np.array([xy[0], xy[1], 1.0]))
+                check_geofence(params, np.array([xy[0], xy[1], 1.0]))
             return accepted(f.land(t, xy))
         if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return accepted(f.rtl(t))
@@ -132,25 +134,25 @@ class CommandService:
             alt = self.altitude(p[6], frame)
             if alt is not None:
                 target[2] = alt
-            check_geofence(b.params, target)
+            check_geofence(params, target)
             yaw = yaw_ned_to_enu(math.radians(p[3])) if finite(p[3]) else math.nan
             return accepted(f.goto(t, target, yaw))
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            b.telemetry.set_interval(int(p[0]), p[1])
+            self.telemetry.set_interval(int(p[0]), p[1])
             return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            b.telemetry.send_interval(int(p[0]), link)
+            self.telemetry.send_interval(int(p[0]), link)
             return M.MAV_RESULT_ACCEPTED
         if cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             mid = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else int(p[0])
-            if mid == M.MAVLINK_MSG_ID_PARAM_VALUE and finite(p[1]) and 0 <= p[1] < len(b.params.defs):
-                b.out.send(b.param_service.value(int(p[1])), link)
+            if mid == M.MAVLINK_MSG_ID_PARAM_VALUE and finite(p[1]) and 0 <= p[1] < len(params.defs):
+                out.send(self.param_value(int(p[1])), link)
                 return M.MAV_RESULT_ACCEPTED
-            msg = b.telemetry.build(mid, b.t)
+            msg = self.telemetry.build(mid, t)
             if msg is None:
                 raise Refused(f"request message: {mid} not available")
-            b.out.ack(link, m, cmd, M.MAV_RESULT_ACCEPTED)  # ack first, then the message (as PX4)
-            b.out.send(msg, link)
+            out.ack(link, m, cmd, M.MAV_RESULT_ACCEPTED)  # ack first, then the message (as PX4)
+            out.send(msg, link)
             raise _AlreadyAcked()
         return M.MAV_RESULT_UNSUPPORTED
 
@@ -160,7 +162,7 @@ class CommandService:
         if not finite(value):
             return None
         if frame is None or frame in AMSL_FRAMES:
-            return float(value) - self.bridge.cfg.home.alt
+            return float(value) - self.setup.home.alt
         if frame in RELATIVE_FRAMES:
             return float(value)
         raise Refused(f"frame {frame} not supported for altitudes")

@@ -11,6 +11,8 @@ scenario's reference.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from tedhr_fmu.references import REF_WORK, ref_sample_of, reference_sample_into
@@ -18,6 +20,12 @@ from tedhr_fmu.sensors import measurement_of, measurement_vector
 from tedhr_fmu.signals import MEASUREMENT, REFERENCE, X_OMEGA, X_P, X_Q, X_V
 
 from .link import mavlink as M
+from .ports import StatusText
+
+if TYPE_CHECKING:  # annotations only
+    from .backends import ControllerBackend, WorldBackend
+    from .flight import FlightLogic
+    from .parameters import ParamStore
 
 _NO_NOISE = np.zeros(12)  # the noise vector of an exact measurement (hil: the simulator's state as it is)
 
@@ -26,12 +34,16 @@ CTRL_FAILURES_MAX = 3
 
 
 class SitlControl:
-    """The control side in sitl mode; ``bridge`` gives the flight logic, the world, the controller
-    backend, the parameters and the status text channel; ``bridge.wall`` is the wall time of the
-    step (the flight logic's link-loss clock)."""
+    """The control side in sitl mode: the ``flight`` logic, the ``world`` backend (state and sensors),
+    the ``controller`` backend, re-configured from ``params`` after a failure, and ``statustext``
+    to say so. ``wall``, set by the bridge before each step, is the wall time of the step (the
+    flight logic's link-loss clock)."""
 
-    def __init__(self, bridge) -> None:
-        self.bridge = bridge
+    def __init__(self, flight: FlightLogic, world: WorldBackend, controller: ControllerBackend,
+                 params: ParamStore, statustext: StatusText) -> None:
+        self.flight, self.world, self.controller, self.params = flight, world, controller, params
+        self.statustext = statustext
+        self.wall = 0.0
         self.failures = 0
         self.u = np.zeros(6)
 
@@ -40,18 +52,17 @@ class SitlControl:
         self.u = np.zeros(6)
 
     def step(self, t: float, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        b = self.bridge
-        flight = b.flight
-        flight.update(t, b.wall, b.world.x)
+        flight, world, controller = self.flight, self.world, self.controller
+        flight.update(t, self.wall, world.x)
         if flight.armed and flight.need_controller_reset:
-            b.controller.reset()
+            controller.reset()
             flight.need_controller_reset = False
         ref = flight.reference(t)
         meas = None
         if flight.armed:
-            meas = b.world.measure(t, sample)
+            meas = world.measure(t, sample)
             try:
-                u = np.asarray(b.controller.step(t, meas, ref), dtype=float)
+                u = np.asarray(controller.step(t, meas, ref), dtype=float)
                 error = None if np.all(np.isfinite(u)) else "output not finite"
             except Exception as e:  # noqa: BLE001 - an FMU error status, a singular matrix, ...
                 u, error = None, f"{type(e).__name__}: {e}"
@@ -70,20 +81,20 @@ class SitlControl:
         """A failed controller step in flight: re-configure the controller from the stored (last
         accepted) parameters and fail safe -- hold, then land, as on link loss -- holding the last
         command for this step; after CTRL_FAILURES_MAX failures in a row, stop the motors."""
-        b = self.bridge
+        prm, ctrl = self.params, self.controller
         self.failures += 1
         if self.failures >= CTRL_FAILURES_MAX:
-            b.flight.disarm(t, force=True)
-            b._statustext(M.MAV_SEVERITY_EMERGENCY, f"controller failed {self.failures}x: motors stopped")
+            self.flight.disarm(t, force=True)
+            self.statustext(M.MAV_SEVERITY_EMERGENCY, f"controller failed {self.failures}x: motors stopped")
             self.failures = 0
             return np.zeros(6)
-        b._statustext(M.MAV_SEVERITY_CRITICAL, f"controller failed: {error}"[:50])
+        self.statustext(M.MAV_SEVERITY_CRITICAL, f"controller failed: {error}"[:50])
         try:  # fresh internal states too: the failed ones may be non-finite
-            b.controller.configure(b.params.controller(), b.params.fc_gains(), b.params.hc_gains())
-            b.controller.reset()
+            ctrl.configure(prm.controller(), prm.fc_gains(), prm.hc_gains())
+            ctrl.reset()
         except Exception:  # noqa: BLE001 - counted: the next failure stops the motors
             pass
-        b.flight.fail_safe(t, "controller failure")
+        self.flight.fail_safe(t, "controller failure")
         u = np.asarray(self.u, dtype=float)
         return u if np.all(np.isfinite(u)) else np.zeros(6)
 

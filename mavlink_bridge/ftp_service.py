@@ -14,7 +14,7 @@ burst_complete, padding, offset uint32, then data; a NAK's data[0] is the error 
 from __future__ import annotations
 
 from .link import mavlink as M
-from .outbox import Outbox
+from .ports import Sender
 
 # opcodes and error codes used by the answers
 FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_ACK, FTP_NAK = 1, 2, 128, 129
@@ -26,7 +26,7 @@ FTP_ERR_INVALID_SESSION, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 4, 7,
 class FtpNak:
     """Answers FILE_TRANSFER_PROTOCOL requests on ``out`` without serving a file."""
 
-    def __init__(self, out: Outbox) -> None:
+    def __init__(self, out: Sender) -> None:
         self.out = out
 
     def on_request(self, link, m, wall) -> None:

@@ -34,70 +34,78 @@ from tedhr_fmu.references import make_reference
 from .control_sides import HilControl
 from tedhr_fmu.orchestrator.host.frames import frd_to_flu, ned_to_enu, quat_ned_to_enu
 from .link import mavlink as M
+from .parameters import ParamStore
+from .ports import LoopStats, Sender, Setup, TelemetryPort, VehicleState
 
-if TYPE_CHECKING:  # annotations only: the bridge imports this module
-    from .bridge import Bridge
+if TYPE_CHECKING:  # annotations only
+    from .backends import ControllerBackend
 
 
 class HilLockstep:
-    """Steps ``bridge``'s controller on each received state (hil mode; in sitl the messages are ignored)."""
+    """Steps the ``controller`` backend on each received state (hil mode, ``setup.mode``; in sitl the
+    messages are ignored), on the reference of the scenario in ``params``. Each step writes the
+    vehicle ``state`` (t, x, u) and counts in ``stats.hil_steps``; the answer's MAV_MODE flags and
+    the telemetry then due come from the ``telemetry``; refusals are said on ``out``."""
 
-    def __init__(self, bridge: Bridge) -> None:
-        self.bridge = bridge
+    def __init__(self, out: Sender, setup: Setup, state: VehicleState, stats: LoopStats, params: ParamStore,
+                 controller: ControllerBackend, telemetry: TelemetryPort) -> None:
+        self.out, self.setup, self.state, self.stats = out, setup, state, stats
+        self.params, self.telemetry = params, telemetry
+        self.hil = setup.mode == "hil"
         self.lpos = None                   # the LOCAL_POSITION_NED that may refine the next state
-        self.scenario = bridge.params.scenario()
+        self.scenario = params.scenario()
         # the control side it steps, on the scenario's reference
-        self.control = HilControl(bridge.controller, make_reference(self.scenario))
+        self.control = HilControl(controller, make_reference(self.scenario))
         # the answer, one message object re-packed every step (pymavlink packs from its attributes)
         self._answer = M.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 1)
         self._zeros = [0.0] * 4
 
     def follow_scenario(self) -> None:
         """A changed TEDHR_SCENARIO: the reference of the new one (0.4 ms: only when it changed)."""
-        if self.bridge.params.scenario() != self.scenario:
-            self.scenario = self.bridge.params.scenario()
+        if self.params.scenario() != self.scenario:
+            self.scenario = self.params.scenario()
             self.control.reference = make_reference(self.scenario)
 
     def on_local_position(self, link, m, wall) -> None:
-        if self.bridge.cfg.mode == "hil":
+        if self.hil:
             self.lpos = m
 
     def on_state(self, link, m, wall) -> None:
-        b = self.bridge
-        if b.cfg.mode != "hil":
+        if not self.hil:
             return
         t_us = int(m.time_usec)
         # scalars, not small arrays: this runs once per lockstep step
         q0, q1, q2, q3 = m.attitude_quaternion
         nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)  # np.linalg.norm's value (lockstep series bit-identical)
         if not 0.5 < nq < 1.5:  # also refuses NaN and inf
-            b.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: bad quaternion", link)
+            self.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: bad quaternion", link)
             return
         lp = self.lpos
         if lp is not None and lp.time_boot_ms == (t_us // 1000) & 0xFFFFFFFF:
             p = ned_to_enu((lp.x, lp.y, lp.z))
             v = ned_to_enu((lp.vx, lp.vy, lp.vz))
         else:
-            p = b.cfg.home.geodetic_to_enu(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
+            p = self.setup.home.geodetic_to_enu(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
             v = ned_to_enu((m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
         q = quat_ned_to_enu(np.array((q0 / nq, q1 / nq, q2 / nq, q3 / nq)))
         w = frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed))
         x = np.concatenate((p, v, q, w))
         if not all_finite(x):
-            b.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: not finite", link)
+            self.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: not finite", link)
             return
         t = t_us * 1e-6
         u, _, _ = self.control.step(t, x)  # a state not after the last one starts a new run
-        c = u / b.u_max
+        c = u / self.setup.u_max
         hi = c.astype(np.float32)
         lo = (c - hi).astype(np.float32)  # the residual in float64 (hi is converted exactly)
         a = self._answer
         a.time_usec = t_us
         a.controls = hi.tolist() + lo.tolist() + self._zeros
-        a.mode = b.telemetry.base_mode()
+        a.mode = self.telemetry.base_mode()
         link.send(a)
-        b.u = u
-        b.x = x
-        b.t = t
-        b.stats.hil_steps += 1
-        b.telemetry.send_due(wall)  # hil: telemetry on the wall clock, whatever the lockstep pace
+        st = self.state
+        st.u = u
+        st.x = x
+        st.t = t
+        self.stats.hil_steps += 1
+        self.telemetry.send_due(wall)  # hil: telemetry on the wall clock, whatever the lockstep pace

@@ -19,17 +19,16 @@ AMSL altitude); positional items are checked against the geofence.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from . import flight as fl
 from tedhr_fmu.orchestrator.host.frames import yaw_ned_to_enu
 from .link import mavlink as M
+from .parameters import ParamStore
+from .ports import Clock, Sender, Setup, TelemetryPort
 from .validation import AMSL_FRAMES, RELATIVE_FRAMES, Refused, check_geofence, finite
-
-if TYPE_CHECKING:  # annotations only: the bridge imports this module
-    from .bridge import Bridge
 
 MAX_ITEMS = 500
 UPLOAD_TIMEOUT = 1.0   # [s wall] without the requested item before it is asked for again
@@ -37,25 +36,29 @@ UPLOAD_RETRIES = 5     # re-requests before the upload is cancelled
 
 
 class MissionService:
-    """Mission upload/download/clear/set-current for ``bridge``'s flight logic."""
+    """Mission upload/download/clear/set-current for the ``flight`` logic, answered on ``out``: items
+    about ``setup.home`` checked against the geofence of ``params``; MISSION_CURRENT from the
+    ``telemetry`` at the sim time of ``clock``."""
 
-    def __init__(self, bridge: Bridge) -> None:
-        self.bridge = bridge
+    def __init__(self, out: Sender, setup: Setup, clock: Clock, flight: fl.FlightLogic, params: ParamStore,
+                 telemetry: TelemetryPort) -> None:
+        self.out, self.home, self.clock, self.flight = out, setup.home, clock, flight
+        self.params, self.telemetry = params, telemetry
         self.upload: dict[str, Any] | None = None   # the upload in progress
         self.raw: list = []                         # the accepted items as uploaded, for download
 
     def _ack(self, m, result: int, link) -> None:
-        self.bridge.out.send(M.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(), result), link)
+        self.out.send(M.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(), result), link)
 
     # ---------------------------------------------------------------- upload
     def on_count(self, link, m, wall) -> None:
-        out = self.bridge.out
+        out = self.out
         if getattr(m, "mission_type", 0) != M.MAV_MISSION_TYPE_MISSION:
             out.send(M.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(),
                                                    M.MAV_MISSION_UNSUPPORTED, m.mission_type), link)
             return
         if m.count == 0:
-            self.bridge.flight.set_mission([])
+            self.flight.set_mission([])
             self.raw = []
             self._ack(m, M.MAV_MISSION_ACCEPTED, link)
             return
@@ -73,10 +76,10 @@ class MissionService:
             msg = M.MAVLink_mission_request_int_message(up["sys"], up["comp"], seq)
         else:
             msg = M.MAVLink_mission_request_message(up["sys"], up["comp"], seq)
-        self.bridge.out.send(msg, up["link"])
+        self.out.send(msg, up["link"])
 
     def on_item(self, link, m, wall) -> None:
-        b, up = self.bridge, self.upload
+        out, up = self.out, self.upload
         if up is None or link is not up["link"] or m.get_srcSystem() != up["sys"]:
             return
         if m.seq != len(up["items"]):
@@ -91,9 +94,9 @@ class MissionService:
             item = self.mission_item(m.command, m.frame, m.param1, m.param2, m.param4, lat, lon, m.z,
                                      has_xy=(m.x != 0 or m.y != 0), seq=m.seq)
         except Refused as e:
-            b.out.statustext(M.MAV_SEVERITY_WARNING, f"mission item {m.seq}: {e}"[:50], link)
+            out.statustext(M.MAV_SEVERITY_WARNING, f"mission item {m.seq}: {e}"[:50], link)
             code = M.MAV_MISSION_UNSUPPORTED if "command" in str(e) else M.MAV_MISSION_INVALID
-            b.out.send(M.MAVLink_mission_ack_message(up["sys"], up["comp"], code), link)
+            out.send(M.MAVLink_mission_ack_message(up["sys"], up["comp"], code), link)
             self.upload = None
             return
         up["items"].append(item)
@@ -103,15 +106,15 @@ class MissionService:
         if len(up["items"]) < up["count"]:
             self.request_item(up)
             return
-        b.flight.set_mission(up["items"])
+        self.flight.set_mission(up["items"])
         self.raw = up["raw"]
         self.upload = None
-        b.out.send(M.MAVLink_mission_ack_message(up["sys"], up["comp"], M.MAV_MISSION_ACCEPTED), link)
-        b.out.statustext(M.MAV_SEVERITY_INFO, f"mission accepted: {len(up['items'])} items", link)
+        out.send(M.MAVLink_mission_ack_message(up["sys"], up["comp"], M.MAV_MISSION_ACCEPTED), link)
+        out.statustext(M.MAV_SEVERITY_INFO, f"mission accepted: {len(up['items'])} items", link)
 
     def retry_upload(self, wall: float) -> None:
         """An upload silent for UPLOAD_TIMEOUT: ask again, or after UPLOAD_RETRIES cancel it."""
-        up, out = self.upload, self.bridge.out
+        up, out = self.upload, self.out
         if up is not None and wall - up["wall"] > UPLOAD_TIMEOUT:
             if up["retries"] >= UPLOAD_RETRIES:
                 out.statustext(M.MAV_SEVERITY_WARNING, "mission upload timed out", up["link"])
@@ -125,8 +128,7 @@ class MissionService:
 
     def mission_item(self, cmd, frame, p1, p2, p4, lat, lon, z, has_xy: bool, seq: int = 1) -> fl.MissionItem:
         """The flight item of one MISSION_ITEM(_INT) (lat/lon in degrees); Refused when it is not one."""
-        b = self.bridge
-        h = b.cfg.home
+        h = self.home
         if cmd == M.MAV_CMD_DO_CHANGE_SPEED:  # no position: any frame (QGC and MAVSDK send MAV_FRAME_MISSION)
             if not finite(p1) or int(p1) not in (0, 1, 2, 3):
                 raise Refused(f"change speed: speed type {p1!r}; 0-1 horizontal, 2-3 vertical")
@@ -167,7 +169,7 @@ class MissionService:
         elif cmd == M.MAV_CMD_NAV_LAND:
             item = fl.MissionItem("land", np.array([p[0], p[1], np.nan]))
             if np.all(np.isfinite(p[:2])):
-                check_geofence(b.params, np.array([p[0], p[1], 1.0]))
+                check_geofence(self.params, np.array([p[0], p[1], 1.0]))
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             item = fl.MissionItem("rtl")
         elif cmd == M.MAV_CMD_NAV_LOITER_TIME:
@@ -178,14 +180,14 @@ class MissionService:
             raise Refused(f"command {cmd} not supported")
         if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_LOITER_UNLIM):
             chk = np.where(np.isfinite(p), p, [0.0, 0.0, 1.0])
-            check_geofence(b.params, chk)
+            check_geofence(self.params, chk)
             if np.isfinite(p[2]) and p[2] < 0.2:
                 raise Refused("waypoint below 0.2 m")
         return item
 
     # ---------------------------------------------------------------- download, clear, current
     def on_request_list(self, link, m, wall) -> None:
-        out = self.bridge.out
+        out = self.out
         if getattr(m, "mission_type", 0) != M.MAV_MISSION_TYPE_MISSION:
             out.send(M.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), 0, m.mission_type),
                      link)
@@ -193,37 +195,35 @@ class MissionService:
         out.send(M.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), len(self.raw)), link)
 
     def on_request(self, link, m, wall) -> None:
-        b = self.bridge
         if not (0 <= m.seq < len(self.raw)):
             self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE, link)
             return
         fr, cmd, p1, p2, p3, p4, x, y, z = self.raw[m.seq]
-        cur = 1 if m.seq == b.flight.mission_seq else 0
+        cur = 1 if m.seq == self.flight.mission_seq else 0
         if m.get_type() == "MISSION_REQUEST_INT":
             msg = M.MAVLink_mission_item_int_message(m.get_srcSystem(), m.get_srcComponent(), m.seq, fr, cmd, cur, 1,
                                                      p1, p2, p3, p4, x, y, z)
         else:
             msg = M.MAVLink_mission_item_message(m.get_srcSystem(), m.get_srcComponent(), m.seq, fr, cmd, cur, 1,
                                                  p1, p2, p3, p4, x * 1e-7, y * 1e-7, z)
-        b.out.send(msg, link)
+        self.out.send(msg, link)
 
     def on_clear(self, link, m, wall) -> None:
-        self.bridge.flight.set_mission([])
+        self.flight.set_mission([])
         self.raw = []
         self._ack(m, M.MAV_MISSION_ACCEPTED, link)
 
     def on_set_current(self, link, m, wall) -> None:
-        b = self.bridge
-        f = b.flight
+        f, t = self.flight, self.clock()
         if 0 <= m.seq < len(f.mission):
             f.mission_seq = m.seq
             if f.mode == (fl.MAIN_AUTO, fl.SUB_MISSION) and f.armed:
-                f.start_mission(b.t, m.seq)
-        b.out.send(b.telemetry.build(M.MAVLINK_MSG_ID_MISSION_CURRENT, b.t), link)
+                f.start_mission(t, m.seq)
+        self.out.send(self.telemetry.build(M.MAVLINK_MSG_ID_MISSION_CURRENT, t), link)
 
     def report_reached(self) -> None:
         """MISSION_ITEM_REACHED on every link for each item the flight logic completed."""
-        f = self.bridge.flight
+        f = self.flight
         for seq in f.reached:
-            self.bridge.out.send(M.MAVLink_mission_item_reached_message(seq))
+            self.out.send(M.MAVLink_mission_item_reached_message(seq))
         f.reached.clear()

@@ -18,18 +18,17 @@ flight logic times it out after COM_OF_LOSS_T.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from tedhr_fmu.rotations import quat_to_euler
 
 from tedhr_fmu.orchestrator.host.frames import ned_to_enu, quat_ned_to_enu, yaw_ned_to_enu
+from . import flight as fl
 from .link import mavlink as M
+from .parameters import ParamStore
+from .ports import Clock, Sender, Setup
 from .validation import Refused, check_geofence, finite
-
-if TYPE_CHECKING:  # annotations only: the bridge imports this module
-    from .bridge import Bridge
 
 # SET_POSITION_TARGET type_mask bits
 POS_BITS, VEL_BITS, ACC_BITS = (1, 2, 4), (8, 16, 32), (64, 128, 256)
@@ -40,20 +39,21 @@ YAW_RATE_MAX = math.radians(90.0)  # [rad/s] the shaping's bound on yaw rate
 
 
 class OffboardService:
-    """SET_POSITION_TARGET_LOCAL_NED and SET_ATTITUDE_TARGET for ``bridge``'s flight logic."""
+    """SET_POSITION_TARGET_LOCAL_NED and SET_ATTITUDE_TARGET for the ``flight`` logic at the sim time
+    of ``clock``, checked against the limits in ``params``; refusals answered on ``out``; ignored
+    in hil (``setup.mode``)."""
 
-    def __init__(self, bridge: Bridge) -> None:
-        self.bridge = bridge
+    def __init__(self, out: Sender, setup: Setup, clock: Clock, flight: fl.FlightLogic, params: ParamStore) -> None:
+        self.out, self.hil, self.clock, self.flight, self.params = out, setup.mode == "hil", clock, flight, params
 
     def refuse(self, link, m, text: str) -> None:
         """No ack exists for set-points: STATUSTEXT plus COMMAND_ACK(command = message id, DENIED)."""
-        out = self.bridge.out
+        out = self.out
         out.statustext(M.MAV_SEVERITY_WARNING, text[:50], link)
         out.ack(link, m, m.get_msgId(), M.MAV_RESULT_DENIED)
 
     def on_position_target(self, link, m, wall) -> None:
-        b = self.bridge
-        if b.cfg.mode == "hil":
+        if self.hil:
             return
         tm = m.type_mask
         if m.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
@@ -77,8 +77,8 @@ class OffboardService:
         if (not (tm & YAW_BIT) and not finite(m.yaw)) or (not (tm & YAW_RATE_BIT) and not finite(m.yaw_rate)):
             return self.refuse(link, m, "set-point: yaw/yaw rate not finite")
         p, v, a = ned_to_enu(p_ned), ned_to_enu(v_ned), ned_to_enu(a_ned)
-        prm = b.params
-        cur = b.flight.ref.position(b.t)[0]
+        prm, t = self.params, self.clock()
+        cur = self.flight.ref.position(t)[0]
         pc = np.where(np.isfinite(p), p, cur)
         try:
             if np.any(np.isfinite(p)):
@@ -92,13 +92,12 @@ class OffboardService:
             return self.refuse(link, m, "set-point: acceleration above MPC_ACC_HOR")
         if finite(yaw_rate) and abs(yaw_rate) > YAW_RATE_MAX:
             return self.refuse(link, m, "set-point: |yaw rate| above 90 deg/s")
-        b.flight.offboard_setpoint(b.t, wall, p, v, a,
+        self.flight.offboard_setpoint(t, wall, p, v, a,
                                    yaw_ned_to_enu(yaw) if finite(yaw) else math.nan,
                                    -yaw_rate if finite(yaw_rate) else math.nan)
 
     def on_attitude_target(self, link, m, wall) -> None:
-        b = self.bridge
-        if b.cfg.mode == "hil":
+        if self.hil:
             return
         if m.type_mask & ATT_IGNORE_BIT:
             return self.refuse(link, m, "attitude set-point: body rates only not supported")
@@ -107,7 +106,7 @@ class OffboardService:
         if not (finite(n) and 0.9 <= n <= 1.1):
             return self.refuse(link, m, "attitude set-point: quaternion not unit")
         e = quat_to_euler(quat_ned_to_enu(q / n))
-        tilt = math.radians(b.params["TEDHR_TILT_MAX"])
+        tilt = math.radians(self.params["TEDHR_TILT_MAX"])
         if abs(e[0]) > tilt + 1e-6 or abs(e[1]) > tilt + 1e-6:
             return self.refuse(link, m, "attitude set-point: roll/pitch above TEDHR_TILT_MAX")
-        b.flight.attitude_setpoint(b.t, wall, e)
+        self.flight.attitude_setpoint(self.clock(), wall, e)

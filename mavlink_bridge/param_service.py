@@ -20,8 +20,8 @@ from __future__ import annotations
 from tedhr_fmu.params import ParameterError
 
 from .link import Link, mavlink as M
-from .outbox import Outbox
 from .parameters import PARAM_TYPE_REAL32, ParamStore, decode_value
+from .ports import Sender
 
 PARAMS_PER_CALL = 12
 """PARAM_VALUEs of a list sent per :meth:`ParamService.send_queued` (once per loop step)."""
@@ -37,7 +37,7 @@ def param_name(raw) -> str:
 class ParamService:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET against ``params``, answered on ``out``."""
 
-    def __init__(self, params: ParamStore, out: Outbox) -> None:
+    def __init__(self, params: ParamStore, out: Sender) -> None:
         self.params = params
         self.out = out
         self.queue: list[tuple[Link, int]] = []   # (link, index) of the lists still to send

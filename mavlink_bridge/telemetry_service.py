@@ -7,14 +7,15 @@ MAV_CMD_SET_MESSAGE_INTERVAL (mavlink.io "Message Interval": interval_us 0 = the
 MAV_CMD_GET_MESSAGE_INTERVAL (MESSAGE_INTERVAL: -1 off, 0 not streamed). HEARTBEAT goes out
 once a second of wall time (a GCS's link-loss timer runs on wall time whatever ``--speed`` is).
 
-Frames: the state is ENU/FLU; every message is NED/FRD on the wire (:mod:`.frames`). Values
-beyond a field's wire type are rounded here (:func:`_r`) and clamped by the link.
+Frames: the state is ENU/FLU; every message is NED/FRD on the wire
+(:mod:`tedhr_fmu.orchestrator.host.frames`). Values beyond a field's wire type are rounded here
+(:func:`_r`) and clamped by the link.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -25,10 +26,8 @@ from tedhr_fmu.signals import X_OMEGA, X_P, X_Q, X_V
 from . import flight as fl
 from tedhr_fmu.orchestrator.host.frames import enu_to_ned, euler_ned, flu_to_frd, quat_enu_to_ned, yaw_enu_to_ned
 from .link import Link, mavlink as M
+from .ports import LoopStats, Sender, Setup, VehicleState
 from .validation import Refused, finite
-
-if TYPE_CHECKING:  # annotations only: the bridge imports this module
-    from .bridge import Bridge
 
 # default telemetry intervals [s of sim time] (HEARTBEAT: 1 s of wall time)
 DEFAULT_INTERVALS = {
@@ -61,56 +60,59 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILIT
 
 
 class Telemetry:
-    """Builds and paces the outgoing telemetry of ``bridge`` (its state x, u, flight logic, stats)."""
+    """Builds and paces the outgoing telemetry, sent on ``out``: the vehicle's ``state`` (x, u, t),
+    its ``flight`` logic, the loop's ``stats`` and the ``links``' counters (SYS_STATUS errors, the
+    signing refusals); ``applied(u)`` is the command the world's motors apply (sitl)."""
 
-    def __init__(self, bridge: Bridge) -> None:
-        self.bridge = bridge
+    def __init__(self, out: Sender, setup: Setup, state: VehicleState, flight: fl.FlightLogic, stats: LoopStats,
+                 links: Sequence[Link], applied: Callable[[np.ndarray], np.ndarray]) -> None:
+        self.out, self.setup, self.state, self.flight = out, setup, state, flight
+        self.stats, self.links, self.applied = stats, links, applied
         self.intervals = dict(DEFAULT_INTERVALS)     # [s]; 0 = off
         self.next_due = {mid: 0.0 for mid in self.intervals}
         self.next_heartbeat = 0.0                    # [s wall]
         self.last_rejects = 0                        # signing refusals already reported
-        self.uid = int.from_bytes(b"TEDHR" + bytes([bridge.cfg.sysid, 0, 0]), "little")
+        self.uid = int.from_bytes(b"TEDHR" + bytes([setup.sysid, 0, 0]), "little")
 
     # ---------------------------------------------------------------- HEARTBEAT
     def base_mode(self) -> int:
         """MAV_MODE_FLAG bits as PX4 sets them: custom mode and stabilize always, guided in AUTO and
         OFFBOARD, auto in AUTO, safety-armed when armed (always in hil), HIL in hil."""
-        b = self.bridge
+        f, hil = self.flight, self.setup.mode == "hil"
         bm = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-        main = b.flight.mode[0]
+        main = f.mode[0]
         if main in (fl.MAIN_AUTO, fl.MAIN_OFFBOARD):
             bm |= M.MAV_MODE_FLAG_GUIDED_ENABLED
         if main == fl.MAIN_AUTO:
             bm |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        if b.flight.armed or b.cfg.mode == "hil":
+        if f.armed or hil:
             bm |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        if b.cfg.mode == "hil":
+        if hil:
             bm |= M.MAV_MODE_FLAG_HIL_ENABLED
         return bm
 
     def heartbeat(self):
         """HEARTBEAT: hexarotor, PX4, PX4's custom mode; standby, active when armed, critical in failsafe."""
-        f = self.bridge.flight
+        f = self.flight
         status = M.MAV_STATE_CRITICAL if f.failsafe else (M.MAV_STATE_ACTIVE if f.armed else M.MAV_STATE_STANDBY)
         return M.MAVLink_heartbeat_message(M.MAV_TYPE_HEXAROTOR, M.MAV_AUTOPILOT_PX4, self.base_mode(),
                                            fl.custom_mode(*f.mode), status, 3)
 
     def send_heartbeat(self, wall: float) -> None:
         """HEARTBEAT once a wall second on every link, with a STATUSTEXT when signing refused frames since."""
-        b = self.bridge
         if wall >= self.next_heartbeat:
             self.next_heartbeat = wall + 1.0
-            b.out.send(self.heartbeat())
-            rejects = sum(lk.signing.reject_count + lk.signing.badsig_count for lk in b.links)
+            self.out.send(self.heartbeat())
+            rejects = sum(lk.signing.reject_count + lk.signing.badsig_count for lk in self.links)
             if rejects > self.last_rejects:
-                b.out.statustext(M.MAV_SEVERITY_WARNING, f"signing: refused {rejects - self.last_rejects} frame(s)")
+                self.out.statustext(M.MAV_SEVERITY_WARNING, f"signing: refused {rejects - self.last_rejects} frame(s)")
                 self.last_rejects = rejects
 
     # ---------------------------------------------------------------- streams
     def build(self, mid: int, t: float):
         """Message ``mid`` from the current state, stamped with sim time ``t``; None if not built here."""
-        b = self.bridge
-        x = b.x
+        setup, st, f = self.setup, self.state, self.flight
+        x = st.x
         ms = int(round(t * 1000.0)) & 0xFFFFFFFF  # time_boot_ms
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             e = euler_ned(x[X_Q])
@@ -124,23 +126,22 @@ class Telemetry:
             p, v = enu_to_ned(x[X_P]), enu_to_ned(x[X_V])
             return M.MAVLink_local_position_ned_message(ms, p[0], p[1], p[2], v[0], v[1], v[2])
         if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = b.cfg.home.enu_to_geodetic(x[X_P])
+            lat, lon, alt = setup.home.enu_to_geodetic(x[X_P])
             v = enu_to_ned(x[X_V])
             hdg = math.degrees(yaw_enu_to_ned(quat_to_euler(x[X_Q])[2])) % 360.0
             return M.MAVLink_global_position_int_message(
                 ms, _r(lat * 1e7), _r(lon * 1e7), _r(alt * 1e3), _r(x[2] * 1e3),
                 _r(v[0] * 100), _r(v[1] * 100), _r(v[2] * 100), _r(hdg * 100) % 36000)
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
-            h = b.cfg.home
+            h = setup.home
             return M.MAVLink_home_position_message(int(round(h.lat * 1e7)), int(round(h.lon * 1e7)),
                                                    int(round(h.alt * 1e3)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
                                                    0.0, 0.0, 0.0, int(t * 1e6))
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, b.flight.landed_state)
+            return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, f.landed_state)
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
-            lat = b.stats.lateness[-100:]
-            load = int(min(1000, 1000 * (np.mean(lat) if lat else 0.0) / b.dt))
-            f = b.flight
+            lat = self.stats.lateness[-100:]
+            load = int(min(1000, 1000 * (np.mean(lat) if lat else 0.0) / setup.dt))
             health = SENSORS & ~STATE_HEALTH
             if f.armed or f.can_arm():        # PX4: the pre-arm bit is healthy when arming would pass
                 health |= M.MAV_SYS_STATUS_PREARM_CHECK
@@ -148,18 +149,18 @@ class Telemetry:
                 health |= M.MAV_SYS_STATUS_GEOFENCE
             # no battery model: a full pack (16.8 V, 4S) that does not drain
             return M.MAVLink_sys_status_message(SENSORS, SENSORS, health, load, 16800, -1, 100, 0,
-                                                min(65535, b.stats.bad_frames + sum(lk.bad for lk in b.links)),
+                                                min(65535, self.stats.bad_frames + sum(lk.bad for lk in self.links)),
                                                 0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
-            ua = b.world.applied(b.u) if b.cfg.mode == "sitl" else np.clip(b.u, 0, b.u_max)
-            pwm = [int(round(1000 + 1000 * math.sqrt(max(ui, 0.0) / b.u_max))) if b.flight.armed or
-                   b.cfg.mode == "hil" else 900 for ui in ua]
+            u_max = setup.u_max
+            ua = self.applied(st.u) if setup.mode == "sitl" else np.clip(st.u, 0, u_max)
+            pwm = [int(round(1000 + 1000 * math.sqrt(max(ui, 0.0) / u_max))) if f.armed or
+                   setup.mode == "hil" else 900 for ui in ua]
             return M.MAVLink_servo_output_raw_message(int(t * 1e6) & 0xFFFFFFFF, 0, *pwm, 0, 0)
         if mid == M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
-            ua = b.world.applied(b.u) if b.cfg.mode == "sitl" else b.u
+            ua = self.applied(st.u) if setup.mode == "sitl" else st.u
             return M.MAVLink_actuator_output_status_message(int(t * 1e6), 6, list(map(float, ua)) + [0.0] * 26)
         if mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
-            f = b.flight
             state = (M.MISSION_STATE_NO_MISSION if not f.mission else
                      M.MISSION_STATE_COMPLETE if f.mission_done else  # PX4: after the last item
                      M.MISSION_STATE_ACTIVE if f.mode == (fl.MAIN_AUTO, fl.SUB_MISSION) else M.MISSION_STATE_NOT_STARTED)
@@ -180,26 +181,25 @@ class Telemetry:
             if interval > 0 and t + 1e-9 >= self.next_due.get(mid, 0.0):
                 msg = self.build(mid, t)
                 if msg is not None:
-                    self.bridge.out.send(msg)
+                    self.out.send(msg)
                 self.next_due[mid] = max(self.next_due.get(mid, 0.0) + interval, t)
 
     # ---------------------------------------------------------------- MAV_CMD_*_MESSAGE_INTERVAL
     def set_interval(self, mid: int, us: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL: ``us`` 0 the default, < 0 off, else us [us], at least one
         control period; the stream restarts now. Refused for a message not streamed here."""
-        b = self.bridge
         if not finite(us) or mid not in DEFAULT_INTERVALS:
             raise Refused(f"message interval: message {mid} not streamed here")
         self.intervals[mid] = (DEFAULT_INTERVALS[mid] if us == 0 else (0.0 if us < 0 else us * 1e-6))
-        if 0 < self.intervals[mid] < b.dt:
-            self.intervals[mid] = b.dt
-        self.next_due[mid] = b.t
+        if 0 < self.intervals[mid] < self.setup.dt:
+            self.intervals[mid] = self.setup.dt
+        self.next_due[mid] = self.state.t
 
     def send_interval(self, mid: int, link: Link) -> None:
         """MAV_CMD_GET_MESSAGE_INTERVAL's answer, MESSAGE_INTERVAL: -1 off, 0 not streamed, else [us]."""
         iv = self.intervals.get(mid)
         us = -1 if iv == 0 else (0 if iv is None else int(iv * 1e6))
-        self.bridge.out.send(M.MAVLink_message_interval_message(mid, us), link)
+        self.out.send(M.MAVLink_message_interval_message(mid, us), link)
 
 
 def _r(v: float) -> int | float:

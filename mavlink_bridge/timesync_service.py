@@ -7,20 +7,17 @@ round trip and the offset between the clocks. Answers (tc1 != 0) are ignored.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 from .link import mavlink as M
-
-if TYPE_CHECKING:  # annotations only: the bridge imports this module
-    from .bridge import Bridge
+from .ports import Clock, Sender
 
 
 class Timesync:
-    """Answers TIMESYNC requests with ``bridge``'s sim time."""
+    """Answers TIMESYNC requests on ``out`` with the sim time of ``clock``."""
 
-    def __init__(self, bridge: Bridge) -> None:
-        self.bridge = bridge
+    def __init__(self, out: Sender, clock: Clock) -> None:
+        self.out = out
+        self.clock = clock
 
     def on_timesync(self, link, m, wall) -> None:
         if m.tc1 == 0:
-            self.bridge.out.send(M.MAVLink_timesync_message(int(self.bridge.t * 1e9), m.ts1), link)
+            self.out.send(M.MAVLink_timesync_message(int(self.clock() * 1e9), m.ts1), link)

@@ -1,9 +1,12 @@
 """The FMU backend: the plant, wind and sensors FMUs as the world, the controller FMU as flight software.
 
 Same interface as the in-process backend (:mod:`.backends`), driven through fmpy with the
-orchestrator's FMU wrapper (:class:`tedhr_fmu.orchestrator.host.fmu.Fmu`). Timing as in the orchestrator:
-the wind FMU is stepped to the start of each world step with the current p, v, then the plant
-over the step with u, wind and rho held. Changing the wind or the controller restarts that
+orchestrator's FMU wrapper (:class:`tedhr_fmu.orchestrator.host.fmu.Fmu`). Timing as in the orchestrator,
+by the same rule (:mod:`tedhr_fmu.schedule`): the wind FMU is stepped to the start of each world step
+with the current p, v, then the plant over the step with u, wind and rho held (the master's plant
+stages); the sensors FMU from its previous measurement to the control instant
+(:func:`~tedhr_fmu.schedule.sensors_exchange`), the controller FMU over the control period from the
+instant (:func:`~tedhr_fmu.schedule.controller_exchange`). Changing the wind or the controller restarts that
 FMU (fmi2Reset, new parameters, start time = now): an FMU's parameters are fixed once
 initialised, and the HC re-initialises its states from the current inputs (no force jump).
 """
@@ -21,6 +24,7 @@ from tedhr_fmu.controllers import NAMES
 from tedhr_fmu.dynamics import pack_constants, saturate
 from tedhr_fmu.params import FCGains, HCGains, SensorParams, VehicleParams, WindParams
 from tedhr_fmu.references import RefSample
+from tedhr_fmu.schedule import controller_exchange, sensors_exchange
 from tedhr_fmu.sensors import Measurement, measurement_of
 from tedhr_fmu.signals import CONTROLLER_INPUTS, INPUT, MEASUREMENT, STATE, WIND
 
@@ -53,13 +57,16 @@ class FmuWorld(FmuPlantSide):
         self.plant.start({**self.vehicle.to_dict(), "max_step": self.max_step}, 0.0)
         self.wind.start(self.wind_params.to_dict(), 0.0)
         self.sens.start(self.sensor_params.to_dict(), 0.0)
-        self.t_sens = 0.0
+        self.t_meas: float | None = None  # the sensors' last measurement instant (none yet: at their start, 0)
         return super().start()
 
     def measure(self, t: float, sample: np.ndarray) -> Measurement:
-        h = max(t - self.t_sens, 0.0)
-        m = self._x_sens(self.t_sens, h, sample)
-        self.t_sens += h
+        """The sensors FMU's measurement of ``sample`` at the control instant t: stepped from its last
+        instant to t (a step run again at the same t: a step of 0)."""
+        started = self.t_meas is not None
+        t_s, h_s = sensors_exchange(started, self.t_meas if started else 0.0, t)
+        m = self._x_sens(t_s, h_s, sample)
+        self.t_meas = t
         return measurement_of(m)
 
     def set_wind(self, wind: WindParams) -> None:
@@ -120,8 +127,9 @@ class FmuController:
         self._start(0.0)
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
-        u = self._io[self._kind](t, 1.0 / self.rate, np.concatenate([*meas, *ref]))
-        self._t = t + 1.0 / self.rate
+        t_c, h_c = controller_exchange(t, 1.0 / self.rate)
+        u = self._io[self._kind](t_c, h_c, np.concatenate([*meas, *ref]))
+        self._t = t_c + h_c
         return u
 
     def close(self) -> None:

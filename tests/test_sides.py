@@ -1,6 +1,7 @@
 """The compiled sides of the timeline (tedhr_fmu.sides) and the flat compiled entry points of the core:
 a flight on the timeline's driver through the sides reproduces the whole flight in one compiled call
-bit for bit (two implementations of the timeline); the entry points' return codes leave their state untouched when they ask for a refill."""
+bit for bit (two drivers of the one event table, tedhr_fmu.schedule; tests/test_timing_rule.py proves
+each against it); the entry points' return codes leave their state untouched when they ask for a refill."""
 
 from __future__ import annotations
 

@@ -14,20 +14,27 @@
  *
  * It calls the FMU's own exported functions through the pointers the master passes, so it works
  * for any FMI 2.0 co-simulation FMU, not only ours. Nothing here knows of Python or of TedHR.
- * orchestrator/program.py runs the same operations in Python where this cannot be compiled.
+ * orchestrator/host/program.py runs the same operations in Python where this cannot be compiled.
  *
  * The two sides of the timeline (src/tedhr_fmu/timeline.py) are a stage each, with the rule that
- * gives the stage its (t, h) pairs:
+ * gives the stage its (t, h) pairs. The rule is defined once, in src/tedhr_fmu/schedule.py
+ * (plant_exchange, control_exchange: the functions the flight's event table is made with, which
+ * orchestrator/host/program.py's Python runner calls); these two functions are its C form, kept
+ * here for speed: a function of the table's entries alone (the interval [t0, t1] or the instant t,
+ * and what the previous call was given: the wind's time t_w is the previous interval's t0, t_prev
+ * the previous instant), and tests/test_timing_rule.py proves the pairs they pass to the FMUs
+ * equal to the table's columns on every kind of event:
  *
  *   tedhr_plant_advance(side, t0, t1)  the plant interval [t0, t1]: the wind stepped from where it
  *             is to t0 (sampled at t0 with the plant's p, v there, then held), the plant (t0, t1 - t0);
  *             the first interval keeps the wind's start outputs (the wind is at t0 already)
- *   tedhr_control_step(side, t)        the control instant t: sensors (t, dt), the reference from the
- *             previous instant to t (at the first instant: its start outputs), the controller (t, dt)
+ *   tedhr_control_step(side, t)        the control instant t: sensors and reference from the previous
+ *             instant to t (sensors from 0, their start time, at the first instant, where the
+ *             reference keeps its start outputs), the controller (t, dt)
  *
- * Both are called by the master's sides (orchestrator/master.py) one ctypes call per interval or
- * instant, and by the compiled timeline (tedhr_fmu.sides.fly_into) as C functions: one definition
- * of the rule for both drivers.
+ * Both are called by the master's sides (orchestrator/host/sides.py) one ctypes call per interval or
+ * instant, and by the compiled timeline (tedhr_fmu.sides.fly_into) as C functions: one form of the
+ * rule for both drivers.
  */
 #include <stddef.h>
 #include <string.h>
@@ -144,8 +151,9 @@ int tedhr_control_step(ControlSide *s, double t)
 {
     double th[6];
     int st;
-    th[0] = t;
-    th[1] = s->dt;
+    double t_s = s->started ? s->t_prev : 0.0;
+    th[0] = t_s;
+    th[1] = t - t_s;
     th[4] = t;
     th[5] = s->dt;
     if (s->started) {

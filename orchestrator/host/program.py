@@ -17,8 +17,11 @@ results, bit for bit (tests/test_master.py).
 
 :class:`PlantStages` and :class:`ControlStages` are the timeline's two sides as pairs of stages
 (the first interval or instant of a flight, and the others) with the rule that gives them their
-times; in C (``tedhr_plant_advance``, ``tedhr_control_step``) they are also the C functions the
-compiled timeline calls (:func:`tedhr_fmu.compiled_flight.fly_external`).
+times: :func:`tedhr_fmu.schedule.plant_exchange` and :func:`tedhr_fmu.schedule.control_exchange`,
+the functions the flight's event table is made with (:mod:`tedhr_fmu.schedule`), which the Python
+runner calls; in C (``tedhr_plant_advance``, ``tedhr_control_step``, their C form, proven equal to
+the table's columns by tests/test_timing_rule.py) they are also the C functions the compiled
+timeline calls (:func:`tedhr_fmu.compiled_flight.fly_external`).
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from tedhr_fmu.schedule import control_exchange, plant_exchange
 
 SOURCE = Path(__file__).resolve().parent / "fmi2_program.c"
 ENV = "TEDHR_MASTER_KERNEL"
@@ -217,7 +222,8 @@ class _Side:
 class PlantStages(_Side):
     """The plant side's stages: ``first(0, 0, t0, t1 - t0)`` (the plant with the wind's start outputs
     held) and ``interval(t_w, t0 - t_w, t0, t1 - t0)`` (the wind from its time t_w to t0, then the
-    plant): the wind is sampled at the start of each interval and held over it."""
+    plant): the wind is sampled at the start of each interval and held over it
+    (:func:`tedhr_fmu.schedule.plant_exchange`)."""
 
     def __init__(self, first: Stage, interval: Stage, kernel: ctypes.CDLL | None) -> None:
         super().__init__(first, interval, kernel, _PlantSideC, "tedhr_plant_advance",
@@ -241,17 +247,15 @@ class PlantStages(_Side):
             if st > 1:
                 raise self.failure(st)
             return
-        first, interval = self.stages  # tedhr_plant_advance, in Python
-        if t0 > self._t_wind + 1e-12:
-            interval(self._t_wind, t0 - self._t_wind, t0, t1 - t0)
-            self._t_wind = t0
-        else:
-            first(0.0, 0.0, t0, t1 - t0)
+        stage, t_w, h_w, t_p, h_p, t_wind = plant_exchange(self._t_wind, t0, t1)  # tedhr_plant_advance
+        self.stages[stage](t_w, h_w, t_p, h_p)
+        self._t_wind = t_wind
 
 
 class ControlStages(_Side):
-    """The control side's stages: ``first(t, dt, 0, 0, t, dt)`` and ``control(t, dt, t_prev, t -
-    t_prev, t, dt)``, slots sensors, reference (from the previous instant), controller."""
+    """The control side's stages: ``first(0, t, 0, 0, t, dt)`` and ``control(t_prev, t - t_prev,
+    t_prev, t - t_prev, t, dt)``, slots sensors and reference (from the previous instant; the first
+    instant keeps the reference's start outputs), controller (:func:`tedhr_fmu.schedule.control_exchange`)."""
 
     def __init__(self, first: Stage, control: Stage, kernel: ctypes.CDLL | None) -> None:
         super().__init__(first, control, kernel, _ControlSideC, "tedhr_control_step", [ctypes.c_double])
@@ -270,12 +274,9 @@ class ControlStages(_Side):
             if st > 1:
                 raise self.failure(st)
             return
-        first, control = self.stages  # tedhr_control_step, in Python
-        dt = self.dt
-        if self._t_prev is None:
-            first(t, dt, 0.0, 0.0, t, dt)
-        else:
-            control(t, dt, self._t_prev, t - self._t_prev, t, dt)
+        started = self._t_prev is not None  # tedhr_control_step, in Python
+        stage, *th = control_exchange(started, self._t_prev if started else 0.0, t, self.dt)
+        self.stages[stage](*th)
         self._t_prev = t
 
 

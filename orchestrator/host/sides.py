@@ -6,7 +6,9 @@ Per plant interval [t, t'] (Gauss-Seidel)::
     plant.doStep(t, t' - t)     with u, wind, rho held       -> state at t'
 
 and per control instant t_k: sensors (delayed state in, one noise draw), reference (outputs at t_k),
-controller (u at t_k). Each is one :class:`~tedhr_fmu.orchestrator.host.program.Stage`: its
+controller (u at t_k). The communication points are the rule's (:mod:`tedhr_fmu.schedule`:
+``plant_exchange``, ``control_exchange``), given by the stages' side functions
+(:class:`~tedhr_fmu.orchestrator.host.program.PlantStages`, ``ControlStages``). Each is one :class:`~tedhr_fmu.orchestrator.host.program.Stage`: its
 fmi2SetReal/fmi2DoStep/fmi2GetReal calls and the copies between the FMUs' buffers run in one call of
 the C kernel (``fmi2_program.c``), or in Python where it cannot be compiled, with the same results.
 """

@@ -2,7 +2,8 @@
 
 The issue of speed (a campaign is thousands of flights): the timeline's driver
 (:func:`tedhr_fmu.timeline.fly`) pays a few microseconds of Python per step around the compiled
-sides; here the same timeline runs inside numba. :func:`fly_compiled` takes the in-process sides
+sides; here the same timeline, the flight's event table (:func:`tedhr_fmu.schedule.flight_schedule`,
+built once and cached), runs inside numba. :func:`fly_compiled` takes the in-process sides
 (:class:`~tedhr_fmu.loop.CorePlant`, :class:`~tedhr_fmu.loop.CoreControl` with a core FC, HC or
 HC+) and returns the same :class:`~tedhr_fmu.timeline.FlightResult` as the driver, bit for bit
 (``tests/test_compiled_flight.py``): the sides' own arrays go to the same kernels in the same order,
@@ -20,7 +21,8 @@ from .atmosphere import H_MAX, H_MIN
 from .kpis import KpiAccumulator, new_accumulator
 from .signals import MEASUREMENT, PLANT_SIDE, REFERENCE, SERIES, STATE
 from .sides import CORE_FC, CORE_HC, EXTERNAL, SIDE_FAILED, fly_into
-from .timeline import FlightResult, event_schedule
+from .schedule import flight_schedule
+from .timeline import FlightResult
 from .wind import TS_K, WIND_ALTITUDE, WP_TURB
 
 
@@ -33,12 +35,6 @@ def _blocks(refill, get, rows: int) -> np.ndarray:
     return np.concatenate(parts) if parts else get()
 
 
-def _events(rate: float, delay: float, duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    ev = event_schedule(rate, delay, duration)
-    return (np.array([e[0] for e in ev], dtype=float), np.array([e[1] for e in ev], dtype=np.int64),
-            np.array([e[2] for e in ev], dtype=np.int64))
-
-
 def fly_compiled(plant, control, rate: float, delay: float, duration: float, spin_max: float,
                  diverge_distance: float, record: bool = True) -> FlightResult:
     """:func:`tedhr_fmu.timeline.fly` of a :class:`~tedhr_fmu.loop.CorePlant` and a
@@ -48,15 +44,16 @@ def fly_compiled(plant, control, rate: float, delay: float, duration: float, spi
                         f"not {type(control.controller).__name__}; use loop.simulate(..., compiled=False)")
     if plant.disturbance is not None:
         raise TypeError("a compiled flight has no disturbance callback; use loop.simulate(..., compiled=False)")
-    ev, kind, ks = _events(rate, delay, duration)
-    n = int(round(duration * rate))
+    sch = flight_schedule(rate, delay, duration)  # the flight's event table, cached
+    n = sch.steps
     p, wf = plant.plant, plant.wind
     p.reset()
     wf.reset()
     control.start()
     tb, sens = wf.turbulence, control.sensors
-    if wf.packed[WP_TURB]:  # one normal row per wind sample: at most one per event plus the first and last
-        tb.noise = _blocks(tb.refill, lambda: tb.noise, len(ev) + 2)
+    if wf.packed[WP_TURB]:  # one normal row per wind sample: at most one per interval (one per row but
+        # the END's) plus the first and last
+        tb.noise = _blocks(tb.refill, lambda: tb.noise, len(sch) + 1)
         tb.turb[TS_K] = 0.0
     noisy = bool(sens.params.enabled)
     if noisy:  # one row per control step
@@ -67,7 +64,7 @@ def fly_compiled(plant, control, rate: float, delay: float, duration: float, spi
     rec = np.full((n, SERIES.size), np.nan) if record else np.empty((0, SERIES.size))
     plant_args = (p.x.copy(), p.consts, p.max_step, wf.state, tb.turb, tb.noise, wf.packed)
     sens_ref = (sens.noise, sens.k, noisy, *control.ref_args)
-    last, code = fly_into(ev, kind, ks, n, float(rate), CORE_HC if hc else CORE_FC, np.empty(PLANT_SIDE.size),
+    last, code = fly_into(sch.arrays(), n, CORE_HC if hc else CORE_FC, np.empty(PLANT_SIDE.size),
                           np.empty(STATE.size), np.empty(MEASUREMENT.size), np.empty(REFERENCE.size), np.zeros(6),
                           plant_args, sens_ref, control.ctrl_args if hc else _NO_HC,
                           control.ctrl_args if not hc else _NO_FC, _NO_EXT, float(spin_max),
@@ -107,11 +104,11 @@ def fly_external(advance: tuple[int, int], step: tuple[int, int], y: np.ndarray,
                           ("meas", meas, MEASUREMENT.size), ("ref", ref, REFERENCE.size), ("u", u, 6)):
         if a.dtype != np.float64 or a.shape != (size,) or not a.flags.c_contiguous:
             raise ValueError(f"{name}: a contiguous float64 vector of {size} values, not {a.dtype} {a.shape}")
-    ev, kind, ks = _events(rate, delay, duration)
-    n = int(round(duration * rate))
+    sch = flight_schedule(rate, delay, duration)
+    n = sch.steps
     acc = new_accumulator()
     rec = np.full((n, SERIES.size), np.nan) if record else np.empty((0, SERIES.size))
-    last, code = fly_into(ev, kind, ks, n, float(rate), EXTERNAL, y, sample, meas, ref, u, _NO_PLANT, _NO_SENS_REF,
+    last, code = fly_into(sch.arrays(), n, EXTERNAL, y, sample, meas, ref, u, _NO_PLANT, _NO_SENS_REF,
                           _NO_HC, _NO_FC, (int(advance[0]), int(advance[1]), int(step[0]), int(step[1])),
                           float(spin_max), float(diverge_distance), acc, bool(record), rec)
     if code == SIDE_FAILED:

@@ -34,6 +34,7 @@ from .controllers.hc import hc_step_into
 from .dynamics import RK4_WORK, plant_outputs, rk4_advance_into
 from .kpis import kpi_add_into
 from .references import REF_WORK, reference_sample_into
+from .schedule import END, SAMPLE
 from .sensors import sensors_measure_into
 from .signals import PLANT_OUTPUTS, PLANT_SIDE, REFERENCE, SERIES, SERIES_SOURCES, STATE
 from .wind import WIND_ALTITUDE, WIND_BACKWARDS, WIND_NEED_NOISE, WIND_OK, wind_sample_into
@@ -147,15 +148,17 @@ def _control(side: int, t: float, xs: np.ndarray, sample: np.ndarray, meas: np.n
 
 
 @jit
-def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, rate: float, side: int,
-             y: np.ndarray, sample: np.ndarray, meas: np.ndarray, ref: np.ndarray, u: np.ndarray, plant: tuple,
-             sens_ref: tuple, hc: tuple, fc: tuple, ext: tuple, spin_max: float, diverge_distance: float,
-             acc: np.ndarray, record: bool, rec: np.ndarray) -> tuple[int, int]:
-    """A whole flight in one compiled call: the timeline of :func:`tedhr_fmu.timeline.fly` (events ev_* of
-    timeline.event_schedule: SAMPLE 0 / CONTROL 1 at ev_t; the plant advanced between consecutive event
-    times, the delayed sample kept at SAMPLE k; at CONTROL k the control side on it, the series row into
-    rec[k]; once the plant has applied u over [t_k, t_k+1), u_applied and kpis.kpi_add_into; stop at
-    divergence or a non-finite u, which never reaches the plant; after the last step the plant to n / rate).
+def fly_into(ev: tuple, n: int, side: int, y: np.ndarray, sample: np.ndarray, meas: np.ndarray, ref: np.ndarray,
+             u: np.ndarray, plant: tuple, sens_ref: tuple, hc: tuple, fc: tuple, ext: tuple, spin_max: float,
+             diverge_distance: float, acc: np.ndarray, record: bool, rec: np.ndarray) -> tuple[int, int]:
+    """A whole flight in one compiled call: the timeline of :func:`tedhr_fmu.timeline.fly` run on the
+    flight's event table ``ev`` = (kind, k, t, advance, t0, t1, sampled) of
+    :meth:`tedhr_fmu.schedule.Schedule.arrays` (n control steps). Per row: the plant side over
+    [t0, t1] when ``advance`` (u held); SAMPLE k: the state kept as step k's delayed sample; CONTROL k
+    at t: once the plant has applied the previous step's u over its period, its u_applied and
+    kpis.kpi_add_into, then the control side on step k's sample (the initial state when not
+    ``sampled``) and the series row into rec[k]; a non-finite u ends the flight (it never reaches the
+    plant), so does a divergence; END: the last step's u_applied and KPIs.
 
     ``side``: CORE_HC / CORE_FC: the core sides, :func:`plant_side_into` on ``plant`` = (x, consts,
     max_step, w_state, w_turb, w_noise, w_params) and :func:`control_side_hc_into` /
@@ -166,9 +169,8 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
     The noise blocks hold every row the flight may use (drawn in advance from the same PCG64 streams,
     in the same order). Returns (index of the last control step, code): code 0, or the code of a side
     (:func:`plant_side_into`, NEED_SENSOR_NOISE, SIDE_FAILED) at which the flight stopped."""
-    eps = 1e-12
+    ev_kind, ev_k, ev_t, ev_advance, ev_t0, ev_t1, ev_sampled = ev
     buf = np.empty((n, _NX))
-    sampled = np.zeros(n, dtype=np.bool_)
     f_ext = np.zeros(3)
     f_delta = np.zeros(3)
     p_k = np.empty(3)  # the state at t_k, kept for the KPIs until the plant has applied u
@@ -183,30 +185,30 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
             return -1, code
         plant_outputs(x, u, wind[0:3], wind[3], plant[1], y[:_N_OUT])
     x_init = y[0:_NX].copy()
-    t_cur = 0.0
     last = -1
+    t_last = 0.0
     pending = False  # the KPIs of step `last` wait for the input the plant applied
-    for e in range(len(ev_t)):
-        te, k = ev_t[e], ev_k[e]
-        if te > t_cur + eps:
-            code = _advance(side, t_cur, te, u, y, plant, ext, f_ext, work)
+    for e in range(len(ev_kind)):
+        if ev_advance[e]:
+            code = _advance(side, ev_t0[e], ev_t1[e], u, y, plant, ext, f_ext, work)
             if code != 0:
                 return last, code
-            t_cur = te
-        if ev_kind[e] == 0:
+        kind, k = ev_kind[e], ev_k[e]
+        if kind == SAMPLE:
             buf[k] = y[0:_NX]
-            sampled[k] = True
             continue
         if pending:
             pending = False
-            if _applied(acc, last / rate, p_k, q_k, y, ref, u, spin_max, diverge_distance, record, rec, last):
+            if _applied(acc, t_last, p_k, q_k, y, ref, u, spin_max, diverge_distance, record, rec, last):
                 return last, 0
-        t_k = k / rate
-        code = _control(side, t_k, buf[k] if sampled[k] else x_init, sample, meas, ref, u, sens_ref, hc, fc,
+        if kind == END:
+            return last, 0
+        t_k = ev_t[e]
+        code = _control(side, t_k, buf[k] if ev_sampled[e] else x_init, sample, meas, ref, u, sens_ref, hc, fc,
                         ext, f_delta, rwork)
         if code != 0:
             return last, code
-        last = k
+        last, t_last = k, t_k
         if record:
             series_row_into(rec[k], t_k, y, meas, ref, u)
         p_k[:] = y[_Y_P0:_Y_P1]
@@ -215,14 +217,7 @@ def fly_into(ev_t: np.ndarray, ev_kind: np.ndarray, ev_k: np.ndarray, n: int, ra
             kpi_add_into(acc, t_k, p_k, ref[_R_P0:_R_P1], q_k, ref[_R_Q0:_R_Q1], u, u, spin_max, diverge_distance)
             return last, 0
         pending = True
-    end = n / rate
-    if end > t_cur + eps:
-        code = _advance(side, t_cur, end, u, y, plant, ext, f_ext, work)
-        if code != 0:
-            return last, code
-    if pending:
-        _applied(acc, last / rate, p_k, q_k, y, ref, u, spin_max, diverge_distance, record, rec, last)
-    return last, 0
+    return last, 0  # not reached: a flight's table ends with its END row
 
 
 @jit

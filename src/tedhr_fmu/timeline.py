@@ -3,8 +3,11 @@
 Timing (docs/design.md §5): the controller runs at t_k = k / rate with zero-order hold on u
 over [t_k, t_k+1). Its sample at t_k is the true plant state at exactly t_k - t_f (the initial
 state while t_k - t_f < 0). The delay is exact for any t_f >= 0: the plant's intervals end at
-every control instant t_k and at every sampling instant t_k - t_f (:func:`event_stream`). The
-wind is sampled at the start of each plant interval with the state there and held over it.
+every control instant t_k and at every sampling instant t_k - t_f. The wind is sampled at the
+start of each plant interval with the state there and held over it. The rule is defined once, as
+the flight's event table of :mod:`tedhr_fmu.schedule` (:func:`~tedhr_fmu.schedule.flight_steps`,
+the bridge's :func:`~tedhr_fmu.schedule.endless`): :class:`Timeline` runs its rows, and so does
+the whole flight in numba (:func:`tedhr_fmu.sides.fly_into`).
 
 A driver is two sides, matching the co-simulation master's two stages:
 
@@ -20,21 +23,17 @@ the bridge's world and controller backends and the HIL client are implementation
 
 from __future__ import annotations
 
-import heapq
 import itertools
 from collections import deque
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Callable, Iterator, Protocol
 
 import numpy as np
 
 from ._checks import all_finite
 from .kpis import KpiAccumulator, RunKpis, kpi_add_into
+from .schedule import CONTROL, END, SAMPLE, endless, flight_schedule, flight_steps
 from .signals import PLANT_SIDE, REFERENCE, SERIES, SERIES_SOURCES, STATE
-
-SAMPLE, CONTROL = 0, 1
-_EPS = 1e-12
 
 # slices of a plant side's outputs used in the loop
 _X = slice(0, STATE.size)  # the state: the outputs start with it
@@ -72,33 +71,21 @@ class ControlSide(Protocol):
         t_k)."""
 
 
-def _key(event: tuple[float, int, int]) -> tuple[float, int]:
-    # at equal times (to 1e-12 s) the sample comes first, so a zero delay samples the state the
-    # control acts on
-    return round(event[0], 12), event[1]
-
-
 def event_stream(rate: float, delay: float, steps: int | None = None) -> Iterator[tuple[float, int, int]]:
     """``(time, kind, k)`` in time order: SAMPLE k at t_k - delay (when >= 0), CONTROL k at t_k,
-    for k = 0 .. steps - 1, or without end when ``steps`` is None (the bridge)."""
-    ks = range(steps) if steps is not None else itertools.count()
-    controls = ((k / rate, CONTROL, k) for k in ks)
-    ks = range(steps) if steps is not None else itertools.count()
-    samples = ((k / rate - delay, SAMPLE, k) for k in ks)
-    samples = ((t, kind, k) for t, kind, k in samples if t >= -_EPS)
-    for t, kind, k in heapq.merge(controls, samples, key=_key):
-        yield max(t, 0.0), kind, k
+    for k = 0 .. steps - 1, or without end when ``steps`` is None (the bridge): the SAMPLE and
+    CONTROL rows of :func:`tedhr_fmu.schedule.flight_steps` / :func:`~tedhr_fmu.schedule.endless`."""
+    if steps is not None:
+        yield from flight_steps(float(rate), float(delay), int(steps)).events
+        return
+    for block in endless(rate, delay):
+        yield from block.events
 
 
 def event_schedule(rate: float, delay: float, duration: float) -> tuple[tuple[float, int, int], ...]:
     """:func:`event_stream` of a flight of ``duration`` (N = round(duration * rate) control steps)
-    as an immutable tuple, cached: a campaign's flights share a few timelines."""
-    return _schedule(float(rate), float(delay), int(round(duration * rate)))
-
-
-@lru_cache(maxsize=32)
-def _schedule(rate: float, delay: float, steps: int) -> tuple[tuple[float, int, int], ...]:
-    return tuple(event_stream(rate, delay, steps))
+    as an immutable tuple, cached with the flight's table (:func:`tedhr_fmu.schedule.flight_schedule`)."""
+    return flight_schedule(rate, delay, duration).events
 
 
 class Timeline:
@@ -118,8 +105,8 @@ class Timeline:
 
     def start(self) -> np.ndarray:
         """Start both sides and run the events before the first control instant; the outputs."""
-        self._events = iter(_schedule(self.rate, self.delay, self.steps) if self.steps is not None
-                            else event_stream(self.rate, self.delay))
+        self._rows = iter(flight_steps(self.rate, self.delay, self.steps).rows) if self.steps is not None else \
+            itertools.chain.from_iterable(block.rows for block in endless(self.rate, self.delay))
         self.y = self.plant_side.start()
         self.x_init = self.y[_X].copy()
         self.control_side.start()
@@ -132,22 +119,22 @@ class Timeline:
         return self.y
 
     def _run_events(self) -> int | None:
-        """Advance the plant through the events up to the next CONTROL; its k, or None at the end."""
-        for te, kind, k in self._events:
-            if te > self.t + _EPS:
-                self.y = self.plant_side.advance(self.t, te, self.u)
-                self.t = te
+        """Run the schedule's rows up to the next CONTROL (:mod:`tedhr_fmu.schedule`: the plant
+        integrated over each row's interval with u held, the state kept at a SAMPLE); its k, or
+        None at the END."""
+        for kind, k, t, advance, t1, sampled in self._rows:
+            if advance:  # from the plant's time: the row's t0, unless an advance failed (the bridge goes on)
+                self.y = self.plant_side.advance(self.t, t1, self.u)
+                self.t = t1
             if kind == SAMPLE:
                 self._buffer[k] = self.y[_X].copy()
                 if self._announce is not None:
                     self._announce_to(k)
-            else:
+            elif kind == CONTROL:
+                self._t_next, self._sampled_next = t, sampled
                 return k
-        if self.steps is not None:
-            end = self.steps / self.rate
-            if end > self.t + _EPS:
-                self.y = self.plant_side.advance(self.t, end, self.u)
-                self.t = end
+            else:
+                return None
         return None
 
     def _announce_to(self, k: int) -> None:
@@ -165,11 +152,13 @@ class Timeline:
     def control(self) -> tuple[int, float, np.ndarray, np.ndarray, np.ndarray]:
         """The next control step: ``(k, t_k, u, measurement, reference)``; the plant stays at t_k
         (``self.y``) until :meth:`advance`."""
-        k = self._next
-        t_k = k / self.rate
+        k, t_k = self._next, self._t_next
         if self._announce is not None:
             self._announce_to(k)
-        u, meas, ref = self.control_side.step(t_k, self._buffer.pop(k, self.x_init))
+        # the initial state for a step without a sampling instant (and for a step run again after a
+        # failure, in the bridge)
+        sample = self._buffer.pop(k, self.x_init) if self._sampled_next else self.x_init
+        u, meas, ref = self.control_side.step(t_k, sample)
         self.u = u
         return k, t_k, u, meas, ref
 
@@ -291,4 +280,4 @@ def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, durat
 
 
 __all__ = ["PlantSide", "ControlSide", "Timeline", "StepsAhead", "event_stream", "event_schedule", "fly", "FlightResult",
-           "SAMPLE", "CONTROL"]
+           "SAMPLE", "CONTROL", "END"]

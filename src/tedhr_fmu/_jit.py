@@ -28,7 +28,7 @@ def jit(fn: F) -> F:
 
 
 # C functions called by address from compiled code: the sides of a timeline implemented outside
-# the core (the FMU master's stages, orchestrator/fmi2_program.c) are C functions ``int f(void *side,
+# the core (the FMU master's stages, orchestrator/host/fmi2_program.c) are C functions ``int f(void *side,
 # double t0, double t1)`` and ``int f(void *side, double t)``. The address is an argument, not a
 # constant, so the compiled caller stays cacheable across processes.
 def _ctypes_call(fn: int, ctx: int, *ts: float) -> int:

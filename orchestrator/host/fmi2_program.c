@@ -1,7 +1,7 @@
 /*
  * fmi2_program.c: the master's inner loop over FMI 2.0 calls, one C call per stage.
  *
- * The fmpy master (orchestrator/master.py) loads, instantiates and initialises the FMUs with
+ * The fmpy master (orchestrator/host: system.py, sides.py) loads, instantiates and initialises the FMUs with
  * fmpy. Per co-simulation stage (a plant interval: wind then plant; a control instant:
  * sensors, reference, controller) it would make up to nine fmi2SetReal/fmi2DoStep/fmi2GetReal
  * calls through ctypes and copy the values between them in Python. This library runs such a

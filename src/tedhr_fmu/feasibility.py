@@ -28,6 +28,10 @@ test of :func:`margins`::
 The minimising i is the binding rotor, at its upper bound (d_i > 0) or its lower bound
 (u_i >= u_min: with the default spin_min = 0, a rotor that would have to stop). It costs one
 6x6 product per sample: 6,000 samples of a 60 s scenario take milliseconds.
+
+These are the reference's wrenches, where an attitude step asks no torque; along a flight (the
+flown, commanded and step-filtered wrenches, and where u_e comes from) see
+:mod:`tedhr_fmu.feasibility_dynamic`.
 """
 
 from __future__ import annotations
@@ -225,18 +229,15 @@ def sample_reference(reference: Reference, duration: float, rate: float) -> tupl
     return t, np.array([reference.sample_vector(tk) for tk in t])
 
 
-def analyse(reference: Reference, vehicle: VehicleParams, duration: float = 60.0, rate: float = 100.0,
-            method: str = "exact") -> FeasibilityReport:
-    """Margins of the reference at every control instant of a flight, and per attitude segment."""
-    if method not in ("exact", "lp"):
-        raise ValueError(f"method {method!r}; choose 'exact' (closed form) or 'lp' (linprog)")
-    t, S = sample_reference(reference, duration, rate)
-    W = needed_wrench(vehicle, S)
-    m = margins(vehicle, W) if method == "exact" else margins_lp(vehicle, W)
-    att = reference.attitude
-    starts = list(att.times)
+def segment_minima(t: np.ndarray, W: np.ndarray, m: Margins, attitude, duration: float) -> tuple[Segment, ...]:
+    """Per piece of the attitude schedule (``Reference.attitude``: times, angles, rates) that starts before
+    ``duration`` (the first always), the worst of the samples at instants ``t`` (margins ``m`` of the
+    needed wrenches ``W``)."""
+    starts = list(attitude.times)
     segs = []
     for i, t0 in enumerate(starts):
+        if i and t0 >= duration:
+            break
         t1 = starts[i + 1] if i + 1 < len(starts) else duration
         lo = 0.0 if i == 0 else t0  # the first segment is held before its start time
         sel = np.flatnonzero((t >= lo) & (t < t1))
@@ -246,10 +247,35 @@ def analyse(reference: Reference, vehicle: VehicleParams, duration: float = 60.0
                      float(math.hypot(W[j, 0], W[j, 1])), float(math.degrees(math.atan2(W[j, 1], W[j, 0])) % 360.0))
         else:
             worst = (math.inf, math.nan, 0, "", math.nan, math.nan)
-        segs.append(Segment(i + 1, float(t0), float(t1), tuple(math.degrees(x) for x in att.angles[i]),
-                            tuple(math.degrees(x) for x in att.rates[i]), *worst))
-    return FeasibilityReport(t, W, m, tuple(segs), vehicle, method, hover_capacities(vehicle))
+        segs.append(Segment(i + 1, float(t0), float(t1), tuple(math.degrees(x) for x in attitude.angles[i]),
+                            tuple(math.degrees(x) for x in attitude.rates[i]), *worst))
+    return tuple(segs)
+
+
+def segment_index(t: np.ndarray, starts) -> np.ndarray:
+    """The 1-based attitude segment of each instant, from the segments' start times (the schedule's
+    ``times``); the first segment also before its start."""
+    return np.maximum(np.searchsorted(np.asarray(starts, dtype=float), t, side="right"), 1)
+
+
+def margin_function(method: str):
+    """:func:`margins` ('exact') or :func:`margins_lp` ('lp')."""
+    if method not in ("exact", "lp"):
+        raise ValueError(f"method {method!r}; choose 'exact' (closed form) or 'lp' (linprog)")
+    return margins if method == "exact" else margins_lp
+
+
+def analyse(reference: Reference, vehicle: VehicleParams, duration: float = 60.0, rate: float = 100.0,
+            method: str = "exact") -> FeasibilityReport:
+    """Margins of the reference at every control instant of a flight, and per attitude segment."""
+    margin_of = margin_function(method)
+    t, S = sample_reference(reference, duration, rate)
+    W = needed_wrench(vehicle, S)
+    m = margin_of(vehicle, W)
+    return FeasibilityReport(t, W, m, segment_minima(t, W, m, reference.attitude, duration), vehicle, method,
+                             hover_capacities(vehicle))
 
 
 __all__ = ["Margins", "needed_wrench", "hover_wrench", "margins", "margins_lp", "capacity", "hover_capacities",
-           "Segment", "FeasibilityReport", "sample_reference", "analyse", "LOWER", "UPPER"]
+           "Segment", "FeasibilityReport", "sample_reference", "segment_minima", "segment_index",
+           "margin_function", "analyse", "LOWER", "UPPER"]

@@ -31,7 +31,8 @@ COMMANDS: tuple[tuple[str, str, str, str, str], ...] = (
      "For every 100 Hz sample of the scenario's reference: the body wrench the flat reference needs "
      "(eq:diff_input) against {[F; M] u : u_min <= u <= u_max}; prints per attitude segment the smallest "
      "margin (the largest scale of the needed wrench about hover that stays feasible; < 1 is infeasible), "
-     "the binding rotor and bound, and writes the margin over time."),
+     "the binding rotor and bound, and writes the margin over time. --dynamic: the same along flown flights "
+     "(the wrench the motion needed, the controller's command, the steps at its bandwidth) and where u_e comes from."),
     ("build-fmus", "tedhr_fmu.fmus.build", "run",
      "build the FMUs (pythonfmu, FMI 2.0 co-simulation) into a folder",
      "Build TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC and TedhrHC with pythonfmu, each "

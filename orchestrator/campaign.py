@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from tedhr_fmu import __version__
+from tedhr_fmu.kpis import CAUSES
 from tedhr_fmu.params import VehicleParams
 from tedhr_fmu.profiles import Profile, ProfileError, load_profile
 from tedhr_fmu.scenarios import Scenario
@@ -143,7 +144,19 @@ def summarise(rows: list[dict]) -> dict:
     times = [r["diverged_at"] for r in rows if r["diverged"]]
     if times:
         out["diverged_at"] = {"mean": float(np.mean(times)), "min": float(np.min(times)), "max": float(np.max(times))}
+        out["diverged_cause"] = cause_counts(rows)
     return out
+
+
+def cause_counts(rows: list[dict]) -> dict[str, int]:
+    """How many of the flights diverged by each cause (docs/design.md §8), in the order of kpis.CAUSES."""
+    found = [r.get("diverged_cause") or "unknown" for r in rows if r["diverged"]]
+    return {c: found.count(c) for c in (*CAUSES, "unknown") if c in found}
+
+
+def causes_text(counts: dict[str, int]) -> str:
+    """``attitude 2, ground 1``."""
+    return ", ".join(f"{c} {n}" for c, n in counts.items())
 
 
 def table_markdown(table: dict) -> str:
@@ -163,16 +176,19 @@ def table_markdown(table: dict) -> str:
         lines.append(f"| {k} paper | " + " | ".join(paper) + " |")
     lines.append("| runs | " + " | ".join(str(table[n]["runs"]) for n in names) + " |")
     lines.append("| diverged | " + " | ".join(
-        f"{table[n]['diverged']}" + (f" (at {table[n]['diverged_at']['mean']:.1f} s)" if table[n]["diverged"] else "")
+        f"{table[n]['diverged']}" + (f" (at {table[n]['diverged_at']['mean']:.1f} s; "
+                                     f"{causes_text(table[n]['diverged_cause'])})" if table[n]["diverged"] else "")
         for n in names) + " |")
     return "\n".join(lines) + "\n"
 
 
 def table_csv(table: dict) -> str:
-    rows = ["configuration,runs,diverged,diverged_at_mean," + ",".join(f"{k}_mean,{k}_std,{k}_paper" for k in KPI_NAMES)]
+    rows = ["configuration,runs,diverged,diverged_at_mean,diverged_cause,"
+            + ",".join(f"{k}_mean,{k}_std,{k}_paper" for k in KPI_NAMES)]
     for n, t in table.items():
         p = PAPER_TABLE.get(n)
-        cells = [n, str(t["runs"]), str(t["diverged"]), str(t.get("diverged_at", {}).get("mean", ""))]
+        cells = [n, str(t["runs"]), str(t["diverged"]), str(t.get("diverged_at", {}).get("mean", "")),
+                 " ".join(f"{c}:{k}" for c, k in t.get("diverged_cause", {}).items())]
         for k in KPI_NAMES:
             cells += ["" if t[k]["mean"] is None else repr(t[k]["mean"]),
                       "" if t[k]["std"] is None else repr(t[k]["std"]), "" if not p else repr(p[k])]
@@ -371,5 +387,5 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["run_campaign", "flight_seed", "summarise", "main", "add_arguments", "Flights", "fly_missing",
+__all__ = ["run_campaign", "flight_seed", "summarise", "cause_counts", "causes_text", "main", "add_arguments", "Flights", "fly_missing",
            "check_counts", "chunk_size", "chunks", "fly_chunk"]

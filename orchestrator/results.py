@@ -197,7 +197,8 @@ def kpi_table(rows: dict[str, dict], paper: dict[str, dict | None] | None = None
     lines = [head, "-" * len(head)]
     for name, k in rows.items():
         if k.get("diverged"):
-            lines.append(f"{name:14s} {'--':>9s} {'--':>10s} {'--':>11s} {'--':>9s}  at {k['diverged_at']:.2f} s")
+            cause = f" ({k['diverged_cause']})" if k.get("diverged_cause") else ""
+            lines.append(f"{name:14s} {'--':>9s} {'--':>10s} {'--':>11s} {'--':>9s}  at {k['diverged_at']:.2f} s{cause}")
         else:
             lines.append(f"{name:14s} {k['e_p']:9.4f} {k['e_a']:10.3f} {k['u_n']:11.1f} {k['u_e']:9.3f}  no")
         if paper is not None and name in paper:

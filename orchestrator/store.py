@@ -4,7 +4,9 @@ Every finished flight is one committed row, so killing the campaign at any insta
 at most the flights in progress, and a rerun skips what is stored. Each configuration's
 fingerprint (its scenario, controller, backend and the code version) is stored with it: a
 rerun with a changed configuration under the same name is refused instead of mixing
-results.
+results. A flight's row holds its KPIs, whether and when it diverged and why (``diverged_cause``,
+docs/design.md §8); a store written before causes were recorded judged its flights by the position
+rule alone and is refused (:data:`SCHEMA_CHANGES`), never mixed with flights judged by the full rule.
 """
 
 from __future__ import annotations
@@ -49,6 +51,13 @@ def differences(old: Any, new: Any, path: str = "") -> list[str]:
 
 APPLICATION_ID = 0x54454448  # "TEDH": marks a SQLite file as a campaign store (PRAGMA application_id)
 _TABLES = {"configs", "flights"}
+FLIGHT_COLUMNS = ("config", "idx", "seed", *KPI_NAMES, "diverged", "diverged_at", "diverged_cause", "samples", "wall")
+SCHEMA_CHANGES = {
+    "diverged_cause": "written before divergence causes were recorded: its flights were judged by the position "
+                      "rule alone (||p - p_r|| > diverge_distance), not by the attitude and ground rules "
+                      "(docs/design.md §8), so a tumbling flight may be stored as not diverged",
+}
+"""Columns of the flights table added after its first version, and what a store without one means."""
 _OPEN_DEADLINE = 60.0  # [s] to wait for other processes that open the same fresh store
 
 
@@ -91,6 +100,8 @@ class Store:
         check = self.db.execute("PRAGMA quick_check").fetchone()[0]
         if check != "ok":
             raise sqlite3.DatabaseError(f"damaged: {check}")
+        if "flights" in tables:
+            self._check_columns()
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")
         self.db.executescript(f"""
@@ -100,10 +111,25 @@ class Store:
             CREATE TABLE IF NOT EXISTS flights (
                 config TEXT NOT NULL, idx INTEGER NOT NULL, seed INTEGER NOT NULL,
                 e_p REAL, e_a REAL, u_n REAL, u_e REAL,
-                diverged INTEGER NOT NULL, diverged_at REAL, samples INTEGER NOT NULL,
+                diverged INTEGER NOT NULL, diverged_at REAL, diverged_cause TEXT, samples INTEGER NOT NULL,
                 wall REAL NOT NULL, PRIMARY KEY (config, idx));
             COMMIT;
         """)
+
+    def _check_columns(self) -> None:
+        """Refuse a store whose flights table lacks a column added since (:data:`SCHEMA_CHANGES`)."""
+        have = [r[1] for r in self.db.execute("PRAGMA table_info(flights)")]
+        for col, meaning in SCHEMA_CHANGES.items():
+            if col not in have:
+                n = self.db.execute("SELECT COUNT(*) FROM flights").fetchone()[0]
+                self._close_quietly()
+                raise StoreError(f"{self.path} has no {col} column: it was {meaning}; its {n} flights cannot be "
+                                 "mixed with new ones: use a new --out folder (or delete this one to fly them "
+                                 "again under the current rule)")
+        if tuple(have) != FLIGHT_COLUMNS:
+            self._close_quietly()
+            raise StoreError(f"{self.path}: its flights table has the columns {have}, not {list(FLIGHT_COLUMNS)}; "
+                             "choose another --out folder")
 
     def _close_quietly(self) -> None:
         db = getattr(self, "db", None)
@@ -133,9 +159,9 @@ class Store:
     def add(self, name: str, idx: int, seed: int, kpis: dict, wall: float) -> None:
         with self.db:  # one transaction per flight
             self.db.execute(
-                "INSERT OR IGNORE INTO flights VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                f"INSERT OR IGNORE INTO flights VALUES ({', '.join('?' * len(FLIGHT_COLUMNS))})",
                 (name, idx, seed, *(kpis.get(k) for k in KPI_NAMES), int(bool(kpis["diverged"])),
-                 kpis.get("diverged_at"), int(kpis["samples"]), float(wall)))
+                 kpis.get("diverged_at"), kpis.get("diverged_cause"), int(kpis["samples"]), float(wall)))
 
     def rows(self, name: str, runs: int | None = None) -> list[dict]:
         q = "SELECT * FROM flights WHERE config = ?" + (" AND idx < ?" if runs is not None else "") + " ORDER BY idx"

@@ -42,7 +42,7 @@ from tedhr_fmu.scenarios import Scenario
 from tedhr_fmu.sweepspec import (Axis, SweepError, base_value, cell, cell_label, check_axes, format_value, grid,
                                  parse_param)
 
-from .campaign import CampaignError, Flights, check_counts, fly_missing, summarise
+from .campaign import CampaignError, Flights, cause_counts, causes_text, check_counts, fly_missing, summarise
 from .configs import parse_config
 from .feasibility import analyse_scenario
 from .results import atomic_write, sweep_temporaries, write_json
@@ -97,7 +97,8 @@ def cell_stats(rows: list[dict]) -> dict[str, Any]:
     k = sum(1 for r in rows if r["diverged"])
     lo, hi = wilson_interval(k, n)
     ok = [r for r in rows if not r["diverged"]]
-    out: dict[str, Any] = {"runs": n, "diverged": k, "divergence_rate": k / n, "divergence_ci": [lo, hi]}
+    out: dict[str, Any] = {"runs": n, "diverged": k, "divergence_rate": k / n, "divergence_ci": [lo, hi],
+                           "diverged_cause": cause_counts(rows)}
     for key in KPI_NAMES:
         out[key] = _quartiles([r[key] for r in ok if r[key] is not None])
     out["diverged_at"] = _quartiles([r["diverged_at"] for r in rows if r["diverged"]])
@@ -168,7 +169,8 @@ CSV_STATS = ("median", "q25", "q75")
 
 def atlas_csv(atlas: dict) -> str:
     keys = [a["key"] for a in atlas["axes"]]
-    head = [*keys, "controller", "runs", "diverged", "divergence_rate", "ci_low", "ci_high", "feasibility_margin_min"]
+    head = [*keys, "controller", "runs", "diverged", "divergence_rate", "ci_low", "ci_high", "feasibility_margin_min",
+            "diverged_cause"]
     head += [f"{k}_{s}" for k in (*KPI_NAMES, "diverged_at") for s in CSV_STATS]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -178,7 +180,8 @@ def atlas_csv(atlas: dict) -> str:
             m = c["feasibility_margin_min"]
             row = [c["cell"][k] for k in keys] + [name, s["runs"], s["diverged"], repr(s["divergence_rate"]),
                                                    repr(s["divergence_ci"][0]), repr(s["divergence_ci"][1]),
-                                                   "" if m is None else repr(m)]
+                                                   "" if m is None else repr(m),
+                                                   " ".join(f"{c}:{k}" for c, k in s["diverged_cause"].items())]
             row += ["" if s[k][q] is None else repr(s[k][q]) for k in (*KPI_NAMES, "diverged_at") for q in CSV_STATS]
             w.writerow(row)
     return buf.getvalue()
@@ -364,8 +367,9 @@ def _summary(atlas: dict) -> str:
         for name, s in c["controllers"].items():
             m = c["feasibility_margin_min"]
             ep, ue = s["e_p"]["median"], s["u_e"]["median"]
+            causes = f" ({causes_text(s['diverged_cause'])})" if s["diverged"] else ""
             lines.append(f"| {' | '.join(format_value(c['cell'][k]) for k in keys)} | {name} | {s['diverged']}/"
-                         f"{s['runs']} | {s['divergence_rate']:.2f} ({s['divergence_ci'][0]:.2f}-"
+                         f"{s['runs']}{causes} | {s['divergence_rate']:.2f} ({s['divergence_ci'][0]:.2f}-"
                          f"{s['divergence_ci'][1]:.2f}) | {'--' if ep is None else f'{ep:.4g}'} | "
                          f"{'--' if ue is None else f'{ue:.4g}'} | {'--' if m is None else f'{m:.3f}'} |")
     return "\n".join(lines)

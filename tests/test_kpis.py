@@ -97,7 +97,7 @@ def test_diverged_at_first_sample_gives_nan_means():
 
 
 def test_accumulator_latches_divergence():
-    acc = kpis.KpiAccumulator(diverge_distance=1.0)
+    acc = kpis.KpiAccumulator(divergence=1.0)
     assert not acc.add(0.0, [0, 0, 0], [0, 0, 0], Q0, Q0, U_HOVER, U_HOVER)
     assert acc.add(0.01, [2, 0, 0], [0, 0, 0], Q0, Q0, U_HOVER, U_HOVER)
     assert acc.add(0.02, [0, 0, 0], [0, 0, 0], Q0, Q0, U_HOVER, U_HOVER)   # stays diverged

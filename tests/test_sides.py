@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from tedhr_fmu.atmosphere import density
-from tedhr_fmu.kpis import KpiAccumulator, kpi_add_into, new_accumulator
-from tedhr_fmu.params import SensorParams, WindParams
+from tedhr_fmu.kpis import KpiAccumulator, divergence_rule, kpi_add_into, new_accumulator
+from tedhr_fmu.params import KpiParams, SensorParams, WindParams
 from tedhr_fmu.references import REF_SIZE, REF_WORK, make_reference, reference_sample_into
 from tedhr_fmu.sensors import Sensors, sensors_measure_into
 from tedhr_fmu.wind import WIND_ALTITUDE, WIND_BACKWARDS, WIND_NEED_NOISE, WIND_OK, WindField, wind_sample_into
@@ -89,18 +89,20 @@ def test_kpi_kernel_sums_the_paper_indexes_until_divergence():
     u_e = mean max(0, sqrt(max u) - 83.5), over the samples before ||p - p_r|| > 3 m."""
     rng = np.random.default_rng(2)
     acc = new_accumulator()
+    # the position rule alone: random attitudes and heights would trip the attitude and ground rules
+    rule = divergence_rule(KpiParams(diverge_distance=3.0, diverge_attitude_deg=180.0, ground_height=-1000.0))
     rows = []
     for k in range(400):
         p = rng.standard_normal(3)
         pr = p + (0.3 if k < 300 else 3.0) * rng.standard_normal(3)  # diverges after a while
         q, qr = (a / np.linalg.norm(a) for a in rng.standard_normal((2, 4)))
         u, ua = rng.standard_normal(6) * 1e4, rng.standard_normal(6)
-        if kpi_add_into(acc, 0.01 * k, p, pr, q, qr, u, ua, 83.5, 3.0):
+        if kpi_add_into(acc, 0.01 * k, p, pr, q, qr, u, ua, 83.5, rule):
             break
         rows.append((np.linalg.norm(p - pr), np.degrees(2 * np.arccos(min(1.0, abs(q @ qr)))), np.linalg.norm(ua),
                      max(0.0, np.sqrt(max(u.max(), 0.0)) - 83.5)))
     assert acc[4] == len(rows) >= 300 and acc[5] == pytest.approx(0.01 * len(rows))
-    assert kpi_add_into(acc, 9.0, p, p, q, q, u, ua, 83.5, 3.0)  # stays diverged
+    assert kpi_add_into(acc, 9.0, p, p, q, q, u, ua, 83.5, rule)  # stays diverged
     assert acc[0:4] / acc[4] == pytest.approx(np.mean(rows, axis=0), rel=1e-12)
     r = KpiAccumulator()
     r.acc = acc

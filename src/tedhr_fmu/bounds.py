@@ -149,6 +149,16 @@ BOUNDS: dict[str, dict[str, Bound]] = {
     "KpiParams": {
         "diverge_distance": Bound(0.0, 1e6, "a positive distance; 1e6 m switches the rule off in practice",
                                   lo_open=True, unit="m"),
+        "diverge_attitude_deg": Bound(0.0, 180.0, "an angle between two attitudes is at most 180 deg (which "
+                                      "switches the rule off); scenario A's attitude steps themselves give 90 deg "
+                                      "at their instant, hence the duration", lo_open=True, unit="deg"),
+        "diverge_attitude_time": Bound(0.0, MAX_DURATION, "a duration within the longest flight; 0 judges one "
+                                       "sample; flips beyond 90 deg that end last at most 0.44 s in scenario A's "
+                                       "delay sweep (docs/design.md §8)",
+                                       unit="s"),
+        "ground_height": Bound(-1000.0, 100.0, "the plant's ground is z = 0 (docs/design.md §3.7), the highest "
+                               "reference 100 m; -1000 m (the lowest start) switches the rule off in practice",
+                               unit="m"),
     },
 }
 """The accepted values of every parameter, by class and field, each with its reason; the

@@ -18,7 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from .atmosphere import H_MAX, H_MIN
-from .kpis import KpiAccumulator, new_accumulator
+from .kpis import KpiAccumulator
+from .params import KpiParams
 from .signals import MEASUREMENT, PLANT_SIDE, REFERENCE, SERIES, STATE
 from .sides import CORE_FC, CORE_HC, EXTERNAL, SIDE_FAILED, fly_into
 from .schedule import flight_schedule
@@ -36,7 +37,7 @@ def _blocks(refill, get, rows: int) -> np.ndarray:
 
 
 def fly_compiled(plant, control, rate: float, delay: float, duration: float, spin_max: float,
-                 diverge_distance: float, record: bool = True) -> FlightResult:
+                 divergence: KpiParams | float, record: bool = True) -> FlightResult:
     """:func:`tedhr_fmu.timeline.fly` of a :class:`~tedhr_fmu.loop.CorePlant` and a
     :class:`~tedhr_fmu.loop.CoreControl` of a core controller, in one compiled call."""
     if control.kind is None:
@@ -60,22 +61,22 @@ def fly_compiled(plant, control, rate: float, delay: float, duration: float, spi
         sens.noise = _blocks(sens.refill, lambda: sens.noise, n)
         sens.k[0] = 0
     hc = control.kind == "hc"
-    acc = new_accumulator()
+    kpis = KpiAccumulator(spin_max, divergence)
     rec = np.full((n, SERIES.size), np.nan) if record else np.empty((0, SERIES.size))
     plant_args = (p.x.copy(), p.consts, p.max_step, wf.state, tb.turb, tb.noise, wf.packed)
     sens_ref = (sens.noise, sens.k, noisy, *control.ref_args)
     last, code = fly_into(sch.arrays(), n, CORE_HC if hc else CORE_FC, np.empty(PLANT_SIDE.size),
                           np.empty(STATE.size), np.empty(MEASUREMENT.size), np.empty(REFERENCE.size), np.zeros(6),
                           plant_args, sens_ref, control.ctrl_args if hc else _NO_HC,
-                          control.ctrl_args if not hc else _NO_FC, _NO_EXT, float(spin_max),
-                          float(diverge_distance), acc, bool(record), rec)
+                          control.ctrl_args if not hc else _NO_FC, _NO_EXT, kpis.spin_max, kpis.rule, kpis.acc,
+                          bool(record), rec)
     if code == WIND_ALTITUDE:
         raise ValueError(f"the vehicle left the 1976 Standard Atmosphere's altitude range [{H_MIN:g}, {H_MAX:g}] m "
                          f"(geopotential, altitude_home + z) after {(last + 1) / rate:g} s; "
                          f"check altitude_home and the initial state")
     if code != 0:  # not reached: the schedule is sorted and the blocks hold every row the flight can use
         raise RuntimeError(f"compiled flight stopped with code {code} after control step {last}")
-    return _result(acc, spin_max, diverge_distance, rec[: last + 1] if record else None)
+    return FlightResult.of_table(kpis.result(), rec[: last + 1] if record else None)
 
 
 # the arguments of the sides a flight does not use, of the types of those it does (one compilation)
@@ -84,15 +85,9 @@ _NO_FC = (np.zeros((6, 12)), np.zeros(47))
 _NO_EXT = (0, 0, 0, 0)
 
 
-def _result(acc: np.ndarray, spin_max: float, diverge_distance: float, table: np.ndarray | None) -> FlightResult:
-    result = KpiAccumulator(spin_max, diverge_distance)
-    result.acc = acc
-    return FlightResult.of_table(result.result(), table)
-
-
 def fly_external(advance: tuple[int, int], step: tuple[int, int], y: np.ndarray, sample: np.ndarray,
                  meas: np.ndarray, ref: np.ndarray, u: np.ndarray, rate: float, delay: float, duration: float,
-                 spin_max: float, diverge_distance: float, record: bool = True) -> FlightResult | None:
+                 spin_max: float, divergence: KpiParams | float, record: bool = True) -> FlightResult | None:
     """:func:`tedhr_fmu.timeline.fly` over two sides implemented in C, in one compiled call: ``advance``
     = (address of ``int f(void *plant, double t0, double t1)``, plant), ``step`` = (address of
     ``int f(void *control, double t)``, control), exchanging through the float64 vectors they read and
@@ -106,16 +101,16 @@ def fly_external(advance: tuple[int, int], step: tuple[int, int], y: np.ndarray,
             raise ValueError(f"{name}: a contiguous float64 vector of {size} values, not {a.dtype} {a.shape}")
     sch = flight_schedule(rate, delay, duration)
     n = sch.steps
-    acc = new_accumulator()
+    kpis = KpiAccumulator(spin_max, divergence)
     rec = np.full((n, SERIES.size), np.nan) if record else np.empty((0, SERIES.size))
     last, code = fly_into(sch.arrays(), n, EXTERNAL, y, sample, meas, ref, u, _NO_PLANT, _NO_SENS_REF,
                           _NO_HC, _NO_FC, (int(advance[0]), int(advance[1]), int(step[0]), int(step[1])),
-                          float(spin_max), float(diverge_distance), acc, bool(record), rec)
+                          kpis.spin_max, kpis.rule, kpis.acc, bool(record), rec)
     if code == SIDE_FAILED:
         return None
     if code != 0:
         raise RuntimeError(f"compiled flight stopped with code {code} after control step {last}")
-    return _result(acc, spin_max, diverge_distance, rec[: last + 1] if record else None)
+    return FlightResult.of_table(kpis.result(), rec[: last + 1] if record else None)
 
 
 _NO_PLANT = (np.zeros(STATE.size), np.zeros(1), 0.0, np.zeros(1), np.zeros(1), np.zeros((1, 1)), np.zeros(1))

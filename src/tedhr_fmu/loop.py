@@ -187,9 +187,9 @@ def simulate(controller: Controller, reference: Reference, vehicle: VehicleParam
     if can if compiled is None else compiled:
         from .compiled_flight import fly_compiled
         return fly_compiled(plant, control, timing.rate, timing.delay, timing.duration, vehicle.spin_max,
-                            kpi.diverge_distance, record)
-    return fly(plant, control, timing.rate, timing.delay, timing.duration, vehicle.spin_max,
-               kpi.diverge_distance, record, progress)
+                            kpi, record)
+    return fly(plant, control, timing.rate, timing.delay, timing.duration, vehicle.spin_max, kpi, record,
+               progress)
 
 
 def simulate_compiled(controller, reference, vehicle=None, wind=None, sensors=None, timing=None, kpi=None,

@@ -292,9 +292,12 @@ class TimingParams(_Params):
 
 @dataclass(frozen=True)
 class KpiParams(_Params):
-    """Divergence rule of docs/design.md §8."""
+    """Divergence rule of docs/design.md §8: position, ground impact and a sustained attitude error."""
 
     diverge_distance: float = 5.0   # ||p - p_r|| beyond which a run has diverged [m]
+    diverge_attitude_deg: float = 90.0  # attitude error 2 arccos|q . q_r| beyond which a run may diverge [deg]
+    diverge_attitude_time: float = 0.5  # how long the attitude error must stay beyond it [s]
+    ground_height: float = 0.05     # height at or below which the vehicle is back on the ground after take-off [m]
 
 
 @dataclass(frozen=True)

@@ -150,7 +150,7 @@ def _control(side: int, t: float, xs: np.ndarray, sample: np.ndarray, meas: np.n
 @jit
 def fly_into(ev: tuple, n: int, side: int, y: np.ndarray, sample: np.ndarray, meas: np.ndarray, ref: np.ndarray,
              u: np.ndarray, plant: tuple, sens_ref: tuple, hc: tuple, fc: tuple, ext: tuple, spin_max: float,
-             diverge_distance: float, acc: np.ndarray, record: bool, rec: np.ndarray) -> tuple[int, int]:
+             rule: np.ndarray, acc: np.ndarray, record: bool, rec: np.ndarray) -> tuple[int, int]:
     """A whole flight in one compiled call: the timeline of :func:`tedhr_fmu.timeline.fly` run on the
     flight's event table ``ev`` = (kind, k, t, advance, t0, t1, sampled) of
     :meth:`tedhr_fmu.schedule.Schedule.arrays` (n control steps). Per row: the plant side over
@@ -158,7 +158,7 @@ def fly_into(ev: tuple, n: int, side: int, y: np.ndarray, sample: np.ndarray, me
     at t: once the plant has applied the previous step's u over its period, its u_applied and
     kpis.kpi_add_into, then the control side on step k's sample (the initial state when not
     ``sampled``) and the series row into rec[k]; a non-finite u ends the flight (it never reaches the
-    plant), so does a divergence; END: the last step's u_applied and KPIs.
+    plant), so does a divergence (``rule``: kpis.divergence_rule); END: the last step's u_applied and KPIs.
 
     ``side``: CORE_HC / CORE_FC: the core sides, :func:`plant_side_into` on ``plant`` = (x, consts,
     max_step, w_state, w_turb, w_noise, w_params) and :func:`control_side_hc_into` /
@@ -199,7 +199,7 @@ def fly_into(ev: tuple, n: int, side: int, y: np.ndarray, sample: np.ndarray, me
             continue
         if pending:
             pending = False
-            if _applied(acc, t_last, p_k, q_k, y, ref, u, spin_max, diverge_distance, record, rec, last):
+            if _applied(acc, t_last, p_k, q_k, y, ref, u, spin_max, rule, record, rec, last):
                 return last, 0
         if kind == END:
             return last, 0
@@ -214,7 +214,7 @@ def fly_into(ev: tuple, n: int, side: int, y: np.ndarray, sample: np.ndarray, me
         p_k[:] = y[_Y_P0:_Y_P1]
         q_k[:] = y[_Y_Q0:_Y_Q1]
         if not all_finite(u):  # never handed to the plant; counted with u as applied
-            kpi_add_into(acc, t_k, p_k, ref[_R_P0:_R_P1], q_k, ref[_R_Q0:_R_Q1], u, u, spin_max, diverge_distance)
+            kpi_add_into(acc, t_k, p_k, ref[_R_P0:_R_P1], q_k, ref[_R_Q0:_R_Q1], u, u, spin_max, rule)
             return last, 0
         pending = True
     return last, 0  # not reached: a flight's table ends with its END row
@@ -222,15 +222,14 @@ def fly_into(ev: tuple, n: int, side: int, y: np.ndarray, sample: np.ndarray, me
 
 @jit
 def _applied(acc: np.ndarray, t_k: float, p_k: np.ndarray, q_k: np.ndarray, y: np.ndarray, ref: np.ndarray,
-             u: np.ndarray, spin_max: float, diverge_distance: float, record: bool, rec: np.ndarray,
+             u: np.ndarray, spin_max: float, rule: np.ndarray, record: bool, rec: np.ndarray,
              k: int) -> bool:
     """Step k's input as the plant applied it (y's u_applied) into its row and the KPIs; True: diverged."""
     u_app = y[_Y_U0:_Y_U1]
     if record:
         for i in range(6):
             rec[k, _C_U_APPLIED + i] = u_app[i]
-    return kpi_add_into(acc, t_k, p_k, ref[_R_P0:_R_P1], q_k, ref[_R_Q0:_R_Q1], u, u_app, spin_max,
-                        diverge_distance)
+    return kpi_add_into(acc, t_k, p_k, ref[_R_P0:_R_P1], q_k, ref[_R_Q0:_R_Q1], u, u_app, spin_max, rule)
 
 
 # where each recorded column comes from (signals.SERIES_SOURCES): (column, source, offset, size), the

@@ -32,6 +32,7 @@ import numpy as np
 
 from ._checks import all_finite
 from .kpis import KpiAccumulator, RunKpis, kpi_add_into
+from .params import KpiParams
 from .schedule import CONTROL, END, SAMPLE, endless, flight_schedule, flight_steps
 from .signals import PLANT_SIDE, REFERENCE, SERIES, SERIES_SOURCES, STATE
 
@@ -230,15 +231,16 @@ def _indices(slices: dict[str, slice], names: tuple[str, ...]) -> np.ndarray:
 
 
 def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, duration: float,
-        spin_max: float, diverge_distance: float, record: bool = True,
+        spin_max: float, divergence: KpiParams | float, record: bool = True,
         progress: Callable[[float], None] | None = None) -> FlightResult:
-    """Fly one run on the timeline; stop early when it diverges (docs/design.md §8) or u is not
+    """Fly one run on the timeline; stop early when it diverges by the rule of ``divergence``
+    (docs/design.md §8; a number: the diverge_distance, the other rules at their defaults) or u is not
     finite. KPIs use the true state at t_k and the input the plant applied over [t_k, t_k+1).
     ``progress(fraction)`` is called once per simulated second."""
     n = int(round(duration * rate))
     tl = Timeline(plant, control, rate, delay, n)
-    acc = KpiAccumulator(spin_max, diverge_distance)
-    sums = acc.acc
+    acc = KpiAccumulator(spin_max, divergence)
+    sums, rule = acc.acc, acc.rule
     rec = np.full((n, SERIES.size), np.nan) if record else None
     cols = SERIES.slices
     # (columns, indices in the source) for the plant side's outputs, the measurement, the reference
@@ -267,14 +269,14 @@ def fly(plant: PlantSide, control: ControlSide, rate: float, delay: float, durat
         p_k[:] = y[_P]
         q_k[:] = y[_Q]
         if not all_finite(u):  # never handed to the plant; counted with u as applied
-            kpi_add_into(sums, t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u, spin_max, diverge_distance)
+            kpi_add_into(sums, t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u, spin_max, rule)
             break
         y = tl.advance()
         u_app = y[_U_APPLIED]
         if rec is not None:
             rec[k, c_uapp] = u_app
         # the compiled accumulation on the sides' float64 vectors (KpiAccumulator.add converts each)
-        if kpi_add_into(sums, t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u_app, spin_max, diverge_distance):
+        if kpi_add_into(sums, t_k, p_k, ref[p_r_at], q_k, ref[q_r_at], u, u_app, spin_max, rule):
             break
     return FlightResult.of_table(acc.result(), None if rec is None else rec[: last + 1])
 

@@ -1,7 +1,7 @@
 """``tedhr run``: fly configurations, print the KPI table, write the results folder.
 
 Results folder layout (``--out``, default ``results/<timestamp>``):
-    kpis.json                 {configuration: {e_p, e_a, u_n, u_e, diverged[, diverged_at], samples}}
+    kpis.json                 {configuration: {e_p, e_a, u_n, u_e, diverged[, diverged_at, diverged_cause], samples}}
                               (standard JSON: a KPI without samples is null)
     <configuration>.csv       time series, one header row of names with units (the name with any
                               character that could leave the folder, such as "/", made "_")

@@ -100,7 +100,7 @@ class FmuSystem:
             if can if compiled is None else compiled:
                 return self._fly_compiled(sc, record)
             return fly(self.plant_side, self.control_side, t.rate, t.delay, t.duration, sc.vehicle.spin_max,
-                       sc.kpi.diverge_distance, record, progress)
+                       sc.kpi, record, progress)
         except (FMICallException, StageFailed) as exc:
             log = "; ".join(m for f in (self.plant, self.wind, self.ref, self.sens, self.ctrl) for m in f.messages)
             raise RuntimeError(f"an FMU reported an error ({exc}): {log}") from None
@@ -120,7 +120,7 @@ class FmuSystem:
         t = sc.timing
         result = fly_external((ps.stages.function, ps.stages.context), (cs.stages.function, cs.stages.context),
                                  y, cs.sample_in, cs.meas, cs.r, cs.u, t.rate, t.delay, t.duration,
-                                 sc.vehicle.spin_max, sc.kpi.diverge_distance, record)
+                                 sc.vehicle.spin_max, sc.kpi, record)
         if result is None:  # a side's C function failed: which stage, operation and call it says
             for stages in (ps.stages, cs.stages):
                 st = stages.c.status

@@ -4,7 +4,7 @@ Everything here is in the project's frames (ENU world, FLU body, SI, rad); the M
 bridge's services) converts before calling. The references the controllers fly come from
 :class:`tedhr_fmu.shaping.ShapedReference` (core): this module only decides which target to join
 and when. The PX4 mode numbers are :mod:`.modes`'s, the mission part of the class is
-:mod:`.flight_missions`'s (both re-exported here).
+:mod:`.flight_missions`'s (both re-exported here), the fence part :mod:`.flight_fence`'s.
 
 Behaviour (PX4-like, with no RC):
 
@@ -18,11 +18,14 @@ Behaviour (PX4-like, with no RC):
   Position/velocity/acceleration/yaw set-points join the position reference; attitude
   set-points join the attitude reference independently (the vehicle is fully actuated).
 - Failsafe: armed in the air with no GCS message for ``COM_DL_LOSS_T`` s (after one was
-  heard), in OFFBOARD with no set-point for ``COM_OF_LOSS_T`` s, a failed controller step
-  (:meth:`FlightLogic.fail_safe`) or the vehicle outside the geofence (``GF_MAX_HOR_DIST``
-  from home, ``GF_MAX_VER_DIST`` above it, 0.5 m margin): hold for ``TEDHR_FS_HOLD`` s (sim
-  time), then land. Time-outs are wall-clock seconds (the GCS lives in wall time whatever
-  ``--speed`` is); flight phases are sim time.
+  heard), in OFFBOARD with no set-point for ``COM_OF_LOSS_T`` s or a failed controller step
+  (:meth:`FlightLogic.fail_safe`): hold for ``TEDHR_FS_HOLD`` s (sim time), then land.
+  Time-outs are wall-clock seconds (the GCS lives in wall time whatever ``--speed`` is);
+  flight phases are sim time.
+- Geofence (:mod:`.flight_fence`): repositions, take-offs, landing points and missions outside
+  the fence (``GF_MAX_HOR_DIST``, ``GF_MAX_VER_DIST``, the uploaded polygons and circles) are
+  refused; a breach (predicted, ``GF_PREDICT``) takes ``GF_ACTION`` (PX4's default: hold). RTL
+  flies to home or the nearest rally point (``RTL_TYPE``).
 - Missions: after the last item ``mission_done`` (MISSION_CURRENT: COMPLETE, as PX4). A
   ``speed`` item (DO_CHANGE_SPEED) bounds the horizontal (or vertical) speed of the legs
   that follow, up to MPC_XY_VEL_MAX / MPC_Z_VEL_MAX, until the mission ends; a ``home`` item
@@ -41,6 +44,7 @@ from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.shaping import ShapedReference, ShapingLimits, nearest_angle
 from tedhr_fmu.signals import X_P, X_Q, X_V
 
+from .flight_fence import FENCE_MARGIN, FenceFlight  # noqa: F401 - FENCE_MARGIN re-exported
 from .flight_missions import MissionFlight, MissionItem  # noqa: F401 - MissionItem re-exported
 from .modes import (FORCE_DISARM_MAGIC, HOLD, IN_AIR, LANDED_UNDEFINED, LANDING, MAIN_ACRO,  # noqa: F401 - re-exported
                     MAIN_ALTCTL, MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL, MAIN_STABILIZED, MODE_NAMES,
@@ -48,13 +52,10 @@ from .modes import (FORCE_DISARM_MAGIC, HOLD, IN_AIR, LANDED_UNDEFINED, LANDING,
                     custom_mode, decode_custom_mode, mode_name)
 from .parameters import ParamStore
 
-FENCE_MARGIN = 0.5
-"""[m] beyond GF_MAX_HOR_DIST / GF_MAX_VER_DIST before the vehicle counts as outside the fence
-(the shaped joins overshoot by millimetres)."""
 
-
-class FlightLogic(MissionFlight):
-    """The vehicle's behaviour; call :meth:`update` once per control step. Its missions: :class:`MissionFlight`."""
+class FlightLogic(MissionFlight, FenceFlight):
+    """The vehicle's behaviour; call :meth:`update` once per control step. Its missions: :class:`MissionFlight`;
+    its geofence and rally points: :class:`FenceFlight`."""
 
     def __init__(self, params: ParamStore, t: float = 0.0, x: np.ndarray | None = None) -> None:
         self.params = params
@@ -64,7 +65,7 @@ class FlightLogic(MissionFlight):
         self.messages: list[tuple[int, str]] = []   # (MAV_SEVERITY, text) for STATUSTEXT
         self._init_missions()                       # mission, mission_seq, mission_done, reached
         self.need_controller_reset = True
-        self.fence_breached = False
+        self._init_fence()                          # fence, rally, fence_breached
         self.failsafe: str | None = None
         self._fs_land_at = math.inf
         self.last_gcs_wall: float | None = None
@@ -96,12 +97,8 @@ class FlightLogic(MissionFlight):
         return bool(x[2] < 0.05 and np.linalg.norm(x[X_V]) < 0.2)
 
     def can_arm(self) -> bool:
-        """Pre-arm checks (SYS_STATUS PREARM_CHECK health): what :meth:`arm` requires, on the ground."""
-        return self.on_ground(self._x)
-
-    def inside_fence(self, p: np.ndarray, margin: float = 0.0) -> bool:
-        return bool(np.hypot(p[0], p[1]) <= self.params["GF_MAX_HOR_DIST"] + margin
-                    and p[2] <= self.params["GF_MAX_VER_DIST"] + margin)
+        """Pre-arm checks (SYS_STATUS PREARM_CHECK health): what :meth:`arm` requires, on the ground inside the fence."""
+        return self.on_ground(self._x) and self.arm_refusal() is None
 
     @property
     def landed_state(self) -> int:
@@ -153,6 +150,9 @@ class FlightLogic(MissionFlight):
             return True, ""
         if not self.on_ground(self._x):
             return False, "Arming denied: not on the ground"
+        refusal = self.arm_refusal()
+        if refusal is not None:
+            return False, refusal
         self.armed = True
         self.need_controller_reset = True
         self.failsafe = None
@@ -184,6 +184,9 @@ class FlightLogic(MissionFlight):
         if not (math.isfinite(alt) and 0.2 <= alt <= self.params["GF_MAX_VER_DIST"]):
             return False, f"Takeoff denied: altitude {alt:.2f} m above home outside [0.2, {self.params['GF_MAX_VER_DIST']:g}]"
         cur = self.ref.position(t)[0]
+        refusal = self.fence_refusal(np.array([cur[0], cur[1], alt]), "Takeoff denied")
+        if refusal is not None:
+            return False, refusal
         self._goto(t, np.array([cur[0], cur[1], alt]), yaw)
         self._level_attitude(t, yaw)
         self.mode = (MAIN_AUTO, SUB_TAKEOFF)
@@ -196,6 +199,10 @@ class FlightLogic(MissionFlight):
     def land(self, t: float, p_xy: np.ndarray | None = None) -> tuple[bool, str]:
         if not self.armed:
             return False, "Land denied: disarmed"
+        if p_xy is not None and np.all(np.isfinite(p_xy)):
+            refusal = self.fence_refusal(np.array([p_xy[0], p_xy[1], math.nan]), "Land denied")
+            if refusal is not None:
+                return False, refusal
         self.mode = (MAIN_AUTO, SUB_LAND)
         self._level_attitude(t)
         if p_xy is not None and np.all(np.isfinite(p_xy)):
@@ -222,7 +229,7 @@ class FlightLogic(MissionFlight):
         cur = self.ref.position(t)[0]
         self.mode = (MAIN_AUTO, SUB_RTL)
         self._level_attitude(t)
-        self._goto(t, np.array([0.0, 0.0, max(cur[2], 1.0)]))
+        self._goto(t, self.rtl_target(cur))
         self._set_phase(t, "rtl")
         self.say(6, "Returning to launch")
         return True, ""
@@ -238,6 +245,10 @@ class FlightLogic(MissionFlight):
     def goto(self, t: float, p: np.ndarray, yaw: float = math.nan) -> tuple[bool, str]:
         if not self.armed or self.on_ground(self._x):
             return False, "Reposition denied: not flying"
+        refusal = self.fence_refusal(np.where(np.isfinite(p), p, self.ref.position(t)[0]),
+                                     "Reposition is outside geofence")
+        if refusal is not None:
+            return False, refusal
         self.mode = HOLD
         self._set_phase(t, "")
         self._goto(t, p, yaw)
@@ -327,8 +338,10 @@ class FlightLogic(MissionFlight):
             self._rest(t, self._x)
             return
         p = self._x[X_P]
+        self._fence_step(t)  # the breach and GF_ACTION
+        if not self.armed:
+            return
         # failsafes
-        self.fence_breached = not self.inside_fence(p, FENCE_MARGIN)
         if self.failsafe is None:
             reason = None
             if (self.last_gcs_wall is not None and wall - self.last_gcs_wall > self.params["COM_DL_LOSS_T"]):
@@ -336,8 +349,6 @@ class FlightLogic(MissionFlight):
             elif (self.mode == (MAIN_OFFBOARD, 0) and self.last_setpoint_wall is not None
                   and wall - self.last_setpoint_wall > self.params["COM_OF_LOSS_T"]):
                 reason = "offboard set-points lost"
-            elif self.fence_breached:
-                reason = "geofence breached"
             if reason is not None:
                 self.fail_safe(t, reason)
                 if not self.armed:

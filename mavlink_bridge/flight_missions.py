@@ -4,7 +4,10 @@
 module of its own for its size. Its methods drive the flight logic's shaped reference, phases and
 hold: the attributes it reads are annotated on the class, the methods it calls are
 FlightLogic's ``say``, ``hold``, ``apply_limits``, ``_goto``, ``_level_attitude``, ``_set_phase``
-and ``_descend``. The mission behaviour itself is described in :mod:`.flight`.
+and ``_descend``, and :class:`~.flight_fence.FenceFlight`'s ``mission_fence_problem``,
+``fence_refusal`` and ``rtl_target``. The mission behaviour itself is described in :mod:`.flight`;
+a mission with an item outside the geofence is refused at start (PX4's feasibility check), an item
+found outside it when it starts (a fence uploaded since) holds instead.
 """
 
 from __future__ import annotations
@@ -64,6 +67,9 @@ class MissionFlight:
             return False, "Mission denied: no mission uploaded"
         if not self.armed:
             return False, "Mission denied: disarmed (arm first)"
+        problem = self.mission_fence_problem()
+        if problem is not None:
+            return False, f"Mission denied: {problem}"
         self.mission_seq = max(0, min(int(seq), len(self.mission) - 1))
         self.mode = (MAIN_AUTO, SUB_MISSION)
         self.failsafe = None
@@ -106,8 +112,16 @@ class MissionFlight:
         if it.kind == "home":   # the WPL home row: where the vehicle already is
             self._item_done(t)
             return
+        alt = it.p[2] if math.isfinite(it.p[2]) else self.params["MIS_TAKEOFF_ALT"]
+        target = {"takeoff": np.array([cur[0], cur[1], alt]), "waypoint": it.p, "loiter": it.p,
+                  "land": np.array([it.p[0], it.p[1], math.nan])}.get(it.kind)
+        refusal = None if target is None else self.fence_refusal(target, f"mission item {self.mission_seq}")
+        if refusal is not None:  # the fence changed since the mission was started
+            self.say(3, refusal)
+            self.say(3, "Mission item outside geofence, holding")
+            self.hold(t)
+            return
         if it.kind == "takeoff":
-            alt = it.p[2] if math.isfinite(it.p[2]) else self.params["MIS_TAKEOFF_ALT"]
             self._goto(t, np.array([cur[0], cur[1], alt]), it.yaw)
             self._level_attitude(t, it.yaw)
             self._set_phase(t, "m_takeoff")
@@ -123,7 +137,7 @@ class MissionFlight:
                 self._descend(t)
         elif it.kind == "rtl":
             self._level_attitude(t)
-            self._goto(t, np.array([0.0, 0.0, max(cur[2], 1.0)]))
+            self._goto(t, self.rtl_target(cur))
             self._set_phase(t, "rtl")
 
     def _mission_target(self) -> np.ndarray:

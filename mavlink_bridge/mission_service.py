@@ -1,19 +1,31 @@
-"""The mission protocol (mavlink.io "Mission Protocol"), MAV_MISSION_TYPE_MISSION only.
+"""The mission protocol (mavlink.io "Mission Protocol") for the three mission types, as PX4's
+``mavlink_mission.cpp``: MAV_MISSION_TYPE_MISSION (0), _FENCE (1) and _RALLY (2), each stored on
+its own (an upload, download or clear of one never touches the others), every MISSION_ACK,
+MISSION_COUNT, MISSION_REQUEST(_INT) and MISSION_ITEM(_INT) carrying the transfer's mission_type.
 
 - Upload: MISSION_COUNT, then the vehicle asks for each item with MISSION_REQUEST_INT
   (MISSION_ITEM is accepted too), re-asks after 1 s of silence up to 5 times, then gives up
-  with MISSION_ACK OPERATION_CANCELLED; the last item answers MISSION_ACK ACCEPTED and the
-  mission replaces the old one. An item that does not make a flight item answers MISSION_ACK
-  UNSUPPORTED (command) or INVALID (anything else), with a STATUSTEXT, and ends the upload.
-  More than 500 items: NO_SPACE. A fence or rally upload: UNSUPPORTED (their download: count 0).
+  with MISSION_ACK OPERATION_CANCELLED; the last item answers MISSION_ACK ACCEPTED and the list
+  replaces the old one of its type (count 0: clears it). A refused item answers the refusal's
+  MAV_MISSION_RESULT with a STATUSTEXT and ends the upload, the stored list unchanged:
+  UNSUPPORTED (command), UNSUPPORTED_FRAME, INVALID_PARAM7 (an altitude above the fence's
+  ceiling GF_MAX_VER_DIST or below home), INVALID (not finite, a position outside the fence),
+  ERROR (as PX4: an item of another mission_type, a fence or rally item in a mission, a polygon
+  of fewer than 3 vertices or whose vertices do not come together). Too many items (mission
+  500, fence 64, rally 32, PX4's storage): NO_SPACE.
 - Download: MISSION_REQUEST_LIST -> MISSION_COUNT, MISSION_REQUEST(_INT) -> the item as
-  uploaded (``current`` set on the active one).
-- MISSION_CLEAR_ALL, MISSION_SET_CURRENT (answered with MISSION_CURRENT; in AUTO.MISSION the
-  vehicle flies to that item at once, as PX4), MISSION_ITEM_REACHED as items complete.
+  uploaded (``current`` set on the active mission item), both of the request's mission_type.
+- MISSION_CLEAR_ALL of one type clears that list (MAV_MISSION_TYPE_ALL: the three); MISSION_SET_CURRENT
+  (answered with MISSION_CURRENT; in AUTO.MISSION the vehicle flies to that item at once, as PX4),
+  MISSION_ITEM_REACHED as items complete.
 
-Items (:meth:`MissionService.mission_item`): NAV_WAYPOINT, NAV_TAKEOFF, NAV_LAND,
+Mission items (:meth:`MissionService.mission_item`): NAV_WAYPOINT, NAV_TAKEOFF, NAV_LAND,
 NAV_RETURN_TO_LAUNCH, NAV_LOITER_TIME/UNLIM, DO_CHANGE_SPEED, in the global frames (relative or
-AMSL altitude); positional items are checked against the geofence.
+AMSL altitude); each positional one, take-off included, checked against the whole fence (PX4
+accepts the upload and then fails its feasibility check, "Geofence violation for waypoint N":
+the bridge refuses the upload instead). Fence and rally items: :mod:`.fence`; an accepted fence
+replaces the flight logic's areas (the stored mission is checked again when it starts), rally
+points become its return destinations.
 """
 
 from __future__ import annotations
@@ -25,62 +37,94 @@ import numpy as np
 
 from . import flight as fl
 from tedhr_fmu.orchestrator.host.frames import yaw_ned_to_enu
+from .fence import FENCE_CMDS, fence_areas, fence_item, rally_point
 from .link import mavlink as M
 from .parameters import ParamStore
 from .ports import Clock, Sender, Setup, TelemetryPort
-from .validation import AMSL_FRAMES, RELATIVE_FRAMES, Refused, check_geofence, finite
+from .validation import AMSL_FRAMES, RELATIVE_FRAMES, Refused, finite
 
+MISSION, FENCE, RALLY = M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY
+TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally"}
 MAX_ITEMS = 500
+MAX_COUNT = {MISSION: MAX_ITEMS, FENCE: 64, RALLY: 32}
 UPLOAD_TIMEOUT = 1.0   # [s wall] without the requested item before it is asked for again
 UPLOAD_RETRIES = 5     # re-requests before the upload is cancelled
 
 
 class MissionService:
-    """Mission upload/download/clear/set-current for the ``flight`` logic, answered on ``out``: items
-    about ``setup.home`` checked against the geofence of ``params``; MISSION_CURRENT from the
-    ``telemetry`` at the sim time of ``clock``."""
+    """Mission, fence and rally upload/download/clear, mission set-current for the ``flight`` logic,
+    answered on ``out``: items about ``setup.home`` checked against the flight logic's fence (built-in
+    part from ``params``); MISSION_CURRENT from the ``telemetry`` at the sim time of ``clock``."""
 
     def __init__(self, out: Sender, setup: Setup, clock: Clock, flight: fl.FlightLogic, params: ParamStore,
                  telemetry: TelemetryPort) -> None:
         self.out, self.home, self.clock, self.flight = out, setup.home, clock, flight
         self.params, self.telemetry = params, telemetry
-        self.upload: dict[str, Any] | None = None   # the upload in progress
-        self.raw: list = []                         # the accepted items as uploaded, for download
+        self.upload: dict[str, Any] | None = None              # the upload in progress
+        self.stored: dict[int, list] = {MISSION: [], FENCE: [], RALLY: []}  # accepted items as uploaded
 
-    def _ack(self, m, result: int, link) -> None:
-        self.out.send(M.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(), result), link)
+    @property
+    def raw(self) -> list:
+        """The accepted mission items as uploaded (frame, command, p1-p4, x, y [degE7], z)."""
+        return self.stored[MISSION]
+
+    def _ack(self, m, result: int, link, mission_type: int) -> None:
+        self.out.send(M.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(), result, mission_type),
+                      link)
+
+    def _store(self, mission_type: int, raw: list, parsed) -> None:
+        """Replace the list of ``mission_type`` (raw for download, parsed for the flight logic)."""
+        f = self.flight
+        self.stored[mission_type] = raw
+        if mission_type == MISSION:
+            f.set_mission(parsed)
+        elif mission_type == FENCE:
+            f.fence.areas = parsed
+            problem = f.mission_fence_problem()
+            if problem is not None:  # PX4 checks the mission again: it would not fly now
+                self.out.statustext(M.MAV_SEVERITY_WARNING, f"mission {problem}"[:50])
+        else:
+            f.rally = parsed
 
     # ---------------------------------------------------------------- upload
     def on_count(self, link, m, wall) -> None:
-        out = self.out
-        if getattr(m, "mission_type", 0) != M.MAV_MISSION_TYPE_MISSION:
-            out.send(M.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(),
-                                                   M.MAV_MISSION_UNSUPPORTED, m.mission_type), link)
+        mt = getattr(m, "mission_type", MISSION)
+        if mt not in TYPE_NAMES:
+            self._ack(m, M.MAV_MISSION_UNSUPPORTED, link, mt)
             return
         if m.count == 0:
-            self.flight.set_mission([])
-            self.raw = []
-            self._ack(m, M.MAV_MISSION_ACCEPTED, link)
+            self._store(mt, [], [])
+            self._ack(m, M.MAV_MISSION_ACCEPTED, link, mt)
             return
-        if m.count > MAX_ITEMS:
-            self._ack(m, M.MAV_MISSION_NO_SPACE, link)
+        if m.count > MAX_COUNT[mt]:
+            self._ack(m, M.MAV_MISSION_NO_SPACE, link, mt)
             return
         self.upload = {"link": link, "sys": m.get_srcSystem(), "comp": m.get_srcComponent(), "count": m.count,
-                       "items": [], "raw": [], "wall": wall, "retries": 0, "int": True}
+                       "type": mt, "items": [], "raw": [], "wall": wall, "retries": 0, "int": True}
         self.request_item(self.upload)
 
     def request_item(self, up) -> None:
         """Ask the uploader for the next item (MISSION_REQUEST_INT)."""
         seq = len(up["items"])
         if up["int"]:
-            msg = M.MAVLink_mission_request_int_message(up["sys"], up["comp"], seq)
+            msg = M.MAVLink_mission_request_int_message(up["sys"], up["comp"], seq, up["type"])
         else:
-            msg = M.MAVLink_mission_request_message(up["sys"], up["comp"], seq)
+            msg = M.MAVLink_mission_request_message(up["sys"], up["comp"], seq, up["type"])
         self.out.send(msg, up["link"])
 
+    def _end_upload(self, up, result: int, text: str | None = None) -> None:
+        self.upload = None
+        if text is not None:
+            self.out.statustext(M.MAV_SEVERITY_WARNING, text[:50], up["link"])
+        self.out.send(M.MAVLink_mission_ack_message(up["sys"], up["comp"], result, up["type"]), up["link"])
+
     def on_item(self, link, m, wall) -> None:
-        out, up = self.out, self.upload
+        up = self.upload
         if up is None or link is not up["link"] or m.get_srcSystem() != up["sys"]:
+            return
+        if getattr(m, "mission_type", MISSION) != up["type"]:  # PX4: "Unexpected mission type", ERROR
+            self._end_upload(up, M.MAV_MISSION_ERROR, f"{TYPE_NAMES[up['type']]} upload: item of mission_type "
+                                                      f"{m.mission_type}")
             return
         if m.seq != len(up["items"]):
             self.request_item(up)
@@ -89,38 +133,55 @@ class MissionService:
         lat = m.x * 1e-7 if is_int else m.x
         lon = m.y * 1e-7 if is_int else m.y
         try:
-            if not (finite(lat) and finite(lon)):
-                raise Refused("latitude/longitude not finite")
-            item = self.mission_item(m.command, m.frame, m.param1, m.param2, m.param4, lat, lon, m.z,
-                                     has_xy=(m.x != 0 or m.y != 0), seq=m.seq)
+            item = self.parse_item(up["type"], m, lat, lon)
         except Refused as e:
-            out.statustext(M.MAV_SEVERITY_WARNING, f"mission item {m.seq}: {e}"[:50], link)
-            code = M.MAV_MISSION_UNSUPPORTED if "command" in str(e) else M.MAV_MISSION_INVALID
-            out.send(M.MAVLink_mission_ack_message(up["sys"], up["comp"], code), link)
-            self.upload = None
+            default = M.MAV_MISSION_UNSUPPORTED if "command" in str(e) else M.MAV_MISSION_INVALID
+            self._end_upload(up, default if e.code is None else e.code, str(e))
             return
         up["items"].append(item)
         up["raw"].append((m.frame, m.command, m.param1, m.param2, m.param3, m.param4,
-                          int(round(lat * 1e7)), int(round(lon * 1e7)), m.z))
+                          int(round(lat * 1e7)) if finite(lat) else 0, int(round(lon * 1e7)) if finite(lon) else 0,
+                          m.z))
         up["wall"], up["retries"] = wall, 0
         if len(up["items"]) < up["count"]:
             self.request_item(up)
             return
-        self.flight.set_mission(up["items"])
-        self.raw = up["raw"]
-        self.upload = None
-        out.send(M.MAVLink_mission_ack_message(up["sys"], up["comp"], M.MAV_MISSION_ACCEPTED), link)
-        out.statustext(M.MAV_SEVERITY_INFO, f"mission accepted: {len(up['items'])} items", link)
+        try:
+            parsed = fence_areas(self.home, up["raw"]) if up["type"] == FENCE else up["items"]
+        except Refused as e:
+            self._end_upload(up, M.MAV_MISSION_ERROR if e.code is None else e.code, str(e))
+            return
+        self._store(up["type"], up["raw"], parsed)
+        self._end_upload(up, M.MAV_MISSION_ACCEPTED)
+        self.out.statustext(M.MAV_SEVERITY_INFO, f"{TYPE_NAMES[up['type']]} accepted: {len(up['items'])} items", link)
+
+    def parse_item(self, mission_type: int, m, lat: float, lon: float):
+        """One uploaded item: a flight MissionItem, a checked fence item (its raw row is parsed with the
+        others at the end) or a rally point (ENU); Refused when it is not one of its type."""
+        if mission_type == FENCE:
+            fence_item(self.home, m.frame, m.command, m.param1, lat, lon, m.seq)
+            return m.command
+        if mission_type == RALLY:
+            p = rally_point(self.home, m.frame, m.command, lat, lon, m.z, m.seq)
+            self.flight.fence.check(p, f"rally item {m.seq}:")
+            return p
+        if m.command in FENCE_CMDS or m.command == M.MAV_CMD_NAV_RALLY_POINT:  # PX4: check_failed, ERROR
+            raise Refused(f"item {m.seq}: command {m.command} is a fence or rally item",
+                          M.MAV_MISSION_ERROR)
+        if not (finite(lat) and finite(lon)):
+            raise Refused(f"item {m.seq}: latitude/longitude not finite")
+        try:
+            return self.mission_item(m.command, m.frame, m.param1, m.param2, m.param4, lat, lon, m.z,
+                                     has_xy=(m.x != 0 or m.y != 0), seq=m.seq)
+        except Refused as e:
+            raise Refused(f"item {m.seq}: {e}", e.code) from None
 
     def retry_upload(self, wall: float) -> None:
         """An upload silent for UPLOAD_TIMEOUT: ask again, or after UPLOAD_RETRIES cancel it."""
-        up, out = self.upload, self.out
+        up = self.upload
         if up is not None and wall - up["wall"] > UPLOAD_TIMEOUT:
             if up["retries"] >= UPLOAD_RETRIES:
-                out.statustext(M.MAV_SEVERITY_WARNING, "mission upload timed out", up["link"])
-                out.send(M.MAVLink_mission_ack_message(up["sys"], up["comp"], M.MAV_MISSION_OPERATION_CANCELLED),
-                         up["link"])
-                self.upload = None
+                self._end_upload(up, M.MAV_MISSION_OPERATION_CANCELLED, f"{TYPE_NAMES[up['type']]} upload timed out")
             else:
                 up["retries"] += 1
                 up["wall"] = wall
@@ -128,12 +189,12 @@ class MissionService:
 
     def mission_item(self, cmd, frame, p1, p2, p4, lat, lon, z, has_xy: bool, seq: int = 1) -> fl.MissionItem:
         """The flight item of one MISSION_ITEM(_INT) (lat/lon in degrees); Refused when it is not one."""
-        h = self.home
+        h, fence = self.home, self.flight.fence
         if cmd == M.MAV_CMD_DO_CHANGE_SPEED:  # no position: any frame (QGC and MAVSDK send MAV_FRAME_MISSION)
             if not finite(p1) or int(p1) not in (0, 1, 2, 3):
-                raise Refused(f"change speed: speed type {p1!r}; 0-1 horizontal, 2-3 vertical")
+                raise Refused(f"change speed: speed type {p1!r}; 0-1 horizontal, 2-3 vertical", M.MAV_MISSION_INVALID_PARAM1)
             if not finite(p2):
-                raise Refused("change speed: speed not finite")
+                raise Refused("change speed: speed not finite", M.MAV_MISSION_INVALID_PARAM2)
             # PX4: -1 (any negative) is "no change"; a speed above the parameter is capped by it
             return fl.MissionItem("speed", speed=float(p2) if p2 > 0 else math.nan, vertical=int(p1) >= 2)
         if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LOITER_TIME,
@@ -146,7 +207,7 @@ class MissionService:
         elif frame == M.MAV_FRAME_MISSION and cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             alt = math.nan
         else:
-            raise Refused(f"frame {frame} not supported")
+            raise Refused(f"frame {frame} not supported", M.MAV_MISSION_UNSUPPORTED_FRAME)
         p = np.full(3, np.nan)
         if has_xy and finite(lat) and finite(lon):
             p[:2] = h.geodetic_to_enu(lat, lon, h.alt)[:2]
@@ -164,12 +225,12 @@ class MissionService:
                                   float(p2) if finite(p2) and p2 > 0 else 0.3)
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             if not (finite(alt) and alt >= 0.2):
-                raise Refused("takeoff altitude below 0.2 m")
+                raise Refused(f"takeoff alt {alt:.3g} m below 0.2 m", M.MAV_MISSION_INVALID_PARAM7)
+            fence.check(np.array([np.nan, np.nan, alt]), "takeoff")  # the ceiling; its x/y at execution
             item = fl.MissionItem("takeoff", np.array([np.nan, np.nan, alt]), yaw)
         elif cmd == M.MAV_CMD_NAV_LAND:
             item = fl.MissionItem("land", np.array([p[0], p[1], np.nan]))
-            if np.all(np.isfinite(p[:2])):
-                check_geofence(self.params, np.array([p[0], p[1], 1.0]))
+            fence.check(item.p, "land point")
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             item = fl.MissionItem("rtl")
         elif cmd == M.MAV_CMD_NAV_LOITER_TIME:
@@ -177,41 +238,46 @@ class MissionService:
         elif cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
             item = fl.MissionItem("loiter", p, yaw, math.inf)
         else:
-            raise Refused(f"command {cmd} not supported")
+            raise Refused(f"command {cmd} not supported", M.MAV_MISSION_UNSUPPORTED)
         if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_LOITER_UNLIM):
-            chk = np.where(np.isfinite(p), p, [0.0, 0.0, 1.0])
-            check_geofence(self.params, chk)
+            fence.check(p, "waypoint")
             if np.isfinite(p[2]) and p[2] < 0.2:
-                raise Refused("waypoint below 0.2 m")
+                raise Refused(f"waypoint alt {p[2]:.3g} m below 0.2 m", M.MAV_MISSION_INVALID_PARAM7)
         return item
 
     # ---------------------------------------------------------------- download, clear, current
     def on_request_list(self, link, m, wall) -> None:
-        out = self.out
-        if getattr(m, "mission_type", 0) != M.MAV_MISSION_TYPE_MISSION:
-            out.send(M.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), 0, m.mission_type),
-                     link)
-            return
-        out.send(M.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), len(self.raw)), link)
+        mt = getattr(m, "mission_type", MISSION)
+        count = len(self.stored[mt]) if mt in self.stored else 0
+        self.out.send(M.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), count, mt), link)
 
     def on_request(self, link, m, wall) -> None:
-        if not (0 <= m.seq < len(self.raw)):
-            self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE, link)
+        mt = getattr(m, "mission_type", MISSION)
+        items = self.stored.get(mt, [])
+        if not (0 <= m.seq < len(items)):
+            self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE, link, mt)
             return
-        fr, cmd, p1, p2, p3, p4, x, y, z = self.raw[m.seq]
-        cur = 1 if m.seq == self.flight.mission_seq else 0
+        fr, cmd, p1, p2, p3, p4, x, y, z = items[m.seq]
+        cur = 1 if mt == MISSION and m.seq == self.flight.mission_seq else 0
         if m.get_type() == "MISSION_REQUEST_INT":
             msg = M.MAVLink_mission_item_int_message(m.get_srcSystem(), m.get_srcComponent(), m.seq, fr, cmd, cur, 1,
-                                                     p1, p2, p3, p4, x, y, z)
+                                                     p1, p2, p3, p4, x, y, z, mt)
         else:
             msg = M.MAVLink_mission_item_message(m.get_srcSystem(), m.get_srcComponent(), m.seq, fr, cmd, cur, 1,
-                                                 p1, p2, p3, p4, x * 1e-7, y * 1e-7, z)
+                                                 p1, p2, p3, p4, x * 1e-7, y * 1e-7, z, mt)
         self.out.send(msg, link)
 
     def on_clear(self, link, m, wall) -> None:
-        self.flight.set_mission([])
-        self.raw = []
-        self._ack(m, M.MAV_MISSION_ACCEPTED, link)
+        mt = getattr(m, "mission_type", MISSION)
+        if mt == M.MAV_MISSION_TYPE_ALL:
+            for t in TYPE_NAMES:
+                self._store(t, [], [])
+        elif mt in TYPE_NAMES:
+            self._store(mt, [], [])
+        else:
+            self._ack(m, M.MAV_MISSION_UNSUPPORTED, link, mt)
+            return
+        self._ack(m, M.MAV_MISSION_ACCEPTED, link, mt)
 
     def on_set_current(self, link, m, wall) -> None:
         f, t = self.flight, self.clock()

@@ -7,7 +7,8 @@
   is held (a fully actuated vehicle needs no tilt to move); body rates and thrust are ignored,
   a body-rates-only target (bit 7 "ignore attitude") is refused.
 
-Set-points are checked before the flight logic shapes them: finite fields, the geofence, speeds
+Set-points are checked before the flight logic shapes them: finite fields, the geofence (the
+flight logic's: GF_MAX_HOR_DIST, GF_MAX_VER_DIST and the uploaded areas, :mod:`.fence`), speeds
 within MPC_XY_VEL_MAX / MPC_Z_VEL_MAX, accelerations within MPC_ACC_HOR, |yaw rate| <= 90 deg/s,
 roll/pitch within TEDHR_TILT_MAX. MAVLink has no answer to a set-point: a refused one gets a
 STATUSTEXT and a COMMAND_ACK whose ``command`` is the message id, result DENIED. In hil they
@@ -28,7 +29,7 @@ from . import flight as fl
 from .link import mavlink as M
 from .parameters import ParamStore
 from .ports import Clock, Sender, Setup
-from .validation import Refused, check_geofence, finite
+from .validation import Refused, finite
 
 # SET_POSITION_TARGET type_mask bits
 POS_BITS, VEL_BITS, ACC_BITS = (1, 2, 4), (8, 16, 32), (64, 128, 256)
@@ -82,7 +83,7 @@ class OffboardService:
         pc = np.where(np.isfinite(p), p, cur)
         try:
             if np.any(np.isfinite(p)):
-                check_geofence(prm, pc)
+                self.flight.fence.check(pc)
         except Refused as e:
             return self.refuse(link, m, str(e))
         if np.hypot(*np.nan_to_num(v[:2])) > prm["MPC_XY_VEL_MAX"] + 1e-6 or abs(np.nan_to_num(v[2])) > \

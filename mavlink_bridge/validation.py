@@ -2,7 +2,8 @@
 
 A refused command, set-point or mission item raises :class:`Refused` with a text for the
 STATUSTEXT; each service turns it into its protocol's answer (COMMAND_ACK DENIED, MISSION_ACK
-INVALID/UNSUPPORTED, or a STATUSTEXT plus a COMMAND_ACK on the message id for set-points).
+with the refusal's code, or a STATUSTEXT plus a COMMAND_ACK on the message id for set-points). The
+uploaded fence's checks are :mod:`.fence`'s.
 """
 
 from __future__ import annotations
@@ -20,7 +21,12 @@ AMSL_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
 
 
 class Refused(Exception):
-    """A command or set-point refused; the text goes out as STATUSTEXT."""
+    """A command or set-point refused; the text goes out as STATUSTEXT. ``code``: the MAV_MISSION_RESULT
+    a mission upload answers with (None: the service's default)."""
+
+    def __init__(self, text: str, code: int | None = None) -> None:
+        super().__init__(text)
+        self.code = code
 
 
 def finite(x) -> bool:

@@ -259,8 +259,9 @@ def test_hil_second_client_cannot_reset_the_lockstep_controller():
 def test_geofence_on_land_items_commands_and_offboard_velocity(bridge_gcs):
     """Before: a NAV_LAND item 1 km away was accepted and flown (fence: waypoints/loiters only);
     an offboard velocity set-point could fly out. Now the item is refused (MISSION_ACK INVALID),
-    and leaving the fence on a velocity set-point triggers the failsafe (hold, then land)."""
-    bt, g = bridge_gcs(param_overrides={"GF_MAX_HOR_DIST": 3.0, "TEDHR_FS_HOLD": 1.0})
+    and a velocity set-point towards the fence takes GF_ACTION before the boundary (here 5, land;
+    the default, hold: tests/test_bridge_fences.py)."""
+    bt, g = bridge_gcs(param_overrides={"GF_MAX_HOR_DIST": 3.0, "TEDHR_FS_HOLD": 1.0, "GF_ACTION": 5})
     g.wait_heartbeat()
     lat, lon, _ = Home().enu_to_geodetic([0.0, 1000.0, 0.0])
     g.mav.mission_count_send(1, 1, 2)
@@ -284,7 +285,7 @@ def test_geofence_on_land_items_commands_and_offboard_velocity(bridge_gcs):
     assert fs is not None
     g.stream = None
     assert g.wait_mode(fl.MAIN_AUTO, fl.SUB_LAND, 15) is not None
-    assert np.hypot(*bt.bridge.x[:2]) < 3.0 + 1.5  # stopped near the fence
+    assert np.hypot(*bt.bridge.x[:2]) < 3.0  # stopped inside the fence (GF_PREDICT)
 
 
 # ---------------------------------------------------------------- Medium 8, 11: the params file

@@ -21,7 +21,9 @@ from tedhr_fmu.profiles import load_profile
 mavsdk = pytest.importorskip("mavsdk", minversion="4")
 from mavsdk import Autopilot, ComponentType, Configuration, ConnectionResult, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action, ActionError  # noqa: E402
+from mavsdk.plugins.geofence import FenceType, Geofence, GeofenceData, Point, Polygon  # noqa: E402
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.plugins import mission_raw  # noqa: E402
 from mavsdk.plugins.offboard import Attitude, Offboard, PositionNedYaw  # noqa: E402
 from mavsdk.plugins.param import Param, ParamError, ParamResult  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
@@ -55,6 +57,8 @@ class Drone:
         self.param = Param(system)
         self.offboard = Offboard(system)
         self.mission = Mission(system)
+        self.geofence = Geofence(system)
+        self.mission_raw = mission_raw.MissionRaw(system)
 
     def ned(self):
         return self.telemetry.position_velocity_ned()
@@ -104,12 +108,14 @@ def drone(sdk):
 
 
 def _takeoff(d: Drone, alt: float = 1.0) -> None:
+    """Take off where the vehicle stands (home, unless a test landed elsewhere)."""
     d.action.set_takeoff_altitude(alt)
     wait_for(lambda: d.telemetry.health().is_armable, 20, "health().is_armable")
+    p0 = d.ned().position
     d.action.arm()
     d.action.takeoff()
-    wait_for(lambda: d.telemetry.flight_mode() == FlightMode.HOLD and d.at(0.0, 0.0, -alt, 0.05, 0.03), 60,
-             f"hovering at {alt} m in HOLD after take-off")
+    wait_for(lambda: d.telemetry.flight_mode() == FlightMode.HOLD and d.at(p0.north_m, p0.east_m, -alt, 0.05, 0.03),
+             60, f"hovering at {alt} m in HOLD after take-off")
     assert d.telemetry.in_air()
 
 
@@ -279,3 +285,94 @@ def test_readme_example_runs_as_written():
     assert r.returncode == 0, r.stdout + r.stderr
     for line in ("hovering at 1 m", "corner north 1.0 east 1.0", "holding roll 5", "landed and disarmed"):
         assert line in r.stdout
+
+
+# --------------------------------------------------------------------------------------------- fences (issue 23)
+def _mission_item(east: float, north: float, alt: float) -> MissionItem:
+    lat, lon, _ = HOME.enu_to_geodetic([east, north, 0.0])
+    nan = float("nan")
+    return MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=alt, speed_m_s=nan,
+                       is_fly_through=False, acceptance_radius_m=0.2, yaw_deg=nan, loiter_time_s=nan,
+                       gimbal_pitch_deg=nan, gimbal_yaw_deg=nan, camera_photo_interval_s=nan,
+                       camera_photo_distance_m=nan)
+
+
+def test_geofence_refuses_a_goto_outside_and_clear_geofence_leaves_the_mission_to_fly(drone):
+    """Before: upload_geofence was refused (UNSUPPORTED) and clear_geofence deleted the flight mission.
+    Now the polygon is stored (download_geofence returns it), a goto outside it is refused and the
+    vehicle stays inside; clear_geofence leaves the mission, which then flies to its end."""
+    d = drone
+    d.mission.upload_mission(MissionPlan([_mission_item(0.0, 2.0, 1.0), _mission_item(2.0, 2.0, 1.5)]))
+    corners = [HOME.enu_to_geodetic([e, n, 0.0])[:2] for e, n in ((-6, -6), (6, -6), (6, 6), (-6, 6))]
+    d.geofence.upload_geofence(GeofenceData([Polygon([Point(lat, lon) for lat, lon in corners],
+                                                     FenceType.INCLUSION)], []))
+    back = d.geofence.download_geofence()
+    assert len(back.polygons) == 1 and not back.circles and back.polygons[0].fence_type == FenceType.INCLUSION
+    for p, (lat, lon) in zip(back.polygons[0].points, corners):
+        assert p.latitude_deg == pytest.approx(lat, abs=2e-7) and p.longitude_deg == pytest.approx(lon, abs=2e-7)
+    assert len(d.mission.download_mission().mission_items) == 2  # the fence upload left the mission
+    farthest = {"m": 0.0}
+
+    def watch(pv, _user_data):  # every POSITION_VELOCITY_NED sample: how far out the vehicle got
+        farthest["m"] = max(farthest["m"], abs(pv.position.north_m), abs(pv.position.east_m))
+    handle = d.telemetry.subscribe_position_velocity_ned(watch)
+    try:
+        _takeoff(d, 1.0)
+        outside = HOME.enu_to_geodetic([10.0, 0.0, 0.0])  # 10 m East: inside GF_MAX_HOR_DIST, outside the polygon
+        with pytest.raises(ActionError):
+            d.action.goto_location(outside[0], outside[1], HOME.alt + 1.0, float("nan"))
+        inside = HOME.enu_to_geodetic([4.0, -3.0, 0.0])
+        d.action.goto_location(inside[0], inside[1], HOME.alt + 1.0, float("nan"))
+        wait_for(lambda: d.at(-3.0, 4.0, -1.0, 0.05, 0.03), 60, "at the goto location inside the fence")
+        with pytest.raises(ActionError):  # refused again from there: the vehicle holds where it is
+            d.action.goto_location(outside[0], outside[1], HOME.alt + 1.0, float("nan"))
+        assert d.at(-3.0, 4.0, -1.0, 0.05, 0.05) and d.telemetry.flight_mode() == FlightMode.HOLD
+        d.geofence.clear_geofence()
+        after = d.geofence.download_geofence()
+        assert not after.polygons and not after.circles
+        assert len(d.mission.download_mission().mission_items) == 2  # clear_geofence left the mission
+        progress = []
+        ph = d.mission.subscribe_mission_progress(lambda mp, _u: progress.append((mp.current, mp.total)))
+        try:
+            d.mission.start_mission()
+            wait_for(d.mission.is_mission_finished, 120, "is_mission_finished() after clear_geofence")
+        finally:
+            d.mission.unsubscribe_mission_progress(ph)
+        assert progress and progress[-1] == (2, 2) and any(c == 1 for c, _ in progress), progress
+        assert d.at(2.0, 2.0, -1.5, 0.2, 0.05)
+    finally:
+        d.telemetry.unsubscribe_position_velocity_ned(handle)
+    assert farthest["m"] < 6.0, farthest
+    d.mission.clear_mission()
+    _land(d)
+
+
+def test_takeoff_item_above_the_fence_ceiling_is_refused_at_upload_and_rally_points_kept_apart(sdk):
+    """Before: NAV_TAKEOFF at 60 m relative with the 50 m ceiling (GF_MAX_VER_DIST) was accepted and
+    flown into the fence failsafe. Now the upload fails (MISSION_ACK INVALID_PARAM7) and the mission
+    on the vehicle is the one before. Rally points upload and download on their own."""
+    d = sdk
+    d.geofence.clear_geofence()
+    assert d.param.get_param_float("GF_MAX_VER_DIST") == 50.0
+    rel = 6  # MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    lat, lon, _ = HOME.enu_to_geodetic([1.0, 1.0, 0.0])
+    x, y = int(round(lat * 1e7)), int(round(lon * 1e7))
+
+    def raw(seq, cmd, z, mission_type=0, px=x, py=y):
+        return mission_raw.MissionItem(seq, rel, cmd, int(seq == 0), 1, 0.0, 0.0, 0.0, float("nan"), px, py, z,
+                                       mission_type)
+    good = [raw(0, 22, 2.0), raw(1, 21, 0.0)]  # NAV_TAKEOFF 2 m, NAV_LAND
+    d.mission_raw.upload_mission(good)
+    for z in (60.0, 3.4e38):
+        with pytest.raises(mission_raw.MissionRawError):
+            d.mission_raw.upload_mission([raw(0, 22, z), raw(1, 21, 0.0)])
+    back = d.mission_raw.download_mission()
+    assert [(it.command, it.z) for it in back] == [(22, 2.0), (21, 0.0)]
+    rally = [raw(0, 5100, 3.0, 2), raw(1, 5100, 4.0, 2, x + 500, y - 300)]  # MAV_CMD_NAV_RALLY_POINT
+    d.mission_raw.upload_rally_points(rally)
+    got = d.mission_raw.download_rallypoints()
+    assert [(it.command, it.x, it.y, it.z) for it in got] == [(5100, x, y, 3.0), (5100, x + 500, y - 300, 4.0)]
+    assert [(it.command, it.z) for it in d.mission_raw.download_mission()] == [(22, 2.0), (21, 0.0)]
+    d.mission.clear_mission()  # (MAVSDK uploads no empty rally list; tests/test_bridge_fences.py clears one)
+    assert not d.mission_raw.download_mission() and len(d.mission_raw.download_rallypoints()) == 2
+

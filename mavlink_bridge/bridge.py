@@ -73,6 +73,7 @@ from .parameters import CONTROLLERS, ParamStore
 from .ports import LoopStats, Setup, VehicleState
 from .telemetry_service import Telemetry
 from .timesync_service import Timesync
+from .tlog import TlogWriter
 from .validation import Refused
 
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540")
@@ -105,6 +106,7 @@ class BridgeConfig:
     backend: str = "inprocess"
     param_overrides: dict[str, float] = field(default_factory=dict)
     listen_any: bool = False                 # hear every source (docs/security.md); default: the peer only
+    tlog: str | None = None                  # every frame in and out to this file (tlog.py)
 
     def __post_init__(self) -> None:
         if self.mode not in ("sitl", "hil"):
@@ -155,11 +157,14 @@ class Bridge:
         self.u_max = self.vehicle.u_max
         self.flight = fl.FlightLogic(self.params, 0.0, self.world.x.copy())
         self.links: list[Link] = []
+        self.tlog = None
         try:
+            if cfg.tlog:  # stamped with sim time in sitl (tlog.py)
+                self.tlog = TlogWriter(cfg.tlog, (lambda: self.state.t) if cfg.mode == "sitl" else time.monotonic)
             for i, url in enumerate(cfg.endpoints):
                 self.links.append(Link(url, cfg.sysid, cfg.compid, cfg.signing_key, link_id=i,
-                                       listen_any=cfg.listen_any))
-        except ValueError:
+                                       listen_any=cfg.listen_any, tap=self.tlog and self.tlog.frame))
+        except (ValueError, OSError):
             self.close()
             raise
         self._last_step_error = 0.0
@@ -170,7 +175,8 @@ class Bridge:
         self._lock = threading.RLock()
         # the MAVLink services, one module each (see the module docstring), each given its parts
         self.out = out = Outbox(self.links)
-        setup = Setup(cfg.mode, cfg.home, cfg.sysid, self.dt, self.u_max)
+        std = SensorParams().std()[:3] if cfg.noise else np.zeros(3)  # the feedback's position noise
+        setup = Setup(cfg.mode, cfg.home, cfg.sysid, self.dt, self.u_max, (float(np.hypot(*std[:2])), float(std[2])))
         flight, params, clock = self.flight, self.params, st.now
         self.telemetry = tm = Telemetry(out, setup, st, flight, self.stats, self.links, self.world.applied)
         self.param_service = ParamService(params, out)
@@ -298,6 +304,8 @@ class Bridge:
     def close(self) -> None:
         for link in getattr(self, "links", ()):
             link.close()
+        if getattr(self, "tlog", None) is not None:
+            self.tlog.close()
         self.params.close()  # pending parameter file writes reach the disk
         for backend in (getattr(self, "world", None), getattr(self, "controller", None)):
             close = getattr(backend, "close", None)

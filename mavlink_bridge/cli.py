@@ -4,7 +4,7 @@ adds it to the ``tedhr`` CLI).
     tedhr bridge [--controller {fc,hc,hcplus}] [--mode {sitl,hil}] [--endpoint URL]...
                  [--speed X] [--signing-key FILE] [--params FILE] [--home LAT,LON,ALT]
                  [--failsafe-timeout S] [--sysid N] [--noise] [--duration S] [--set NAME=VALUE]...
-                 [--listen-any] [--profile NAME|FILE]
+                 [--listen-any] [--profile NAME|FILE] [--tlog PATH]
 
 Also ``python -m tedhr_fmu.mavlink_bridge ...``.
 """
@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"vehicle and gains ({', '.join(builtin_names())} or a TOML file; default "
                              f"{DEFAULT_PROFILE}): the vehicle flown, and the defaults of the FC_*, HC_* and "
                              "TEDHR_ROT* parameters")
+    parser.add_argument("--tlog", metavar="PATH", default=None,
+                        help="write every MAVLink frame in and out to PATH, as a .tlog (timestamped frames, "
+                             "sim time in sitl) that pymavlink's mavlogdump.py / mavflighttime.py read")
 
 
 def build_config(args: argparse.Namespace):
@@ -87,7 +90,7 @@ def build_config(args: argparse.Namespace):
         speed=args.speed, signing_key=load_key(args.signing_key) if args.signing_key else None,
         params_file=args.params, home=Home.parse(args.home) if args.home else Home(),
         sysid=args.sysid, failsafe_timeout=args.failsafe_timeout, noise=args.noise, backend=args.backend,
-        param_overrides=overrides, listen_any=getattr(args, "listen_any", False))
+        param_overrides=overrides, listen_any=getattr(args, "listen_any", False), tlog=getattr(args, "tlog", None))
 
 
 def main(args: argparse.Namespace) -> int:

@@ -6,10 +6,16 @@ target outside the geofence) or UNSUPPORTED. As PX4:
 
 - MAV_CMD_COMPONENT_ARM_DISARM: param1 1 arm, 0 disarm; param2 21196 forces a disarm in the air.
 - MAV_CMD_NAV_TAKEOFF: altitude param7 AMSL for COMMAND_LONG, per frame for COMMAND_INT;
-  NaN -> MIS_TAKEOFF_ALT; param4 yaw [deg].
+  NaN -> MIS_TAKEOFF_ALT (what MAVSDK sends); an altitude outside [0.2, GF_MAX_VER_DIST] above home
+  (inf, 3.4e38, above the fence ceiling, below home) is refused with its reason.
 - MAV_CMD_NAV_LAND (optionally at lat/lon), MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_DO_REPOSITION
   (lat/lon/alt, NaN/0 keep the current target), MAV_CMD_DO_SET_MODE (PX4 custom modes only),
   MAV_CMD_MISSION_START (param1 the first item).
+- Yaw (param4 of NAV_TAKEOFF and DO_REPOSITION) in radians, as PX4 reads it and MAVSDK sends it
+  (the MAVLink spec says degrees); NaN keeps the heading.
+- MAV_CMD_DO_CHANGE_SPEED: param1 speed type (0/1 horizontal, 2/3 vertical), param2 the speed
+  [m/s] of the legs that follow (<= 0: back to the default, as PX4's navigator), param3 (throttle)
+  ignored (:mod:`.flight_legs`).
 - MAV_CMD_SET/GET_MESSAGE_INTERVAL (:mod:`.telemetry_service`), MAV_CMD_REQUEST_MESSAGE (any
   message the telemetry builds, PARAM_VALUE by index) and MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
   acked first, then the message, as PX4 does.
@@ -34,7 +40,8 @@ from .ports import Clock, Sender, Setup, TelemetryPort
 from .validation import AMSL_FRAMES, RELATIVE_FRAMES, Refused, check_geofence, finite
 
 FLIGHT_COMMANDS = (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_DO_SET_MODE,
-                   M.MAV_CMD_MISSION_START, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_DO_REPOSITION)
+                   M.MAV_CMD_MISSION_START, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_DO_REPOSITION,
+                   M.MAV_CMD_DO_CHANGE_SPEED)
 """Commands that move the vehicle: refused in hil, where the scenario flies it."""
 
 
@@ -96,9 +103,11 @@ class CommandService:
             raise Refused(f"arm/disarm: param1 {p[0]!r} is neither 1 nor 0")
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
             alt = self.altitude(p[6], frame)
-            if alt is None:
+            if alt is None:  # NaN: PX4's default
                 alt = params["MIS_TAKEOFF_ALT"]
-            yaw = yaw_ned_to_enu(math.radians(p[3])) if finite(p[3]) else math.nan
+            if not 0.2 <= alt <= params["GF_MAX_VER_DIST"]:  # inf, 3.4e38, above the ceiling, below home
+                raise Refused(f"Takeoff denied: {alt:.3g} m not in [0.2, {params['GF_MAX_VER_DIST']:g}] m")
+            yaw = yaw_ned_to_enu(p[3]) if finite(p[3]) else math.nan  # radians, as PX4
             return accepted(f.takeoff(t, alt, yaw))
         if cmd == M.MAV_CMD_NAV_LAND:
             xy = None
@@ -135,8 +144,12 @@ class CommandService:
             if alt is not None:
                 target[2] = alt
             check_geofence(params, target)
-            yaw = yaw_ned_to_enu(math.radians(p[3])) if finite(p[3]) else math.nan
+            yaw = yaw_ned_to_enu(p[3]) if finite(p[3]) else math.nan  # radians, as PX4 (the spec: degrees)
             return accepted(f.goto(t, target, yaw))
+        if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            if not (finite(p[0]) and int(p[0]) in (0, 1, 2, 3)):
+                raise Refused(f"change speed: speed type {p[0]!r}; 0-1 horizontal, 2-3 vertical")
+            return accepted(f.change_speed(p[1], vertical=int(p[0]) >= 2))
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             self.telemetry.set_interval(int(p[0]), p[1])
             return M.MAV_RESULT_ACCEPTED
@@ -157,9 +170,10 @@ class CommandService:
         return M.MAV_RESULT_UNSUPPORTED
 
     def altitude(self, value: float, frame: int | None) -> float | None:
-        """Altitude above home [m] of a command's altitude field; None when not given (NaN).
-        COMMAND_LONG (frame None) altitudes are AMSL, as PX4's."""
-        if not finite(value):
+        """Altitude above home [m] of a command's altitude field; None when not given (NaN; an
+        infinite one is returned, for the caller to refuse). COMMAND_LONG (frame None) altitudes are
+        AMSL, as PX4's."""
+        if math.isnan(value):
             return None
         if frame is None or frame in AMSL_FRAMES:
             return float(value) - self.setup.home.alt

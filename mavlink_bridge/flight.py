@@ -45,6 +45,7 @@ from tedhr_fmu.shaping import ShapedReference, ShapingLimits, nearest_angle
 from tedhr_fmu.signals import X_P, X_Q, X_V
 
 from .flight_fence import FENCE_MARGIN, FenceFlight  # noqa: F401 - FENCE_MARGIN re-exported
+from .flight_legs import LegFlight
 from .flight_missions import MissionFlight, MissionItem  # noqa: F401 - MissionItem re-exported
 from .modes import (FORCE_DISARM_MAGIC, HOLD, IN_AIR, LANDED_UNDEFINED, LANDING, MAIN_ACRO,  # noqa: F401 - re-exported
                     MAIN_ALTCTL, MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL, MAIN_STABILIZED, MODE_NAMES,
@@ -53,9 +54,9 @@ from .modes import (FORCE_DISARM_MAGIC, HOLD, IN_AIR, LANDED_UNDEFINED, LANDING,
 from .parameters import ParamStore
 
 
-class FlightLogic(MissionFlight, FenceFlight):
+class FlightLogic(MissionFlight, FenceFlight, LegFlight):
     """The vehicle's behaviour; call :meth:`update` once per control step. Its missions: :class:`MissionFlight`;
-    its geofence and rally points: :class:`FenceFlight`."""
+    its geofence and rally points: :class:`FenceFlight`; its legs' speeds and RTL's climb: :class:`LegFlight`."""
 
     def __init__(self, params: ParamStore, t: float = 0.0, x: np.ndarray | None = None) -> None:
         self.params = params
@@ -116,9 +117,11 @@ class FlightLogic(MissionFlight, FenceFlight):
         self.ref.attitude.set_target(t, (0.0, 0.0, psi), (0.0, 0.0, 0.0))
 
     def _goto(self, t: float, p: np.ndarray, yaw: float = math.nan) -> None:
-        cur = self.ref.position(t)[0]
+        cur, v_now, a_now, _ = self.ref.position(t)
         target = np.where(np.isfinite(p), p, cur)
+        self.ref.position.set_limits(self.leg_limits(cur, v_now, a_now, target))  # the leg's speeds (flight_legs)
         self.ref.position.set_target(t, target, np.zeros(3), np.zeros(3))
+        self.apply_limits()  # the join is planned; set-points and braking use the MPC_*_VEL_MAX
         if math.isfinite(yaw):
             e_now = self.ref.attitude(t)[0]
             self.ref.attitude.set_target(t, (np.nan, np.nan, nearest_angle(yaw, e_now[2])), (np.nan, np.nan, 0.0))
@@ -175,6 +178,7 @@ class FlightLogic(MissionFlight, FenceFlight):
             return False, "Disarming denied: in the air (force with param2 = 21196)"
         self.armed = False
         self._set_phase(t, "")
+        self.reset_speed()
         self.say(6, "Disarmed" + (" (forced)" if force else ""))
         return True, ""
 
@@ -182,11 +186,12 @@ class FlightLogic(MissionFlight, FenceFlight):
         if not self.armed:
             return False, "Takeoff denied: disarmed (arm first)"
         if not (math.isfinite(alt) and 0.2 <= alt <= self.params["GF_MAX_VER_DIST"]):
-            return False, f"Takeoff denied: altitude {alt:.2f} m above home outside [0.2, {self.params['GF_MAX_VER_DIST']:g}]"
+            return False, f"Takeoff denied: {alt:.3g} m not in [0.2, {self.params['GF_MAX_VER_DIST']:g}] m"
         cur = self.ref.position(t)[0]
         refusal = self.fence_refusal(np.array([cur[0], cur[1], alt]), "Takeoff denied")
         if refusal is not None:
             return False, refusal
+        self.reset_speed()
         self._goto(t, np.array([cur[0], cur[1], alt]), yaw)
         self._level_attitude(t, yaw)
         self.mode = (MAIN_AUTO, SUB_TAKEOFF)
@@ -226,18 +231,17 @@ class FlightLogic(MissionFlight, FenceFlight):
     def rtl(self, t: float) -> tuple[bool, str]:
         if not self.armed:
             return False, "RTL denied: disarmed"
-        cur = self.ref.position(t)[0]
         self.mode = (MAIN_AUTO, SUB_RTL)
         self._level_attitude(t)
-        self._goto(t, self.rtl_target(cur))
-        self._set_phase(t, "rtl")
+        self._return(t)  # climb to RTL_RETURN_ALT, then to the destination (flight_legs)
         self.say(6, "Returning to launch")
         return True, ""
 
     def hold(self, t: float, mode: tuple[int, int] = HOLD) -> None:
         self.mode = mode
         self._set_phase(t, "")
-        self.apply_limits()  # a mission's speed item ends with the mission
+        self.apply_limits()
+        self.reset_speed()  # a commanded or a mission's speed ends here (PX4: entering Loiter)
         if self.armed:
             self.ref.position.hold(t)
             self._level_attitude(t)
@@ -357,9 +361,12 @@ class FlightLogic(MissionFlight, FenceFlight):
             self._fs_land_at = math.inf
             self.land(t)
         settled = self.ref.position.settled(t)
-        if self._phase == "takeoff" and settled and abs(p[2] - self._takeoff_alt) < 0.1:
+        if self._phase == "takeoff" and settled and abs(p[2] - self._takeoff_alt) < 0.1 \
+                and self.ref.attitude.settled(t):  # a take-off's yaw turn ends before the hold
             self.say(6, "Takeoff complete")
             self.hold(t)
+        elif self._return_step(t, settled):
+            pass  # RTL's climb (flight_legs)
         elif self._phase in ("land_approach", "rtl") and settled and np.linalg.norm(
                 p[:2] - self._mission_target()[:2]) < 0.3:
             self._descend(t)

@@ -5,7 +5,8 @@ module of its own for its size. Its methods drive the flight logic's shaped refe
 hold: the attributes it reads are annotated on the class, the methods it calls are
 FlightLogic's ``say``, ``hold``, ``apply_limits``, ``_goto``, ``_level_attitude``, ``_set_phase``
 and ``_descend``, and :class:`~.flight_fence.FenceFlight`'s ``mission_fence_problem``,
-``fence_refusal`` and ``rtl_target``. The mission behaviour itself is described in :mod:`.flight`;
+``fence_refusal``, and :class:`~.flight_legs.LegFlight`'s ``change_speed``, ``reset_speed`` and
+``_return``. The mission behaviour itself is described in :mod:`.flight`;
 a mission with an item outside the geofence is refused at start (PX4's feasibility check), an item
 found outside it when it starts (a fence uploaded since) holds instead.
 """
@@ -17,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tedhr_fmu.shaping import ShapedReference, ShapingLimits
+from tedhr_fmu.shaping import ShapedReference
 
 from .modes import MAIN_AUTO, SUB_MISSION
 from .parameters import ParamStore
@@ -75,6 +76,7 @@ class MissionFlight:
         self.failsafe = None
         self.mission_done = False
         self.apply_limits()
+        self.reset_speed()  # the mission's legs at MPC_XY_CRUISE until a speed item (flight_legs)
         self._start_item(t)
         return True, ""
 
@@ -89,17 +91,9 @@ class MissionFlight:
             self.hold(t)
 
     def _apply_speed(self, it: MissionItem) -> None:
-        p = self.params
-        vxy, vz, a = p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX"], p["MPC_ACC_HOR"]
-        v_now = np.broadcast_to(np.asarray(self.ref.position.limits.v_max, dtype=float), (3,))
-        cur_xy, cur_z = float(v_now[0]), float(v_now[2])  # a previous speed item on the other axis stays
-        if not math.isfinite(it.speed):  # "no change"
-            return
-        if it.vertical:
-            cur_z = min(it.speed, vz)
-        else:
-            cur_xy = min(it.speed, vxy)
-        self.ref.position.set_limits(ShapingLimits((cur_xy, cur_xy, cur_z), (a, a, a), (5 * a,) * 3))
+        """The speed of the legs that follow (:mod:`.flight_legs`; a previous item on the other axis stays)."""
+        if math.isfinite(it.speed):  # NaN: "no change"
+            self.change_speed(it.speed, it.vertical)
 
     def _start_item(self, t: float) -> None:
         it = self.mission[self.mission_seq]
@@ -137,8 +131,7 @@ class MissionFlight:
                 self._descend(t)
         elif it.kind == "rtl":
             self._level_attitude(t)
-            self._goto(t, self.rtl_target(cur))
-            self._set_phase(t, "rtl")
+            self._return(t)  # climb to RTL_RETURN_ALT, then to the destination (flight_legs)
 
     def _mission_target(self) -> np.ndarray:
         return self.ref.position.target()[0]

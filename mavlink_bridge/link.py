@@ -23,6 +23,9 @@ every other source until that peer has been silent for ``PEER_IDLE`` s. ``listen
 interfaces, an ephemeral port) and unconnected, any source heard and answered -- anyone who
 can reach the machine can then fly the vehicle unless signing is on.
 
+``tap`` (``--tlog``, :mod:`.tlog`): called with the bytes of every valid frame received and of
+every frame sent on the link.
+
 Outgoing messages never fail to pack: a field out of its wire type's range (a diverged
 simulation, a huge parameter) is clamped to it (:func:`clamp_fields`), NaN in an integer
 field becomes 0.
@@ -38,6 +41,7 @@ import struct
 import time
 import types
 from pathlib import Path
+from typing import Callable
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
@@ -139,8 +143,9 @@ class Link:
     """One endpoint (a pymavlink connection string)."""
 
     def __init__(self, url: str, sysid: int, compid: int, key: bytes | None = None, link_id: int = 0,
-                 listen_any: bool = False) -> None:
+                 listen_any: bool = False, tap: Callable[[bytes], None] | None = None) -> None:
         self.url = url
+        self.tap = tap
         ep = parse_endpoint(url)
         try:
             self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
@@ -231,6 +236,8 @@ class Link:
         else:
             self.received += 1
             out.append(m)
+            if self.tap is not None:
+                self.tap(m.get_msgbuf())
 
     def send(self, msg) -> None:
         try:
@@ -241,6 +248,9 @@ class Link:
                 self.mav.send(msg)
         except (OSError, socket.error):
             pass
+        else:
+            if self.tap is not None:
+                self.tap(msg.get_msgbuf())
 
     def close(self) -> None:
         try:

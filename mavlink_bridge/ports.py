@@ -56,13 +56,16 @@ class TelemetryPort(Protocol):
 @dataclass(frozen=True)
 class Setup:
     """What does not change while the bridge runs: its mode ('sitl' or 'hil'), home, system id,
-    control period ``dt`` [s] and the vehicle's ``u_max`` [Hz^2] (full rotor speed)."""
+    control period ``dt`` [s], the vehicle's ``u_max`` [Hz^2] (full rotor speed) and the standard
+    deviation [m] of the position the controller is fed, horizontal and vertical (``pos_std``: 0
+    without ``--noise``; GPS_RAW_INT's accuracies)."""
 
     mode: str
     home: Home
     sysid: int
     dt: float
     u_max: float
+    pos_std: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass

@@ -7,6 +7,11 @@ MAV_CMD_SET_MESSAGE_INTERVAL (mavlink.io "Message Interval": interval_us 0 = the
 MAV_CMD_GET_MESSAGE_INTERVAL (MESSAGE_INTERVAL: -1 off, 0 not streamed). HEARTBEAT goes out
 once a second of wall time (a GCS's link-loss timer runs on wall time whatever ``--speed`` is).
 
+The streams clients read besides (PX4's rates on its MAVLINK_MODE_NORMAL link, SYSTEM_TIME its
+MAVLINK_MODE_ONBOARD rate: see :data:`DEFAULT_INTERVALS`): GPS_RAW_INT (a 3D fix of the exact
+position, 10 satellites, the accuracies from the feedback noise), SYSTEM_TIME (the host's clock),
+BATTERY_STATUS (the synthetic pack of :mod:`.battery`), VFR_HUD.
+
 Frames: the state is ENU/FLU; every message is NED/FRD on the wire
 (:mod:`tedhr_fmu.orchestrator.host.frames`). Values beyond a field's wire type are rounded here
 (:func:`_r`) and clamped by the link.
@@ -15,6 +20,7 @@ Frames: the state is ENU/FLU; every message is NED/FRD on the wire
 from __future__ import annotations
 
 import math
+import time
 from typing import Callable, Sequence
 
 import numpy as np
@@ -24,6 +30,7 @@ from tedhr_fmu.rotations import quat_to_euler
 from tedhr_fmu.signals import X_OMEGA, X_P, X_Q, X_V
 
 from . import flight as fl
+from .battery import CELLS, Battery
 from tedhr_fmu.orchestrator.host.frames import enu_to_ned, euler_ned, flu_to_frd, quat_enu_to_ned, yaw_enu_to_ned
 from .link import Link, mavlink as M
 from .ports import LoopStats, Sender, Setup, VehicleState
@@ -41,7 +48,18 @@ DEFAULT_INTERVALS = {
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 0.1,
     M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 0.1,
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    # PX4's defaults (mavlink_main.cpp): GPS_RAW_INT 5 Hz, VFR_HUD 4 Hz, BATTERY_STATUS 0.5 Hz in
+    # MAVLINK_MODE_NORMAL (PX4 SITL's GCS link, UDP 14550); SYSTEM_TIME is not streamed in that mode,
+    # 1 Hz in MAVLINK_MODE_ONBOARD (PX4 SITL's API link, UDP 14540, MAVSDK's)
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.2,
+    M.MAVLINK_MSG_ID_VFR_HUD: 0.25,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 2.0,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
 }
+GPS_SATELLITES = 10
+# PX4's BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR: BATTERY_STATUS charge_state below each
+_CHARGE_STATES = ((0.15, M.MAV_BATTERY_CHARGE_STATE_OK), (0.07, M.MAV_BATTERY_CHARGE_STATE_LOW),
+                  (0.05, M.MAV_BATTERY_CHARGE_STATE_CRITICAL), (-1.0, M.MAV_BATTERY_CHARGE_STATE_EMERGENCY))
 
 SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
            | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
@@ -62,12 +80,15 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILIT
 class Telemetry:
     """Builds and paces the outgoing telemetry, sent on ``out``: the vehicle's ``state`` (x, u, t),
     its ``flight`` logic, the loop's ``stats`` and the ``links``' counters (SYS_STATUS errors, the
-    signing refusals); ``applied(u)`` is the command the world's motors apply (sitl)."""
+    signing refusals); ``applied(u)`` is the command the world's motors apply (sitl); ``unix_clock()``
+    the host's clock [s since 1970] (SYSTEM_TIME)."""
 
     def __init__(self, out: Sender, setup: Setup, state: VehicleState, flight: fl.FlightLogic, stats: LoopStats,
-                 links: Sequence[Link], applied: Callable[[np.ndarray], np.ndarray]) -> None:
+                 links: Sequence[Link], applied: Callable[[np.ndarray], np.ndarray],
+                 unix_clock: Callable[[], float] = time.time) -> None:
         self.out, self.setup, self.state, self.flight = out, setup, state, flight
-        self.stats, self.links, self.applied = stats, links, applied
+        self.stats, self.links, self.applied, self.unix_clock = stats, links, applied, unix_clock
+        self.battery = Battery()
         self.intervals = dict(DEFAULT_INTERVALS)     # [s]; 0 = off
         self.next_due = {mid: 0.0 for mid in self.intervals}
         self.next_heartbeat = 0.0                    # [s wall]
@@ -147,8 +168,9 @@ class Telemetry:
                 health |= M.MAV_SYS_STATUS_PREARM_CHECK
             if not f.fence_breached:
                 health |= M.MAV_SYS_STATUS_GEOFENCE
-            # no battery model: a full pack (16.8 V, 4S) that does not drain
-            return M.MAVLink_sys_status_message(SENSORS, SENSORS, health, load, 16800, -1, 100, 0,
+            b = self.battery  # synthetic (battery.py)
+            return M.MAVLink_sys_status_message(SENSORS, SENSORS, health, load, _r(b.voltage * 1000),
+                                                _r(b.current * 100), _r(b.remaining * 100), 0,
                                                 min(65535, self.stats.bad_frames + sum(lk.bad for lk in self.links)),
                                                 0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
@@ -173,10 +195,59 @@ class Telemetry:
                                                        0, 0, self.uid)
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat()
+        if mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
+            return self.gps_raw_int(t)
+        if mid == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return M.MAVLink_system_time_message(int(self.unix_clock() * 1e6), ms)
+        if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return self.battery_status()
+        if mid == M.MAVLINK_MSG_ID_VFR_HUD:
+            return self.vfr_hud()
         return None
 
+    def _applied(self) -> np.ndarray:
+        """The command the motors apply (sitl: the world's saturation; hil: clipped to [0, u_max])."""
+        u = self.state.u
+        return self.applied(u) if self.setup.mode == "sitl" else np.clip(u, 0.0, self.setup.u_max)
+
+    def gps_raw_int(self, t: float):
+        """GPS_RAW_INT: a 3D fix at the vehicle's position (home's geodetic conversion; the geoid taken as the
+        ellipsoid), ground speed and course from its velocity; eph/epv are the feedback noise's standard
+        deviation in cm (PX4: HDOP/VDOP x 100), h_acc/v_acc in mm, at least 1 (0 is not "perfect" to clients)."""
+        x = self.state.x
+        lat, lon, alt = self.setup.home.enu_to_geodetic(x[X_P])
+        v = enu_to_ned(x[X_V])
+        sh, sv = self.setup.pos_std
+        return M.MAVLink_gps_raw_int_message(
+            int(t * 1e6), M.GPS_FIX_TYPE_3D_FIX, _r(lat * 1e7), _r(lon * 1e7), _r(alt * 1e3),
+            max(1, math.ceil(sh * 100)), max(1, math.ceil(sv * 100)), _r(math.hypot(v[0], v[1]) * 100),
+            _r(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000, GPS_SATELLITES,
+            _r(alt * 1e3), max(1, math.ceil(sh * 1000)), max(1, math.ceil(sv * 1000)), 1, 0, 0)
+
+    def battery_status(self):
+        """BATTERY_STATUS of the synthetic pack (:mod:`.battery`): cell voltages, current, charge used, remaining."""
+        b = self.battery
+        state = next(s for lo, s in _CHARGE_STATES if b.remaining > lo)
+        cells = [_r(b.cell_voltage * 1000)] * CELLS + [65535] * (10 - CELLS)  # UINT16_MAX: no such cell
+        return M.MAVLink_battery_status_message(
+            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells, _r(b.current * 100),
+            _r(b.consumed_ah * 1000), _r(b.consumed_ah * 3600 * 3.7 * CELLS / 100), _r(b.remaining * 100),
+            b.time_remaining(), state)
+
+    def vfr_hud(self):
+        """VFR_HUD: ground speed as airspeed too (no airspeed sensor), heading, throttle (the applied
+        thrust's share of full thrust, 0 disarmed), altitude AMSL, climb rate."""
+        x, f = self.state.x, self.flight
+        gs = math.hypot(x[3], x[4])
+        hdg = math.degrees(yaw_enu_to_ned(quat_to_euler(x[X_Q])[2])) % 360.0
+        armed = f.armed or self.setup.mode == "hil"
+        throttle = 100.0 * float(np.mean(self._applied())) / self.setup.u_max if armed else 0.0
+        alt = self.setup.home.alt + x[2]
+        return M.MAVLink_vfr_hud_message(gs, gs, _r(hdg) % 360, _r(throttle), alt, x[5])
+
     def send_due(self, t: float) -> None:
-        """Every stream whose interval has come round by time ``t``, on every link."""
+        """Every stream whose interval has come round by time ``t``, on every link (the battery drains first)."""
+        self.battery.step(t, self.state.u, self.setup.u_max, self.flight.armed or self.setup.mode == "hil")
         for mid, interval in self.intervals.items():
             if interval > 0 and t + 1e-9 >= self.next_due.get(mid, 0.0):
                 msg = self.build(mid, t)
@@ -198,7 +269,7 @@ class Telemetry:
     def send_interval(self, mid: int, link: Link) -> None:
         """MAV_CMD_GET_MESSAGE_INTERVAL's answer, MESSAGE_INTERVAL: -1 off, 0 not streamed, else [us]."""
         iv = self.intervals.get(mid)
-        us = -1 if iv == 0 else (0 if iv is None else int(iv * 1e6))
+        us = -1 if iv == 0 else (0 if iv is None else int(round(iv * 1e6)))
         self.out.send(M.MAVLink_message_interval_message(mid, us), link)
 
 

@@ -26,7 +26,7 @@ from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E4
 from mavsdk.plugins import mission_raw  # noqa: E402
 from mavsdk.plugins.offboard import Attitude, Offboard, PositionNedYaw  # noqa: E402
 from mavsdk.plugins.param import Param, ParamError, ParamResult  # noqa: E402
-from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
+from mavsdk.plugins.telemetry import FixType, FlightMode, LandedState, Telemetry  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import free_port  # noqa: E402
@@ -196,6 +196,55 @@ def test_goto_and_return_to_launch(drone):
     wait_for(lambda: not d.telemetry.armed(), 90, "landed at home and disarmed")
     p = d.ned().position
     assert math.hypot(p.north_m, p.east_m) < 0.05 and abs(p.down_m) < 0.02
+
+
+def test_gps_time_speed_goto_yaw_and_rtl_altitude(drone):
+    """Issue 23, as PX4 answers MAVSDK: gps_info/raw_gps (GPS_RAW_INT), unix_epoch_time (SYSTEM_TIME),
+    battery (BATTERY_STATUS), set_current_speed in flight (DO_CHANGE_SPEED), goto_location's yaw
+    (radians on the wire), get/set_return_to_launch_altitude (RTL_RETURN_ALT), flown by RTL."""
+    d = drone
+    gps = wait_for(lambda: (lambda g: g if g.fix_type == FixType.FIX_3D else None)(d.telemetry.gps_info()), 20,
+                   "gps_info: a 3D fix")
+    assert gps.num_satellites == 10
+    raw = d.telemetry.raw_gps()
+    assert raw.latitude_deg == pytest.approx(HOME.lat, abs=2e-7) and raw.longitude_deg == pytest.approx(HOME.lon, abs=2e-7)
+    assert raw.absolute_altitude_m == pytest.approx(HOME.alt, abs=0.01) and 0 < raw.hdop < 1
+    wait_for(lambda: abs(d.telemetry.unix_epoch_time() * 1e-6 - time.time()) < 1.0, 20,
+             "unix_epoch_time within 1 s of the host's clock")
+    bat = wait_for(lambda: (lambda b: b if b.voltage_v > 0 else None)(d.telemetry.battery()), 20, "BATTERY_STATUS")
+    assert 14.0 < bat.voltage_v < 16.81 and 0 < bat.remaining_percent <= 100  # the synthetic 4S pack (float32)
+    assert d.action.get_takeoff_altitude() == pytest.approx(1.0)              # MIS_TAKEOFF_ALT
+    assert d.action.get_return_to_launch_altitude() == pytest.approx(1.0)     # RTL_RETURN_ALT's default
+    d.action.set_return_to_launch_altitude(2.5)
+    try:
+        assert d.action.get_return_to_launch_altitude() == pytest.approx(2.5)
+        _takeoff(d, 1.0)
+        d.action.set_current_speed(1.0)
+        track = {"vmax": 0.0, "up_max": 0.0}
+
+        def watch(pv, _user_data):
+            track["vmax"] = max(track["vmax"], math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s))
+            track["up_max"] = max(track["up_max"], -pv.position.down_m)
+        handle = d.telemetry.subscribe_position_velocity_ned(watch)
+        try:
+            lat, lon, _ = HOME.enu_to_geodetic([0.0, 5.0, 0.0])  # 5 m North, heading 45 deg
+            d.action.goto_location(lat, lon, HOME.alt + 1.0, 45.0)
+            wait_for(lambda: d.at(5.0, 0.0, -1.0, 0.03, 0.03) and abs(d.telemetry.attitude_euler().yaw_deg - 45.0) < 3.0,
+                     60, "at the goto location, heading 45 deg")
+            assert 0.9 < track["vmax"] <= 1.05, track   # set_current_speed(1.0), measured in flight
+            leg = (track["vmax"], d.telemetry.attitude_euler().yaw_deg)
+            track["up_max"] = 0.0
+            d.action.return_to_launch()
+            wait_for(lambda: not d.telemetry.armed(), 90, "RTL landed at home and disarmed")
+        finally:
+            d.telemetry.unsubscribe_position_velocity_ned(handle)
+        print(f"measured: goto's peak ground speed {leg[0]:.3f} m/s, yaw {leg[1]:.2f} deg; RTL height "
+              f"{track['up_max']:.3f} m")
+        assert track["up_max"] == pytest.approx(2.5, abs=0.05), track  # climbed to RTL_RETURN_ALT first
+        p = d.ned().position
+        assert math.hypot(p.north_m, p.east_m) < 0.05 and abs(p.down_m) < 0.02
+    finally:
+        d.action.set_return_to_launch_altitude(1.0)
 
 
 def test_offboard_position_and_attitude(drone):

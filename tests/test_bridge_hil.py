@@ -87,19 +87,21 @@ def test_steps_handed_ahead_fly_the_step_by_step_flight(hil_bridge, delay):
     """The loop submits each step to the bridge as soon as its sample is known (t_k - t_f: up to 4
     steps ahead at 35 ms) and collects u at t_k: bit for bit the flight of one blocking step at a
     time, noise and reference included; a run that stops early (divergence, steps still out) leaves
-    nothing behind for the next run."""
+    nothing behind for the next run. The distance rule only: at 35 ms HC tumbles onto the ground at
+    1.67 s (the full divergence rule stops it there), and the comparison wants the whole 4 s."""
     from tedhr_fmu.params import KpiParams, SensorParams
     ctrl = HilController(f"udpout:127.0.0.1:{hil_bridge.port}", "hc", "steps", timeout=5.0)
     try:
         ref = make_reference("steps")
+        distance_only = KpiParams(ground_height=-1000.0, diverge_attitude_deg=180.0)
         kw = dict(timing=TimingParams(duration=4.0, delay=delay), sensors=SensorParams(seed=2))
-        ahead = simulate(ctrl, ref, **kw)
-        one = simulate(OneByOne(ctrl), ref, **kw)
+        ahead = simulate(ctrl, ref, **kw, kpi=distance_only)
+        one = simulate(OneByOne(ctrl), ref, **kw, kpi=distance_only)
         assert ctrl.round_trips == len(ahead.series["t"]) + len(one.series["t"]) == 800
         assert ahead.kpis == one.kpis and np.array_equal(ahead.table().view(np.uint64), one.table().view(np.uint64))
-        stopped = simulate(ctrl, ref, **kw, kpi=KpiParams(diverge_distance=0.003))
+        stopped = simulate(ctrl, ref, **kw, kpi=distance_only.replace(diverge_distance=0.003))
         assert stopped.kpis.diverged and len(stopped.series["t"]) < 400
-        again = simulate(ctrl, ref, **kw)
+        again = simulate(ctrl, ref, **kw, kpi=distance_only)
         assert again.kpis == ahead.kpis and np.array_equal(again.table().view(np.uint64), ahead.table().view(np.uint64))
     finally:
         ctrl.close()

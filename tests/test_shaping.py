@@ -48,3 +48,27 @@ def test_join_duration_is_the_estimate_lengthened_by_1_3(x1, v0):
         vel = sum(c[m, 0] * m * tau ** (m - 1) for m in range(1, 8))
         acc = sum(c[m, 0] * m * (m - 1) * tau ** (m - 2) for m in range(2, 8))
         assert np.max(np.abs(vel)) > max(V, abs(v0)) * 1.02 or np.max(np.abs(acc)) > A * 1.02
+
+
+def test_a_goto_while_still_accelerating_does_not_run_away():
+    """Set-points that arrive while the reference is still accelerating (a goto during the take-off climb,
+    a second goto while the first is under way): with lengthening alone a third of these joins ran away
+    (a 74 s join that climbed to 1161 m; NaN further on), since the start's velocity and acceleration
+    carried over a long 7th-order join diverge. Every one stays finite, within a few metres of the
+    set-points' box, and within 2.5 x the speed bounds (the start's own speed may exceed them)."""
+    rng = np.random.default_rng(0)
+    limits = ShapingLimits()
+    for _ in range(60):
+        s = SmoothTarget([0.0, 0.0, 0.0], limits)
+        s.set_target(0.0, x=[0.0, 0.0, rng.uniform(0.5, 5.0)])
+        t = rng.uniform(0.05, 2.0)
+        s.set_target(t, x=[*rng.uniform(-10.0, 10.0, 2), rng.uniform(0.5, 5.0)])
+        if rng.random() < 0.5:
+            t += rng.uniform(0.05, 2.0)
+            s.set_target(t, x=[*rng.uniform(-10.0, 10.0, 2), rng.uniform(0.5, 5.0)])
+        ts = np.linspace(0.0, 120.0, 601)
+        x = np.array([s(ti)[0] for ti in ts])
+        v = np.array([s(ti)[1] for ti in ts])
+        assert np.all(np.isfinite(x)) and np.all(np.isfinite(v))
+        assert np.max(np.abs(x[:, :2])) < 15.0 and -3.0 < x[:, 2].min() and x[:, 2].max() < 8.0
+        assert np.max(np.abs(v) / np.array(limits.v_max)) < 2.5

@@ -209,7 +209,9 @@ class SmoothTarget:
         return T
 
     def _duration(self, start: np.ndarray, spec: np.ndarray, t_spec: np.ndarray, t0: float) -> np.ndarray:
-        """Per-axis join durations: the bound estimates, lengthened until the sampled profile fits."""
+        """Per-axis join durations: the bound estimates, lengthened until the sampled profile fits; an axis
+        that still does not fit after 12 lengthenings gets the duration of a search over shorter and longer
+        ones (:meth:`_search`) instead."""
         vmax, amax, jmax = self._lim("v_max"), self._lim("a_max"), self._lim("j_max")
         s1, s2, s3 = SMOOTHSTEP_PEAKS
         e0 = self._end_state(start, spec, t_spec, t0, np.zeros(self.n))
@@ -217,23 +219,44 @@ class SmoothTarget:
         dV = np.abs(e0[1] - start[1])
         T = np.maximum.reduce([np.full(self.n, self.limits.t_min), s1 * D / vmax, np.sqrt(s2 * D / amax),
                                np.cbrt(s3 * D / jmax), 1.875 * dV / amax])
+        ok = np.zeros(self.n, dtype=bool)
         for _ in range(12):
             end = self._end_state(start, spec, t_spec, t0, T)
             # moving targets: re-estimate T from the distance at the end time
             T = np.maximum(T, s1 * np.abs(end[0] - start[0]) / vmax)
-            end = self._end_state(start, spec, t_spec, t0, T)
-            c = self._coefficients(start, end, T)
-            tau = _TAUS[None, :] * T[:, None]                              # (n, 33)
-            basis = _DER[None, None, 1:3, :] * tau[:, :, None, None] ** _EXP[None, None, 1:3, :]  # (n, 33, 2, 8)
-            prof = np.einsum("iskm,mi->iks", basis, c)                     # (n, 2, 33): x', x''
-            # allow what the start or end state themselves carry
-            vlim = np.maximum(vmax, np.maximum(np.abs(start[1]), np.abs(end[1]))) * 1.02
-            alim = np.maximum(amax, np.maximum(np.abs(start[2]), np.abs(end[2]))) * 1.02
-            ok = (np.max(np.abs(prof[:, 0]), axis=1) <= vlim) & (np.max(np.abs(prof[:, 1]), axis=1) <= alim)
+            ok = self._excess(start, spec, t_spec, t0, T) <= 1.0
             if np.all(ok):
-                break
+                return T
             T = np.where(ok, T, T * 1.3)
-        return T
+        return np.where(ok, T, self._search(start, spec, t_spec, t0, T))
+
+    def _excess(self, start: np.ndarray, spec: np.ndarray, t_spec: np.ndarray, t0: float,
+                T: np.ndarray) -> np.ndarray:
+        """Per axis, how far the sampled join of durations T exceeds its bounds: max(|x'| / v_lim,
+        |x''| / a_lim) over 33 samples (<= 1: it fits), the limits widened to what the start or end state
+        themselves carry (and 2 %)."""
+        end = self._end_state(start, spec, t_spec, t0, T)
+        c = self._coefficients(start, end, T)
+        tau = _TAUS[None, :] * T[:, None]                              # (n, 33)
+        basis = _DER[None, None, 1:3, :] * tau[:, :, None, None] ** _EXP[None, None, 1:3, :]  # (n, 33, 2, 8)
+        prof = np.einsum("iskm,mi->iks", basis, c)                     # (n, 2, 33): x', x''
+        vlim = np.maximum(self._lim("v_max"), np.maximum(np.abs(start[1]), np.abs(end[1]))) * 1.02
+        alim = np.maximum(self._lim("a_max"), np.maximum(np.abs(start[2]), np.abs(end[2]))) * 1.02
+        return np.maximum(np.max(np.abs(prof[:, 0]), axis=1) / vlim, np.max(np.abs(prof[:, 1]), axis=1) / alim)
+
+    def _search(self, start: np.ndarray, spec: np.ndarray, t_spec: np.ndarray, t0: float,
+                T_long: np.ndarray) -> np.ndarray:
+        """Per axis, the shortest of 64 durations from t_min to ``T_long`` (geometric) whose join fits, else
+        the one that exceeds its bounds least. Why: from a start that is still accelerating (a goto during
+        a climb), a longer polynomial join is not a gentler one -- the start's velocity and acceleration
+        carried over a long join run away (a goto 0.5 s into a take-off was planned as a 74 s join that
+        climbed to 1161 m) -- so lengthening alone can make it worse."""
+        grid = np.geomspace(self.limits.t_min, np.maximum(T_long, self.limits.t_min * 1.0001), 64)  # (64, n)
+        excess = np.array([self._excess(start, spec, t_spec, t0, Tk) for Tk in grid])  # (64, n)
+        fits = excess <= 1.0
+        first = np.argmax(fits, axis=0)
+        best = np.where(fits.any(axis=0), first, np.argmin(excess, axis=0))
+        return grid[best, np.arange(self.n)]
 
 
 ref_sample = reference_sample  # the core relations of tedhr_fmu.references

@@ -33,7 +33,7 @@ from tedhr_fmu.scenarios import Scenario
 from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
 from .host.progress import Progress
 from .results import atomic_write, sweep_temporaries, write_json
-from .options import add_profile_argument, apply_overrides
+from .options import add_aerodynamics_argument, add_profile_argument, apply_overrides
 from .run import BACKENDS, _scenario_dict, feasibility_warnings, fly
 from .scenarios import ScenarioError, load_scenario
 from .store import KPI_NAMES, Store, StoreError
@@ -354,6 +354,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "'core': the same loop in process, bit-identical results, about 1.2x faster")
     p.add_argument("--fmu-dir", default=None, help="folder of built FMUs for --backend fmu")
     p.add_argument("--duration", type=float, default=None, help="flight duration [s] (default: the scenario's)")
+    add_aerodynamics_argument(p)
     p.add_argument("--json", action="store_true", help="print the final table as one JSON object")
     p.add_argument("--quiet", action="store_true")
 
@@ -366,7 +367,7 @@ def main(args: argparse.Namespace) -> int:
         if len({c.name for c in configs}) != len(configs):
             raise CampaignError("--configs names a configuration twice")
         table = run_campaign(configs, args.runs, args.seed, Path(args.out), args.workers, args.scheduler,
-                             args.backend, {"duration": args.duration}, args.fmu_dir, args.quiet or args.json,
+                             args.backend, {"duration": args.duration, "aerodynamics": args.aerodynamics}, args.fmu_dir, args.quiet or args.json,
                              load_profile(args.profile))
     except (CampaignError, StoreError, ScenarioError, ProfileError, ValueError) as exc:
         print(f"tedhr campaign: error: {exc}", file=sys.stderr)

@@ -237,7 +237,7 @@ def main_dynamic(args: argparse.Namespace) -> int:
             raise ValueError(f"--controller {args.controller!r}: choose among {', '.join(CONTROLLERS)}")
         profile = load_profile(args.profile)
         sc = apply_overrides(load_scenario(args.scenario, profile), seed=1 if args.seed is None else args.seed,
-                             duration=args.duration, no_noise=args.no_noise)
+                             duration=args.duration, no_noise=args.no_noise, aerodynamics=args.aerodynamics)
         reports = {c: analyse_flight_of(c, sc, fly_core(c, sc), args.method) for c in dict.fromkeys(controllers)}
         out = Path(args.out) if args.out else Path("results") / (time.strftime("%Y%m%d-%H%M%S") + "-feasibility")
         name = Path(args.scenario).stem
@@ -276,14 +276,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="--dynamic: comma-separated controllers to fly (fc, hc, hcplus; default fc,hc)")
     p.add_argument("--seed", type=int, default=None, help="--dynamic: seed of noise and turbulence (default 1)")
     p.add_argument("--no-noise", action="store_true", help="--dynamic: no sensor noise")
+    from .options import add_aerodynamics_argument
+    add_aerodynamics_argument(p)
 
 
 def main(args: argparse.Namespace) -> int:
     from .options import apply_overrides
     if args.dynamic:
         return main_dynamic(args)
-    if args.controller is not None or args.seed is not None or args.no_noise:
-        print("tedhr feasibility: error: --controller, --seed and --no-noise choose the flights of --dynamic",
+    if args.controller is not None or args.seed is not None or args.no_noise or args.aerodynamics is not None:
+        print("tedhr feasibility: error: --controller, --seed, --no-noise and --aerodynamics choose the flights "
+              "of --dynamic",
               file=sys.stderr)
         return 2
     try:

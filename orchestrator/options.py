@@ -1,5 +1,6 @@
 """What every command that flies or analyses a scenario shares: ``--profile`` and the overrides of a
-scenario's seed, delay, duration, noise and wind (with the record of which values they set)."""
+scenario's seed, delay, duration, noise, wind and aerodynamic force (with the record of which values
+they set)."""
 
 from __future__ import annotations
 
@@ -19,9 +20,19 @@ def add_profile_argument(p: argparse.ArgumentParser) -> None:
                         f"(default {DEFAULT_PROFILE})")
 
 
+def add_aerodynamics_argument(p: argparse.ArgumentParser) -> None:
+    """``--aerodynamics on|off``: the airframe's aerodynamic force, whatever the scenario says (the built-in
+    A, ideal and C have none, the paper's reading; ``on`` flies them with the drag of the vehicle's own
+    motion, docs/design.md §3.6)."""
+    p.add_argument("--aerodynamics", default=None, choices=("on", "off"),
+                   help="aerodynamic force on the airframe (default: the scenario's; A, ideal and C: off, "
+                        "B: on); 'on' in A adds the drag of the vehicle's own motion")
+
+
 OVERRIDDEN = {"seed": (("wind", "seed"), ("sensors", "seed")), "delay": (("timing", "delay"),),
               "duration": (("timing", "duration"),), "no_noise": (("sensors", "enabled"),),
-              "no_wind": (("wind", "w20"), ("wind", "gust_amplitude"))}
+              "no_wind": (("wind", "w20"), ("wind", "gust_amplitude")),
+              "aerodynamics": (("vehicle", "aerodynamic_force"),)}
 """The scenario values each option of :func:`apply_overrides` sets (for run.json's sources)."""
 
 
@@ -37,7 +48,9 @@ def override_sources(sources: dict[str, dict[str, str]], overrides: dict[str, An
 
 
 def apply_overrides(sc: Scenario, seed: int | None = None, delay: float | None = None,
-                    duration: float | None = None, no_noise: bool = False, no_wind: bool = False) -> Scenario:
+                    duration: float | None = None, no_noise: bool = False, no_wind: bool = False,
+                    aerodynamics: str | None = None) -> Scenario:
+    """``sc`` with the options of a command applied (``aerodynamics``: "on", "off" or None, the scenario's)."""
     if seed is not None:
         sc = sc.with_seed(seed)
     timing = sc.timing
@@ -50,4 +63,6 @@ def apply_overrides(sc: Scenario, seed: int | None = None, delay: float | None =
         sc = replace(sc, sensors=sc.sensors.replace(enabled=False))
     if no_wind:
         sc = replace(sc, wind=sc.wind.replace(w20=0.0, gust_amplitude=(0.0, 0.0, 0.0)))
+    if aerodynamics is not None:
+        sc = replace(sc, vehicle=sc.vehicle.replace(aerodynamic_force=(aerodynamics == "on")))
     return sc

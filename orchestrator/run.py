@@ -32,7 +32,7 @@ from tedhr_fmu.scenarios import Scenario
 from .configs import DEFAULT_RUN, PAPER_TABLE, Config, parse_config
 from .host.progress import Progress
 from .results import check_results_folder, file_name, kpi_table, staged_folder, write_json, write_series_csv
-from .options import add_profile_argument, apply_overrides, override_sources
+from .options import add_aerodynamics_argument, add_profile_argument, apply_overrides, override_sources
 from .scenarios import ScenarioError, builtin_names, load_scenario, scenario_sources
 
 BACKENDS = ("fmu", "core")
@@ -132,6 +132,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="flight duration [s] (default 60)")
     p.add_argument("--no-noise", action="store_true", help="no sensor noise")
     p.add_argument("--no-wind", action="store_true", help="no shear, turbulence or gust")
+    add_aerodynamics_argument(p)
     p.add_argument("--out", default=None, help="results folder (default results/<timestamp>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--backend", default="fmu", choices=BACKENDS,
@@ -158,7 +159,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         configs = select_configs(args)
         overrides = {"seed": args.seed, "delay": args.delay, "duration": args.duration,
-                     "no_noise": args.no_noise, "no_wind": args.no_wind}
+                     "no_noise": args.no_noise, "no_wind": args.no_wind,
+                     "aerodynamics": args.aerodynamics}
         out = Path(args.out) if args.out else Path("results") / time.strftime("%Y%m%d-%H%M%S")
         t0 = time.perf_counter()
         kpis = run(configs, overrides, out, backend=args.backend, quiet=args.quiet, as_json=args.json,

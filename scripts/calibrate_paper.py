@@ -29,15 +29,17 @@ outside [ln((1 - r) p), ln((1 + r) p)] (0 inside): meeting the band is what coun
 second term pulls towards the paper's value inside it. With n_div diverged flights among n:
 
     C_FC    = band(e_a[FC-ideal], 0.466, 0.25) + band(e_a[FC-A], 0.556, 0.25)
-              + band(e_a[FC-A, omega_n x 1.1], 0.556, 0.25)
+              + band(e_a[FC-A, omega_n x 1.1], 0.556, 0.25) + band(e_p[FC-A], 0.042, 0.3)
               + 0.1 ln(u_e[FC-A] / 2.052)^2 + 10 n_div(FC-ideal, FC-A, FC-A x 1.1) / n
-    C_HC    = band(e_a[HC-A], 0.439, 0.5) + band(e_p[HC-B], 0.064, 0.3)
+    C_HC    = band(e_a[HC-A], 0.439, 0.5) + band(e_p[HC-A], 0.041, 0.3) + band(e_p[HC-B], 0.064, 0.3)
               + 10 d(u_e[HC-A], [0.05, 0.25])^2 + 0.1 ln(u_e[HC-A] / 0.118)^2
               + 10 n_div(HC-A, HC-B) / n
     C_ratio = 10 max(0, ln(3 u_e[HC-A] / u_e[FC-A]))^2        (FC-A's u_e at least 3x HC-A's)
     C       = C_FC + C_HC + C_ratio
 
 means over the seeds (``--seeds``, default 1 2; FC-ideal has no noise and no wind: one flight).
+Scenarios A and ideal are flown as the paper reads them, without any aerodynamic force (their
+files set ``aerodynamic_force = false``); B keeps the paper's drag law.
 "FC-A, omega_n x 1.1" is FC-A with the attitude loop 10 % faster: with the 12 ms delay FC's e_a
 in A jumps from ~0.7 to ~2 deg within a few percent of omega_n (``python scripts/mechanisms.py
 fc-edge --profile paper``: between 37.0 and 38.7 rad/s for J_z = 0.036 kg m^2), and a tuning on
@@ -71,7 +73,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -84,9 +86,10 @@ from tedhr_fmu.controllers import make_controller  # noqa: E402
 from tedhr_fmu.feasibility import analyse  # noqa: E402
 from tedhr_fmu.loop import simulate  # noqa: E402
 from tedhr_fmu.params import FCGains, HCGains, ParameterError, VehicleParams  # noqa: E402
+from tedhr_fmu.profiles import Profile  # noqa: E402
 
-PAPER = {"fc-ideal": {"e_a": 0.466, "u_e": 0.722}, "fc-A": {"e_a": 0.556, "u_e": 2.052},
-         "hc-A": {"e_a": 0.439, "u_e": 0.118}, "hc-B": {"e_p": 0.064}}
+PAPER = {"fc-ideal": {"e_a": 0.466, "u_e": 0.722}, "fc-A": {"e_p": 0.042, "e_a": 0.556, "u_e": 2.052},
+         "hc-A": {"e_p": 0.041, "e_a": 0.439, "u_e": 0.118}, "hc-B": {"e_p": 0.064}}
 """The paper's Table kpis entries the cost uses."""
 
 FIXED_VEHICLE = {"rotor_azimuth_offset": math.radians(30.0), "rotor1_spin": -1, "arm_length": 0.28,
@@ -100,12 +103,14 @@ J_z ~ 0.03 it falls under its band whatever the gains; HC-A's e_a grows with J_z
 (docs/reproduction.md)."""
 
 FC_KEYS = ("q_p", "q_v", "omega_n", "zeta_excess")
-FC_START = {"q_p": 36.28, "q_v": 6.718, "omega_n": 35.0, "zeta_excess": 0.9 - 0.7072}
+FC_START = {"q_p": 41.6758, "q_v": 6.4045, "omega_n": 33.66, "zeta_excess": 0.873 - 0.7072}
 HC_KEYS = ("k_pp", "k_pd", "k_delta", "k_q", "k_att", "k_rate")
-HC_START = {"k_pp": 65.2, "k_pd": 44.9, "k_delta": 12.0, "k_q": 30.0, "k_att": 800.0, "k_rate": 40.0}
-"""Starting points. FC: the issue's probe position weights and a yaw loop at omega_n = 35 rad/s,
-zeta = 0.9. HC: an inner loop near critical damping (k_rate^2 ~ 2 k_att) and k_q fast enough for
-the steps (HC's gains are per unit of J already)."""
+HC_START = {"k_pp": 53.9298, "k_pd": 48.3889, "k_delta": 12.3393, "k_q": 31.3833, "k_att": 941.6478,
+            "k_rate": 53.7713}
+"""Starting points: the previous calibration (with the drag of the vehicle's own motion in A), which
+itself started from the issue's probe position weights with a yaw loop at omega_n = 35 rad/s,
+zeta = 0.9, and an HC inner loop near critical damping (k_rate^2 ~ 2 k_att) with k_q fast enough
+for the steps (HC's gains are per unit of J already)."""
 
 
 def fc_gains(vehicle: VehicleParams, q_p: float, q_v: float, omega_n: float, zeta_excess: float) -> FCGains:
@@ -154,17 +159,19 @@ FC_U_E_MIN = 0.3
 
 
 def targets_fc(k: dict) -> bool:
-    """FC-ideal and FC-A e_a within 25 % of the paper's (FC-A also with omega_n x 1.1),
-    FC-A u_e >= FC_U_E_MIN, no divergence."""
+    """FC-ideal and FC-A e_a within 25 % of the paper's (FC-A also with omega_n x 1.1), FC-A e_p
+    within 30 %, FC-A u_e >= FC_U_E_MIN, no divergence."""
     return (all(k[n]["n_div"] == 0 for n in ("fc-ideal", "fc-A", "fc-A+10%"))
             and within(k["fc-ideal"]["e_a"], 0.466, 0.25) and within(k["fc-A"]["e_a"], 0.556, 0.25)
+            and within(k["fc-A"]["e_p"], 0.042, 0.3)
             and within(k["fc-A+10%"]["e_a"], 0.556, 0.25) and k["fc-A"]["u_e"] >= FC_U_E_MIN)
 
 
 def targets_hc(k: dict, u_e_fc_a: float) -> bool:
-    """HC-A e_a within 50 %, HC-B e_p within 30 %, HC-A u_e in [0.05, 0.25] Hz and <= FC-A's / 3."""
+    """HC-A e_a within 50 %, HC-A and HC-B e_p within 30 %, HC-A u_e in [0.05, 0.25] Hz and <= FC-A's / 3."""
     u = k["hc-A"]["u_e"]
     return (k["hc-A"]["n_div"] == 0 and k["hc-B"]["n_div"] == 0 and within(k["hc-A"]["e_a"], 0.439, 0.5)
+            and within(k["hc-A"]["e_p"], 0.041, 0.3)
             and within(k["hc-B"]["e_p"], 0.064, 0.3) and 0.05 <= u <= 0.25 and u_e_fc_a >= 3 * u)
 
 
@@ -175,6 +182,8 @@ def issue_targets(k: dict) -> list[tuple[str, bool, str]]:
         ("FC-ideal e_a within 25 % of 0.466 deg", within(fi["e_a"], 0.466, 0.25), f"{fi['e_a']:.3f}"),
         ("FC-A e_a within 25 % of 0.556 deg", within(fa["e_a"], 0.556, 0.25), f"{fa['e_a']:.3f}"),
         ("HC-A e_a within 50 % of 0.439 deg", within(ha["e_a"], 0.439, 0.5), f"{ha['e_a']:.3f}"),
+        ("FC-A e_p within 30 % of 0.042 m", within(fa["e_p"], 0.042, 0.3), f"{fa['e_p']:.4f}"),
+        ("HC-A e_p within 30 % of 0.041 m", within(ha["e_p"], 0.041, 0.3), f"{ha['e_p']:.4f}"),
         ("HC-B e_p within 30 % of 0.064 m", within(hb["e_p"], 0.064, 0.3), f"{hb['e_p']:.4f}"),
         ("HC-A u_e in [0.05, 0.25] Hz", 0.05 <= ha["u_e"] <= 0.25, f"{ha['u_e']:.4f}"),
         ("FC-A u_e >= 3 x HC-A u_e", fa["u_e"] >= 3 * ha["u_e"], f"{fa['u_e']:.4f} = {fa['u_e'] / ha['u_e']:.2f} x"),
@@ -192,10 +201,11 @@ class Candidate:
 
 
 def fly(controller: str, scenario: str, vehicle: VehicleParams, gains, seed: int):
-    sc = load_scenario(scenario).with_seed(seed)
-    sc = replace(sc, vehicle=vehicle)
-    ctrl = make_controller(controller, vehicle, gains, rate=sc.timing.rate)
-    return simulate(ctrl, sc.reference.build(), vehicle=vehicle, wind=sc.wind, sensors=sc.sensors,
+    # the candidate as a profile under the scenario file, so that the file's own keys still win (A and
+    # ideal switch the aerodynamic force off, the paper's reading)
+    sc = load_scenario(scenario, Profile("candidate", vehicle=vehicle.to_dict())).with_seed(seed)
+    ctrl = make_controller(controller, sc.vehicle, gains, rate=sc.timing.rate)
+    return simulate(ctrl, sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors,
                     timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(), record=False).kpis
 
 
@@ -234,7 +244,7 @@ def cost_fc(k: dict) -> float:
     names = ("fc-ideal", "fc-A", "fc-A+10%")
     n = sum(k[m]["n"] for m in names)
     return (band(k["fc-ideal"]["e_a"], 0.466, 0.25) + band(k["fc-A"]["e_a"], 0.556, 0.25)
-            + band(k["fc-A+10%"]["e_a"], 0.556, 0.25) + 0.1 * (_ln(k["fc-A"]["u_e"]) - math.log(2.052)) ** 2
+            + band(k["fc-A+10%"]["e_a"], 0.556, 0.25) + band(k["fc-A"]["e_p"], 0.042, 0.3) + 0.1 * (_ln(k["fc-A"]["u_e"]) - math.log(2.052)) ** 2
             + 10.0 * sum(k[m]["n_div"] for m in names) / n)
 
 
@@ -243,7 +253,8 @@ def cost_hc(k: dict, u_e_fc_a: float) -> float:
     n = k["hc-A"]["n"] + k["hc-B"]["n"]
     u = k["hc-A"]["u_e"]
     ratio = 10.0 * max(0.0, math.log(3.0) + _ln(u) - _ln(u_e_fc_a)) ** 2
-    return (band(k["hc-A"]["e_a"], 0.439, 0.5) + band(k["hc-B"]["e_p"], 0.064, 0.3)
+    return (band(k["hc-A"]["e_a"], 0.439, 0.5) + band(k["hc-A"]["e_p"], 0.041, 0.3)
+            + band(k["hc-B"]["e_p"], 0.064, 0.3)
             + 10.0 * outside(u, 0.05, 0.25) ** 2 + 0.1 * (_ln(u) - math.log(0.118)) ** 2 + ratio
             + 10.0 * (k["hc-A"]["n_div"] + k["hc-B"]["n_div"]) / n)
 

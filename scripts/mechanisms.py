@@ -15,9 +15,10 @@ small linear programmes and prints the numbers that docs/reproduction.md quotes:
     segment: eq:HC:omega_d_dot_f moves q_d towards q_r only about d*, so any misalignment
     perpendicular to d* stays (Remark rem:positionpriority).
 ``own-drag``
-    Scenario A with and without the aerodynamic force of the vehicle's own motion: with no
-    wind the paper's law still gives the drag rho A (0 - v) of flying the circle, which HC
-    answers by tilting q_d (position first) and FC by a position error.
+    Scenario A as the paper reads it (no aerodynamic force) and with the aerodynamic force of the
+    vehicle's own motion (``--aerodynamics on``): with no wind the paper's law still gives the drag
+    rho A (0 - v) of flying the circle, which HC answers by tilting q_d (position first) and FC by
+    a position error.
 ``fc-b``
     What it takes to make FC diverge in B: stronger wind under the paper's law, or the
     quadratic law with C_d = 0.25, 0.5, 0.75, 1 (``diverged_at`` per seed, HC next to it).
@@ -72,12 +73,15 @@ class Setup:
             prof = load_profile(profile)
         except ProfileError as exc:
             raise SystemExit(f"error: {exc}") from None
-        self.name = prof.name
+        self.name, self.profile = prof.name, prof
         self.vehicle, self.fc, self.hc = prof.vehicle_params(), prof.fc_gains(), prof.hc_gains()
 
     def scenario(self, name: str, seed: int | None = None, **vehicle_changes):
-        sc = load_scenario(name)
-        sc = replace(sc, vehicle=self.vehicle.replace(**vehicle_changes) if vehicle_changes else self.vehicle)
+        """Scenario ``name`` on this profile (the file's own keys win, e.g. A's aerodynamic force off),
+        with ``vehicle_changes`` on top."""
+        sc = load_scenario(name, self.profile)
+        if vehicle_changes:
+            sc = replace(sc, vehicle=sc.vehicle.replace(**vehicle_changes))
         return sc.with_seed(seed) if seed is not None else sc
 
     def fly(self, controller: str, sc, record: bool = False, wrap=None, reference=None):
@@ -187,7 +191,8 @@ class _RecordQd:
         self.inner.set_state(state)
 
 
-def qd_angles(s: Setup, scenario: str, seed: int = 1, controller: str = "hc") -> dict[str, np.ndarray]:
+def qd_angles(s: Setup, scenario: str, seed: int = 1, controller: str = "hc",
+              **vehicle_changes) -> dict[str, np.ndarray]:
     """Series of one HC flight: t, angle(q_d, q_r) and e_a [deg], the q_d/q_r rotation split into
     its part about d* (k_q removes it) and across d* [deg], |f_Delta| [N], the unmodelled
     f_c |d*'| / k_Delta [N] (eq:HC:omega_d_dot_f treats d* as constant) and e_p [m]."""
@@ -197,7 +202,7 @@ def qd_angles(s: Setup, scenario: str, seed: int = 1, controller: str = "hc") ->
         box.append(_RecordQd(c))
         return box[0]
 
-    r = s.fly(controller, s.scenario(scenario, seed), record=True, wrap=wrap)
+    r = s.fly(controller, s.scenario(scenario, seed, **vehicle_changes), record=True, wrap=wrap)
     rec = box[0]
     t, q_r, q = r.series["t"], r.series["q_r"], r.series["q"]
     qd, ds = np.array(rec.q_d), np.array(rec.d_star)
@@ -226,9 +231,10 @@ def qd_angles(s: Setup, scenario: str, seed: int = 1, controller: str = "hc") ->
 
 def cmd_qd_angle(s: Setup, seeds: list[int]) -> None:
     print(f"== qd-angle: HC angle(q_d, q_r) per attitude segment, profile {s.name}, seed {seeds[0]}")
-    for scen in ("ideal", "A", "B"):
-        r = qd_angles(s, scen, seeds[0])
+    for scen, changes in (("ideal", {}), ("A", {}), ("A", {"aerodynamic_force": True}), ("B", {})):
+        r = qd_angles(s, scen, seeds[0], **changes)
         t = r["t"]
+        scen = scen + (" with its own drag (--aerodynamics on)" if changes else "")
         print(f"  scenario {scen}: mean angle(q_d, q_r) {r['a_dr'].mean():.3f} deg over the flight, "
               f"mean e_a {r['e_a'].mean():.3f} deg")
         for t0 in range(10, 60, 10):
@@ -240,7 +246,7 @@ def cmd_qd_angle(s: Setup, seeds: list[int]) -> None:
                   f"e_a {r['e_a'][sel].mean():.3f} deg; |f_D| {r['f_delta'][sel].mean():.3f} N, "
                   f"f_c|d*'|/k_D {r['d_dot_term'][sel].mean():.3f} N, |k_pp e_p + k_pd e_v| {r['f_fb'][sel].mean():.3f} N, "
                   f"|f_fb + f_D|/f_c {r['tilt_force_deg'][sel].mean():.3f} deg, e_p {r['e_p'][sel].mean():.4f} m, "
-                  f"|f_w| (drag of the vehicle's own motion in ideal/A) {r['f_aero'][sel].mean():.3f} N")
+                  f"|f_w| {r['f_aero'][sel].mean():.3f} N")
 
 
 # --------------------------------------------------------------------------- yaw floor
@@ -360,10 +366,12 @@ def cmd_yaw_start(s: Setup, seeds: list[int]) -> None:
 
 
 def cmd_own_drag(s: Setup, seeds: list[int]) -> None:
-    """Scenario A with and without the aerodynamic force of the vehicle's own motion (areas zeroed):
-    no wind, so f_w = rho A (0 - v) is the drag of flying the circle at 1.26 m/s."""
-    print(f"== own-drag: scenario A with the paper's areas and with A_l = A_u = 0, profile {s.name}, seeds {seeds}")
-    for label, changes in (("A_l 0.111, A_u 0.885 m^2", {}), ("A_l = A_u = 0", {"area_lateral": 0.0, "area_upper": 0.0})):
+    """Scenario A as the paper reads it (no aerodynamic force) and with the aerodynamic force of the vehicle's
+    own motion (``aerodynamic_force`` on): no wind, so f_w = rho A (0 - v) is the drag of flying the circle
+    at 1.26 m/s. The force on with both areas zero is the cross-check: it must give the paper's reading."""
+    print(f"== own-drag: scenario A without and with the drag of its own motion, profile {s.name}, seeds {seeds}")
+    for label, changes in (("no aerodynamic force (A)", {}), ("own drag, A_l 0.111, A_u 0.885", {"aerodynamic_force": True}),
+                           ("own drag, A_l = A_u = 0", {"aerodynamic_force": True, "area_lateral": 0.0, "area_upper": 0.0})):
         for ctrl in ("fc", "hc"):
             ks = [s.fly(ctrl, s.scenario("A", seed, **changes)).kpis for seed in seeds]
             ok = [k for k in ks if not k.diverged]

@@ -91,27 +91,28 @@ def test_build_fmus_carries_the_vehicle_of_a_default_run(tmp_path):
     """`tedhr build-fmus --out D`: the plant's and the controllers' start values are the vehicle and the
     gains that run.json of a default `tedhr run` records."""
     tedhr("build-fmus", "--out", str(tmp_path / "D"), "--only", "TedhrPlant", "TedhrFC", "TedhrHC")
-    tedhr("run", "--backend", "core", "--config", "hc-A", "--config", "fc-A", "--duration", "1",
+    # B names no vehicle key (A and ideal switch the aerodynamic force off, the paper's reading)
+    tedhr("run", "--backend", "core", "--config", "hc-B", "--config", "fc-B", "--duration", "1",
           "--no-plots", "--quiet", "--out", str(tmp_path / "r"))
     run = json.loads((tmp_path / "r" / "run.json").read_text())
-    sc = run["scenarios"]["hc-A"]
+    sc = run["scenarios"]["hc-B"]
     assert run["profile"]["name"] == "paper" and _plain(DEFAULT["vehicle"]) == sc["vehicle"]
     hc = {k: v for k, v in sc["hc"].items() if k != "rate_feedforward"}
     assert_carries(tmp_path / "D" / "TedhrPlant.fmu", sc["vehicle"])
-    assert_carries(tmp_path / "D" / "TedhrFC.fmu", sc["vehicle"], run["scenarios"]["fc-A"]["fc"])
+    assert_carries(tmp_path / "D" / "TedhrFC.fmu", sc["vehicle"], run["scenarios"]["fc-B"]["fc"])
     assert_carries(tmp_path / "D" / "TedhrHC.fmu", sc["vehicle"], hc)
 
 
 def test_one_gain_profile_on_run(one_gain, tmp_path):
-    tedhr("run", "--backend", "core", "--config", "hc-A", "--duration", "1", "--profile", str(one_gain),
+    tedhr("run", "--backend", "core", "--config", "hc-B", "--duration", "1", "--profile", str(one_gain),
           "--no-plots", "--quiet", "--out", str(tmp_path / "r"))
     run = json.loads((tmp_path / "r" / "run.json").read_text())
-    sc = run["scenarios"]["hc-A"]
+    sc = run["scenarios"]["hc-B"]
     assert {k: run["profile"][k] for k in ONE_GAIN} == _plain(ONE_GAIN)
     assert sc["vehicle"] == _plain(DEFAULT["vehicle"]) and sc["fc"] == _plain(DEFAULT["fc"])
     assert {k: v for k, v in sc["hc"].items() if k != "rate_feedforward"} == _plain(ONE_GAIN["hc"])
     # where each value came from
-    src = run["sources"]["hc-A"]
+    src = run["sources"]["hc-B"]
     assert src["hc"]["k_pp"] == "profile one_gain" and src["hc"]["k_pd"] == "default"
     assert set(src["vehicle"].values()) == {"default"} and src["sensors"]["seed"] == "option --seed"
     assert src["timing"]["duration"] == "option --duration"
@@ -129,7 +130,7 @@ def _fingerprints(store: Path) -> list[dict]:
 
 
 def test_one_gain_profile_on_campaign(one_gain, tmp_path):
-    tedhr("campaign", "--runs", "1", "--configs", "hc-A", "--backend", "core", "--duration", "0.5",
+    tedhr("campaign", "--runs", "1", "--configs", "hc-B", "--backend", "core", "--duration", "0.5",
           "--workers", "1", "--profile", str(one_gain), "--out", str(tmp_path / "c"), "--quiet")
     (fp,) = _fingerprints(tmp_path / "c" / "store.sqlite")
     assert {k: fp["profile"][k] for k in ONE_GAIN} == _plain(ONE_GAIN)

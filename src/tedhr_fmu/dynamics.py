@@ -11,7 +11,8 @@ frame W (ENU), unit quaternion body->world, body angular velocity.
 ``sat`` clips every u_i to [spin_min^2, spin_max^2] = [0, 83.5^2] Hz^2. The wind force
 is the paper's ``f_w = rho A d_w`` (docs/design.md §3) or, as an option, the quadratic
 law ``0.5 rho C_d A |d_w| d_w``, with ``d_w`` = wind - v and
-``A = (1 - |d_v|) A_l + |d_v| A_u``, ``d_v = d_w/|d_w| . z_B``.
+``A = (1 - |d_v|) A_l + |d_v| A_u``, ``d_v = d_w/|d_w| . z_B``; with ``aerodynamic_force`` off
+(the paper's reading of scenario A, "without wind disturbances") there is no f_w at all.
 
 Ground contact at z = 0: while the vehicle touches the ground, moves not upward and the
 net vertical force presses it down, the ground holds it at rest (no slip, no rotation);
@@ -41,8 +42,8 @@ P, V, Q, W = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13)
 
 # Layout of the packed constants passed to the kernels.
 _C_M, _C_G, _C_J, _C_JINV, _C_F, _C_MM = 0, 1, 2, 11, 20, 38
-_C_AL, _C_AU, _C_LAW, _C_CD, _C_UMIN, _C_UMAX = 56, 57, 58, 59, 60, 61
-_NC = 62
+_C_AL, _C_AU, _C_LAW, _C_CD, _C_UMIN, _C_UMAX, _C_AERO = 56, 57, 58, 59, 60, 61, 62
+_NC = 63
 
 
 def pack_constants(vp: VehicleParams) -> np.ndarray:
@@ -57,6 +58,7 @@ def pack_constants(vp: VehicleParams) -> np.ndarray:
     c[_C_AL], c[_C_AU] = vp.area_lateral, vp.area_upper
     c[_C_LAW] = 0.0 if vp.drag_law == "paper" else 1.0
     c[_C_CD] = vp.drag_coefficient
+    c[_C_AERO] = 1.0 if vp.aerodynamic_force else 0.0
     c[_C_UMIN], c[_C_UMAX] = vp.u_min, vp.u_max
     return c
 
@@ -80,7 +82,10 @@ def saturate(u: np.ndarray, c: np.ndarray) -> np.ndarray:
 @jit
 def aero_force_into(x: np.ndarray, wind: np.ndarray, rho: float, c: np.ndarray, out: np.ndarray) -> None:
     """The world-frame wind force f_w (paper, VALIDATION; docs/design.md §3; module docstring) at
-    state x into ``out`` (3,), without allocating."""
+    state x into ``out`` (3,), without allocating; zero when the aerodynamic force is off."""
+    if c[_C_AERO] == 0.0:
+        out[0] = out[1] = out[2] = 0.0
+        return
     d0, d1, d2 = wind[0] - x[3], wind[1] - x[4], wind[2] - x[5]
     n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     if n == 0.0:

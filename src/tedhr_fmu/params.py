@@ -188,6 +188,7 @@ class VehicleParams(_Params):
     spin_max: float = 83.5
     area_lateral: float = 0.111            # A_l [m^2]
     area_upper: float = 0.885              # A_u [m^2]
+    aerodynamic_force: bool = True         # f_w on the airframe (below); False: none at all (the paper's A, ideal)
     drag_law: str = "paper"                # "paper": rho A d_w ; "quadratic": 0.5 rho C_d A |d_w| d_w
     drag_coefficient: float = 1.0          # C_d of the quadratic law [-]
     gravity: float = G                     # g [m/s^2]

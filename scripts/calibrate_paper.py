@@ -294,6 +294,8 @@ def _search(evaluate, keys: tuple[str, ...], start: dict, maxfev: int):
                  options={"maxfev": maxfev, "xatol": 0.02, "fatol": 1e-3})
     except _Done:
         pass
+    if "values" not in best:  # every candidate outside params.BOUNDS (e.g. q_att scaled up with J_z)
+        return None
     return best["values"], best["k"], best["c"], best["n"]
 
 
@@ -306,7 +308,10 @@ def search_fc(vehicle: VehicleParams, seeds, maxfev: int, log):
              "cost": c})
         return c, k, targets_fc(k)
 
-    values, k, c, n = _search(evaluate, FC_KEYS, FC_START, maxfev)
+    found = _search(evaluate, FC_KEYS, FC_START, maxfev)
+    if found is None:
+        return None
+    values, k, c, n = found
     return fc_gains(vehicle, **values), k, c, n, values
 
 
@@ -317,7 +322,10 @@ def search_hc(vehicle: VehicleParams, u_e_fc_a: float, seeds, maxfev: int, log):
         log({"stage": "hc", "J": list(np.diag(vehicle.J)), "gains": values, "kpis": k, "cost": c})
         return c, k, targets_hc(k, u_e_fc_a)
 
-    values, k, c, n = _search(evaluate, HC_KEYS, HC_START, maxfev)
+    found = _search(evaluate, HC_KEYS, HC_START, maxfev)
+    if found is None:
+        return None
+    values, k, c, n = found
     return HCGains(**values), k, c, n
 
 
@@ -331,8 +339,14 @@ def calibrate(seeds: tuple[int, ...], maxfev: int, log, grid=INERTIA_GRID) -> di
             print(f"J = ({jx}, {jx}, {jz}): segment margins {np.round(margins, 3).tolist()} < {MARGIN_MIN}: refused")
             continue
         t0 = time.time()
-        fc, kf, cf, nf, fc_search = search_fc(vehicle, seeds, maxfev, log)
-        hc, kh, ch, nh = search_hc(vehicle, kf["fc-A"]["u_e"], seeds, maxfev, log)
+        fc_found = search_fc(vehicle, seeds, maxfev, log)
+        hc_found = fc_found and search_hc(vehicle, fc_found[1]["fc-A"]["u_e"], seeds, maxfev, log)
+        if not hc_found:
+            print(f"J = ({jx}, {jx}, {jz}): every {'FC' if not fc_found else 'HC'} candidate of the search is "
+                  "outside params.BOUNDS: refused")
+            continue
+        fc, kf, cf, nf, fc_search = fc_found
+        hc, kh, ch, nh = hc_found
         r = {"J": (jx, jx, jz), "vehicle": vehicle, "fc": fc, "fc_search": fc_search, "hc": hc, "kpis": {**kf, **kh},
              "cost": cf + ch, "margins": margins, "evaluations": nf + nh}
         print(f"J = ({jx}, {jx}, {jz}): C = {cf + ch:.3f} (C_FC {cf:.3f} after {nf}, C_HC {ch:.3f} after {nh} "
@@ -405,7 +419,7 @@ def profile_toml(vehicle: VehicleParams, fc: FCGains, hc: HCGains, command: str)
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2], help="seeds per candidate (default 1 2)")
-    p.add_argument("--maxfev", type=int, default=40, help="evaluations per Nelder-Mead stage (default 40)")
+    p.add_argument("--maxfev", type=int, default=300, help="evaluations per Nelder-Mead stage (default 300)")
     p.add_argument("--write", type=Path, metavar="FILE",
                    help="write the calibrated vehicle and gains as a profile file (to adopt them as the default, "
                         "set them as the defaults of VehicleParams, FCGains and HCGains in src/tedhr_fmu/params.py)")

@@ -368,7 +368,9 @@ def test_fmpy_simulate_ssp_flies_scenario_a_like_the_in_process_loop(packages, c
     20 ms from the state to the input that answers it, where the paper's loop has its 12 ms delay.
     HC is near its delay margin there (in process, e_a = 0.80 deg at 12 ms, 1.81 deg at 20 ms,
     8.9 deg at 25 ms), so the reference is `tedhr run --config hc-A --delay 0.02`, i.e. the same
-    loop with the delay fmpy's scheme has. Measured: fmpy 1.811 deg, in process 1.813 deg. The 10 %
+    loop with the delay fmpy's scheme has, and `--aerodynamics on`: an SSP has no scenario, and its plant
+    carries the physical vehicle (the drag of its own motion on; scenario A's paper reading switches it
+    off, which `--param plant.aerodynamic_force=false` binds). Measured: fmpy 1.811 deg, in process 1.813 deg. The 10 %
     cover what still differs: the sensors' noise (the FMU's default seed 0, the CLI's seed 1 gives
     the sensors seed 3), the reference reaching the controller one step late, and fmpy's first
     step (inputs 0.0, the controller holds the hover input)."""
@@ -377,13 +379,14 @@ def test_fmpy_simulate_ssp_flies_scenario_a_like_the_in_process_loop(packages, c
     from tedhr_fmu.kpis import kpis_from_series
     from tedhr_fmu.orchestrator.run import apply_overrides, fly
     from tedhr_fmu.orchestrator.scenarios import load_scenario
-    assert ssp.read_parameters(packages["hc"]) == {}  # the FMUs' defaults are scenario A's (profile paper)
+    assert ssp.read_parameters(packages["hc"]) == {}  # the FMUs' defaults: profile paper, no scenario
     r = simulate_ssp(str(packages["hc"]), stop_time=60.0, step_size=0.01)
     capsys.readouterr()
     got = kpis_from_series(r["time"], _series(r, "plant.p", 3), _series(r, "reference.p_r", 3),
                            _series(r, "plant.q", 4), _series(r, "reference.q_r", 4),
                            _series(r, "controller.u", 6), _series(r, "plant.u_applied", 6))
-    want = fly("hc", apply_overrides(load_scenario("A"), seed=1, delay=0.02), "core", record=False).kpis
+    want = fly("hc", apply_overrides(load_scenario("A"), seed=1, delay=0.02, aerodynamics="on"), "core",
+               record=False).kpis
     assert not got.diverged and got.samples == 6001 and want.samples == 6000
     assert got.e_a == pytest.approx(want.e_a, rel=0.10), (got.e_a, want.e_a)
 

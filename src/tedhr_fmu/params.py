@@ -309,10 +309,10 @@ class FCGains(_Params):
     flat model eqn:model:ss:full linearised at hover (W(delta) = I).
     """
 
-    q_p: float = 41.6758
-    q_v: float = 6.4045
-    q_att: float = 1662.7052
-    q_omega: float = 1.5374
+    q_p: float = 42.0824
+    q_v: float = 7.0308
+    q_att: float = 1514.3182
+    q_omega: float = 1.6025
     r_f: float = 0.05
     r_tau: float = 1.0
 
@@ -322,12 +322,12 @@ class HCGains(_Params):
     """Gains of the hierarchical controller (eq:HC:f_r, eq:HC:omega_d_dot_f, eq:HC:nu) and
     of its inner attitude loop (docs/controllers.md). ``rate_feedforward`` turns HC into HC+."""
 
-    k_pp: float = 53.9298      # position gain [N/m]
-    k_pd: float = 48.3889      # velocity gain [N s/m]
-    k_delta: float = 12.3393   # force-mismatch decay rate [1/s]
-    k_q: float = 31.3833       # q_d -> q_r rate about d* [1/s]
-    k_att: float = 941.6478    # inner loop: J^-1 tau per unit eps_Delta [1/s^2]
-    k_rate: float = 53.7713    # inner loop: J^-1 tau per unit rate error [1/s]
+    k_pp: float = 55.137      # position gain [N/m]
+    k_pd: float = 65.9244      # velocity gain [N s/m]
+    k_delta: float = 13.4059   # force-mismatch decay rate [1/s]
+    k_q: float = 36.1478       # q_d -> q_r rate about d* [1/s]
+    k_att: float = 920.5462    # inner loop: J^-1 tau per unit eps_Delta [1/s^2]
+    k_rate: float = 43.8293    # inner loop: J^-1 tau per unit rate error [1/s]
     f_min_ratio: float = 0.1   # guard: f_c >= f_min_ratio m g
     rate_feedforward: bool = False  # HC+: reference body rate and its derivative as feed-forward
 

@@ -281,8 +281,17 @@ def test_golden_hc_a_flight_through_the_hil_bridge(hil_bridge):
     """The golden hc-A flight (tests/fixtures/golden_flights.json, seed 1) on the default profile
     (paper) -- the parameter classes' defaults, which this module's bridge flies: the FMU master with the
     bridge's controller over MAVLink in place of the controller FMU reproduces its KPIs to the
-    float32 limit of the wire (e_p to 1e-6 m, e_a to 1e-4 deg, u_n to 1e-6 relative, u_e to 1e-6 Hz;
-    the same number of samples, not diverged)."""
+    float32 limit of the wire (the same number of samples, not diverged).
+
+    How far float32 carries here. This flight's first step (90 deg at 10 s) drives rotors onto their
+    bounds, and for about a second the clipped loop amplifies the wire's rounding (q apart by 3e-5 at
+    11 s, u by 9 Hz^2) before it converges again (1e-8 from 15 s on). The same flight in process with
+    the controller's inputs and output rounded to float32 (``_Float32Wire``) moves e_p by 7.7e-6 m,
+    e_a by 2.3e-4 deg and u_n by 3.5e-6 relative; the HIL flight moves them by 7.8e-6, 2.4e-4 and
+    3.6e-6. (The former gains, without that transient, moved them by 1e-9.) A flight started 1e-7 m
+    apart ends 2e-9 m apart in e_p: the amplification is the clipping's, not an unstable loop. The
+    tolerances are 4x that rounding: e_p 3e-5 m, e_a 1e-3 deg, u_n 1.5e-5 relative, u_e 1e-6 Hz; any
+    other gain or controller is far further (seed 2 instead of 1 moves e_a by 0.14 deg, e_p by 4.9e-3 m)."""
     from tedhr_fmu.orchestrator.configs import parse_config
     from tedhr_fmu.orchestrator.run import apply_overrides, fly
     from tedhr_fmu.orchestrator.scenarios import load_scenario
@@ -296,10 +305,36 @@ def test_golden_hc_a_flight_through_the_hil_bridge(hil_bridge):
     sc = apply_overrides(load_scenario(c.scenario, profile), seed=fixture["seed"])
     k = fly(c.controller, sc, "fmu", hil=f"udpout:127.0.0.1:{hil_bridge.port}", record=False).kpis.to_dict()
     assert k["samples"] == golden["samples"] and k["diverged"] is golden["diverged"] is False
-    assert k["e_p"] == pytest.approx(golden["e_p"], abs=1e-6)
-    assert k["e_a"] == pytest.approx(golden["e_a"], abs=1e-4)
-    assert k["u_n"] == pytest.approx(golden["u_n"], rel=1e-6)  # Hz^2
-    assert k["u_e"] == pytest.approx(golden["u_e"], abs=1e-6)  # Hz (mean excess spin rate, ~5e-5 here)
+    tol = {"e_p": 3e-5, "e_a": 1e-3, "u_n": 1.5e-5 * golden["u_n"], "u_e": 1e-6}
+    # the mechanism, in process: float32 rounding on the controller's side moves the KPIs as far
+    wired = make_controller("hc", sc.vehicle, profile.hc_gains(), rate=sc.timing.rate)
+    k32 = simulate(_Float32Wire(wired), sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind,
+                   sensors=sc.sensors, timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(), record=False).kpis
+    for name, limit in tol.items():
+        assert abs(k[name] - golden[name]) <= limit, (name, k[name], golden[name])
+        assert abs(getattr(k32, name) - golden[name]) <= limit, (name, getattr(k32, name), golden[name])
+
+
+class _Float32Wire:
+    """A controller whose measurement, reference and output pass through float32, as on the HIL wire."""
+
+    def __init__(self, controller) -> None:
+        self.controller, self.rate = controller, controller.rate
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def step(self, t, meas, ref):
+        def f32(x):
+            return np.asarray(x, dtype=np.float32).astype(np.float64)
+        u = self.controller.step(t, type(meas)(*map(f32, meas)), type(ref)(*map(f32, ref)))
+        return f32(u)
+
+    def get_state(self):
+        return self.controller.get_state()
+
+    def set_state(self, state) -> None:
+        self.controller.set_state(state)
 
 
 def test_lockstep_wait_polls_on_a_free_core_and_backs_off_when_the_core_is_wanted():

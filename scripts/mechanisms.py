@@ -22,6 +22,10 @@ small linear programmes and prints the numbers that docs/reproduction.md quotes:
 ``fc-b``
     What it takes to make FC diverge in B: stronger wind under the paper's law, or the
     quadratic law with C_d = 0.25, 0.5, 0.75, 1 (``diverged_at`` per seed, HC next to it).
+``fc-wind``
+    Why FC flies B better than A on e_a and u_n: FC (and HC) in A (the paper's reading, and with its own drag),
+    in B with the mean wind blowing towards 0, 90, 180 and 270 deg, and in B with only the steady
+    shear (no turbulence, no gust), with e_a and u_n per attitude segment.
 ``fc-edge``
     FC-A's e_a and u_e as its yaw loop's omega_n grows: where the 12 ms delay makes the FC
     attitude loop break away.
@@ -401,6 +405,40 @@ def cmd_fc_b(s: Setup, seeds: list[int]) -> None:
             print(f"  {label:34s} {ctrl}-B: diverged {len(div)}/{len(ks)} at {div} s; {mean}")
 
 
+def cmd_fc_wind(s: Setup, seeds: list[int]) -> None:
+    """FC with and without wind, the wind's direction turned: e_p, e_a, u_n, u_e and, per attitude
+    segment (0-10, ..., 50-60 s), the mean angle error and ||u||^2; the mean wind force's direction
+    against the body lateral force each set-point needs decides whether the wind helps."""
+    print(f"== fc-wind: FC and HC in A and B, the wind's direction turned, profile {s.name}, seeds {seeds}")
+    cases = [("A (no aerodynamic force)", "A", {}, {}), ("A with its own drag", "A", {"aerodynamic_force": True}, {})]
+    cases += [(f"B, wind towards {d:g} deg", "B", {}, {"direction_deg": float(d)}) for d in (0, 90, 180, 270)]
+    cases += [("B, steady shear only", "B", {}, {"turbulence": False, "gust_amplitude": (0.0, 0.0, 0.0)})]
+    for (label, scen, vehicle, wind), ctrl in ((c, k) for c in cases for k in ("fc", "hc")):
+        runs = []
+        for seed in seeds:
+            sc = s.scenario(scen, seed, **vehicle)
+            runs.append(s.fly(ctrl, replace(sc, wind=sc.wind.replace(**wind)), record=True))
+        ok = [r for r in runs if not r.kpis.diverged]
+        div = ", ".join(f"{r.kpis.diverged_cause} {r.kpis.diverged_at:.2f} s" for r in runs if r.kpis.diverged)
+        label = f"{ctrl}: {label}"
+        if not ok:
+            print(f"  {label:32s} diverged {len(runs)}/{len(runs)} ({div})")
+            continue
+        t = ok[0].series["t"]
+        seg_ea, seg_un, seg_fw = [], [], []
+        for t0 in range(0, 60, 10):
+            sel = (t >= t0) & (t < t0 + 10)
+            seg_ea.append(np.mean([np.degrees([quat_angle(q, qr) for q, qr in zip(r.series["q"][sel], r.series["q_r"][sel])]).mean()
+                                   for r in ok]))
+            seg_un.append(np.mean([np.linalg.norm(r.series["u_applied"][sel], axis=1).mean() for r in ok]))
+            seg_fw.append(np.mean([np.linalg.norm(r.series["f_aero"][sel], axis=1).mean() for r in ok]))
+        k = {a: float(np.mean([getattr(r.kpis, a) for r in ok])) for a in ("e_p", "e_a", "u_n", "u_e")}
+        print(f"  {label:32s} e_p {k['e_p']:.4f} m, e_a {k['e_a']:.3f} deg, u_n {k['u_n']:.0f}, u_e {k['u_e']:.4f} Hz, "
+              f"diverged {len(runs) - len(ok)}/{len(runs)}" + (f" ({div})" if div else ""))
+        print("    per segment: e_a " + " ".join(f"{x:.3f}" for x in seg_ea) + " deg; ||u|| "
+              + " ".join(f"{x:.0f}" for x in seg_un) + " Hz^2; |f_w| " + " ".join(f"{x:.2f}" for x in seg_fw) + " N")
+
+
 def cmd_ramps(s: Setup, seeds: list[int]) -> None:
     """Scenario C: mean |psi - psi_r| over the last 5 s of the 9, 18 and 36 deg/s ramps for FC, HC, HC+,
     without delay and noise and with them; next to HC's prediction 2 psi_r' / k_q (eq:HC:omega_d_dot_f:
@@ -442,7 +480,7 @@ def cmd_fc_edge(s: Setup, seeds: list[int]) -> None:
 
 COMMANDS = {"splits": cmd_splits, "wind": cmd_wind, "qd-angle": cmd_qd_angle, "yaw-floor": cmd_yaw_floor,
             "yaw-start": cmd_yaw_start,
-            "own-drag": cmd_own_drag, "fc-b": cmd_fc_b, "ramps": cmd_ramps,
+            "own-drag": cmd_own_drag, "fc-b": cmd_fc_b, "fc-wind": cmd_fc_wind, "ramps": cmd_ramps,
             "fc-edge": cmd_fc_edge}
 
 

@@ -165,12 +165,14 @@ def test_hc_force_mismatch_decays_at_k_delta():
 
     A point mass driven by the HC force R(q_d) d* f_c follows a vertical reference with
     non-zero jerk (z_r = 1 + 0.3 sin 2t, so d* is constant and the jerk term of eq:HC:nu
-    matters); f_c starts 3 N off. The HC runs at 2 kHz (forward Euler on its states, so
-    the discrete decay (1 - k_D dt)^n differs from e^{-k_D t} by < 1 %). With the paper's
+    matters); f_c starts 3 N off. The HC runs at 10 kHz (forward Euler on its states, so
+    the discrete decay (1 - k_D dt)^n differs from e^{-k_D t} by < 0.3 %; the point mass's velocity
+    error reaches f_D through k_pd one step late, an error of order k_pd dt / m, 0.2 % at the default
+    k_pd: at 2 kHz it was 1 %, 14 % of the tail's value). With the paper's
     printed sign of the jerk term the mismatch would be forced by 2 m p_r''' (up to 8 N/s).
     """
     gains = HCGains(k_delta=10.0)
-    rate = 2000.0
+    rate = 10000.0
     c = HierarchicalController(VP, gains, rate)
     m, g = VP.mass, VP.gravity
 
@@ -186,7 +188,7 @@ def test_hc_force_mismatch_decays_at_k_delta():
     p, v = s.p.copy(), s.v.copy()
     dt = 1.0 / rate
     fd = []
-    for k in range(1200):
+    for k in range(6000):
         t = k * dt
         s = ref_at(t)
         meas_q = c.q_d if c.q_d is not None else np.array([1.0, 0, 0, 0])

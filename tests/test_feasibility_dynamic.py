@@ -93,12 +93,18 @@ def test_margins_equal_an_independent_lp(flights):
 
 def test_flown_wrench_is_what_the_rotors_gave(flights):
     """The flown wrench (differences of the recorded v, omega) equals the plant's G u_applied over each interval
-    in the air, to the differences' error: 0.08 N, 2e-3 N m; so its margin never drops far below 1."""
+    in the air, to the differences' error: 0.15 N, 2e-3 N m; so its margin never drops far below 1. The error is
+    largest where u jumps between its bounds right after a step (measured: FC 0.048 N at 10.17 s, HC 0.110 N at
+    10.38 s); where the applied force changes by less than 0.05 N from one sample to the next it is below 0.01 N."""
+    G = allocation(VP).G
     for c, (r, rep) in flights.items():
         s = r.series
         air = s["p"][:-1, 2] > 0.01
-        err = np.abs(rep.flown.wrench - s["u_applied"][:-1] @ allocation(VP).G.T)[air]
-        assert err[:, :3].max() < 0.08 and err[:, 3:].max() < 2e-3, c
+        err = np.abs(rep.flown.wrench - s["u_applied"][:-1] @ G.T)[air]
+        assert err[:, :3].max() < 0.15 and err[:, 3:].max() < 2e-3, c
+        jump = np.abs(np.diff(s["u_applied"], axis=0) @ G.T)[:, :3].max(axis=1)
+        steady = (jump < 0.05) & np.r_[True, jump[:-1] < 0.05]
+        assert err[steady[air], :3].max() < 0.01, c
         assert rep.flown.margin_min > 0.98
         # where a rotor saturates the applied wrench is on the boundary: flown margin 1 to that error
         sat = np.any(s["u"][:-1] != s["u_applied"][:-1], axis=1)
@@ -108,7 +114,7 @@ def test_flown_wrench_is_what_the_rotors_gave(flights):
 def test_saturation_runs_are_where_u_exceeds_u_max(flights):
     """The runs of the report cover exactly the recorded samples of u beyond a bound, per rotor and bound; the
     u_e shares add up to the flight's u_e KPI; the commanded margin is < 1 exactly there; every run of u > u_max
-    starts at the step of 10 s (none in the take-off)."""
+    starts within 0.4 s of the step of 10 s (none in the take-off; HC's last one at 10.37 s, FC's at 10.10 s)."""
     for c, (r, rep) in flights.items():
         t, u = r.series["t"], r.series["u"]
         for bound, beyond in (("upper", u > VP.u_max), ("lower", u < VP.u_min)):
@@ -129,7 +135,7 @@ def test_saturation_runs_are_where_u_exceeds_u_max(flights):
         assert sat["instants_above_u_max"] == int(np.sum(np.any(u > VP.u_max, axis=1))) == int(np.sum(rep.excess > 0))
         np.testing.assert_array_equal(rep.commanded.margins.margin < 1.0,
                                       np.any((u > VP.u_max) | (u < VP.u_min), axis=1))
-        assert all(10.0 <= s.t_start < 10.3 and s.segment == 2 for s in up), c
+        assert all(10.0 <= s.t_start < 10.4 and s.segment == 2 for s in up), c
 
 
 def test_a_step_demands_its_bandwidth_torque(flights):

@@ -32,8 +32,9 @@ second term pulls towards the paper's value inside it. With n_div diverged fligh
               + band(e_a[FC-A, omega_n x 1.1], 0.556, 0.25) + band(e_p[FC-A], 0.042, 0.3)
               + 0.1 ln(u_e[FC-A] / 2.052)^2 + 10 n_div(FC-ideal, FC-A, FC-A x 1.1) / n
     C_HC    = band(e_a[HC-A], 0.439, 0.5) + band(e_p[HC-A], 0.041, 0.3) + band(e_p[HC-B], 0.064, 0.3)
+              + band(e_a[HC-A, delay x 1.25], 0.439, 0.5)
               + 10 d(u_e[HC-A], [0.05, 0.25])^2 + 0.1 ln(u_e[HC-A] / 0.118)^2
-              + 10 n_div(HC-A, HC-B) / n
+              + 10 n_div(HC-A, HC-B, HC-A delay x 1.25) / n
     C_ratio = 10 max(0, ln(3 u_e[HC-A] / u_e[FC-A]))^2        (FC-A's u_e at least 3x HC-A's)
     C       = C_FC + C_HC + C_ratio
 
@@ -44,6 +45,11 @@ files set ``aerodynamic_force = false``); B keeps the paper's drag law.
 in A jumps from ~0.7 to ~2 deg within a few percent of omega_n (``python scripts/mechanisms.py
 fc-edge --profile paper``: between 37.0 and 38.7 rad/s for J_z = 0.036 kg m^2), and a tuning on
 that edge would not survive 500 noisy flights; the term keeps the optimum 10 % away from it.
+"HC-A, delay x 1.25" is HC-A with a 15 ms feedback delay, HC's counterpart: a search without it
+found gains (k_rate 43.8, inner-loop damping 0.72) that met two seeds at 12 ms but sat on HC's
+delay edge, e_a 1.4-1.9 deg at 15 ms, and in the 500-run table 14 of 500 HC-A flights lost the
+first 90 deg step (e_a up to 2.7 deg) and 2 hit the ground; the term keeps HC 25 % of delay away
+from that edge.
 A vehicle whose reference of scenario A has a segment with feasibility margin < 1.1 is
 refused before any flight.
 
@@ -73,7 +79,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -146,6 +152,13 @@ def fc_kpis(vehicle: VehicleParams, values: dict, seeds) -> dict:
     return k
 
 
+def hc_kpis(cand: Candidate, seeds) -> dict:
+    """HC-A, HC-B and HC-A with the feedback delay x 1.25 ("hc-A+25%", 15 ms) for the HC of ``cand``."""
+    k = kpis(("hc-A", "hc-B"), cand, seeds)
+    k["hc-A+25%"] = kpis(("hc-A",), cand, seeds, delay_scale=1.25)["hc-A"]
+    return k
+
+
 MARGIN_MIN = 1.1
 
 
@@ -171,6 +184,7 @@ def targets_hc(k: dict, u_e_fc_a: float) -> bool:
     """HC-A e_a within 50 %, HC-A and HC-B e_p within 30 %, HC-A u_e in [0.05, 0.25] Hz and <= FC-A's / 3."""
     u = k["hc-A"]["u_e"]
     return (k["hc-A"]["n_div"] == 0 and k["hc-B"]["n_div"] == 0 and within(k["hc-A"]["e_a"], 0.439, 0.5)
+            and k["hc-A+25%"]["n_div"] == 0 and within(k["hc-A+25%"]["e_a"], 0.439, 0.5)
             and within(k["hc-A"]["e_p"], 0.041, 0.3)
             and within(k["hc-B"]["e_p"], 0.064, 0.3) and 0.05 <= u <= 0.25 and u_e_fc_a >= 3 * u)
 
@@ -200,22 +214,25 @@ class Candidate:
     hc: HCGains
 
 
-def fly(controller: str, scenario: str, vehicle: VehicleParams, gains, seed: int):
+def fly(controller: str, scenario: str, vehicle: VehicleParams, gains, seed: int, delay_scale: float = 1.0):
     # the candidate as a profile under the scenario file, so that the file's own keys still win (A and
     # ideal switch the aerodynamic force off, the paper's reading)
     sc = load_scenario(scenario, Profile("candidate", vehicle=vehicle.to_dict())).with_seed(seed)
+    if delay_scale != 1.0:
+        sc = replace(sc, timing=sc.timing.replace(delay=delay_scale * sc.timing.delay))
     ctrl = make_controller(controller, sc.vehicle, gains, rate=sc.timing.rate)
     return simulate(ctrl, sc.reference.build(), vehicle=sc.vehicle, wind=sc.wind, sensors=sc.sensors,
                     timing=sc.timing, kpi=sc.kpi, x0=sc.initial.state(), record=False).kpis
 
 
-def kpis(configs: tuple[str, ...], cand: Candidate, seeds: tuple[int, ...]) -> dict:
-    """Per configuration: mean e_p, e_a, u_e over the flights that did not diverge, and n_div, n."""
+def kpis(configs: tuple[str, ...], cand: Candidate, seeds: tuple[int, ...], delay_scale: float = 1.0) -> dict:
+    """Per configuration: mean e_p, e_a, u_e over the flights that did not diverge, and n_div, n
+    (``delay_scale``: the scenario's feedback delay times this)."""
     out = {}
     for name in configs:
         ctrl, scen = name.split("-", 1)
         gains = cand.fc if ctrl == "fc" else cand.hc
-        runs = [fly(ctrl, scen, cand.vehicle, gains, s) for s in (seeds[:1] if scen == "ideal" else seeds)]
+        runs = [fly(ctrl, scen, cand.vehicle, gains, s, delay_scale) for s in (seeds[:1] if scen == "ideal" else seeds)]
         ok = [r for r in runs if not r.diverged]
         mean = {a: float(np.mean([getattr(r, a) for r in ok])) if ok else math.nan for a in ("e_p", "e_a", "u_n", "u_e")}
         out[name] = {**mean, "n_div": len(runs) - len(ok), "n": len(runs),
@@ -253,10 +270,11 @@ def cost_hc(k: dict, u_e_fc_a: float) -> float:
     n = k["hc-A"]["n"] + k["hc-B"]["n"]
     u = k["hc-A"]["u_e"]
     ratio = 10.0 * max(0.0, math.log(3.0) + _ln(u) - _ln(u_e_fc_a)) ** 2
+    n += k["hc-A+25%"]["n"]
     return (band(k["hc-A"]["e_a"], 0.439, 0.5) + band(k["hc-A"]["e_p"], 0.041, 0.3)
-            + band(k["hc-B"]["e_p"], 0.064, 0.3)
+            + band(k["hc-A+25%"]["e_a"], 0.439, 0.5) + band(k["hc-B"]["e_p"], 0.064, 0.3)
             + 10.0 * outside(u, 0.05, 0.25) ** 2 + 0.1 * (_ln(u) - math.log(0.118)) ** 2 + ratio
-            + 10.0 * (k["hc-A"]["n_div"] + k["hc-B"]["n_div"]) / n)
+            + 10.0 * (k["hc-A"]["n_div"] + k["hc-B"]["n_div"] + k["hc-A+25%"]["n_div"]) / n)
 
 
 def feasibility_margins(vehicle: VehicleParams) -> list[float]:
@@ -317,7 +335,7 @@ def search_fc(vehicle: VehicleParams, seeds, maxfev: int, log):
 
 def search_hc(vehicle: VehicleParams, u_e_fc_a: float, seeds, maxfev: int, log):
     def evaluate(values):
-        k = kpis(("hc-A", "hc-B"), Candidate(vehicle, FCGains(), HCGains(**values)), seeds)
+        k = hc_kpis(Candidate(vehicle, FCGains(), HCGains(**values)), seeds)
         c = cost_hc(k, u_e_fc_a)
         log({"stage": "hc", "J": list(np.diag(vehicle.J)), "gains": values, "kpis": k, "cost": c})
         return c, k, targets_hc(k, u_e_fc_a)
@@ -361,11 +379,11 @@ def calibrate(seeds: tuple[int, ...], maxfev: int, log, grid=INERTIA_GRID) -> di
 # --------------------------------------------------------------------------- output
 def table(k: dict) -> str:
     rows = []
-    for name in ("fc-ideal", "fc-A", "fc-A+10%", "hc-A", "hc-B"):
+    for name in ("fc-ideal", "fc-A", "fc-A+10%", "hc-A", "hc-A+25%", "hc-B"):
         if name not in k:
             continue
         v = k[name]
-        paper = PAPER.get(name.replace("+10%", ""), {})
+        paper = PAPER.get(name.replace("+10%", "").replace("+25%", ""), {})
         cells = []
         for a in ("e_p", "e_a", "u_e"):
             p = paper.get(a)
@@ -445,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
         cand = Candidate(prof.vehicle_params(), prof.fc_gains(), prof.hc_gains())
         loop = fc_loop(cand.vehicle, cand.fc)
         print(f"FC yaw loop: omega_n {loop['omega_n']:.3f} rad/s, zeta {loop['zeta_excess'] + 0.7072:.3f}")
-        k = {**fc_kpis(cand.vehicle, loop, seeds), **kpis(("hc-A", "hc-B"), cand, seeds)}
+        k = {**fc_kpis(cand.vehicle, loop, seeds), **hc_kpis(cand, seeds)}
         print(f"profile {args.check}, seeds {list(seeds)}: C = {cost_fc(k) + cost_hc(k, k['fc-A']['u_e']):.3f}")
         print(table(k))
         margins = feasibility_margins(cand.vehicle)

@@ -467,8 +467,13 @@ def cmd_fc_edge(s: Setup, seeds: list[int]) -> None:
     print(f"== fc-edge: FC-A with omega_n scaled, profile {s.name} (omega_n {loop['omega_n']:.2f} rad/s, "
           f"zeta {loop['zeta_excess'] + 0.7072:.3f}), seeds {seeds}")
     fc = s.fc
+    from tedhr_fmu.params import ParameterError
     for scale in (0.9, 1.0, 1.05, 1.1, 1.15, 1.2):
-        s.fc = fc_gains(s.vehicle, **{**loop, "omega_n": scale * loop["omega_n"]})
+        try:
+            s.fc = fc_gains(s.vehicle, **{**loop, "omega_n": scale * loop["omega_n"]})
+        except ParameterError as exc:  # q_att grows as omega_n^4: past params.BOUNDS no command would fly it
+            print(f"  omega_n x {scale:4.2f} = {scale * loop['omega_n']:6.2f} rad/s: not flown, {exc}")
+            continue
         ks = [s.fly("fc", s.scenario("A", seed)).kpis for seed in seeds]
         ideal = s.fly("fc", s.scenario("ideal")).kpis
         ok = [k for k in ks if not k.diverged]

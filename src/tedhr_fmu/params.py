@@ -322,12 +322,12 @@ class HCGains(_Params):
     """Gains of the hierarchical controller (eq:HC:f_r, eq:HC:omega_d_dot_f, eq:HC:nu) and
     of its inner attitude loop (docs/controllers.md). ``rate_feedforward`` turns HC into HC+."""
 
-    k_pp: float = 55.137      # position gain [N/m]
-    k_pd: float = 65.9244      # velocity gain [N s/m]
-    k_delta: float = 13.4059   # force-mismatch decay rate [1/s]
-    k_q: float = 36.1478       # q_d -> q_r rate about d* [1/s]
-    k_att: float = 920.5462    # inner loop: J^-1 tau per unit eps_Delta [1/s^2]
-    k_rate: float = 43.8293    # inner loop: J^-1 tau per unit rate error [1/s]
+    k_pp: float = 71.8826      # position gain [N/m]
+    k_pd: float = 68.6385      # velocity gain [N s/m]
+    k_delta: float = 8.4688   # force-mismatch decay rate [1/s]
+    k_q: float = 39.9867       # q_d -> q_r rate about d* [1/s]
+    k_att: float = 999.8265    # inner loop: J^-1 tau per unit eps_Delta [1/s^2]
+    k_rate: float = 40.9538    # inner loop: J^-1 tau per unit rate error [1/s]
     f_min_ratio: float = 0.1   # guard: f_c >= f_min_ratio m g
     rate_feedforward: bool = False  # HC+: reference body rate and its derivative as feed-forward
 

@@ -80,7 +80,9 @@ def wilson_interval(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[flo
     d = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / d
     half = z / d * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # the interval always holds p; at k = 0 or k = n rounding left it 1e-17 off (0 of 10 gave a lower
+    # end of 2.8e-17), which made the plot's error bars negative
+    return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
 
 
 def _quartiles(vals: list[float]) -> dict[str, float | None]:

@@ -29,6 +29,10 @@ small linear programmes and prints the numbers that docs/reproduction.md quotes:
 ``fc-edge``
     FC-A's e_a and u_e as its yaw loop's omega_n grows: where the 12 ms delay makes the FC
     attitude loop break away.
+``tumble``
+    FC and HC in scenario A at 20, 30 and 40 ms of delay: how each flight ends under the divergence
+    rule (cause, time) and how often the attitude error passes 90 deg (flips per minute, the longest),
+    which tells a vehicle that flips and recovers from one that holds.
 ``ramps``
     Scenario C: the steady yaw error of FC, HC and HC+ per ramp slope, against HC's
     2 psi_r' / k_q.
@@ -42,7 +46,7 @@ small linear programmes and prints the numbers that docs/reproduction.md quotes:
     circle needs). No controller can track the steps with a smaller mean angle error
     under the same actuators, so this bounds e_a from below.
 
-Run ``python scripts/mechanisms.py all`` for everything (about a minute of CPU), or one
+Run ``python scripts/mechanisms.py all`` for everything (about 10 s of CPU), or one
 sub-command; ``--profile NAME|FILE`` uses a profile's vehicle and gains (when the profile
 loader is installed), ``--seeds N`` sets the seeds 1..N.
 """
@@ -60,7 +64,7 @@ from tedhr_fmu.orchestrator.scenarios import load_scenario  # noqa: E402
 from tedhr_fmu.controllers import make_controller  # noqa: E402
 from tedhr_fmu.geometry import allocation  # noqa: E402
 from tedhr_fmu.loop import simulate  # noqa: E402
-from tedhr_fmu.params import FCGains, HCGains, VehicleParams  # noqa: E402
+from tedhr_fmu.params import VehicleParams  # noqa: E402
 from tedhr_fmu.rotations import quat_angle, quat_conj, quat_mul, quat_to_rotm  # noqa: E402
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -439,6 +443,31 @@ def cmd_fc_wind(s: Setup, seeds: list[int]) -> None:
               + " ".join(f"{x:.0f}" for x in seg_un) + " Hz^2; |f_w| " + " ".join(f"{x:.2f}" for x in seg_fw) + " N")
 
 
+def cmd_tumble(s: Setup, seeds: list[int]) -> None:
+    """Per delay and controller: diverged (cause, time) per seed, and the attitude error's passes beyond
+    90 deg (the rule's attitude bound) with the longest of them; the rule needs 0.5 s beyond it."""
+    print(f"== tumble: scenario A at longer delays, profile {s.name}, seeds {seeds}")
+    for delay in (0.02, 0.03, 0.04):
+        for ctrl in ("fc", "hc"):
+            ends, flips, longest, e_a = [], [], 0.0, []
+            for seed in seeds:
+                sc = s.scenario("A", seed)
+                r = s.fly(ctrl, replace(sc, timing=sc.timing.replace(delay=delay)), record=True)
+                k, t = r.kpis, r.series["t"]
+                err = np.degrees([quat_angle(q, qr) for q, qr in zip(r.series["q"], r.series["q_r"])])
+                over = err > 90.0
+                starts = np.flatnonzero(over[1:] & ~over[:-1]) + 1
+                stops = np.flatnonzero(~over[1:] & over[:-1]) + 1
+                flips.append(len(starts) / (t[-1] / 60.0))
+                longest = max([longest] + [float(t[stops[stops > a][0]] - t[a]) for a in starts if (stops > a).any()])
+                ends.append(f"{k.diverged_cause} {k.diverged_at:.2f} s" if k.diverged else "held")
+                if not k.diverged:
+                    e_a.append(k.e_a)
+            held = f"; e_a of the held {min(e_a):.1f}-{max(e_a):.1f} deg" if e_a else ""
+            print(f"  {delay * 1000:.0f} ms {ctrl}: {', '.join(ends)}; beyond 90 deg {min(flips):.0f}-{max(flips):.0f} times a "
+                  f"minute, the longest {longest:.2f} s{held}")
+
+
 def cmd_ramps(s: Setup, seeds: list[int]) -> None:
     """Scenario C: mean |psi - psi_r| over the last 5 s of the 9, 18 and 36 deg/s ramps for FC, HC, HC+,
     without delay and noise and with them; next to HC's prediction 2 psi_r' / k_q (eq:HC:omega_d_dot_f:
@@ -485,7 +514,7 @@ def cmd_fc_edge(s: Setup, seeds: list[int]) -> None:
 
 COMMANDS = {"splits": cmd_splits, "wind": cmd_wind, "qd-angle": cmd_qd_angle, "yaw-floor": cmd_yaw_floor,
             "yaw-start": cmd_yaw_start,
-            "own-drag": cmd_own_drag, "fc-b": cmd_fc_b, "fc-wind": cmd_fc_wind, "ramps": cmd_ramps,
+            "own-drag": cmd_own_drag, "fc-b": cmd_fc_b, "fc-wind": cmd_fc_wind, "tumble": cmd_tumble, "ramps": cmd_ramps,
             "fc-edge": cmd_fc_edge}
 
 

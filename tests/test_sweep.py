@@ -165,6 +165,16 @@ def test_wilson_interval_matches_scipy(k, n):
     assert wilson_interval(k, n) == pytest.approx((ci.low, ci.high), abs=1e-12)
 
 
+def test_wilson_interval_holds_the_proportion():
+    """0 of n and n of n: the ends are exactly 0 and 1 (rounding once put 0 of 10's lower end at 2.8e-17,
+    above the rate, and the atlas's error bars failed as negative)."""
+    for n in range(1, 301):
+        for k in range(n + 1):
+            lo, hi = wilson_interval(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0, (k, n, lo, hi)
+        assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
+
+
 def test_wilson_interval_refuses_impossible_counts():
     with pytest.raises(ValueError, match="0 <= k <= n"):
         wilson_interval(3, 2)

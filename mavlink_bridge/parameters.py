@@ -45,6 +45,7 @@ from typing import Any, Callable
 from tedhr_fmu.orchestrator.host.wire import (CONTROLLERS, PARAM_TYPE_INT32, PARAM_TYPE_REAL32,  # noqa: F401
                                               SCENARIOS, decode_value, encode_value)
 from tedhr_fmu.params import FCGains, HCGains, ParameterError, VehicleParams, WindParams
+from tedhr_fmu.tomlfiles import read_text
 
 try:
     import tomllib
@@ -275,22 +276,28 @@ class ParamStore:
 
     # -- persistence --
     def _load(self) -> None:
-        text = self.path.read_text()
+        # a regular file of at most 1 MiB (not /dev/zero behind a symlink), UTF-8
+        text = read_text(self.path, "parameter", ParameterError)
+        kind = "TOML" if self.path.suffix.lower() == ".toml" else "JSON"
         try:
-            if self.path.suffix.lower() == ".toml":
+            if kind == "TOML":
                 data = tomllib.loads(text)
             else:
                 data = json.loads(text) if text.strip() else {}
-        except (ValueError, tomllib.TOMLDecodeError) as e:  # JSONDecodeError is a ValueError
-            raise ParameterError(f"{self.path}: not a valid {self.path.suffix.lstrip('.').upper() or 'JSON'} "
-                                 f"file ({e}); fix or delete it") from None
+        except (ValueError, tomllib.TOMLDecodeError) as e:  # JSONDecodeError is a ValueError; both name the line
+            raise ParameterError(f"{self.path}: not a valid {kind} file ({e}); fix or delete it") from None
+        except RecursionError:
+            raise ParameterError(f"{self.path}: not a valid {kind} file (nested too deeply); it holds "
+                                 "NAME = value pairs only") from None
         if not isinstance(data, dict):
             raise ParameterError(f"{self.path}: expected a table of NAME = value")
         for name, value in data.items():
             if name not in self.by_name:
                 raise ParameterError(f"{self.path}: unknown parameter {name!r}")
-            if isinstance(value, bool):
-                value = float(value)
+            # as PARAM_SET carries them: a number; true/false or "0.05" is a typing error, not a value
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(f"{self.path}: {name} = {value!r} is {type(value).__name__}, not a number; "
+                                     "write the number itself")
             try:
                 self.values[name] = self.validate(name, value)
             except ParameterError as e:  # e.g. a file written before the bounds existed

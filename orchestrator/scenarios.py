@@ -47,7 +47,7 @@ def _read(name_or_path: str) -> tuple[Path, dict]:
     path = SCENARIO_DIR / f"{name_or_path}.toml"
     if not path.is_file():
         path = Path(name_or_path)
-        if not path.is_file():
+        if not path.exists():  # a device or a folder is named as such by read_table
             raise ScenarioError(f"unknown scenario {name_or_path!r}: not a built-in "
                                 f"({', '.join(builtin_names())}) and no such file")
     return path, read_table(path, "scenario", ScenarioError)

@@ -366,11 +366,11 @@ def test_fmpy_simulate_ssp_flies_scenario_a_like_the_in_process_loop(packages, c
     step, then copies all connections, so each connection lags one 0.01 s step. The measurement of
     the state at t - h reaches the controller at t, whose u acts on the plant from t + h: two steps,
     20 ms from the state to the input that answers it, where the paper's loop has its 12 ms delay.
-    HC is near its delay margin there (in process, e_a = 0.80 deg at 12 ms, 1.81 deg at 20 ms,
-    8.9 deg at 25 ms), so the reference is `tedhr run --config hc-A --delay 0.02`, i.e. the same
+    HC is near its delay margin there (in process, e_a = 0.83 deg at 12 ms, 1.60 deg at 20 ms,
+    5.5 deg at 25 ms), so the reference is `tedhr run --config hc-A --delay 0.02`, i.e. the same
     loop with the delay fmpy's scheme has, and `--aerodynamics on`: an SSP has no scenario, and its plant
     carries the physical vehicle (the drag of its own motion on; scenario A's paper reading switches it
-    off, which `--param plant.aerodynamic_force=false` binds). Measured: fmpy 1.811 deg, in process 1.813 deg. The 10 %
+    off, which `--param plant.aerodynamic_force=false` binds). Measured: fmpy 1.636 deg, in process 1.600 deg. The 10 %
     cover what still differs: the sensors' noise (the FMU's default seed 0, the CLI's seed 1 gives
     the sensors seed 3), the reference reaching the controller one step late, and fmpy's first
     step (inputs 0.0, the controller holds the hover input)."""

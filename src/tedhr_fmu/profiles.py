@@ -162,7 +162,8 @@ def _profile_path(name_or_path: str, folder: Path) -> Path | None:
         return path
     path = Path(name_or_path)
     path = path if path.is_absolute() else folder / path
-    return path if path.is_file() else None
+    # anything there is read (read_table names a device or a folder as such, not as "no such file")
+    return path if path.exists() else None
 
 
 def load_profile(name_or_path: str | None = None) -> Profile:

@@ -64,7 +64,7 @@ from .command_service import CommandService
 from .control_sides import SitlControl
 from .ftp_service import FtpNak
 from .hil_service import HilLockstep
-from .link import Link, mavlink
+from .link import Link, ReplayGuard, mavlink
 from .mission_service import MissionService
 from .offboard_service import OffboardService
 from .outbox import Outbox
@@ -161,9 +161,10 @@ class Bridge:
         try:
             if cfg.tlog:  # stamped with sim time in sitl (tlog.py)
                 self.tlog = TlogWriter(cfg.tlog, (lambda: self.state.t) if cfg.mode == "sitl" else time.monotonic)
+            replay = ReplayGuard()  # one replay state for the vehicle, whatever link a frame arrives on
             for i, url in enumerate(cfg.endpoints):
                 self.links.append(Link(url, cfg.sysid, cfg.compid, cfg.signing_key, link_id=i,
-                                       listen_any=cfg.listen_any, tap=self.tlog and self.tlog.frame))
+                                       listen_any=cfg.listen_any, tap=self.tlog and self.tlog.frame, replay=replay))
         except (ValueError, OSError):
             self.close()
             raise

@@ -2,7 +2,7 @@
 adds it to the ``tedhr`` CLI).
 
     tedhr bridge [--controller {fc,hc,hcplus}] [--mode {sitl,hil}] [--endpoint URL]...
-                 [--speed X] [--signing-key FILE] [--params FILE] [--home LAT,LON,ALT]
+                 [--speed X] [--signing-key FILE [--create-key]] [--params FILE] [--home LAT,LON,ALT]
                  [--failsafe-timeout S] [--sysid N] [--noise] [--duration S] [--set NAME=VALUE]...
                  [--listen-any] [--profile NAME|FILE] [--tlog PATH]
 
@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second (sitl; default 1)")
     parser.add_argument("--signing-key", metavar="FILE", default=None,
                         help="MAVLink 2 signing key file (64 hex digits, 32 raw bytes, or a passphrase)")
+    parser.add_argument("--create-key", action="store_true",
+                        help="with --signing-key FILE: create FILE (mode 0600, a random passphrase) if it does not "
+                             "exist, and print how to give the same key to MAVProxy and pymavlink")
     parser.add_argument("--params", metavar="FILE", default=None,
                         help="parameter file (.json or .toml), loaded at start and rewritten on PARAM_SET")
     parser.add_argument("--home", metavar="LAT,LON,ALT", default=None,
@@ -93,10 +96,33 @@ def build_config(args: argparse.Namespace):
         param_overrides=overrides, listen_any=getattr(args, "listen_any", False), tlog=getattr(args, "tlog", None))
 
 
+UNSIGNED_WARNING = ("tedhr bridge: not signed: any local user who can send from a ground station's address and "
+                    "port (for example by binding it while the ground station is not holding it) can command this "
+                    "vehicle; sign the link with --signing-key FILE --create-key (docs/security.md)")
+
+
+def _create_key(path: str) -> None:
+    """--create-key: the key file and the recipe for the other side, or nothing when FILE exists."""
+    from .link import create_key_file
+    try:
+        phrase = create_key_file(path)
+    except FileExistsError:
+        print(f"tedhr bridge: using the existing key file {path}", file=sys.stderr)
+        return
+    print(f"tedhr bridge: created the signing key file {path} (mode 0600). The same key on the ground station:\n"
+          f"  MAVProxy:  signing setup {phrase}\n"
+          f"  pymavlink: conn.setup_signing(hashlib.sha256(b\"{phrase}\").digest(), sign_outgoing=True)",
+          file=sys.stderr, flush=True)
+
+
 def main(args: argparse.Namespace) -> int:
     from .bridge import Bridge
 
     try:
+        if getattr(args, "create_key", False):
+            if not args.signing_key:
+                raise ValueError("--create-key needs --signing-key FILE (the file to create)")
+            _create_key(args.signing_key)
         cfg = build_config(args)
         profile = load_profile(args.profile)
         bridge = Bridge(cfg, profile.vehicle_params(), profile.fc_gains(), profile.hc_gains())
@@ -116,6 +142,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"tedhr bridge: {cfg.mode} mode, controller {bridge.params.controller()}, sysid {cfg.sysid}, "
           f"speed {cfg.speed:g}, endpoints {', '.join(cfg.endpoints)}"
           + (", signed" if cfg.signing_key else ""), flush=True)
+    if not cfg.signing_key:
+        print(UNSIGNED_WARNING, file=sys.stderr, flush=True)
     try:
         stats = bridge.run(duration=args.duration, stop=stop)
     finally:

@@ -12,7 +12,9 @@ pymavlink's ``check_signature`` records a stream's timestamp before it checks th
 signature, so one forged frame with a far-future timestamp would lock the real GCS out;
 links here use :func:`safe_check_signature`, which checks the signature first and only
 then enforces the per-stream (link id, system, component) monotonic timestamp that stops
-replays.
+replays, in one :class:`ReplayGuard` for all the vehicle's links (a frame captured on one endpoint
+is as old on another), with the host's clock as the vehicle's and frames more than a minute ahead
+of it refused.
 
 Who is heard (docs/security.md): an ``udpout:HOST:PORT`` endpoint's socket is bound to the
 local address of the interface that reaches HOST (127.0.0.1 for the loopback default) and
@@ -53,6 +55,19 @@ mavlink = mavutil.mavlink
 mavlink2 = mavlink  # the common dialect, MAVLink 2
 
 
+def create_key_file(path: str | os.PathLike) -> str:
+    """A new key file at ``path``, readable by its owner only (0600, created so: never another mode in
+    between), holding a random passphrase of 43 URL-safe characters (256 bits), which is what MAVProxy's
+    ``signing setup PASSPHRASE`` and :func:`load_key` both hash with SHA-256 into the key. Returns the
+    passphrase; an existing file is refused (FileExistsError), never overwritten."""
+    import secrets
+    phrase = secrets.token_urlsafe(32)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(phrase + "\n")
+    return phrase
+
+
 def load_key(path: str | os.PathLike) -> bytes:
     """The 32-byte signing key of a key file (hex, raw, or passphrase -> SHA-256)."""
     raw = Path(path).read_bytes()
@@ -70,8 +85,49 @@ def load_key(path: str | os.PathLike) -> bytes:
     return hashlib.sha256(text).digest()
 
 
+MAVLINK_EPOCH = 1420070400
+"""MAVLink 2 signing timestamps count 10 us units from 2015-01-01 00:00 UTC (this, in Unix seconds)."""
+ONE_MINUTE = 60 * 100_000
+"""The signing spec's one minute, in timestamp units."""
+
+
+class ReplayGuard:
+    """The vehicle's one replay state for MAVLink 2 signing, shared by all its links.
+
+    A stream is (link id, system id, component id) of the signature, whatever socket its frames
+    arrive on, so a signed frame captured on one endpoint and replayed into another is as old there
+    as on the first. A stream's timestamps must increase; a new stream is refused when it is more
+    than a minute behind the vehicle's clock (the spec's rule). The clock is the host's wall clock:
+    a frame stamped more than a minute ahead of it is refused and recorded nowhere, so a far-future
+    frame (a GCS with a wrong clock, a key in the wrong hands) cannot move the clock and lock the
+    real GCS out; within that minute it can hold back only its own stream."""
+
+    def __init__(self, clock: Callable[[], float] = time.time) -> None:
+        self.clock = clock
+        self.streams: dict[tuple[int, int, int], int] = {}
+        self.future = 0  # frames refused for a timestamp more than a minute ahead
+
+    def now(self) -> int:
+        return int((self.clock() - MAVLINK_EPOCH) * 100_000)
+
+    def accept(self, stream: tuple[int, int, int], timestamp: int) -> bool:
+        now = self.now()
+        if timestamp > now + ONE_MINUTE:
+            self.future += 1
+            return False
+        last = self.streams.get(stream)
+        if last is not None:
+            if timestamp <= last:
+                return False
+        elif timestamp + ONE_MINUTE < now:  # a new stream more than a minute old: a replay
+            return False
+        self.streams[stream] = timestamp
+        return True
+
+
 def safe_check_signature(self, msgbuf, srcSystem, srcComponent) -> bool:
-    """pymavlink's check, reordered: signature first, then the replay (timestamp) rule."""
+    """pymavlink's check, reordered: signature first, then the replay rule of the vehicle's
+    :class:`ReplayGuard` (``self.tedhr_replay``, shared by every link)."""
     timestamp_buf = msgbuf[-12:-6]
     link_id = msgbuf[-13]
     tlow, thigh = self.mav_sign_unpacker.unpack(timestamp_buf)
@@ -81,16 +137,7 @@ def safe_check_signature(self, msgbuf, srcSystem, srcComponent) -> bool:
     h.update(msgbuf[:-6])
     if h.digest()[:6] != bytes(msgbuf[-6:]):
         return False
-    key = (link_id, srcSystem, srcComponent)
-    last = self.signing.stream_timestamps.get(key)
-    if last is not None:
-        if timestamp <= last:
-            return False
-    elif timestamp + 6000 * 1000 < self.signing.timestamp:  # new stream more than 1 min old
-        return False
-    self.signing.stream_timestamps[key] = timestamp
-    self.signing.timestamp = max(self.signing.timestamp, timestamp)
-    return True
+    return self.tedhr_replay.accept((link_id, srcSystem, srcComponent), timestamp)
 
 
 PEER_IDLE = 3.0
@@ -143,7 +190,8 @@ class Link:
     """One endpoint (a pymavlink connection string)."""
 
     def __init__(self, url: str, sysid: int, compid: int, key: bytes | None = None, link_id: int = 0,
-                 listen_any: bool = False, tap: Callable[[bytes], None] | None = None) -> None:
+                 listen_any: bool = False, tap: Callable[[bytes], None] | None = None,
+                 replay: ReplayGuard | None = None) -> None:
         self.url = url
         self.tap = tap
         ep = parse_endpoint(url)
@@ -164,6 +212,7 @@ class Link:
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=_refuse_unsigned,
                                     link_id=link_id)
+            self.mav.tedhr_replay = replay if replay is not None else ReplayGuard()  # the bridge passes its one
             self.mav.check_signature = types.MethodType(safe_check_signature, self.mav)
         self._udp = isinstance(self.conn, mavutil.mavudp)
         if self._udp and ep is not None and ep[0] == "udpout" and not listen_any:

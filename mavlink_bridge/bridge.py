@@ -180,7 +180,7 @@ class Bridge:
         setup = Setup(cfg.mode, cfg.home, cfg.sysid, self.dt, self.u_max, (float(np.hypot(*std[:2])), float(std[2])))
         flight, params, clock = self.flight, self.params, st.now
         self.telemetry = tm = Telemetry(out, setup, st, flight, self.stats, self.links, self.world.applied)
-        self.param_service = ParamService(params, out)
+        self.param_service = ParamService(params, out, lambda: self.hil_lockstep.peer_link)
         self.commands = CommandService(out, setup, clock, flight, params, tm, self.param_service.value)
         self.missions = MissionService(out, setup, clock, flight, params, tm)
         self.offboard = OffboardService(out, setup, clock, flight, params)

@@ -53,6 +53,7 @@ class HilLockstep:
         self.params, self.telemetry = params, telemetry
         self.hil = setup.mode == "hil"
         self.lpos = None                   # the LOCAL_POSITION_NED that may refine the next state
+        self.peer_link = None              # the link of the simulator, once it has sent a state
         self.scenario = params.scenario()
         # the control side it steps, on the scenario's reference
         self.control = HilControl(controller, make_reference(self.scenario))
@@ -73,6 +74,10 @@ class HilLockstep:
     def on_state(self, link, m, wall) -> None:
         if not self.hil:
             return
+        # this link's peer is a simulator now (link.py: a stray source cannot keep its place from it), and
+        # parameters that change the controller are refused from every other link (ParamService)
+        link.lockstep_peer = True
+        self.peer_link = link
         t_us = int(m.time_usec)
         # scalars, not small arrays: this runs once per lockstep step
         q0, q1, q2, q3 = m.attitude_quaternion

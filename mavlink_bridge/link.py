@@ -209,6 +209,7 @@ class Link:
         self.listen_any = listen_any
         self.peer: tuple[str, int] | None = None
         self._peer_seen = 0.0
+        self.lockstep_peer = False  # the peer is a HIL simulator (set by the lockstep on its first state)
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=_refuse_unsigned,
                                     link_id=link_id)
@@ -245,9 +246,17 @@ class Link:
                     break
                 except OSError:  # e.g. ECONNREFUSED from an udpout peer that is not up
                     continue
-                if self.conn.udp_server and not self._accept_peer(addr):
-                    self.foreign += 1
+                if self.conn.udp_server and not self.listen_any and addr != self.peer:
+                    frames = list(decode_datagram(self.decoder, data))
+                    if not self._may_take_over(frames):
+                        self.foreign += 1
+                        continue
+                    self._accept_peer(addr)
+                    for m in frames:
+                        self._count(m, out)
                     continue
+                if self.conn.udp_server:
+                    self._accept_peer(addr)
                 self._parse(data, out)
         else:
             for _ in range(max_datagrams):
@@ -261,19 +270,27 @@ class Link:
                 self._count(m, out)
         return out
 
-    def _accept_peer(self, addr) -> bool:
-        """udpin: stay with the first peer heard until it is silent for PEER_IDLE s."""
-        now = time.monotonic()
-        if not self.listen_any and self.peer is not None and addr != self.peer \
-                and now - self._peer_seen < PEER_IDLE:
+    def _may_take_over(self, frames: list) -> bool:
+        """udpin: may the source of these frames become the peer? Only with a valid frame (garbage never
+        does); then after the peer has been silent for PEER_IDLE s, or at once for a lockstep simulator
+        (a HIL_STATE_QUATERNION) when the peer is not one: a stray datagram that took the place while the
+        simulator paused between two runs does not cost the simulator its next state."""
+        valid = [m for m in frames if m.get_type() != "BAD_DATA"]
+        if not valid:
             return False
+        if self.peer is None or time.monotonic() - self._peer_seen >= PEER_IDLE:
+            return True
+        return not self.lockstep_peer and any(m.get_type() == "HIL_STATE_QUATERNION" for m in valid)
+
+    def _accept_peer(self, addr) -> None:
+        """udpin: ``addr`` is (now) the peer; answer only it."""
         if addr != self.peer and not self.listen_any:
             self.conn.clients.clear()  # answer only the (new) peer
             self.conn.clients_last_alive.clear()
-        self.peer, self._peer_seen = addr, now
+            self.lockstep_peer = False
+        self.peer, self._peer_seen = addr, time.monotonic()
         self.conn.clients.add(addr)
         self.conn.clients_last_alive[addr] = time.time()
-        return True
 
     def _parse(self, data: bytes, out: list) -> None:
         for m in decode_datagram(self.decoder, data):

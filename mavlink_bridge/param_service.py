@@ -17,6 +17,8 @@ The store itself (the table, bounds, atomic sets, the writer thread) is :mod:`.p
 
 from __future__ import annotations
 
+from typing import Callable
+
 from tedhr_fmu.params import ParameterError
 
 from .link import Link, mavlink as M
@@ -37,10 +39,15 @@ def param_name(raw) -> str:
 class ParamService:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET against ``params``, answered on ``out``."""
 
-    def __init__(self, params: ParamStore, out: Sender) -> None:
+    CONTROLLER_GROUPS = frozenset({"ctrl", "fc", "hc", "vehicle"})
+    """Parameters that change what a HIL run flies: the controller, its gains, the vehicle it models
+    (TEDHR_SCENARIO, the reference, too)."""
+
+    def __init__(self, params: ParamStore, out: Sender, lockstep_link: Callable[[], Link | None] | None = None) -> None:
         self.params = params
         self.out = out
         self.queue: list[tuple[Link, int]] = []   # (link, index) of the lists still to send
+        self.lockstep_link = lockstep_link or (lambda: None)  # the HIL simulator's link, once attached
 
     def value(self, i: int):
         """PARAM_VALUE of parameter ``i`` (its wire value: integers byte-wise)."""
@@ -69,6 +76,13 @@ class ParamService:
         d = self.params.by_name[name]
         ptype = int(m.param_type)
         value = decode_value(m.param_value, ptype)  # byte-wise integers (PX4); REAL32 as is
+        sim = self.lockstep_link()
+        if sim is not None and link is not sim and (d.group in self.CONTROLLER_GROUPS or name == "TEDHR_SCENARIO"):
+            # a HIL client is attached: what it flies changes only on its own link (its peer alone is heard
+            # there), so a run it reports as HC cannot silently fly FC
+            self.out.statustext(M.MAV_SEVERITY_WARNING, f"{name} refused: a HIL client is attached"[:50], link)
+            self.out.send(self.value(self.params.index[name]), link)
+            return
         try:
             if not d.integer and ptype != PARAM_TYPE_REAL32:
                 raise ParameterError(f"{name} is a REAL32 parameter, sent as type {ptype}")

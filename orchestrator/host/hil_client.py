@@ -58,6 +58,10 @@ class HilTimeout(RuntimeError):
     pass
 
 
+class HilMismatch(RuntimeError):
+    """The hil bridge flies another controller or scenario than this client set."""
+
+
 class HilController:
     """A controller whose steps run on a hil bridge at ``url`` (e.g. ``udpout:127.0.0.1:14560``)."""
 
@@ -82,7 +86,7 @@ class HilController:
         self.mav = self.conn.mav
         self._decoder = TableDecoder(self.mav)
         self._wait = LockstepWait()  # polls for the answer while that pays, else sleeps in select
-        self.scenario = scenario
+        self.scenario, self.controller = scenario, controller
         self._ref = make_reference(scenario) if check_reference else None
         if self._ref is not None:  # the check's own buffers: one compiled call per step, no allocation
             self._ref_args = self._ref.kernel_args()
@@ -130,8 +134,30 @@ class HilController:
             else:
                 raise HilTimeout(f"the hil bridge did not confirm {name} = {value}")
 
+    def _verify(self) -> None:
+        """Before a run: the bridge still flies this client's controller and scenario. The bridge refuses
+        such changes from other links while a client is attached; this catches the rest (a bridge restarted
+        with other settings) loudly, instead of a run reported as HC that flew FC."""
+        for name, want in (("TEDHR_CTRL", CONTROLLERS.index(self.controller)), ("TEDHR_SCENARIO", SCENARIOS.index(self.scenario))):
+            for _ in range(3):
+                self.mav.param_request_read_send(self.target, 1, name.encode(), -1)
+                pv = self._recv("PARAM_VALUE", time.monotonic() + self.timeout,
+                                lambda m: m.param_id.rstrip("\x00") == name)
+                if pv is not None:
+                    break
+            else:
+                raise HilTimeout(f"the hil bridge did not answer a read of {name}")
+            got = decode_value(pv.param_value, pv.param_type)
+            if got != want:
+                raise HilMismatch(f"the hil bridge's {name} is {got:g}, this client set {want} "
+                                  f"({self.controller}, scenario {self.scenario}): someone changed it between runs; "
+                                  "not flying a run that would be reported under the wrong controller")
+
     # -- the controller interface --
     def reset(self) -> None:
+        if getattr(self, "_runs", 0):
+            self._verify()
+        self._runs = getattr(self, "_runs", 0) + 1
         self._last_us: int | None = None
         self._submitted: deque[int] = deque()  # time_usec of the steps submitted, not collected yet
 
@@ -233,4 +259,4 @@ class HilController:
         self.conn.close()
 
 
-__all__ = ["HilController", "HilTimeout"]
+__all__ = ["HilController", "HilMismatch", "HilTimeout"]

@@ -213,16 +213,67 @@ def boxplots(store: Store, names: list[str], runs: int, path: Path) -> None:
     plt.close(fig)
 
 
-def _client(workers: int | None, scheduler: str | None):
+def add_scheduler_arguments(p: argparse.ArgumentParser) -> None:
+    """--scheduler and --scheduler-security (campaign and sweep)."""
+    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786 "
+                   "or tls://host:8786 (default: an embedded cluster on TLS with temporary credentials)")
+    p.add_argument("--scheduler-security", default=None, metavar="FILE",
+                   help="TOML file with tls_ca_file, tls_client_cert, tls_client_key: the client credentials of a "
+                        "tls:// --scheduler")
+
+
+def scheduler_option(args: argparse.Namespace):
+    """What _client takes: the address, or (address, security file)."""
+    if args.scheduler_security and not args.scheduler:
+        raise CampaignError("--scheduler-security belongs to --scheduler (the embedded cluster makes its own)")
+    return (args.scheduler, args.scheduler_security) if args.scheduler_security else args.scheduler
+
+
+SECURITY_KEYS = ("tls_ca_file", "tls_client_cert", "tls_client_key")
+"""The keys of a ``--scheduler-security`` file: distributed's ``Security`` fields for a client."""
+
+
+def scheduler_security(path: str | os.PathLike):
+    """distributed's ``Security`` from a TOML file of :data:`SECURITY_KEYS` (paths; encryption required)."""
+    from distributed.security import Security
+
+    from tedhr_fmu.tomlfiles import read_table
+    data = read_table(Path(path), "scheduler security", CampaignError)
+    bad = sorted(set(data) - set(SECURITY_KEYS))
+    if bad or not all(isinstance(data.get(k), str) for k in SECURITY_KEYS):
+        raise CampaignError(f"scheduler security file {path}: give {', '.join(SECURITY_KEYS)} (paths to PEM files)"
+                            + (f"; unknown keys {', '.join(bad)}" if bad else ""))
+    for k in SECURITY_KEYS:
+        if not Path(data[k]).is_file():
+            raise CampaignError(f"scheduler security file {path}: {k} = {data[k]!r} is no file")
+    return Security(**{k: data[k] for k in SECURITY_KEYS}, require_encryption=True)
+
+
+def _client(workers: int | None, scheduler: str | None, security_file: str | None = None):
+    """A client of ``scheduler`` (with the credentials of ``security_file``), or of an embedded cluster.
+
+    The embedded cluster speaks TLS with temporary credentials made for it (distributed's
+    ``Security.temporary``: a CA and certificate in memory, never on disk): a process that does not hold
+    them cannot connect to its scheduler or workers, so no other local user can run code in them."""
     from dask.distributed import Client, LocalCluster
+    from distributed.security import Security
+    if isinstance(scheduler, tuple):  # (address, security file), from scheduler_option
+        scheduler, security_file = scheduler
     if scheduler:
+        security = scheduler_security(security_file) if security_file else None
         try:
-            return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError) as exc:
-            raise CampaignError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+            return Client(scheduler, timeout="10s", **({"security": security} if security else {})), None
+        except (OSError, TimeoutError, TypeError) as exc:  # TypeError: a tls:// address without credentials
+            raise CampaignError(f"cannot reach the Dask scheduler at {scheduler}: {exc}"
+                                + ("; a tls:// scheduler needs --scheduler-security FILE" if isinstance(exc, TypeError)
+                                   else "")) from None
+    if security_file:
+        raise CampaignError("--scheduler-security belongs to --scheduler (the embedded cluster makes its own)")
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-    return Client(cluster), cluster
+    security = Security.temporary()
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                           protocol="tls", security=security)
+    return Client(cluster, security=security), cluster
 
 
 def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers: int | None = None,
@@ -347,7 +398,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_profile_argument(p)
     p.add_argument("--seed", type=int, default=1, help="campaign seed (default 1)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: every core)")
-    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786")
+    add_scheduler_arguments(p)
     p.add_argument("--out", default="campaign", help="campaign folder (default ./campaign); rerun to resume")
     p.add_argument("--backend", default="fmu", choices=BACKENDS,
                    help="'fmu': each worker loads the FMUs once and resets them between flights (default); "
@@ -366,7 +417,7 @@ def main(args: argparse.Namespace) -> int:
             raise CampaignError("--configs is empty")
         if len({c.name for c in configs}) != len(configs):
             raise CampaignError("--configs names a configuration twice")
-        table = run_campaign(configs, args.runs, args.seed, Path(args.out), args.workers, args.scheduler,
+        table = run_campaign(configs, args.runs, args.seed, Path(args.out), args.workers, scheduler_option(args),
                              args.backend, {"duration": args.duration, "aerodynamics": args.aerodynamics}, args.fmu_dir, args.quiet or args.json,
                              load_profile(args.profile))
     except (CampaignError, StoreError, ScenarioError, ProfileError, ValueError) as exc:

@@ -42,7 +42,8 @@ from tedhr_fmu.scenarios import Scenario
 from tedhr_fmu.sweepspec import (Axis, SweepError, base_value, cell, cell_label, check_axes, format_value, grid,
                                  parse_param)
 
-from .campaign import CampaignError, Flights, cause_counts, causes_text, check_counts, fly_missing, summarise
+from .campaign import (CampaignError, Flights, add_scheduler_arguments, cause_counts, causes_text, check_counts,
+                       fly_missing, scheduler_option, summarise)
 from .configs import parse_config
 from .feasibility import analyse_scenario
 from .results import atomic_write, sweep_temporaries, write_json
@@ -351,7 +352,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_profile_argument(p)
     p.add_argument("--seed", type=int, default=1, help="campaign seed (default 1)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: every core)")
-    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786")
+    add_scheduler_arguments(p)
     p.add_argument("--out", default=None, help="sweep folder (default ./sweep, or ./sweep-<study>); rerun to resume")
     p.add_argument("--backend", default="fmu", choices=BACKENDS,
                    help="'fmu': through the FMUs (default); 'core': the same loop in process (mismatch keys need it)")
@@ -380,7 +381,7 @@ def _summary(atlas: dict) -> str:
 def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(f"sweep-{args.study}" if args.study else "sweep")
     try:
-        common = dict(seed=args.seed, workers=args.workers, scheduler=args.scheduler, backend=args.backend,
+        common = dict(seed=args.seed, workers=args.workers, scheduler=scheduler_option(args), backend=args.backend,
                       duration=args.duration, fmu_dir=args.fmu_dir, quiet=args.quiet or args.json,
                       profile=load_profile(args.profile))
         if args.study:

@@ -168,5 +168,11 @@ def conform(template: Any, value: Any, path: str = "state", free_length: tuple[s
         if template.ndim != value.ndim or template.shape[1:] != value.shape[1:] or (
                 template.ndim == 1 and template.shape != value.shape):
             raise StateFormatError(f"{path}: array of shape {value.shape} where the FMU keeps {template.shape}")
+        # an FMU never keeps NaN or inf in its state (its inputs and steps refuse them), so a state that
+        # holds one was made elsewhere: refused here rather than failing the next doStep
+        if value.dtype.kind in "fc" and not np.isfinite(value).all():
+            raise StateFormatError(f"{path}: holds NaN or inf, which an FMU state never does")
     elif kt == "number" and isinstance(template, int) and not isinstance(value, int):
         raise StateFormatError(f"{path}: {value!r} where the FMU keeps an integer")
+    elif kt == "number" and isinstance(value, float) and not math.isfinite(value):
+        raise StateFormatError(f"{path}: {value!r}, which an FMU state never holds")

@@ -14,7 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
+import threading
+import signal
 import sqlite3
 import sys
 import time
@@ -271,9 +274,51 @@ def _client(workers: int | None, scheduler: str | None, security_file: str | Non
         raise CampaignError("--scheduler-security belongs to --scheduler (the embedded cluster makes its own)")
     n = workers or os.cpu_count() or 1
     security = Security.temporary()
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           protocol="tls", security=security)
+    # the workers start with SIGINT ignored (a disposition kept across exec): Ctrl-C reaches the whole
+    # process group, and only this process should answer it (one line, interrupted(); the workers are
+    # then shut down with the cluster) instead of every worker printing its own traceback
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
+    try:
+        # silence_logs: the workers' WARNINGs are the campaign's business (a task cancelled at Ctrl-C, a
+        # worker restarted: it retries); errors still show
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               protocol="tls", security=security, silence_logs=logging.ERROR)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
     return Client(cluster, security=security), cluster
+
+
+def store_failed(command: str, out: Path, exc: sqlite3.DatabaseError) -> int:
+    """The store refused a write: say whether it is damaged or only could not grow (a full disk, a
+    file-size limit: SQLite rolls the transaction back and the file stays valid), checked by SQLite's
+    own quick_check on a read-only connection."""
+    try:
+        with sqlite3.connect(f"file:{out / 'store.sqlite'}?mode=ro", uri=True) as db:
+            ok = db.execute("PRAGMA quick_check").fetchone()[0] == "ok"
+            n = db.execute("SELECT COUNT(*) FROM flights").fetchone()[0] if ok else 0
+    except sqlite3.Error:
+        ok = False
+    if ok:
+        print(f"tedhr {command}: error: could not write to the store in {out} ({exc}: a full disk or a file-size "
+              f"limit); the store is intact with {n} flight{'' if n == 1 else 's'}: free space, then rerun the same command to resume",
+              file=sys.stderr)
+    else:
+        print(f"tedhr {command}: error: the store in {out} is damaged ({exc}); choose a new --out folder", file=sys.stderr)
+    return 2
+
+
+def interrupted(command: str, out: Path) -> int:
+    """Ctrl-C: one line, what is kept and what to rerun; exit status 130 (128 + SIGINT)."""
+    try:
+        with sqlite3.connect(f"file:{out / 'store.sqlite'}?mode=ro", uri=True) as db:
+            n = db.execute("SELECT COUNT(*) FROM flights").fetchone()[0]
+        kept = f"the {n} flights stored in {out} are kept"
+    except sqlite3.Error:
+        kept = f"nothing was stored in {out} yet"
+    print(f"tedhr {command}: interrupted; {kept}: rerun the same command to resume", file=sys.stderr, flush=True)
+    return 130
 
 
 def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers: int | None = None,
@@ -420,13 +465,13 @@ def main(args: argparse.Namespace) -> int:
         table = run_campaign(configs, args.runs, args.seed, Path(args.out), args.workers, scheduler_option(args),
                              args.backend, {"duration": args.duration, "aerodynamics": args.aerodynamics}, args.fmu_dir, args.quiet or args.json,
                              load_profile(args.profile))
+    except KeyboardInterrupt:
+        return interrupted("campaign", Path(args.out))
     except (CampaignError, StoreError, ScenarioError, ProfileError, ValueError) as exc:
         print(f"tedhr campaign: error: {exc}", file=sys.stderr)
         return 2
-    except sqlite3.DatabaseError as exc:  # the store damaged while the campaign ran
-        print(f"tedhr campaign: error: the store in {args.out} is damaged ({exc}); choose a new --out folder",
-              file=sys.stderr)
-        return 2
+    except sqlite3.DatabaseError as exc:  # the store could not be written, or is damaged
+        return store_failed("campaign", Path(args.out), exc)
     except OSError as exc:  # a table or plot that cannot be written
         print(f"tedhr campaign: error: cannot write to {args.out}: {exc.strerror or exc} "
               f"({exc.filename or args.out}); choose a writable --out folder", file=sys.stderr)

@@ -43,7 +43,7 @@ from tedhr_fmu.sweepspec import (Axis, SweepError, base_value, cell, cell_label,
                                  parse_param)
 
 from .campaign import (CampaignError, Flights, add_scheduler_arguments, cause_counts, causes_text, check_counts,
-                       fly_missing, scheduler_option, summarise)
+                       fly_missing, interrupted, scheduler_option, store_failed, summarise)
 from .configs import parse_config
 from .feasibility import analyse_scenario
 from .results import atomic_write, sweep_temporaries, write_json
@@ -396,12 +396,13 @@ def main(args: argparse.Namespace) -> int:
             result = run_sweep(args.scenario or "B", controllers, axes, 20 if args.runs is None else args.runs,
                                out=out, **common)
             atlases = {str(out): result}
+    except KeyboardInterrupt:
+        return interrupted("sweep", out)
     except (SweepError, CampaignError, StoreError, ScenarioError, ProfileError, ValueError) as exc:
         print(f"tedhr sweep: error: {exc}", file=sys.stderr)
         return 2
     except sqlite3.DatabaseError as exc:
-        print(f"tedhr sweep: error: the store in {out} is damaged ({exc}); choose a new --out folder", file=sys.stderr)
-        return 2
+        return store_failed("sweep", out, exc)
     except OSError as exc:
         print(f"tedhr sweep: error: cannot write to {out}: {exc.strerror or exc} ({exc.filename or out}); "
               "choose a writable --out folder", file=sys.stderr)

@@ -889,6 +889,38 @@ def test_a_state_with_a_bad_value_is_refused_and_the_fmu_keeps_its_own(built):
         f.close()
 
 
+def _first_float_array(tree, path="state"):
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            found = _first_float_array(v, f"{path}.{k}")
+            if found:
+                return found
+    elif isinstance(tree, np.ndarray) and tree.dtype.kind == "f" and tree.size:
+        return tree, path
+    return None
+
+
+@pytest.mark.parametrize("model", ["TedhrPlant", "TedhrHC", "TedhrWind"])
+def test_a_state_holding_nan_is_refused_when_set(built, model):
+    """Issue 24: a state with a NaN in it was deserialized and set, and the next doStep failed. Now the
+    state is refused at fmi2DeSerializeFMUstate / fmi2SetFMUstate naming where, and the FMU goes on."""
+    from tedhr_fmu.fmus import fmu_state
+    f = Loaded(built[model])
+    try:
+        f.init()
+        f.step(0.01)
+        blob = f.fmu.serializeFMUstate(f.fmu.getFMUstate())
+        tree, guid, model_name = fmu_state.decode(blob, None, None)
+        array, where = _first_float_array(tree)
+        array.flat[0] = np.nan
+        with pytest.raises(FMICallException):
+            f.fmu.setFMUstate(f.fmu.deSerializeFMUstate(fmu_state.encode(tree, guid, model_name)))
+        assert "NaN or inf" in _errors(f) and where.split(".")[-1] in _errors(f), (where, f.logs)
+        f.step(0.01)  # still stepping from its own state
+    finally:
+        f.close()
+
+
 def test_code_cache_is_used_only_when_private(built, tmp_path):
     """The per-user code cache: filled once and checked (a changed file there is not imported),
     and a cache folder writable by others is not used at all."""

@@ -42,8 +42,8 @@ from tedhr_fmu.scenarios import Scenario
 from tedhr_fmu.sweepspec import (Axis, SweepError, base_value, cell, cell_label, check_axes, format_value, grid,
                                  parse_param)
 
-from .campaign import (CampaignError, Flights, add_scheduler_arguments, cause_counts, causes_text, check_counts,
-                       fly_missing, interrupted, scheduler_option, store_failed, summarise)
+from .campaign import CampaignError, Flights, cause_counts, causes_text, check_counts, fly_missing, summarise
+from .cluster import ClusterError, add_scheduler_arguments, interrupted, scheduler_option, store_failed
 from .configs import parse_config
 from .feasibility import analyse_scenario
 from .results import atomic_write, sweep_temporaries, write_json
@@ -398,7 +398,7 @@ def main(args: argparse.Namespace) -> int:
             atlases = {str(out): result}
     except KeyboardInterrupt:
         return interrupted("sweep", out)
-    except (SweepError, CampaignError, StoreError, ScenarioError, ProfileError, ValueError) as exc:
+    except (SweepError, CampaignError, ClusterError, StoreError, ScenarioError, ProfileError, ValueError) as exc:
         print(f"tedhr sweep: error: {exc}", file=sys.stderr)
         return 2
     except sqlite3.DatabaseError as exc:

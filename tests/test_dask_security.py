@@ -11,7 +11,7 @@ import ssl
 import pytest
 from distributed.security import Security
 
-from tedhr_fmu.orchestrator.campaign import CampaignError, _client, scheduler_security
+from tedhr_fmu.orchestrator.cluster import ClusterError, client as _client, scheduler_security
 
 
 @pytest.fixture(scope="module")
@@ -71,11 +71,11 @@ def test_a_client_without_its_credentials_cannot_connect(embedded):
 
 
 def test_scheduler_security_file_is_checked(tmp_path):
-    with pytest.raises(CampaignError, match="give tls_ca_file, tls_client_cert, tls_client_key"):
+    with pytest.raises(ClusterError, match="give tls_ca_file, tls_client_cert, tls_client_key"):
         (tmp_path / "s.toml").write_text('tls_ca_file = "ca.pem"\n')
         scheduler_security(tmp_path / "s.toml")
-    with pytest.raises(CampaignError, match="is no file"):
+    with pytest.raises(ClusterError, match="is no file"):
         (tmp_path / "s.toml").write_text('tls_ca_file = "a"\ntls_client_cert = "b"\ntls_client_key = "c"\n')
         scheduler_security(tmp_path / "s.toml")
-    with pytest.raises(CampaignError, match="belongs to --scheduler"):
+    with pytest.raises(ClusterError, match="belongs to --scheduler"):
         _client(1, None, str(tmp_path / "s.toml"))

@@ -19,7 +19,7 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
-from tedhr_fmu.mavlink_bridge.link import safe_check_signature  # noqa: E402
+from tedhr_fmu.mavlink_bridge.link import MAVLINK_EPOCH, ReplayGuard, safe_check_signature  # noqa: E402
 from tedhr_fmu.orchestrator.host.wire import decode_datagram, frames_of  # noqa: E402
 from tedhr_fmu.orchestrator.host.table_decoder import TableDecoder  # noqa: E402
 
@@ -101,6 +101,8 @@ def test_signed_frames_go_to_pymavlink_with_the_safe_signature_check():
     assert frame[2] == M.MAVLINK_IFLAG_SIGNED and frames_of(bytes(frame)) == [frame]
     rx = M.MAVLink(None)
     rx.signing.secret_key = key
+    # the vehicle's clock at the sender's (10**9 x 10 us after the signing epoch)
+    rx.tedhr_replay = ReplayGuard(clock=lambda: MAVLINK_EPOCH + 10 ** 9 / 1e5)
     rx.check_signature = safe_check_signature.__get__(rx)
     m = TableDecoder(rx).decode(bytearray(frame))
     assert m.get_signed() and (m.x, m.vz) == (1.0, 6.0)

@@ -64,6 +64,7 @@ from .command_service import CommandService
 from .control_sides import SitlControl
 from .ftp_service import FtpNak
 from .hil_service import HilLockstep
+from .inbox import DRAIN_BUDGET, Inbox
 from .link import Link, ReplayGuard, mavlink
 from .mission_service import MissionService
 from .offboard_service import OffboardService
@@ -170,6 +171,7 @@ class Bridge:
             raise
         self._last_step_error = 0.0
         self._hil_wait = LockstepWait()
+        self.inbox = Inbox()
         self.stats = LoopStats()
         self.k = 0
         self.state = st = VehicleState(0.0, self.world.x.copy(), np.zeros(6))  # t, x, u: properties below
@@ -342,6 +344,14 @@ class Bridge:
         return [link.fileno() for link in self.links]
 
     def _serve_until(self, deadline: float, hil: bool = False) -> None:
+        try:
+            self._serve(deadline, hil)
+        finally:  # the requests held in this window, coalesced: once per step, in a bounded time (inbox.py)
+            if self.inbox.held:
+                wall = time.monotonic()
+                self.inbox.drain(lambda link, m: self._dispatch(link, m, wall), time.perf_counter() + DRAIN_BUDGET)
+
+    def _serve(self, deadline: float, hil: bool) -> None:
         fds = self._fds()
         by_fd = {link.fileno(): link for link in self.links}
         first = True
@@ -354,15 +364,17 @@ class Bridge:
                 ready = (self._hil_wait.wait if hil else wait_readable)(fds, max(remaining, 0.0))
             except (OSError, ValueError):
                 return
-            if not ready:
-                if remaining <= 0:
-                    return
-                continue
             wall = time.monotonic()
             for fd in ready:
                 link = by_fd[fd]
                 for m in link.read(16):
-                    self._dispatch(link, m, wall)
+                    if not self.inbox.hold(link, m):  # requests wait, coalesced (inbox.py)
+                        self.inbox.drain_sender(link, m, lambda lk, mm: self._dispatch(lk, mm, wall))
+                        self._dispatch(link, m, wall)
+            if not ready:
+                if remaining <= 0:
+                    return
+                continue
             if hil:
                 self._periodic(wall)
 

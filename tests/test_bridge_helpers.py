@@ -65,6 +65,7 @@ class Gcs:
             self.conn.setup_signing(key, sign_outgoing=True)
         self.mav = self.conn.mav
         self.last: dict[str, object] = {}
+        self.counts: dict[str, int] = {}  # messages received per type
         self.texts: list[str] = []
         self.stream = None          # callable sending the current set-point, called at ~20 Hz
         self.heartbeats = True
@@ -97,6 +98,7 @@ class Gcs:
             if t == "BAD_DATA":
                 continue
             self.last[t] = m
+            self.counts[t] = self.counts.get(t, 0) + 1
             if t == "STATUSTEXT":
                 self.texts.append(m.text)
             if (types is None or t in types) and (cond is None or cond(m)):

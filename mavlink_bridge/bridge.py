@@ -340,20 +340,16 @@ class Bridge:
             self._serve_until(time.perf_counter() + 0.05, hil=True)
             self._periodic(time.monotonic())
 
-    def _fds(self):
-        return [link.fileno() for link in self.links]
-
     def _serve_until(self, deadline: float, hil: bool = False) -> None:
         try:
             self._serve(deadline, hil)
         finally:  # the requests held in this window, coalesced: once per step, in a bounded time (inbox.py)
-            if self.inbox.held:
-                wall = time.monotonic()
-                self.inbox.drain(lambda link, m: self._dispatch(link, m, wall), time.perf_counter() + DRAIN_BUDGET)
+            wall = time.monotonic()
+            self.inbox.drain(lambda link, m: self._dispatch(link, m, wall), time.perf_counter() + DRAIN_BUDGET)
 
     def _serve(self, deadline: float, hil: bool) -> None:
-        fds = self._fds()
         by_fd = {link.fileno(): link for link in self.links}
+        fds = list(by_fd)
         first = True
         while True:
             remaining = deadline - time.perf_counter()

@@ -137,3 +137,33 @@ def test_create_key_gives_a_0600_file_and_a_recipe_that_flies(tmp_path):
     r = subprocess.run([sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--backend", "inprocess", "--endpoint",
                         f"udpout:127.0.0.1:{free_port()}", "--duration", "0.1"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "not signed: any local user" in r.stderr
+
+
+def test_a_second_local_user_sharing_the_gcs_port_cannot_command_a_signed_bridge(tmp_path):
+    """The High row: another local user binds the GCS's UDP port with SO_REUSEADDR while a pymavlink
+    `udpin` GCS holds it (pymavlink sets that option) and sends ARM from there. Plain UDP cannot tell them
+    apart (docs/security.md says so, and an unsigned bridge says so at start); with signing the
+    hijacker's frames are refused and the GCS still flies the vehicle."""
+    import socket as _socket
+    port = free_port()
+    bt = BridgeThread(speed=5.0, signing_key=KEY, params_file=str(tmp_path / "params.json"),
+                      endpoints=(f"udpout:127.0.0.1:{port}",)).__enter__()
+    g = Gcs(port, key=KEY)
+    hijack = _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM)
+    try:
+        hijack.setsockopt(_socket.SOL_SOCKET, _socket.SO_REUSEADDR, 1)
+        hijack.bind(("127.0.0.1", port))  # shares the GCS's port, as the row describes
+        assert g.wait_heartbeat() is not None
+        (bridge_addr,) = g.conn.clients
+        evil = M.MAVLink(None, srcSystem=255, srcComponent=190)  # no key: unsigned
+        for _ in range(5):
+            hijack.sendto(evil.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0,
+                                                   0).pack(evil), bridge_addr)
+        g.pump(1.0)
+        assert not bt.bridge.flight.armed
+        ack = _send_until_ack(g, lambda: _arm_frame(g))
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED and bt.bridge.flight.armed
+    finally:
+        hijack.close()
+        g.close()
+        bt.__exit__(None, None, None)

@@ -141,9 +141,10 @@ def test_create_key_gives_a_0600_file_and_a_recipe_that_flies(tmp_path):
 
 def test_a_second_local_user_sharing_the_gcs_port_cannot_command_a_signed_bridge(tmp_path):
     """The High row: another local user binds the GCS's UDP port with SO_REUSEADDR while a pymavlink
-    `udpin` GCS holds it (pymavlink sets that option) and sends ARM from there. Plain UDP cannot tell them
-    apart (docs/security.md says so, and an unsigned bridge says so at start); with signing the
-    hijacker's frames are refused and the GCS still flies the vehicle."""
+    `udpin` GCS holds it (pymavlink sets that option); the kernel now hands the bridge's datagrams to the
+    newcomer, and what it sends comes from the GCS's address. Plain UDP cannot tell them apart
+    (docs/security.md says so, and an unsigned bridge says so at start); with signing its frames are
+    refused, and the GCS's signed ARM, from the same address, is what arms the vehicle."""
     import socket as _socket
     port = free_port()
     bt = BridgeThread(speed=5.0, signing_key=KEY, params_file=str(tmp_path / "params.json"),
@@ -151,18 +152,24 @@ def test_a_second_local_user_sharing_the_gcs_port_cannot_command_a_signed_bridge
     g = Gcs(port, key=KEY)
     hijack = _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM)
     try:
+        assert g.wait_heartbeat() is not None
         hijack.setsockopt(_socket.SOL_SOCKET, _socket.SO_REUSEADDR, 1)
         hijack.bind(("127.0.0.1", port))  # shares the GCS's port, as the row describes
-        assert g.wait_heartbeat() is not None
-        (bridge_addr,) = g.conn.clients
+        bridge_addr = bt.bridge.links[0].conn.port.getsockname()
+        signing = bt.bridge.links[0].mav.signing
+        before = signing.unsigned_count + signing.reject_count
         evil = M.MAVLink(None, srcSystem=255, srcComponent=190)  # no key: unsigned
-        for _ in range(5):
+        deadline = time.monotonic() + 20
+        while signing.unsigned_count + signing.reject_count == before and time.monotonic() < deadline:
             hijack.sendto(evil.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0,
                                                    0).pack(evil), bridge_addr)
-        g.pump(1.0)
-        assert not bt.bridge.flight.armed
-        ack = _send_until_ack(g, lambda: _arm_frame(g))
-        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED and bt.bridge.flight.armed
+            time.sleep(0.05)
+        assert signing.unsigned_count + signing.reject_count > before and not bt.bridge.flight.armed
+        deadline = time.monotonic() + 20  # the GCS hears nothing now (the kernel delivers to the hijacker)
+        while not bt.bridge.flight.armed and time.monotonic() < deadline:
+            g.conn.write(_arm_frame(g))
+            time.sleep(0.05)
+        assert bt.bridge.flight.armed
     finally:
         hijack.close()
         g.close()

@@ -11,6 +11,7 @@ target outside the geofence) or UNSUPPORTED. As PX4:
 - MAV_CMD_NAV_LAND (optionally at lat/lon), MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_DO_REPOSITION
   (lat/lon/alt, NaN/0 keep the current target), MAV_CMD_DO_SET_MODE (PX4 custom modes only),
   MAV_CMD_MISSION_START (param1 the first item).
+- DO_REPOSITION's param1 > 0: the ground speed of that reposition only (PX4's navigator); -1 the leg speed.
 - Yaw (param4 of NAV_TAKEOFF and DO_REPOSITION) in radians, as PX4 reads it and MAVSDK sends it
   (the MAVLink spec says degrees); NaN keeps the heading.
 - MAV_CMD_DO_CHANGE_SPEED: param1 speed type (0/1 horizontal, 2/3 vertical), param2 the speed
@@ -145,7 +146,7 @@ class CommandService:
                 target[2] = alt
             check_geofence(params, target)
             yaw = yaw_ned_to_enu(p[3]) if finite(p[3]) else math.nan  # radians, as PX4 (the spec: degrees)
-            return accepted(f.goto(t, target, yaw))
+            return accepted(f.goto(t, target, yaw, p[0] if finite(p[0]) else math.nan))  # param1: ground speed
         if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
             if not (finite(p[0]) and int(p[0]) in (0, 1, 2, 3)):
                 raise Refused(f"change speed: speed type {p[0]!r}; 0-1 horizontal, 2-3 vertical")

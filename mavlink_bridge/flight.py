@@ -246,7 +246,9 @@ class FlightLogic(MissionFlight, FenceFlight, LegFlight):
             self.ref.position.hold(t)
             self._level_attitude(t)
 
-    def goto(self, t: float, p: np.ndarray, yaw: float = math.nan) -> tuple[bool, str]:
+    def goto(self, t: float, p: np.ndarray, yaw: float = math.nan, speed: float = math.nan) -> tuple[bool, str]:
+        """DO_REPOSITION: to ``p`` (NaN: keep that axis); ``speed`` > 0 [m/s] the ground speed of this
+        reposition only (PX4's navigator), capped by MPC_XY_VEL_MAX; otherwise the leg speed of flight_legs."""
         if not self.armed or self.on_ground(self._x):
             return False, "Reposition denied: not flying"
         refusal = self.fence_refusal(np.where(np.isfinite(p), p, self.ref.position(t)[0]),
@@ -255,7 +257,13 @@ class FlightLogic(MissionFlight, FenceFlight, LegFlight):
             return False, refusal
         self.mode = HOLD
         self._set_phase(t, "")
-        self._goto(t, p, yaw)
+        kept = self._cruise
+        if math.isfinite(speed) and speed > 0:
+            self._cruise = (float(speed), kept[1])
+        try:
+            self._goto(t, p, yaw)  # the leg is planned here, with its speed bound
+        finally:
+            self._cruise = kept
         return True, ""
 
     def set_mode(self, t: float, wall: float, mode: tuple[int, int]) -> tuple[bool, str]:

@@ -102,6 +102,31 @@ def _goto(g: Gcs, north: float, east: float, up: float, yaw_rad: float = math.na
                          round(lon * 1e7), HOME_ALT + up)
 
 
+def test_reposition_ground_speed_applies_to_that_reposition_only(bridge_gcs):
+    """DO_REPOSITION's param1 (ground speed, m/s; -1 default): before, it was ignored. As PX4's navigator,
+    it bounds that reposition's ground speed; the next reposition without it flies MPC_XY_CRUISE again."""
+    bt, g = bridge_gcs()
+    assert g.wait_heartbeat()
+    _takeoff(g, 1.0)
+    vmax = [0.0]
+
+    def at(n, e):
+        def cond(m):
+            vmax[0] = max(vmax[0], math.hypot(m.vx, m.vy))
+            return abs(m.x - n) < 0.03 and abs(m.y - e) < 0.03 and abs(m.vx) < 0.02 and abs(m.vy) < 0.02
+        return cond
+
+    lat, lon, _ = HOME.enu_to_geodetic([0.0, 4.0, 0.0])  # 4 m North
+    assert g.command_int(M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, 0.6, 1, 0, math.nan, round(lat * 1e7),
+                         round(lon * 1e7), HOME_ALT + 1.0) == M.MAV_RESULT_ACCEPTED
+    assert g.wait_position(at(4.0, 0.0), 60)
+    assert 0.55 < vmax[0] <= 0.6 * 1.02, vmax
+    vmax[0] = 0.0
+    assert _goto(g, 0.0, 0.0, 1.0) == M.MAV_RESULT_ACCEPTED  # param1 -1: the default leg speed (2 m/s)
+    assert g.wait_position(at(0.0, 0.0), 60)
+    assert 1.5 < vmax[0] <= 2.0 * 1.02, vmax
+
+
 def _takeoff(g: Gcs, alt: float = 1.0, yaw=math.nan) -> None:
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert g.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, yaw, math.nan, math.nan, HOME_ALT + alt) == M.MAV_RESULT_ACCEPTED

@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second (sitl; default 1)")
     parser.add_argument("--signing-key", metavar="FILE", default=None,
                         help="MAVLink 2 signing key file (64 hex digits, 32 raw bytes, or a passphrase)")
+    parser.add_argument("--require-signing", action="store_true",
+                        help="refuse to start without --signing-key: every unsigned frame is then refused "
+                             "except the RADIO_STATUS a telemetry radio injects (as the signing spec allows)")
     parser.add_argument("--create-key", action="store_true",
                         help="with --signing-key FILE: create FILE (mode 0600, a random passphrase) if it does not "
                              "exist, and print how to give the same key to MAVProxy and pymavlink")
@@ -119,6 +122,8 @@ def main(args: argparse.Namespace) -> int:
     from .bridge import Bridge
 
     try:
+        if getattr(args, "require_signing", False) and not args.signing_key:
+            raise ValueError("--require-signing needs --signing-key FILE (add --create-key to make one)")
         if getattr(args, "create_key", False):
             if not args.signing_key:
                 raise ValueError("--create-key needs --signing-key FILE (the file to create)")

@@ -7,7 +7,8 @@ refused signatures come back as BAD_DATA and are counted, never raised into the 
 Signing (``--signing-key FILE``): the file holds the 32-byte secret key as 64 hex digits,
 or as 32 raw bytes; anything else is taken as a passphrase and hashed with SHA-256 (as
 MAVProxy's ``signing setup PASSPHRASE`` does). Outgoing frames are signed; incoming
-frames must carry a valid signature -- unsigned frames are refused (no exception list).
+frames must carry a valid signature -- unsigned frames are refused, except RADIO_STATUS
+(:data:`UNSIGNED_ALLOWED`, what the spec allows a radio to inject).
 pymavlink's ``check_signature`` records a stream's timestamp before it checks the
 signature, so one forged frame with a far-future timestamp would lock the real GCS out;
 links here use :func:`safe_check_signature`, which checks the signature first and only
@@ -325,8 +326,14 @@ class Link:
             pass
 
 
+UNSIGNED_ALLOWED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+"""What a signed link still takes unsigned: RADIO_STATUS, which a telemetry radio injects into the
+stream without the key (the signing spec's example of an accepted unsigned message). It commands
+nothing here (the bridge has no handler for it)."""
+
+
 def _refuse_unsigned(mav, msg_id: int) -> bool:
-    return False
+    return msg_id in UNSIGNED_ALLOWED
 
 
 __all__ = ["Link", "load_key", "safe_check_signature", "mavlink", "mavutil", "clamp_fields", "local_address_for",

@@ -174,3 +174,36 @@ def test_a_second_local_user_sharing_the_gcs_port_cannot_command_a_signed_bridge
         hijack.close()
         g.close()
         bt.__exit__(None, None, None)
+
+
+def test_require_signing_and_the_one_unsigned_message_the_spec_allows(tmp_path):
+    """`--require-signing` without a key refuses to start (exit 2, the reason); with a key every unsigned
+    frame is refused except RADIO_STATUS, which a radio injects without the key."""
+    import subprocess
+    r = subprocess.run([sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--backend", "inprocess", "--require-signing",
+                        "--endpoint", f"udpout:127.0.0.1:{free_port()}", "--duration", "0.1"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--require-signing needs --signing-key FILE" in r.stderr and "Traceback" not in r.stderr
+    from tedhr_fmu.mavlink_bridge.link import _refuse_unsigned
+    assert _refuse_unsigned(None, M.MAVLINK_MSG_ID_RADIO_STATUS)
+    assert not any(_refuse_unsigned(None, i) for i in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_PARAM_SET,
+                                                      M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED))
+    # over UDP: an unsigned RADIO_STATUS is taken by a signed bridge, an unsigned ARM is not
+    port = free_port()
+    bt = BridgeThread(speed=5.0, signing_key=KEY, params_file=str(tmp_path / "p.json"),
+                      endpoints=(f"udpout:127.0.0.1:{port}",)).__enter__()
+    g = Gcs(port)  # no key
+    try:
+        assert g.wait_heartbeat() is not None
+        link = bt.bridge.links[0]
+        before = link.received
+        deadline = time.monotonic() + 20
+        while link.received == before and time.monotonic() < deadline:
+            g.mav.radio_status_send(200, 180, 90, 40, 30, 0, 0)
+            time.sleep(0.05)
+        assert link.received > before
+        g.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert g.recv("COMMAND_ACK", 1.0) is None and not bt.bridge.flight.armed
+    finally:
+        g.close()
+        bt.__exit__(None, None, None)

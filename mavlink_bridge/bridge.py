@@ -344,8 +344,9 @@ class Bridge:
         try:
             self._serve(deadline, hil)
         finally:  # the requests held in this window, coalesced: once per step, in a bounded time (inbox.py)
-            wall = time.monotonic()
-            self.inbox.drain(lambda link, m: self._dispatch(link, m, wall), time.perf_counter() + DRAIN_BUDGET)
+            if self.inbox.held:  # most steps hold none
+                wall = time.monotonic()
+                self.inbox.drain(lambda link, m: self._dispatch(link, m, wall), time.perf_counter() + DRAIN_BUDGET)
 
     def _serve(self, deadline: float, hil: bool) -> None:
         by_fd = {link.fileno(): link for link in self.links}

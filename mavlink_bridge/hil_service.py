@@ -76,8 +76,9 @@ class HilLockstep:
             return
         # this link's peer is a simulator now (link.py: a stray source cannot keep its place from it), and
         # parameters that change the controller are refused from every other link (ParamService)
-        link.lockstep_peer = True
-        self.peer_link = link
+        if self.peer_link is not link or not link.lockstep_peer:  # once per session, not per step
+            link.lockstep_peer = True
+            self.peer_link = link
         t_us = int(m.time_usec)
         # scalars, not small arrays: this runs once per lockstep step
         q0, q1, q2, q3 = m.attitude_quaternion

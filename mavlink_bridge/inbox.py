@@ -19,6 +19,7 @@ import time
 from typing import Any, Callable
 
 from .link import mavlink as M
+from .param_service import param_name
 
 DRAIN_BUDGET = 0.002
 """[s] wall time a step gives the held requests after its serving window (a fifth of a 100 Hz step)."""
@@ -32,20 +33,28 @@ _IDEMPOTENT_COMMANDS = frozenset({M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_A
                                   M.MAV_CMD_REQUEST_PROTOCOL_VERSION})
 
 
+_HELD = frozenset({"COMMAND_LONG", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"})
+
+
+def _sender(link: Any, m) -> tuple:
+    return id(link), m.get_srcSystem(), m.get_srcComponent()
+
+
 def request_key(link: Any, m) -> tuple | None:
-    """The entry of a request that may be held and coalesced, or None for a message handled at once."""
+    """The entry of a request that may be held and coalesced, or None for a message handled at once
+    (decided on the type first: the lockstep's two messages a step cost one set lookup)."""
     kind = m.get_type()
-    sender = (id(link), m.get_srcSystem(), m.get_srcComponent())
-    if kind == "COMMAND_LONG" and m.command in _IDEMPOTENT_COMMANDS:
-        return (*sender, kind, m.command, m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+    if kind not in _HELD:
+        return None
+    if kind == "COMMAND_LONG":
+        if m.command not in _IDEMPOTENT_COMMANDS:
+            return None
+        return (*_sender(link, m), kind, m.command, m.param1, m.param2, m.param3, m.param4, m.param5, m.param6,
+                m.param7)
     if kind == "PARAM_REQUEST_READ":
-        return (*sender, kind, bytes(m.param_id, "latin-1") if isinstance(m.param_id, str) else m.param_id,
-                m.param_index)
-    if kind == "PARAM_REQUEST_LIST":
-        return (*sender, kind)
-    if kind == "PARAM_SET":  # the last value sent for a parameter is the one applied
-        return (*sender, kind, m.param_id)
-    return None
+        return (*_sender(link, m), kind, param_name(m.param_id), m.param_index)
+    # PARAM_SET: one entry per parameter, the last value sent is the one applied; PARAM_REQUEST_LIST: one
+    return (*_sender(link, m), kind, param_name(m.param_id)) if kind == "PARAM_SET" else (*_sender(link, m), kind)
 
 
 class Inbox:
@@ -75,7 +84,7 @@ class Inbox:
         still comes before the TAKEOFF that follows it (order per sender is kept; copies stay coalesced)."""
         if not self.held:
             return
-        sender = (id(link), m.get_srcSystem(), m.get_srcComponent())
+        sender = _sender(link, m)
         for key in [k for k in self.held if k[:3] == sender]:
             handle(*self.held.pop(key))
 

@@ -39,9 +39,10 @@ def param_name(raw) -> str:
 class ParamService:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET against ``params``, answered on ``out``."""
 
-    CONTROLLER_GROUPS = frozenset({"ctrl", "fc", "hc", "vehicle"})
-    """Parameters that change what a HIL run flies: the controller, its gains, the vehicle it models
-    (TEDHR_SCENARIO, the reference, too)."""
+    RUN_GROUPS = frozenset({"ctrl", "fc", "hc", "vehicle"})
+    RUN_NAMES = frozenset({"TEDHR_SCENARIO"})
+    """Parameters that change what a HIL run flies: the controller, its gains, the vehicle it models (the
+    groups) and the reference (TEDHR_SCENARIO, in the bridge group)."""
 
     def __init__(self, params: ParamStore, out: Sender, lockstep_link: Callable[[], Link | None] | None = None) -> None:
         self.params = params
@@ -77,7 +78,7 @@ class ParamService:
         ptype = int(m.param_type)
         value = decode_value(m.param_value, ptype)  # byte-wise integers (PX4); REAL32 as is
         sim = self.lockstep_link()
-        if sim is not None and link is not sim and (d.group in self.CONTROLLER_GROUPS or name == "TEDHR_SCENARIO"):
+        if sim is not None and link is not sim and (d.group in self.RUN_GROUPS or name in self.RUN_NAMES):
             # a HIL client is attached: what it flies changes only on its own link (its peer alone is heard
             # there), so a run it reports as HC cannot silently fly FC
             self.out.statustext(M.MAV_SEVERITY_WARNING, f"{name} refused: a HIL client is attached"[:50], link)

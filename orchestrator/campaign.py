@@ -29,7 +29,7 @@ from tedhr_fmu.params import VehicleParams
 from tedhr_fmu.profiles import Profile, ProfileError, load_profile
 from tedhr_fmu.scenarios import Scenario
 
-from .cluster import ClusterError, add_scheduler_arguments, client as dask_client, interrupted, scheduler_option, store_failed
+from .cluster import ClusterError, Scheduler, add_scheduler_arguments, client as dask_client, interrupted, scheduler_option, store_failed
 from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
 from .host.progress import Progress
 from .results import atomic_write, sweep_temporaries, write_json
@@ -214,7 +214,7 @@ def boxplots(store: Store, names: list[str], runs: int, path: Path) -> None:
 
 
 def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers: int | None = None,
-                 scheduler: str | None = None, backend: str = "core", overrides: dict | None = None,
+                 scheduler: Scheduler = None, backend: str = "core", overrides: dict | None = None,
                  fmu_dir: str | None = None, quiet: bool = False, profile: Profile | None = None,
                  chunk: int | None = None) -> dict:
     """Fly what the store in ``out`` lacks of ``runs`` flights per configuration, then write the table;
@@ -245,7 +245,7 @@ def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers
 
 
 def fly_missing(store: Store, groups: list[Flights], runs: int, seed: int, backend: str, profile: Profile,
-                fmu_dir: str | None, workers: int | None, scheduler: str | None, quiet: bool,
+                fmu_dir: str | None, workers: int | None, scheduler: Scheduler, quiet: bool,
                 label: str = "campaign", chunk: int | None = None) -> None:
     """Register every configuration (refused if the store holds it with other settings), then fly
     the flights among the first ``runs`` of each that the store does not hold yet, in tasks of

@@ -22,6 +22,10 @@ class ClusterError(RuntimeError):
     """The cluster cannot be reached or set up; the message says why and what to do."""
 
 
+Scheduler = str | tuple[str, str | None] | None
+"""Where flights run: None (the embedded cluster), an address, or (address, security file)."""
+
+
 def add_scheduler_arguments(p: argparse.ArgumentParser) -> None:
     """--scheduler and --scheduler-security (campaign and sweep)."""
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, e.g. tcp://host:8786 "
@@ -31,11 +35,11 @@ def add_scheduler_arguments(p: argparse.ArgumentParser) -> None:
                         "tls:// --scheduler")
 
 
-def scheduler_option(args: argparse.Namespace):
-    """What _client takes: the address, or (address, security file)."""
+def scheduler_option(args: argparse.Namespace) -> tuple[str, str | None] | None:
+    """What :func:`client` takes from the options: None (the embedded cluster) or (address, security file)."""
     if args.scheduler_security and not args.scheduler:
         raise ClusterError("--scheduler-security belongs to --scheduler (the embedded cluster makes its own)")
-    return (args.scheduler, args.scheduler_security) if args.scheduler_security else args.scheduler
+    return (args.scheduler, args.scheduler_security) if args.scheduler else None
 
 
 SECURITY_KEYS = ("tls_ca_file", "tls_client_cert", "tls_client_key")
@@ -58,16 +62,16 @@ def scheduler_security(path: str | os.PathLike):
     return Security(**{k: data[k] for k in SECURITY_KEYS}, require_encryption=True)
 
 
-def client(workers: int | None, scheduler, security_file: str | None = None):
-    """A client of ``scheduler`` (with the credentials of ``security_file``), or of an embedded cluster.
+def client(workers: int | None, scheduler: Scheduler):
+    """A client of ``scheduler`` (an address, or (address, security file) from :func:`scheduler_option`),
+    or of an embedded cluster when it is None.
 
     The embedded cluster speaks TLS with temporary credentials made for it (distributed's
     ``Security.temporary``: a CA and certificate in memory, never on disk): a process that does not hold
     them cannot connect to its scheduler or workers, so no other local user can run code in them."""
     from dask.distributed import Client, LocalCluster
     from distributed.security import Security
-    if isinstance(scheduler, tuple):  # (address, security file), from scheduler_option
-        scheduler, security_file = scheduler
+    scheduler, security_file = scheduler if isinstance(scheduler, tuple) else (scheduler, None)
     if scheduler:
         security = scheduler_security(security_file) if security_file else None
         try:
@@ -76,8 +80,6 @@ def client(workers: int | None, scheduler, security_file: str | None = None):
             raise ClusterError(f"cannot reach the Dask scheduler at {scheduler}: {exc}"
                                 + ("; a tls:// scheduler needs --scheduler-security FILE" if isinstance(exc, TypeError)
                                    else "")) from None
-    if security_file:
-        raise ClusterError("--scheduler-security belongs to --scheduler (the embedded cluster makes its own)")
     n = workers or os.cpu_count() or 1
     security = Security.temporary()
     # the workers start with SIGINT ignored (a disposition kept across exec): Ctrl-C reaches the whole
@@ -96,17 +98,23 @@ def client(workers: int | None, scheduler, security_file: str | None = None):
     return Client(cluster, security=security), cluster
 
 
-def store_failed(command: str, out: Path, exc: sqlite3.DatabaseError) -> int:
-    """The store refused a write: say whether it is damaged or only could not grow (a full disk, a
-    file-size limit: SQLite rolls the transaction back and the file stays valid), checked by SQLite's
-    own quick_check on a read-only connection."""
+def _stored_flights(out: Path, check: bool = False) -> int | None:
+    """The flights in the store of ``out``, read on a read-only connection; None when there is no readable
+    store or (``check``) it fails SQLite's own quick_check."""
     try:
         with sqlite3.connect(f"file:{out / 'store.sqlite'}?mode=ro", uri=True) as db:
-            ok = db.execute("PRAGMA quick_check").fetchone()[0] == "ok"
-            n = db.execute("SELECT COUNT(*) FROM flights").fetchone()[0] if ok else 0
+            if check and db.execute("PRAGMA quick_check").fetchone()[0] != "ok":
+                return None
+            return db.execute("SELECT COUNT(*) FROM flights").fetchone()[0]
     except sqlite3.Error:
-        ok = False
-    if ok:
+        return None
+
+
+def store_failed(command: str, out: Path, exc: sqlite3.DatabaseError) -> int:
+    """The store refused a write: say whether it is damaged or only could not grow (a full disk, a
+    file-size limit: SQLite rolls the transaction back and the file stays valid)."""
+    n = _stored_flights(out, check=True)
+    if n is not None:
         print(f"tedhr {command}: error: could not write to the store in {out} ({exc}: a full disk or a file-size "
               f"limit); the store is intact with {n} flight{'' if n == 1 else 's'}: free space, then rerun the same command to resume",
               file=sys.stderr)
@@ -117,15 +125,11 @@ def store_failed(command: str, out: Path, exc: sqlite3.DatabaseError) -> int:
 
 def interrupted(command: str, out: Path) -> int:
     """Ctrl-C: one line, what is kept and what to rerun; exit status 130 (128 + SIGINT)."""
-    try:
-        with sqlite3.connect(f"file:{out / 'store.sqlite'}?mode=ro", uri=True) as db:
-            n = db.execute("SELECT COUNT(*) FROM flights").fetchone()[0]
-        kept = f"the {n} flights stored in {out} are kept"
-    except sqlite3.Error:
-        kept = f"nothing was stored in {out} yet"
+    n = _stored_flights(out)
+    kept = f"nothing was stored in {out} yet" if n is None else f"the {n} flights stored in {out} are kept"
     print(f"tedhr {command}: interrupted; {kept}: rerun the same command to resume", file=sys.stderr, flush=True)
     return 130
 
 
-__all__ = ["ClusterError", "add_scheduler_arguments", "scheduler_option", "scheduler_security", "client",
+__all__ = ["ClusterError", "Scheduler", "add_scheduler_arguments", "scheduler_option", "scheduler_security", "client",
            "interrupted", "store_failed", "SECURITY_KEYS"]

@@ -43,7 +43,7 @@ from tedhr_fmu.sweepspec import (Axis, SweepError, base_value, cell, cell_label,
                                  parse_param)
 
 from .campaign import CampaignError, Flights, cause_counts, causes_text, check_counts, fly_missing, summarise
-from .cluster import ClusterError, add_scheduler_arguments, interrupted, scheduler_option, store_failed
+from .cluster import ClusterError, Scheduler, add_scheduler_arguments, interrupted, scheduler_option, store_failed
 from .configs import parse_config
 from .feasibility import analyse_scenario
 from .results import atomic_write, sweep_temporaries, write_json
@@ -123,7 +123,7 @@ def _feasibility(sc: Scenario, cache: dict[str, float | None]) -> float | None:
 
 
 def run_sweep(scenario: str, controllers: list[str], axes: list[Axis], runs: int, seed: int, out: Path,
-              workers: int | None = None, scheduler: str | None = None, backend: str = "core",
+              workers: int | None = None, scheduler: Scheduler = None, backend: str = "core",
               duration: float | None = None, fmu_dir: str | None = None, quiet: bool = False,
               profile: Profile | None = None) -> dict:
     """Fly every cell of the grid (what the store lacks), then write the atlas and its figures."""

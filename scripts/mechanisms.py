@@ -107,6 +107,11 @@ def _fmt(k) -> str:
     return f"e_p {k.e_p:.4f} m  e_a {k.e_a:.3f} deg  u_n {k.u_n:.0f}  u_e {k.u_e:.4f} Hz"
 
 
+def _angle_deg(q: np.ndarray, q_r: np.ndarray) -> np.ndarray:
+    """Per sample, the angle between two quaternion series [deg] (the attitude error of e_a)."""
+    return np.degrees([quat_angle(a, b) for a, b in zip(q, q_r)])
+
+
 # --------------------------------------------------------------------------- splits
 def cmd_splits(s: Setup, seeds: list[int]) -> None:
     """Delay-only and noise-only splits of scenario A (mean over the seeds where noise is on)."""
@@ -224,8 +229,8 @@ def qd_angles(s: Setup, scenario: str, seed: int = 1, controller: str = "hc",
         across[k] = np.linalg.norm(rv - (rv @ ds[k]) * ds[k])
     d_dot = np.gradient(ds, t, axis=0)
     return {"t": t,
-            "a_dr": np.degrees([quat_angle(qd[k], q_r[k]) for k in range(len(t))]),
-            "e_a": np.degrees([quat_angle(q[k], q_r[k]) for k in range(len(t))]),
+            "a_dr": _angle_deg(qd, q_r),
+            "e_a": _angle_deg(q, q_r),
             "along": np.degrees(along), "across": np.degrees(across),
             "f_delta": np.linalg.norm(rec.f_delta, axis=1),
             "d_dot_term": np.asarray(rec.f_c) * np.linalg.norm(d_dot, axis=1) / s.hc.k_delta,
@@ -368,7 +373,7 @@ def cmd_yaw_start(s: Setup, seeds: list[int]) -> None:
         for ctrl in ("fc", "hc"):
             r = s.fly(ctrl, s.scenario("ideal"), record=True, reference=ref)
             t = r.series["t"]
-            e_a = np.degrees([quat_angle(a, b) for a, b in zip(r.series["q"], r.series["q_r"])])
+            e_a = _angle_deg(r.series["q"], r.series["q_r"])
             print(f"  {label}: {ctrl} {_fmt(r.kpis)}; e_a integral 0-2 s {e_a[t < 2].sum() / 100:.1f} deg s, "
                   f"height at 0.5 s {r.series['p'][50, 2]:.3f} m (reference {r.series['p_r'][50, 2]:.3f} m)")
 
@@ -432,8 +437,7 @@ def cmd_fc_wind(s: Setup, seeds: list[int]) -> None:
         seg_ea, seg_un, seg_fw = [], [], []
         for t0 in range(0, 60, 10):
             sel = (t >= t0) & (t < t0 + 10)
-            seg_ea.append(np.mean([np.degrees([quat_angle(q, qr) for q, qr in zip(r.series["q"][sel], r.series["q_r"][sel])]).mean()
-                                   for r in ok]))
+            seg_ea.append(np.mean([_angle_deg(r.series["q"][sel], r.series["q_r"][sel]).mean() for r in ok]))
             seg_un.append(np.mean([np.linalg.norm(r.series["u_applied"][sel], axis=1).mean() for r in ok]))
             seg_fw.append(np.mean([np.linalg.norm(r.series["f_aero"][sel], axis=1).mean() for r in ok]))
         k = {a: float(np.mean([getattr(r.kpis, a) for r in ok])) for a in ("e_p", "e_a", "u_n", "u_e")}
@@ -454,7 +458,7 @@ def cmd_tumble(s: Setup, seeds: list[int]) -> None:
                 sc = s.scenario("A", seed)
                 r = s.fly(ctrl, replace(sc, timing=sc.timing.replace(delay=delay)), record=True)
                 k, t = r.kpis, r.series["t"]
-                err = np.degrees([quat_angle(q, qr) for q, qr in zip(r.series["q"], r.series["q_r"])])
+                err = _angle_deg(r.series["q"], r.series["q_r"])
                 over = err > 90.0
                 starts = np.flatnonzero(over[1:] & ~over[:-1]) + 1
                 stops = np.flatnonzero(~over[1:] & over[:-1]) + 1

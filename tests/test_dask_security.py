@@ -5,13 +5,14 @@ Real LocalCluster with real worker processes, as `tedhr campaign` makes it; real
 
 from __future__ import annotations
 
+import argparse
 import socket
 import ssl
 
 import pytest
 from distributed.security import Security
 
-from tedhr_fmu.orchestrator.cluster import ClusterError, client as _client, scheduler_security
+from tedhr_fmu.orchestrator.cluster import ClusterError, client as _client, scheduler_option, scheduler_security
 
 
 @pytest.fixture(scope="module")
@@ -78,4 +79,6 @@ def test_scheduler_security_file_is_checked(tmp_path):
         (tmp_path / "s.toml").write_text('tls_ca_file = "a"\ntls_client_cert = "b"\ntls_client_key = "c"\n')
         scheduler_security(tmp_path / "s.toml")
     with pytest.raises(ClusterError, match="belongs to --scheduler"):
-        _client(1, None, str(tmp_path / "s.toml"))
+        scheduler_option(argparse.Namespace(scheduler=None, scheduler_security=str(tmp_path / "s.toml")))
+    assert scheduler_option(argparse.Namespace(scheduler=None, scheduler_security=None)) is None
+    assert scheduler_option(argparse.Namespace(scheduler="tls://h:1", scheduler_security="s.toml")) == ("tls://h:1", "s.toml")

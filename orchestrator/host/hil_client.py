@@ -97,7 +97,8 @@ class HilController:
         self._lpos = M.MAVLink_local_position_ned_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._state = M.MAVLink_hil_state_quaternion_message(0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0,
                                                              0, 0, 0, 0, 0)
-        self._connect(controller, scenario)
+        self._runs = 0
+        self._connect()
         self.reset()
 
     # -- set-up --
@@ -108,7 +109,7 @@ class HilController:
                 return m
         return None
 
-    def _connect(self, controller: str, scenario: str) -> None:
+    def _connect(self) -> None:
         deadline = time.monotonic() + self.connect_timeout
         hb = None
         said = False
@@ -123,29 +124,34 @@ class HilController:
             raise HilTimeout(f"no hil bridge answered at {self.url} within {self.connect_timeout:g} s: start "
                              f"`tedhr bridge --mode hil --endpoint udpin:HOST:PORT` first (the URL here is "
                              f"udpout:HOST:PORT of that endpoint)")
-        for name, value in (("TEDHR_CTRL", CONTROLLERS.index(controller)), ("TEDHR_SCENARIO", SCENARIOS.index(scenario))):
-            for _ in range(5):  # integer parameters: INT32, byte-wise (as PX4 and the bridge)
-                self.mav.param_set_send(self.target, 1, name.encode(), encode_value(value, PARAM_TYPE_INT32),
-                                        PARAM_TYPE_INT32)
-                pv = self._recv("PARAM_VALUE", time.monotonic() + self.timeout,
-                                lambda m: m.param_id.rstrip("\x00") == name)
-                if pv is not None and decode_value(pv.param_value, pv.param_type) == value:
-                    break
-            else:
+        for name, value in self._settings():
+            pv = self._param(name, lambda: self.mav.param_set_send(  # INT32, byte-wise (as PX4 and the bridge)
+                self.target, 1, name.encode(), encode_value(value, PARAM_TYPE_INT32), PARAM_TYPE_INT32),
+                tries=5, ok=lambda pv: decode_value(pv.param_value, pv.param_type) == value)
+            if pv is None:
                 raise HilTimeout(f"the hil bridge did not confirm {name} = {value}")
+
+    def _settings(self) -> tuple[tuple[str, int], ...]:
+        """The bridge parameters this client sets at connection and checks before every later run."""
+        return (("TEDHR_CTRL", CONTROLLERS.index(self.controller)), ("TEDHR_SCENARIO", SCENARIOS.index(self.scenario)))
+
+    def _param(self, name: str, send, tries: int, ok=lambda pv: True):
+        """``send()`` until a PARAM_VALUE of ``name`` that is ``ok`` comes back (each try waits ``timeout``)."""
+        for _ in range(tries):
+            send()
+            pv = self._recv("PARAM_VALUE", time.monotonic() + self.timeout, lambda m: m.param_id.rstrip("\x00") == name)
+            if pv is not None and ok(pv):
+                return pv
+        return None
 
     def _verify(self) -> None:
         """Before a run: the bridge still flies this client's controller and scenario. The bridge refuses
-        such changes from other links while a client is attached; this catches the rest (a bridge restarted
-        with other settings) loudly, instead of a run reported as HC that flew FC."""
-        for name, want in (("TEDHR_CTRL", CONTROLLERS.index(self.controller)), ("TEDHR_SCENARIO", SCENARIOS.index(self.scenario))):
-            for _ in range(3):
-                self.mav.param_request_read_send(self.target, 1, name.encode(), -1)
-                pv = self._recv("PARAM_VALUE", time.monotonic() + self.timeout,
-                                lambda m: m.param_id.rstrip("\x00") == name)
-                if pv is not None:
-                    break
-            else:
+        such changes from other links while a client is attached; this catches the rest (a change on the
+        client's own endpoint during a pause, a bridge restarted with other settings) loudly, instead of a
+        run reported as HC that flew FC."""
+        for name, want in self._settings():
+            pv = self._param(name, lambda: self.mav.param_request_read_send(self.target, 1, name.encode(), -1), tries=3)
+            if pv is None:
                 raise HilTimeout(f"the hil bridge did not answer a read of {name}")
             got = decode_value(pv.param_value, pv.param_type)
             if got != want:
@@ -155,9 +161,9 @@ class HilController:
 
     # -- the controller interface --
     def reset(self) -> None:
-        if getattr(self, "_runs", 0):
+        if self._runs:  # the first run follows the connection, which has just set them
             self._verify()
-        self._runs = getattr(self, "_runs", 0) + 1
+        self._runs += 1
         self._last_us: int | None = None
         self._submitted: deque[int] = deque()  # time_usec of the steps submitted, not collected yet
 

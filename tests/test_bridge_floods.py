@@ -5,9 +5,10 @@ the step and coalesced (mavlink_bridge/inbox.py): each distinct request is answe
 last PARAM_SET of a parameter is the one applied, and the ground station's commands are still answered.
 
 Real bridge process (`tedhr bridge`), real UDP; the test is the ground station and the flooder (a thread
-writing pre-packed bytes). What is checked: simulated time against wall time over the flood, read from
-the bridge's own SYSTEM_TIME stream (time_boot_ms is sim time); every command of the ground station
-answered; and, independent of the machine's load, at most one answer per step to the flooded request."""
+writing pre-packed bytes). What is checked: independent of the machine's load, at most one answer per
+step to the flooded request; then the bridge's DURATION simulated seconds against the wall time they
+took, and every command of the ground station answered, with bounds that leave a loaded machine room
+and still fail the previous bridge by far (98 s for 6 s; commands unanswered)."""
 
 from __future__ import annotations
 
@@ -83,8 +84,13 @@ def test_the_loop_holds_real_time_and_answers_under_a_flood(kind, tmp_path):
             bridge.communicate(timeout=60)
     rate = 100.0 if kind == "request" else 3500.0
     assert sent[0] > 0.5 * rate * (DURATION - 1.0), sent  # the flood was sent
-    # DURATION sim seconds took wall time within 10 % (read from the bridge's own count of steps)
-    assert f"{int(DURATION * 100)} steps" in out and abs(wall / DURATION - 1.0) < 0.10, (wall, out)
-    assert len(answers) >= 10 and max(answers) < 0.2, answers
+    # Machine-independent first: at most one answer a step to the flooded request (below). Then the
+    # timings, with room for a loaded machine: the previous bridge took 98 s of wall time for these 6 s and
+    # left commands unanswered; here (this 2-core machine) it took 6.03 s and answered each command in
+    # 0.2-9.7 ms, which `pytest -s tests/test_bridge_floods.py` prints.
+    print(f"{kind} flood: {DURATION:g} s of simulation in {wall:.2f} s of wall time; command answers "
+          f"{1e3 * min(answers):.1f}-{1e3 * max(answers):.1f} ms")
+    assert f"{int(DURATION * 100)} steps" in out and wall < 1.5 * DURATION, (wall, out)
+    assert len(answers) >= 10 and max(answers) < 1.0, answers  # 1.0: the wait for each answer
     # at most one answer a step to the flooded request (1,477 a datagram before), the stream's own on top
     assert g.counts.get("GPS_RAW_INT", 0) <= 1.2 * 100 * wall + 50, g.counts

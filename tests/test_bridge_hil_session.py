@@ -47,12 +47,21 @@ def _run(client) -> np.ndarray:
     return simulate(client, make_reference("steps"), timing=TimingParams(duration=0.5)).series["u"]
 
 
-def _attacker_param_set(port: int, name: str, value: int) -> None:
+def _until(cond, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, "the bridge did not get there"
+        time.sleep(0.01)
+
+
+def _attacker_param_set(bt, port: int, name: str, value: int) -> None:
+    """Another local port sets ``name``, until the bridge has it (plain UDP lets it through the idle slot)."""
     a = Gcs(0, url=f"udpout:127.0.0.1:{port}", sysid=200)
     try:
-        for _ in range(3):
+        def sent_and_taken():
             a.mav.param_set_send(1, 1, name.encode(), encode_value(value, PARAM_TYPE_INT32), PARAM_TYPE_INT32)
-        time.sleep(0.2)  # let the bridge's loop read them (a lower bound: more is fine)
+            return bt.bridge.params[name] == value
+        _until(sent_and_taken)
     finally:
         a.close()
 
@@ -63,7 +72,7 @@ def test_param_set_from_another_port_between_runs_is_caught(hil):
     bt, client, port, _ = hil
     u_hc = _run(client)
     time.sleep(IDLE * 1.5)                        # the simulator pauses longer than the idle time
-    _attacker_param_set(port, "TEDHR_CTRL", 0)    # FC, through the idle endpoint (plain UDP cannot stop it)
+    _attacker_param_set(bt, port, "TEDHR_CTRL", 0)  # FC, through the idle endpoint (plain UDP cannot stop it)
     assert bt.bridge.params.controller() == "fc"
     with pytest.raises(HilMismatch, match="TEDHR_CTRL is 0"):
         _run(client)                              # the client says so instead of flying FC as HC
@@ -97,11 +106,19 @@ def test_a_stray_datagram_in_the_pause_does_not_cost_the_next_state(hil):
     bt, client, port, _ = hil
     u1 = _run(client)
     time.sleep(IDLE * 1.5)
+    link = bt.bridge.links[0]
+    simulator = link.peer
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.sendto(b"\xfd garbage that is no MAVLink frame", ("127.0.0.1", port))   # never takes the slot
-        a = Gcs(0, url=f"udpout:127.0.0.1:{port}", sysid=200)
-        a.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)    # a valid frame: takes it
-        time.sleep(0.1)
+        _until(lambda: link.foreign >= 1)
+        assert link.peer == simulator
+    a = Gcs(0, url=f"udpout:127.0.0.1:{port}", sysid=200)
+    try:
+        def taken():
+            a.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # a valid frame: takes it
+            return link.peer != simulator
+        _until(taken)
+    finally:
         a.close()
     u2 = _run(client)  # the client's state takes its place back at once
     assert np.array_equal(u1, u2)

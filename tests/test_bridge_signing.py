@@ -25,6 +25,14 @@ def _arm_frame(g: Gcs, arm: int = 1) -> bytes:
     return g.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, arm, 0, 0, 0, 0, 0, 0).pack(g.mav)
 
 
+def _until(cond, timeout: float = 20.0) -> None:
+    """Wait (polling) until the bridge has done what ``cond`` checks; fail after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, "the bridge did not get there"
+        time.sleep(0.01)
+
+
 def _send_until_ack(g: Gcs, frame_for) -> object:
     """A fresh signed frame per try (UDP may drop one on a loaded machine); the ACK or None."""
     for _ in range(3):
@@ -61,9 +69,12 @@ def test_a_signed_arm_captured_on_one_endpoint_is_refused_on_the_other(two_links
     ack = _send_until_ack(g1, arm)
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED and bt.bridge.flight.armed
     assert g1.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED and not bt.bridge.flight.armed
+    refused = bt.bridge.links[1].mav.signing
+    before = refused.badsig_count
     for frame in captured:  # the attacker replays what it captured into the other socket
         g2.conn.write(frame)
-    assert g2.recv("COMMAND_ACK", 1.5) is None and not bt.bridge.flight.armed
+    _until(lambda: refused.badsig_count >= before + len(captured))  # the bridge read and refused every copy
+    assert not bt.bridge.flight.armed
     # the legitimate GCS on endpoint 2, with its own fresh frames, is heard
     ack = _send_until_ack(g2, lambda: _arm_frame(g2))
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED and bt.bridge.flight.armed
@@ -75,14 +86,15 @@ def test_a_far_future_frame_does_not_lock_out_the_real_clock(two_links):
     bt, g1, g2 = two_links
     assert g1.wait_heartbeat() is not None
     g1.conn.mav.signing.timestamp += 3600 * 100_000  # this GCS's clock an hour ahead
+    replay = bt.bridge.links[0].mav.tedhr_replay
     g1.conn.write(_arm_frame(g1))
-    assert g1.recv("COMMAND_ACK", 1.5) is None and not bt.bridge.flight.armed  # refused: over a minute ahead
+    _until(lambda: replay.future >= 1)  # read and refused: over a minute ahead
+    assert not bt.bridge.flight.armed
     # a GCS at the correct time, a stream the vehicle has not heard yet (another link id), is heard
     g2.conn.setup_signing(KEY, sign_outgoing=True, link_id=9)
     ack = _send_until_ack(g2, lambda: _arm_frame(g2))
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED and bt.bridge.flight.armed
     assert bt.bridge.links[0].mav.tedhr_replay is bt.bridge.links[1].mav.tedhr_replay
-    assert bt.bridge.links[0].mav.tedhr_replay.future >= 1
 
 
 def test_replay_guard_rules_against_a_fixed_clock():

@@ -58,8 +58,8 @@ the FC weights on C_FC (FC does not depend on the HC gains), then Nelder-Mead in
 logarithms of the HC gains on C_HC + C_ratio (with that FC's u_e). Each stage stops as soon
 as its targets hold (``targets_fc``: the FC targets and FC-A u_e >= 0.3 Hz, so that the ratio
 target leaves HC-A room; ``targets_hc``) or after ``--maxfev`` evaluations. The
-inertia with the smallest C wins. A flight takes ~0.2-0.3 s in process; the default search
-takes about 11 minutes of one core.
+inertia with the smallest C wins. A 60 s flight takes a few tens of ms in process (compiled); the
+default search took 81 s on this 2-core machine (`time python scripts/calibrate_paper.py`).
 
 Usage::
 

@@ -130,7 +130,7 @@ def test_create_key_gives_a_0600_file_and_a_recipe_that_flies(tmp_path):
         phrase = re.search(r'sha256\(b"([^"]+)"\)', lines[2]).group(1)
         assert stat.S_IMODE(key_file.stat().st_mode) == 0o600
         g = Gcs(port)
-        assert g.recv("COMMAND_ACK", 1.0) is None
+        assert g.wait_heartbeat() is not None  # the bridge's signed heartbeats reach an unsigned GCS
         g.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)  # unsigned
         assert g.recv("COMMAND_ACK", 1.5) is None
         g.conn.setup_signing(hashlib.sha256(phrase.encode()).digest(), sign_outgoing=True)  # the printed recipe
@@ -214,8 +214,11 @@ def test_require_signing_and_the_one_unsigned_message_the_spec_allows(tmp_path):
             g.mav.radio_status_send(200, 180, 90, 40, 30, 0, 0)
             time.sleep(0.05)
         assert link.received > before
-        g.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        assert g.recv("COMMAND_ACK", 1.0) is None and not bt.bridge.flight.armed
+        signing = link.mav.signing
+        before = signing.reject_count
+        _until(lambda: g.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+               or signing.reject_count > before)  # the unsigned ARM read and refused
+        assert not bt.bridge.flight.armed
     finally:
         g.close()
         bt.__exit__(None, None, None)

@@ -113,7 +113,7 @@ def _create_key(path: str) -> None:
         print(f"tedhr bridge: using the existing key file {path}", file=sys.stderr)
         return
     print(f"tedhr bridge: created the signing key file {path} (mode 0600). The same key on the ground station:\n"
-          f"  MAVProxy:  signing setup {phrase}\n"
+          f"  MAVProxy:  signing key {phrase}\n"
           f"  pymavlink: conn.setup_signing(hashlib.sha256(b\"{phrase}\").digest(), sign_outgoing=True)",
           file=sys.stderr, flush=True)
 

@@ -6,7 +6,7 @@ refused signatures come back as BAD_DATA and are counted, never raised into the 
 
 Signing (``--signing-key FILE``): the file holds the 32-byte secret key as 64 hex digits,
 or as 32 raw bytes; anything else is taken as a passphrase and hashed with SHA-256 (as
-MAVProxy's ``signing setup PASSPHRASE`` does). Outgoing frames are signed; incoming
+MAVProxy's ``signing key PASSPHRASE`` does). Outgoing frames are signed; incoming
 frames must carry a valid signature -- unsigned frames are refused, except RADIO_STATUS
 (:data:`UNSIGNED_ALLOWED`, what the spec allows a radio to inject).
 pymavlink's ``check_signature`` records a stream's timestamp before it checks the
@@ -59,7 +59,7 @@ mavlink2 = mavlink  # the common dialect, MAVLink 2
 def create_key_file(path: str | os.PathLike) -> str:
     """A new key file at ``path``, readable by its owner only (0600, created so: never another mode in
     between), holding a random passphrase of 43 URL-safe characters (256 bits), which is what MAVProxy's
-    ``signing setup PASSPHRASE`` and :func:`load_key` both hash with SHA-256 into the key. Returns the
+    ``signing key PASSPHRASE`` and :func:`load_key` both hash with SHA-256 into the key. Returns the
     passphrase; an existing file is refused (FileExistsError), never overwritten."""
     import secrets
     phrase = secrets.token_urlsafe(32)

@@ -126,7 +126,7 @@ def test_create_key_gives_a_0600_file_and_a_recipe_that_flies(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = [proc.stderr.readline() for _ in range(3)]
-        assert "created the signing key file" in lines[0] and "signing setup " in lines[1], lines
+        assert "created the signing key file" in lines[0] and "signing key " in lines[1], lines
         phrase = re.search(r'sha256\(b"([^"]+)"\)', lines[2]).group(1)
         assert stat.S_IMODE(key_file.stat().st_mode) == 0o600
         g = Gcs(port)

@@ -57,6 +57,8 @@ class FmuStateMixin:
             if before is not None:
                 self._restore(before, rollback=False)
             raise
+        finally:
+            self._native_bind()  # new core arrays: the C step reads these
 
     def _get_fmu_state(self):
         return self._guard(lambda: {"tedhr_fmu_state": type(self).__name__, "guid": self._guid,

@@ -95,6 +95,11 @@ class TedhrPlant(TedhrSlave):
                    "the saturated input. World ENU, body FLU, q = [eta, eps1, eps2, eps3].")
 
     REQUIRES = ("numpy", "scipy")
+    NATIVE, NATIVE_LAYOUT = "plant", "vvsvvv"
+
+    def _native_args(self) -> tuple:
+        p = self._plant
+        return p.x, self._rbuf, p.max_step, p.consts, self._no_force, self._work
 
     def _define(self) -> None:
         from tedhr_fmu.atmosphere import density
@@ -164,6 +169,11 @@ class TedhrWind(TedhrSlave):
                    "Outputs after doStep(t, h) are the values at t + h for the input position/velocity.")
 
     REQUIRES = ("numpy",)
+    NATIVE, NATIVE_LAYOUT = "wind", "vvmvvv"
+
+    def _native_args(self) -> tuple:
+        w = self._wind
+        return w.state, w.turbulence.turb, w.turbulence.noise, w.packed, self._rbuf, self._scratch
 
     def _define(self) -> None:
         self.add_parameters_from(WindParams)
@@ -208,6 +218,10 @@ class TedhrReference(TedhrSlave):
                    "Euler-angle derivatives, q_r and the body-rate reference, at the communication time.")
 
     REQUIRES = ("numpy",)
+    NATIVE, NATIVE_LAYOUT = "reference", "vmvmmvv"
+
+    def _native_args(self) -> tuple:
+        return (*self._kernel_args, self._out_block, self._work)
 
     def _define(self) -> None:
         self.add_parameter("scenario", 0, "attitude schedule: 0 steps (scenarios A, B), 1 ramps (C), 2 level")
@@ -243,6 +257,10 @@ class TedhrSensors(TedhrSlave):
                    "One draw per doStep; enabled = false passes the state through.")
 
     REQUIRES = ("numpy",)
+    NATIVE, NATIVE_LAYOUT = "sensors", "vmis"
+
+    def _native_args(self) -> tuple:
+        return self._rbuf, self._sensors.noise, self._sensors.k, self._noisy
 
     def _define(self) -> None:
         self.add_parameters_from(SensorParams)
@@ -348,6 +366,21 @@ class _ControllerSlave(TedhrSlave):
                  f"quaternion; u holds {what} until it is (check the connections: an SSP master may feed "
                  "0.0 before the first exchange)", Fmi2Status.warning)
 
+    def _native_args(self) -> tuple:
+        return (self._rbuf, *self._args)
+
+    def _native_extra(self) -> tuple[float, ...]:
+        # the C step runs only while u is valid and no hold is on, at the step last checked against 1/rate
+        return (1.0 if self._u_valid and not self._holding else 0.0), self._h_checked
+
+    def _native_rest(self, code: int, t: float, h: float) -> bool:
+        """REST: the controller stepped and its u is not finite (u left as it was): the Python path's error."""
+        try:
+            self._holding = False
+            raise self._fail(FmuError(f"output u = {self._u_new.tolist()} is not finite at t = {t}"))
+        finally:
+            self._native_bind()
+
     def _core_state(self) -> dict:
         return {"ctrl": self._ctrl.get_state(), "u_valid": self._u_valid, "holding": self._holding}
 
@@ -364,6 +397,7 @@ class TedhrFC(_ControllerSlave):
                    "squared spin rates. Inputs: measured state (plant names) and reference (reference names).")
     GAINS = FCGains
     REQUIRES = ("numpy", "scipy", "control")
+    NATIVE, NATIVE_LAYOUT = "fc", "vmvvs"
 
     def _controller_name(self) -> str:
         return "fc"
@@ -382,6 +416,7 @@ class TedhrHC(_ControllerSlave):
                    "rate feed-forward). Inputs: measured state (plant names) and reference (reference names).")
     GAINS = HCGains
     REQUIRES = ("numpy", "scipy")
+    NATIVE, NATIVE_LAYOUT = "hc", "vvvvvvs"
 
     def _controller_name(self) -> str:
         return "hcplus" if self.param("rate_feedforward") else "hc"

@@ -39,11 +39,14 @@
 #include <dlfcn.h>
 #include <math.h>
 #include <pthread.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
+
+typedef int (*native_step_fn)(double t, double h, const intptr_t *table, double *cells);
 
 typedef struct {
     PyObject *cls;          /* the slave class */
@@ -69,6 +72,12 @@ typedef struct {
     long *pos;              /* position in rbuf, -1: not a Real input/output */
     double *lo;             /* minimum of an input, -inf: none */
     unsigned char *is_in;
+    /* the slave's C step (TedhrSlave._native_step, fmus/native_steps.py): fmi2DoStep calls it without
+     * Python; it returns 0 (made), 1 (nothing changed: the Python path) or >= 2 (_native_rest finishes) */
+    native_step_fn native;
+    const intptr_t *ntable; /* its arrays: (address, rows, columns) each */
+    double *ncells;         /* [0] armed, [1] the slave's time, then its scalars */
+    PyObject *rest;         /* the slave's bound _native_rest */
 } Component;
 
 typedef struct {
@@ -392,11 +401,41 @@ out:
     PyErr_Clear();
 }
 
+/* The slave's C step, when it has one: (function, table, cells) addresses from _native_step. */
+static void load_native(Component *c)
+{
+    c->native = NULL;
+    c->ntable = NULL;
+    c->ncells = NULL;
+    Py_CLEAR(c->rest);
+    PyObject *t = PyObject_CallMethod(c->slave, "_native_step", NULL);
+    if (t != NULL && PyTuple_Check(t) && PyTuple_Size(t) == 3) {
+        void *fn = PyLong_AsVoidPtr(PyTuple_GetItem(t, 0));
+        void *table = PyLong_AsVoidPtr(PyTuple_GetItem(t, 1));
+        void *cells = PyLong_AsVoidPtr(PyTuple_GetItem(t, 2));
+        PyObject *rest = PyObject_GetAttrString(c->slave, "_native_rest");
+        if (fn && table && cells && rest && !PyErr_Occurred()) {
+            c->native = (native_step_fn)fn;   /* the arrays live as long as c->slave, which holds them */
+            c->ntable = (const intptr_t *)table;
+            c->ncells = (double *)cells;
+            c->rest = rest;
+        } else {
+            Py_XDECREF(rest);
+        }
+    }
+    Py_XDECREF(t);
+    PyErr_Clear();  /* no C step (no numba, another slave): every doStep goes to Python */
+}
+
 /* Make `slave` (a new reference, taken over) the instance's slave object, with what is looked up
- * once per object: its log queue, its bound do_step and its value table. NULL releases it all. */
+ * once per object: its log queue, its bound do_step, its value table and its C step. NULL releases it all. */
 static void adopt(Component *c, PyObject *slave)
 {
     clear_table(c);
+    c->native = NULL;
+    c->ntable = NULL;
+    c->ncells = NULL;
+    Py_CLEAR(c->rest);
     Py_CLEAR(c->queue);
     Py_CLEAR(c->do_step);
     Py_CLEAR(c->advance);
@@ -412,6 +451,7 @@ static void adopt(Component *c, PyObject *slave)
     c->reset = PyObject_GetAttrString(slave, "_reset");
     PyErr_Clear();
     load_table(c);
+    load_native(c);
 }
 
 static int fast_get(const Component *c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
@@ -605,15 +645,35 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
                       fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
     (void)noSetFMUStatePriorToCurrentPoint;
+    Component *c0 = (Component *)component;
+    if (c0 == NULL)
+        return fmi2Error;
+    /* The C step: armed (step mode, arrays bound), a finite t at or after the slave's time and a finite
+     * h >= 0. Everything else (a time behind it, even within rounding, is the Python path's to judge)
+     * and what the C step leaves (code 1) goes to Python as before. */
+    int code = 1;
+    double tc = currentCommunicationPoint, hc = communicationStepSize;
+    if (c0->native != NULL && c0->ncells[0] == 1.0 && isfinite(tc) && isfinite(hc) && hc >= 0.0 && tc >= c0->ncells[1]) {
+        code = c0->native(tc, hc, c0->ntable, c0->ncells);
+        if (code == 0) {
+            c0->ncells[1] = tc + hc;    /* the slave's time, as its Python step sets it */
+            c0->last_time = tc + hc;
+            return fmi2OK;
+        }
+    }
     ENTER(c);
-    PyObject *t = PyFloat_FromDouble(currentCommunicationPoint), *h = PyFloat_FromDouble(communicationStepSize);
-    /* a finite t and a finite h >= 0 go straight to _advance; anything else (or a slave without
-     * _advance) to do_step, which reports it */
-    PyObject *step = (c->advance && isfinite(currentCommunicationPoint) && isfinite(communicationStepSize) &&
-                      communicationStepSize >= 0.0) ? c->advance : c->do_step;
-    PyObject *r = (step && t && h) ? PyObject_CallFunctionObjArgs(step, t, h, NULL) : NULL;
-    Py_XDECREF(t);
-    Py_XDECREF(h);
+    PyObject *r;
+    if (code >= 2 && c->rest != NULL) {
+        r = PyObject_CallFunction(c->rest, "idd", code, tc, hc);  /* the kernel ran: the slave finishes */
+    } else {
+        PyObject *t = PyFloat_FromDouble(tc), *h = PyFloat_FromDouble(hc);
+        /* a finite t and a finite h >= 0 go straight to _advance; anything else (or a slave without
+         * _advance) to do_step, which reports it */
+        PyObject *step = (c->advance && isfinite(tc) && isfinite(hc) && hc >= 0.0) ? c->advance : c->do_step;
+        r = (step && t && h) ? PyObject_CallFunctionObjArgs(step, t, h, NULL) : NULL;
+        Py_XDECREF(t);
+        Py_XDECREF(h);
+    }
     if (r == NULL) {
         status_ = fail(c, "fmi2DoStep");
     } else {

@@ -78,8 +78,6 @@ if ENABLED:
     from tedhr_fmu.sensors import sensors_io_step
     from tedhr_fmu.wind import WIND_NOT_FINITE, WIND_OK, wind_io_step
 
-    from .slaves import MAX_SUBSTEPS
-
     @intrinsic
     def _voidptr(typingctx, addr):
         """An address (intp) as a void pointer, for ``carray``."""
@@ -102,9 +100,9 @@ if ENABLED:
     # Each body: the slave's _step_outputs (fmus/slaves.py) with the arrays from the table and the
     # scalars from the cells, in the order of its _native_args; every case the Python path handles
     # other than by the kernel alone returns FALLBACK before anything changes.
-    def _plant(t, h, p, c):
+    def _plant(t, h, p, c):  # cells: max_step, then the most RK4 steps per doStep (slaves.MAX_SUBSTEPS)
         max_step = c[FIRST_SCALAR]
-        if h / max_step > MAX_SUBSTEPS:  # the Python path refuses it, with the message
+        if h / max_step > c[FIRST_SCALAR + 1]:  # the Python path refuses it, with the message
             return FALLBACK
         if plant_io_step(_vec(p, 0), _vec(p, 1), h, max_step, _vec(p, 2), _vec(p, 3), _vec(p, 4)):
             return DONE

@@ -101,6 +101,9 @@ class TedhrPlant(TedhrSlave):
         p = self._plant
         return p.x, self._rbuf, p.max_step, p.consts, self._no_force, self._work
 
+    def _native_extra(self) -> tuple[float, ...]:
+        return (float(MAX_SUBSTEPS),)
+
     def _define(self) -> None:
         from tedhr_fmu.atmosphere import density
         self.add_parameters_from(VehicleParams)

@@ -117,6 +117,7 @@ class TedhrSlave(Variables, FmuStateMixin, NativeStepMixin, Fmi2Slave):
     version = tedhr_fmu.__version__
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=TimingParams().duration,
                                            step_size=TimingParams().dt)
+    _TIME_TOL = _TIME_TOL  # also the C step's (fmus/_native.py)
     REQUIRES: tuple[str, ...] = ("numpy",)
     """Third-party packages this slave imports (measured: tests/test_fmus.py); numba is optional."""
 

@@ -2,7 +2,8 @@
 
 A mixin of :class:`~tedhr_fmu.fmus._base.TedhrSlave`. The slave keeps two arrays for its lifetime, whose
 addresses the binary takes once (:meth:`NativeStepMixin._native_step`): the *table* of the kernel's
-arrays, (address, rows, columns) each, and the *cells*: [0] armed, [1] the slave's time, then the
+arrays, (address, rows, columns) each, and the *cells*: [0] armed, [1] the slave's time, [2] the slack
+of its time check (a master's sum of steps may differ from the slave's by rounding), then the
 kernel's scalars and the slave's flags. ``time`` and ``_phase`` are properties over the cells, so
 every Python path that sets them keeps the C step in step; :meth:`NativeStepMixin._native_bind` rewrites
 the table and scalars after anything that may give the slave new arrays (a build, a reset, a restored
@@ -22,7 +23,8 @@ class NativeStepMixin:
     NATIVE_LAYOUT = ""
     """What :meth:`_native_args` gives, one letter per argument: v float64 vector, m float64 matrix,
     i int64 vector (the C step's table rows), s a scalar (a cell)."""
-    _NATIVE_ROWS, _NATIVE_CELLS = 8, 8
+    _NATIVE_ROWS, _NATIVE_CELLS = 8, 10
+    _TIME_TOL: float  # the slave's (TedhrSlave._TIME_TOL)
 
     def _init_native(self) -> None:
         self._cells = np.zeros(self._NATIVE_CELLS)
@@ -89,11 +91,12 @@ class NativeStepMixin:
             rows.append((a.ctypes.data, a.shape[0], a.shape[1] if ndim == 2 else 0))
             keep.append(a)
         cells = scalars + [float(v) for v in self._native_extra()]
-        if len(rows) > self._NATIVE_ROWS or 2 + len(cells) > self._NATIVE_CELLS:
+        if len(rows) > self._NATIVE_ROWS or 3 + len(cells) > self._NATIVE_CELLS:
             return False
         for i, row in enumerate(rows):
             self._table[3 * i:3 * i + 3] = row
-        self._cells[2:2 + len(cells)] = cells
+        self._cells[2] = self._TIME_TOL
+        self._cells[3:3 + len(cells)] = cells
         self._native_keep = tuple(keep)  # the arrays stay alive while their addresses are in the table
         return True
 

@@ -35,9 +35,10 @@ from tedhr_fmu._jit import ENABLED
 DONE, FALLBACK, NOT_FINITE, REST = 0, 1, 2, 3
 """Return codes: made; nothing changed (Python path); kernel ran, an output is not finite;
 kernel ran, the slave finishes (a controller whose u is not finite)."""
-ARMED, TIME = 0, 1
-"""The two cells every slave has; its kernel's scalars follow (:data:`FIRST_SCALAR`)."""
-FIRST_SCALAR = 2
+ARMED, TIME, TIME_TOL = 0, 1, 2
+"""The three cells every slave has (the third: the relative slack of the time check); its kernel's
+scalars follow (:data:`FIRST_SCALAR`)."""
+FIRST_SCALAR = 3
 
 _BUILT: dict[str, int] = {}
 _KEEP: dict[str, object] = {}
@@ -130,8 +131,15 @@ if ENABLED:
             return FALLBACK
         return NOT_FINITE
 
-    # controllers: cells [armed, time, tol, fast, h]: fast = 1 when the last step left u valid and no
-    # hold, h the communication step last checked against 1/rate; otherwise the Python path
+    # controllers: cells [armed, time, tol, fast, rate, rate_tol, warned]: fast = 1 when the last step left
+    # u valid and no hold; the step h is 1/rate within rate_tol (relative), or the warning of another step
+    # was given (warned = 1): what the Python step checks before it warns; otherwise the Python path
+    @njit(inline="always")
+    def _controller_ready(h, c):
+        if c[FIRST_SCALAR + 1] != 1.0:
+            return False
+        return h <= 0.0 or abs(h * c[FIRST_SCALAR + 2] - 1.0) <= c[FIRST_SCALAR + 3] or c[FIRST_SCALAR + 4] == 1.0
+
     @njit(inline="always")
     def _controller_code(code):
         if code == IO_OK:
@@ -141,12 +149,12 @@ if ENABLED:
         return REST
 
     def _fc(t, h, p, c):
-        if c[FIRST_SCALAR + 1] != 1.0 or h != c[FIRST_SCALAR + 2]:
+        if not _controller_ready(h, c):
             return FALLBACK
         return _controller_code(fc_io_step(_vec(p, 0), _mat(p, 1), _vec(p, 2), _vec(p, 3), c[FIRST_SCALAR]))
 
     def _hc(t, h, p, c):
-        if c[FIRST_SCALAR + 1] != 1.0 or h != c[FIRST_SCALAR + 2]:
+        if not _controller_ready(h, c):
             return FALLBACK
         return _controller_code(hc_io_step(_vec(p, 0), _vec(p, 1), _vec(p, 2), _vec(p, 3), _vec(p, 4), _vec(p, 5),
                                            c[FIRST_SCALAR]))

@@ -60,6 +60,8 @@ _X0_PARTS = {"p_start": (0.0, 0.0, 0.0), "v_start": (0.0, 0.0, 0.0), "q_start": 
 """The core's default start (dynamics.initial_state()): parked at the origin, level, at rest."""
 _WIND_IN = Layout(*STATE.signals[:2])
 """The wind FMU's inputs: the vehicle's position and velocity."""
+RATE_TOL = 1e-6
+"""How far a controller's communication step may be from 1/rate (relative) before it says so, once."""
 MAX_SUBSTEPS = 200_000
 """Most RK4 steps one TedhrPlant doStep may take (1000 s at the default max_step of 5 ms): a
 longer communication step is refused rather than left to run for minutes."""
@@ -337,7 +339,7 @@ class _ControllerSlave(TedhrSlave):
         if h != self._h_checked:  # a master keeps one step: checked when it changes, not every doStep
             self._h_checked = h
             rate = self._ctrl.rate
-            if h > 0 and abs(h * rate - 1.0) > 1e-6:
+            if h > 0 and abs(h * rate - 1.0) > RATE_TOL:
                 self.warn_once("rate", f"communication step {h} s differs from 1/rate = {1.0 / rate} s: the "
                                        "controller's internal states advance by 1/rate per doStep")
         code = self._io_step(self._rbuf, *self._args)  # quaternion check, controller step, u: one compiled call
@@ -373,8 +375,10 @@ class _ControllerSlave(TedhrSlave):
         return (self._rbuf, *self._args)
 
     def _native_extra(self) -> tuple[float, ...]:
-        # the C step runs only while u is valid and no hold is on, at the step last checked against 1/rate
-        return (1.0 if self._u_valid and not self._holding else 0.0), self._h_checked
+        # the C step runs only while u is valid and no hold is on, and while the step is 1/rate within
+        # RATE_TOL (a master's steps differ from it by rounding) or the warning of another step was given
+        return (1.0 if self._u_valid and not self._holding else 0.0, float(self._ctrl.rate), RATE_TOL,
+                1.0 if "rate" in self._warned else 0.0)
 
     def _native_rest(self, code: int, t: float, h: float) -> bool:
         """REST: the controller stepped and its u is not finite (u left as it was): the Python path's error."""

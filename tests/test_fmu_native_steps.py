@@ -165,3 +165,23 @@ def test_errors_of_a_c_step_are_the_python_steps(built, python_steps, model):
     assert messages[0] == messages[1]
     assert "not finite" in messages[0][0], messages[0]
     assert "backwards" in messages[0][1] and "after fmi2Terminate" in messages[0][2], messages[0]
+
+
+@pytest.mark.parametrize("model", ["TedhrHC", "TedhrPlant"])
+def test_a_masters_rounded_times_stay_in_c(built, python_steps, model):
+    """A master whose t_k = k * h differs from the slave's t + h by rounding (0.07 + 0.01 is
+    0.08000000000000002), and a controller step of 1/rate within rounding: the C step takes them all."""
+    pair, calls = python_steps
+    with_c, _ = pair(built[model])
+    with_c.init()
+    with_c.set(**_inputs(model, 100))
+    with_c.fmu.doStep(0.0, 0.01)  # the controller's first step is Python's
+    before = sum(calls.values())
+    behind = 0
+    for k in range(1, 300):
+        t = k * 0.01
+        behind += t < (k - 1) * 0.01 + 0.01
+        with_c.set(**_inputs(model, 100 + k))  # past the hold of steps 40-44
+        with_c.fmu.doStep(t, (k + 1) * 0.01 - t)  # h = 0.01 within rounding
+    assert behind > 0  # the case is exercised
+    assert sum(calls.values()) == before

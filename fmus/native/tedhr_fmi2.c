@@ -76,7 +76,7 @@ typedef struct {
      * Python; it returns 0 (made), 1 (nothing changed: the Python path) or >= 2 (_native_rest finishes) */
     native_step_fn native;
     const intptr_t *ntable; /* its arrays: (address, rows, columns) each */
-    double *ncells;         /* [0] armed, [1] the slave's time, then its scalars */
+    double *ncells;         /* [0] armed, [1] the slave's time, [2] the time check's slack, then its scalars */
     PyObject *rest;         /* the slave's bound _native_rest */
 } Component;
 
@@ -648,12 +648,15 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
     Component *c0 = (Component *)component;
     if (c0 == NULL)
         return fmi2Error;
-    /* The C step: armed (step mode, arrays bound), a finite t at or after the slave's time and a finite
-     * h >= 0. Everything else (a time behind it, even within rounding, is the Python path's to judge)
-     * and what the C step leaves (code 1) goes to Python as before. */
+    /* The C step: armed (step mode, arrays bound), a finite h >= 0 and a finite t not behind the slave's
+     * time by more than the slave's slack (relative, as its Python step checks: a master's sum of steps
+     * may differ from the slave's by rounding). Everything else, and what the C step leaves (code 1),
+     * goes to Python as before. */
     int code = 1;
     double tc = currentCommunicationPoint, hc = communicationStepSize;
-    if (c0->native != NULL && c0->ncells[0] == 1.0 && isfinite(tc) && isfinite(hc) && hc >= 0.0 && tc >= c0->ncells[1]) {
+    const double *cells = c0->ncells;
+    if (c0->native != NULL && cells[0] == 1.0 && isfinite(tc) && isfinite(hc) && hc >= 0.0 &&
+        !(tc < cells[1] && cells[1] - tc > cells[2] * fmax(1.0, fabs(cells[1])))) {
         code = c0->native(tc, hc, c0->ntable, c0->ncells);
         if (code == 0) {
             c0->ncells[1] = tc + hc;    /* the slave's time, as its Python step sets it */

@@ -63,6 +63,27 @@ if ENABLED:
     def call_c1(typingctx, fn, ctx, t):
         """``((int (*)(void *, double)) fn)(ctx, t)``."""
         return _c_caller(1)(typingctx, fn, ctx, t)
+
+    @_intrinsic
+    def bare(typingctx, a):
+        """A view of array ``a`` that numba does not reference-count (no meminfo, as ``numba.carray``'s).
+
+        Every view, slice and array argument of a compiled call otherwise costs an atomic increment and
+        decrement of the array's count; in the kernels of a flight those are most of the time (a plant
+        step: 1.6 us on counted arrays, 0.56 us on bare ones; benchmarks/bench_kernels.py). Valid only
+        while ``a`` is kept alive by someone else (the caller of the compiled function it is made in):
+        never return or store it."""
+        if not isinstance(a, _types.Array):
+            return None
+
+        def codegen(context, builder, signature, args):
+            from numba.np.arrayobj import make_array, populate_array
+            src = make_array(a)(context, builder, value=args[0])
+            dst = make_array(a)(context, builder)
+            populate_array(dst, data=src.data, shape=src.shape, strides=src.strides, itemsize=src.itemsize,
+                           meminfo=None)
+            return dst._getvalue()
+        return a(a), codegen
 else:
     def call_c2(fn: int, ctx: int, t0: float, t1: float) -> int:
         """``((int (*)(void *, double, double)) fn)(ctx, t0, t1)``."""
@@ -71,3 +92,8 @@ else:
     def call_c1(fn: int, ctx: int, t: float) -> int:
         """``((int (*)(void *, double)) fn)(ctx, t)``."""
         return _ctypes_call(fn, ctx, t)
+
+    def bare(a):
+        """Without numba there are no reference counts to skip: ``a`` itself."""
+        return a
+

@@ -21,7 +21,7 @@ from .atmosphere import H_MAX, H_MIN
 from .kpis import KpiAccumulator
 from .params import KpiParams
 from .signals import MEASUREMENT, PLANT_SIDE, REFERENCE, SERIES, STATE
-from .sides import CORE_FC, CORE_HC, EXTERNAL, SIDE_FAILED, fly_into
+from .sides import CORE_FC, CORE_HC, EXTERNAL, SIDE_FAILED, fly_into, fly_scratch
 from .schedule import flight_schedule
 from .timeline import FlightResult
 from .wind import TS_K, WIND_ALTITUDE, WP_TURB
@@ -69,7 +69,7 @@ def fly_compiled(plant, control, rate: float, delay: float, duration: float, spi
                           np.empty(STATE.size), np.empty(MEASUREMENT.size), np.empty(REFERENCE.size), np.zeros(6),
                           plant_args, sens_ref, control.ctrl_args if hc else _NO_HC,
                           control.ctrl_args if not hc else _NO_FC, _NO_EXT, kpis.spin_max, kpis.rule, kpis.acc,
-                          bool(record), rec)
+                          bool(record), rec, fly_scratch(n))
     if code == WIND_ALTITUDE:
         raise ValueError(f"the vehicle left the 1976 Standard Atmosphere's altitude range [{H_MIN:g}, {H_MAX:g}] m "
                          f"(geopotential, altitude_home + z) after {(last + 1) / rate:g} s; "
@@ -105,7 +105,7 @@ def fly_external(advance: tuple[int, int], step: tuple[int, int], y: np.ndarray,
     rec = np.full((n, SERIES.size), np.nan) if record else np.empty((0, SERIES.size))
     last, code = fly_into(sch.arrays(), n, EXTERNAL, y, sample, meas, ref, u, _NO_PLANT, _NO_SENS_REF,
                           _NO_HC, _NO_FC, (int(advance[0]), int(advance[1]), int(step[0]), int(step[1])),
-                          kpis.spin_max, kpis.rule, kpis.acc, bool(record), rec)
+                          kpis.spin_max, kpis.rule, kpis.acc, bool(record), rec, fly_scratch(n))
     if code == SIDE_FAILED:
         return None
     if code != 0:

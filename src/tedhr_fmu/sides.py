@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._checks import all_finite
-from ._jit import call_c1, call_c2, jit
+from ._jit import bare, call_c1, call_c2, jit
 from .controllers.fc import fc_step_into
 from .controllers.hc import hc_step_into
 from .dynamics import RK4_WORK, plant_outputs, rk4_advance_into
@@ -46,7 +46,7 @@ _NX, _N_OUT = STATE.size, PLANT_OUTPUTS.size
 (_R_P0, _R_P1), (_R_Q0, _R_Q1) = ((REFERENCE[n].start, REFERENCE[n].stop) for n in ("p_r", "q_r"))
 NEED_SENSOR_NOISE = 4
 __all__ = ["plant_side_into", "control_side_hc_into", "control_side_fc_into", "measure_and_reference_into",
-           "fly_into", "series_row_into",
+           "fly_into", "fly_scratch", "series_row_into",
            "NEED_WIND_NOISE", "CORE_HC", "CORE_FC", "EXTERNAL", "SIDE_FAILED",
            "NEED_SENSOR_NOISE", "WIND_BACKWARDS", "WIND_ALTITUDE", "WIND_OK"]
 
@@ -150,7 +150,7 @@ def _control(side: int, t: float, xs: np.ndarray, sample: np.ndarray, meas: np.n
 @jit
 def fly_into(ev: tuple, n: int, side: int, y: np.ndarray, sample: np.ndarray, meas: np.ndarray, ref: np.ndarray,
              u: np.ndarray, plant: tuple, sens_ref: tuple, hc: tuple, fc: tuple, ext: tuple, spin_max: float,
-             rule: np.ndarray, acc: np.ndarray, record: bool, rec: np.ndarray) -> tuple[int, int]:
+             rule: np.ndarray, acc: np.ndarray, record: bool, rec: np.ndarray, scratch: np.ndarray) -> tuple[int, int]:
     """A whole flight in one compiled call: the timeline of :func:`tedhr_fmu.timeline.fly` run on the
     flight's event table ``ev`` = (kind, k, t, advance, t0, t1, sampled) of
     :meth:`tedhr_fmu.schedule.Schedule.arrays` (n control steps). Per row: the plant side over
@@ -168,15 +168,41 @@ def fly_into(ev: tuple, n: int, side: int, y: np.ndarray, sample: np.ndarray, me
     read ``sample`` and u and write ``y``, ``meas``, ``ref`` and u (y holds the outputs at t = 0).
     The noise blocks hold every row the flight may use (drawn in advance from the same PCG64 streams,
     in the same order). Returns (index of the last control step, code): code 0, or the code of a side
-    (:func:`plant_side_into`, NEED_SENSOR_NOISE, SIDE_FAILED) at which the flight stopped."""
+    (:func:`plant_side_into`, NEED_SENSOR_NOISE, SIDE_FAILED) at which the flight stopped.
+
+    ``scratch``: :func:`fly_scratch` (n) zeros, the flight's working arrays. The flight runs on views
+    of every array that numba does not reference-count (:func:`tedhr_fmu._jit.bare`): the arrays are
+    the caller's, alive for the call, and the counts' atomic operations were most of a flight's time."""
+    b = bare
+    s = b(scratch)
+    o = n * _NX
+    bev = (b(ev[0]), b(ev[1]), b(ev[2]), b(ev[3]), b(ev[4]), b(ev[5]), b(ev[6]))
+    bplant = (b(plant[0]), b(plant[1]), plant[2], b(plant[3]), b(plant[4]), b(plant[5]), b(plant[6]))
+    bsens = (b(sens_ref[0]), b(sens_ref[1]), sens_ref[2], b(sens_ref[3]), b(sens_ref[4]), b(sens_ref[5]),
+             b(sens_ref[6]), b(sens_ref[7]))
+    return _fly(bev, n, side, b(y), b(sample), b(meas), b(ref), b(u), bplant, bsens, (b(hc[0]), b(hc[1]), b(hc[2])),
+                (b(fc[0]), b(fc[1])), ext, spin_max, b(rule), b(acc), record, b(rec), s[:o].reshape((n, _NX)),
+                s[o:o + 3], s[o + 3:o + 6], s[o + 6:o + 9], s[o + 9:o + 13], s[o + 13:o + 13 + RK4_WORK],
+                s[o + 13 + RK4_WORK:o + 13 + RK4_WORK + REF_WORK])
+
+
+FLY_SCRATCH = 13 + RK4_WORK + REF_WORK
+"""Floats of :func:`fly_into`'s scratch besides n rows of the state."""
+
+
+def fly_scratch(n: int) -> np.ndarray:
+    """The zeros :func:`fly_into` works in for a flight of ``n`` control steps."""
+    return np.zeros(n * _NX + FLY_SCRATCH)
+
+
+@jit
+def _fly(ev: tuple, n: int, side: int, y: np.ndarray, sample: np.ndarray, meas: np.ndarray, ref: np.ndarray,
+         u: np.ndarray, plant: tuple, sens_ref: tuple, hc: tuple, fc: tuple, ext: tuple, spin_max: float,
+         rule: np.ndarray, acc: np.ndarray, record: bool, rec: np.ndarray, buf: np.ndarray, f_ext: np.ndarray,
+         f_delta: np.ndarray, p_k: np.ndarray, q_k: np.ndarray, work: np.ndarray, rwork: np.ndarray) -> tuple[int, int]:
+    """:func:`fly_into` on bare arrays, with its working arrays (f_ext and f_delta zeros)."""
     ev_kind, ev_k, ev_t, ev_advance, ev_t0, ev_t1, ev_sampled = ev
-    buf = np.empty((n, _NX))
-    f_ext = np.zeros(3)
-    f_delta = np.zeros(3)
-    p_k = np.empty(3)  # the state at t_k, kept for the KPIs until the plant has applied u
-    q_k = np.empty(4)
-    work = np.empty(RK4_WORK)
-    rwork = np.empty(REF_WORK)
+    # p_k, q_k: the state at t_k, kept for the KPIs until the plant has applied u
     if side != EXTERNAL:
         x = plant[0]
         wind = y[_N_OUT:]

@@ -1,0 +1,122 @@
+"""A campaign's embedded Dask workers from cold: start-up, first and later flights, memory, imports.
+
+    python benchmarks/bench_workers.py [--backend fmu|core] [--runs 3] [--baseline REV]
+
+Each run is a fresh process that does what ``tedhr campaign`` does before and while it flies: the
+embedded cluster (orchestrator/cluster.py: 2 workers on TLS), then one task per worker and
+configuration (hc-A, fc-B), each a chunk of two 60 s flights (campaign.fly_chunk). Printed per run:
+
+- ``cluster``: wall time from the call to a client with its workers connected;
+- ``first``/``second``: the wall time of a fresh worker's first flight and of the flight after it,
+  as fly_chunk measures them (the first pays the imports and numba's cache loads unless the worker
+  was warmed at its start);
+- ``ready``: wall time from the call to the first flight's result (what the user waits before the
+  campaign flies at its steady rate: ``cluster`` plus the first flight);
+- ``rss``: each worker's resident memory after its flights [MB], and the heavy packages it imported.
+
+With ``--baseline REV`` the same runs alternate with the revision REV's tree (exported and run as
+benchmarks/compare.py does), the side that goes first alternating, and both are printed with ranges.
+Nothing is asserted: the figures are for reading.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compare import ROOT, TREE_IMPORT, baseline_python, baseline_tree  # noqa: E402
+
+HEAVY = ("scipy", "matplotlib", "numba", "distributed", "control", "fmpy", "lxml", "pythonfmu")
+
+CHILD = TREE_IMPORT + r'''
+import json, time, warnings
+warnings.simplefilter("ignore")
+backend = sys.argv[2]
+HEAVY = %r
+
+def worker_facts():
+    import os, sys
+    rss = 0
+    with open("/proc/self/statm") as f:
+        rss = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    return {"rss": rss / 2**20, "heavy": sorted(m for m in HEAVY if m in sys.modules)}
+
+t0 = time.perf_counter()
+cluster_mod, camp, cfg, run, scen = (imp("orchestrator." + m) for m in ("cluster", "campaign", "configs", "run",
+                                                                          "scenarios"))
+client, cluster = cluster_mod.client(2, None)
+client.wait_for_workers(2)
+t_cluster = time.perf_counter() - t0
+configs = [cfg.parse_config("hc-A"), cfg.parse_config("fc-B")]
+workers = list(client.scheduler_info()["workers"])
+futures = []
+for w, c in zip(workers, configs):
+    sc = run.apply_overrides(scen.load_scenario(c.scenario))
+    futures.append(client.submit(camp.fly_chunk, c.name, c.controller, sc, [(0, 11), (1, 12)], backend, None,
+                                 workers=[w], pure=False))
+first_done = None
+walls = []
+for f in futures:
+    out = f.result()
+    first_done = first_done or time.perf_counter() - t0
+    walls.append([w for *_, w in out])
+facts = list(client.run(worker_facts).values())
+client.close()
+cluster.close()
+print(json.dumps({"cluster": t_cluster, "ready": first_done, "first": max(w[0] for w in walls),
+                  "second": max(w[1] for w in walls), "rss": [f["rss"] for f in facts],
+                  "heavy": facts[0]["heavy"]}))
+''' % (HEAVY,)
+
+
+def one(python: str, env: dict | None, tree: Path, backend: str) -> dict:
+    r = subprocess.run([python, "-c", CHILD, str(tree), backend], capture_output=True, text=True, env=env,
+                       cwd=tree, timeout=600)
+    if r.returncode != 0:
+        raise SystemExit(f"bench_workers child for {tree} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def summary(name: str, rows: list[dict]) -> None:
+    def rng(key, scale=1.0, unit="s"):
+        v = [r[key] * scale for r in rows]
+        return f"{statistics.median(v):.2f} {unit} ({min(v):.2f}-{max(v):.2f})"
+    rss = [x for r in rows for x in r["rss"]]
+    print(f"  {name}: cluster {rng('cluster')}, ready {rng('ready')}, first flight {rng('first')}, "
+          f"second {rng('second')}; worker memory {statistics.median(rss):.0f} MB ({min(rss):.0f}-{max(rss):.0f}); "
+          f"imports {', '.join(rows[-1]['heavy'])}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--backend", default="fmu", choices=("fmu", "core"))
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--baseline", default=None, help="a git revision to alternate with")
+    ap.add_argument("--cache", default=str(Path.home() / ".cache" / "tedhr-bench"))
+    args = ap.parse_args()
+    sides = [("current", sys.executable, None, ROOT)]
+    if args.baseline:
+        tree, sha = baseline_tree(args.baseline, Path(args.cache))
+        python, env, _ = baseline_python(tree, False)
+        sides.append((f"baseline {sha[:9]}", python, env, tree))
+    rows: dict[str, list[dict]] = {name: [] for name, *_ in sides}
+    for i in range(args.runs):
+        order = sides if i % 2 == 0 else sides[::-1]
+        for name, python, env, tree in order:
+            r = one(python, env, tree, args.backend)
+            rows[name].append(r)
+            print(f"run {i + 1} {name}: cluster {r['cluster']:.2f} s, ready {r['ready']:.2f} s, first flight "
+                  f"{r['first']:.3f} s, second {r['second']:.3f} s, rss {', '.join(f'{x:.0f}' for x in r['rss'])} MB",
+                  flush=True)
+    print(f"backend {args.backend}, 2 workers, {args.runs} cold runs per side:")
+    for name in rows:
+        summary(name, rows[name])
+
+
+if __name__ == "__main__":
+    main()

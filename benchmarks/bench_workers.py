@@ -7,6 +7,8 @@ embedded cluster (orchestrator/cluster.py: 2 workers on TLS), then one task per 
 configuration (hc-A, fc-B), each a chunk of two 60 s flights (campaign.fly_chunk). Printed per run:
 
 - ``cluster``: wall time from the call to a client with its workers connected;
+- ``warm``: what the tree does next before the first task (today: FC's gains on the client and the
+  workers' warm start, orchestrator/worker_plugin.py; nothing in trees without it);
 - ``first``/``second``: the wall time of a fresh worker's first flight and of the flight after it,
   as fly_chunk measures them (the first pays the imports and numba's cache loads unless the worker
   was warmed at its start);
@@ -53,12 +55,22 @@ client, cluster = cluster_mod.client(2, None)
 client.wait_for_workers(2)
 t_cluster = time.perf_counter() - t0
 configs = [cfg.parse_config("hc-A"), cfg.parse_config("fc-B")]
+scenarios = [run.apply_overrides(scen.load_scenario(c.scenario)) for c in configs]
 workers = list(client.scheduler_info()["workers"])
+gains = [None, None]
+try:  # what a campaign does before its first task, where the tree has it (issue 26)
+    wk, plugins = imp("orchestrator.worker"), imp("orchestrator.worker_plugin")
+    gains = [wk.fc_gain(c.controller, sc) for c, sc in zip(configs, scenarios)]
+    client.register_plugin(plugins.WarmStart(backend, [(c.controller, sc, g) for c, sc, g in
+                                                       zip(configs, scenarios, gains)]))
+except SystemExit:
+    pass
+t_warm = time.perf_counter() - t0 - t_cluster
 futures = []
-for w, c in zip(workers, configs):
-    sc = run.apply_overrides(scen.load_scenario(c.scenario))
+for w, c, sc, g in zip(workers, configs, scenarios, gains):
+    extra = (None, None, g) if g is not None else ()
     futures.append(client.submit(camp.fly_chunk, c.name, c.controller, sc, [(0, 11), (1, 12)], backend, None,
-                                 workers=[w], pure=False))
+                                 *extra, workers=[w], pure=False))
 first_done = None
 walls = []
 for f in futures:
@@ -68,7 +80,7 @@ for f in futures:
 facts = list(client.run(worker_facts).values())
 client.close()
 cluster.close()
-print(json.dumps({"cluster": t_cluster, "ready": first_done, "first": max(w[0] for w in walls),
+print(json.dumps({"cluster": t_cluster, "warm": t_warm, "ready": first_done, "first": max(w[0] for w in walls),
                   "second": max(w[1] for w in walls), "rss": [f["rss"] for f in facts],
                   "heavy": facts[0]["heavy"]}))
 ''' % (HEAVY,)
@@ -110,7 +122,7 @@ def main() -> None:
         for name, python, env, tree in order:
             r = one(python, env, tree, args.backend)
             rows[name].append(r)
-            print(f"run {i + 1} {name}: cluster {r['cluster']:.2f} s, ready {r['ready']:.2f} s, first flight "
+            print(f"run {i + 1} {name}: cluster {r['cluster']:.2f} s, warm {r.get('warm', 0.0):.2f} s, ready {r['ready']:.2f} s, first flight "
                   f"{r['first']:.3f} s, second {r['second']:.3f} s, rss {', '.join(f'{x:.0f}' for x in r['rss'])} MB",
                   flush=True)
     print(f"backend {args.backend}, 2 workers, {args.runs} cold runs per side:")

@@ -125,6 +125,9 @@ class TedhrSlave(Variables, FmuStateMixin, NativeStepMixin, Fmi2Slave):
         self._init_native()  # the C step's cells and table (fmus/_native.py), before anything sets the time
         # our binary (fmus/native) passes the host's fmuGUID: it must be the GUID this build wrote
         host_guid = kwargs.pop("guid", None)
+        # declared_only: the variables and nothing built (what the check of a built FMU compares, without
+        # building the core objects: FC's would compute an LQR gain)
+        declared_only = kwargs.pop("declared_only", False)
         super().__init__(**kwargs)
         # pythonfmu's C wrapper passes a 'logger' keyword; ours (fmus/native), the builder and plain
         # Python do not. Only pythonfmu's needs the reference balancing of _fail.
@@ -152,6 +155,8 @@ class TedhrSlave(Variables, FmuStateMixin, NativeStepMixin, Fmi2Slave):
         if unknown:  # a misspelt or stale entry would otherwise be ignored without a word
             raise FmuError(f"{type(self).__name__}: {START_VALUES_FILE} gives start values for "
                            f"{', '.join(unknown)}, which are no parameters or inputs of this model")
+        if declared_only:
+            return
         self._index_reals()
         # what _reset puts back: the start values of the parameters, inputs (and zero outputs)
         self._start_params = _copy_tree(self._params)

@@ -67,7 +67,33 @@ def _module_file(roots: dict[str, Path], name: str) -> tuple[str, Path] | None:
 
 def _imports(name: str, path: Path) -> set[str]:
     """Every module name ``path`` (module ``name``) may import, function-level imports included: for
-    ``from M import a`` both ``M`` and ``M.a`` (``a`` may be a submodule)."""
+    ``from M import a`` both ``M`` and ``M.a`` (``a`` may be a submodule).
+
+    Memoised per process by (name, path, modification time, size) in one table that every copy of
+    this module shares: each FMU's entry script loads its own copy (by file path), and parsing the
+    same sixty files once per FMU was most of a worker's start (1.5 s of 2.4 for two FMU systems)."""
+    st = path.stat()
+    key = (name, str(path), st.st_mtime_ns, st.st_size)
+    found = _PARSED.get(key)
+    if found is None:
+        found = _PARSED[key] = frozenset(_parse_imports(name, path))
+    return set(found)
+
+
+def _shared_table(name: str) -> dict:
+    """A dict shared by every copy of this module in the process (kept in sys.modules under ``name``)."""
+    import sys
+    import types
+    holder = sys.modules.get(name)
+    if holder is None:
+        holder = sys.modules[name] = types.ModuleType(name, "tedhr_fmu.fmus.stamp's per-process memo")
+    return holder.__dict__.setdefault("table", {})
+
+
+_PARSED: dict[tuple, frozenset] = _shared_table("_tedhr_fmu_stamp_imports")
+
+
+def _parse_imports(name: str, path: Path) -> set[str]:
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):

@@ -16,6 +16,7 @@ import argparse
 import json
 import sqlite3
 import sys
+import threading
 import time
 import zlib
 from dataclasses import dataclass
@@ -34,7 +35,8 @@ from .configs import PAPER_CONFIGS, PAPER_TABLE, Config, parse_config
 from .host.progress import Progress
 from .results import atomic_write, sweep_temporaries, write_json
 from .options import add_aerodynamics_argument, add_profile_argument, apply_overrides
-from .run import BACKENDS, _scenario_dict, feasibility_warnings, fly
+from .run import BACKENDS, _scenario_dict, feasibility_warnings
+from .worker import fly_chunk, fly_one  # noqa: F401 - the tasks, re-exported
 from .scenarios import ScenarioError, load_scenario
 from .store import KPI_NAMES, Store, StoreError
 
@@ -72,15 +74,6 @@ def check_counts(runs: int, workers: int | None) -> None:
         raise CampaignError(f"--workers {workers}: need at least one worker")
 
 
-def fly_one(controller: str, scenario, seed: int, backend: str, fmu_dir: str | None,
-            model: VehicleParams | None = None) -> tuple[dict, float]:
-    """One seeded flight, its KPIs and its wall time."""
-    t0 = time.perf_counter()
-    result = fly(controller, scenario.with_seed(seed), backend, None, Path(fmu_dir) if fmu_dir else None,
-                 model=model, record=False)  # a campaign keeps the KPIs, not the series
-    return result.kpis.to_dict(), time.perf_counter() - t0
-
-
 CHUNK_MAX = 8
 """Most flights of one configuration in one Dask task (see :func:`chunk_size`)."""
 
@@ -105,32 +98,6 @@ def chunks(todo: list[tuple["Flights", int]], size: int) -> list[tuple["Flights"
             out[-1][1].append(i)
         else:
             out.append((g, [i]))
-    return out
-
-
-def _scalar(x):
-    """A numpy scalar in a flight's KPIs as the Python number of the same value (for JSON)."""
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(f"a flight's KPIs hold a {type(x).__name__}, which cannot be sent to the client")
-
-
-def fly_chunk(name: str, controller: str, scenario, flights: list[tuple[int, int]], backend: str,
-              fmu_dir: str | None, model: VehicleParams | None = None, topic: str | None = None) -> list[tuple]:
-    """Task run on a worker: the seeded flights ``[(index, seed), ...]`` of one configuration, one after
-    the other, as ``[(index, seed, kpis, wall), ...]``. With ``topic``, each flight is also sent to the
-    client as a Dask event as soon as it is flown (:func:`_execute` commits it then: a kill of the
-    campaign loses only the flights in progress, not the rest of their chunks)."""
-    worker = None
-    if topic is not None:
-        from distributed import get_worker
-        worker = get_worker()
-    out = []
-    for i, s in flights:
-        kpis, wall = fly_one(controller, scenario, s, backend, fmu_dir, model)
-        out.append((i, s, kpis, wall))
-        if worker is not None:  # as JSON text: msgpack-safe, and repr floats round-trip exactly
-            worker.log_event(topic, json.dumps([name, i, s, kpis, wall], default=_scalar))
     return out
 
 
@@ -242,6 +209,7 @@ def run_campaign(configs: list[Config], runs: int, seed: int, out: Path, workers
         return table
     finally:
         store.close()
+        closed()
 
 
 def fly_missing(store: Store, groups: list[Flights], runs: int, seed: int, backend: str, profile: Profile,
@@ -267,9 +235,23 @@ def fly_missing(store: Store, groups: list[Flights], runs: int, seed: int, backe
 def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, label, chunk=None) -> None:
     import queue
     import uuid
-    from .worker_plugin import FreeFmusAtClose
-    client, cluster = dask_client(workers, scheduler)
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .worker import fc_gain
+    from .worker_plugin import FreeFmusAtClose, WarmStart
+    # FC's gains computed here, once per configuration (the workers never import python-control), in a
+    # thread while the cluster starts; then each controller's kernels (and FMU system) loaded by every
+    # worker before its first flight
+    groups = list({g.name: g for g, _ in todo}.values())
+    with ThreadPoolExecutor(1) as pool:
+        pending_gains = pool.submit(lambda: {g.name: fc_gain(g.controller, g.scenario, g.model) for g in groups})
+        client, cluster = dask_client(workers, scheduler)
+        gains = pending_gains.result()
     client.register_plugin(FreeFmusAtClose())
+    first = {}
+    for g, _ in todo:
+        first.setdefault(g.controller, (g.controller, g.scenario, gains[g.name]))
+    client.register_plugin(WarmStart(backend, list(first.values()), fmu_dir))
     bar = Progress(label, quiet=quiet, delay=0.0, total=len(todo))
     left = {}  # flights still to come per configuration: a line when one is complete
     for g, _ in todo:
@@ -305,7 +287,7 @@ def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, lab
         for g, idx in chunks(todo, size):
             flights = [(i, flight_seed(seed, g.seed_name, i)) for i in idx]
             f = client.submit(fly_chunk, g.name, g.controller, g.scenario, flights, backend, fmu_dir, g.model,
-                              topic, key=f"flights-{g.name}-{idx[0]}-{len(idx)}-{flights[0][1]}", pure=False)
+                              topic, gains.get(g.name), key=f"flights-{g.name}-{idx[0]}-{len(idx)}-{flights[0][1]}", pure=False)
             f.add_done_callback(lambda f, g=g: arrivals.put(("chunk", (g.name, f))))
             futures.append(f)
         chunks_left = len(futures)
@@ -319,13 +301,33 @@ def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, lab
             for i, s, kpis, wall in f.result():  # raises the task's error, if any
                 commit(name, i, s, kpis, wall)
         bar.done(f"{label}: {n_done} flights in {bar.elapsed():.1f} s")
+    except BaseException:
+        _close(client, cluster, topic)
+        raise
+    # every flight is stored: the embedded cluster's shutdown (some 0.3 s of waiting for its workers)
+    # runs beside the writing of the table and plots; the command waits for it before it returns
+    closing = threading.Thread(target=_close, args=(client, cluster, topic), name="tedhr-cluster-close")
+    closing.start()
+    _CLOSING.append(closing)
+
+
+_CLOSING: list = []
+"""Clusters of finished runs being shut down (:func:`closed` waits for them)."""
+
+
+def _close(client, cluster, topic: str) -> None:
+    try:
+        client.unsubscribe_topic(topic)
     finally:
-        try:
-            client.unsubscribe_topic(topic)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def closed() -> None:
+    """Wait until the clusters of the runs that finished are shut down."""
+    while _CLOSING:
+        _CLOSING.pop().join()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -42,7 +42,7 @@ from tedhr_fmu.scenarios import Scenario
 from tedhr_fmu.sweepspec import (Axis, SweepError, base_value, cell, cell_label, check_axes, format_value, grid,
                                  parse_param)
 
-from .campaign import CampaignError, Flights, cause_counts, causes_text, check_counts, fly_missing, summarise
+from .campaign import CampaignError, Flights, cause_counts, causes_text, check_counts, closed, fly_missing, summarise
 from .cluster import ClusterError, Scheduler, add_scheduler_arguments, interrupted, scheduler_option, store_failed
 from .configs import parse_config
 from .feasibility import analyse_scenario
@@ -165,6 +165,7 @@ def run_sweep(scenario: str, controllers: list[str], axes: list[Axis], runs: int
         return atlas
     finally:
         store.close()
+        closed()
 
 
 CSV_STATS = ("median", "q25", "q75")

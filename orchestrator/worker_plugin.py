@@ -1,4 +1,4 @@
-"""The Dask worker plugin of campaigns (imported only where Dask runs)."""
+"""The Dask worker plugins of campaigns (imported only where Dask runs)."""
 
 from __future__ import annotations
 
@@ -14,3 +14,18 @@ class FreeFmusAtClose(WorkerPlugin):
     def teardown(self, worker) -> None:
         from .host.cache import close_all
         close_all()
+
+
+class WarmStart(WorkerPlugin):
+    """Loads, when a worker starts (or joins later), what its flights run: each controller's compiled
+    kernels and, through the FMUs, its FMU system (:func:`.worker.warm_up`). Registered before any
+    task is submitted, so a worker's first flight costs what a later one does."""
+
+    name = "tedhr-warm-start"
+
+    def __init__(self, backend: str, flights: list, fmu_dir: str | None = None) -> None:
+        self.backend, self.flights, self.fmu_dir = backend, flights, fmu_dir
+
+    def setup(self, worker) -> None:
+        from .worker import warm_up
+        warm_up(self.backend, self.flights, self.fmu_dir)

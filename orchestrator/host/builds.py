@@ -39,7 +39,7 @@ def _expected_variables(model: str) -> tuple:
     ``model`` in this process declares: what the FMU's modelDescription.xml must say."""
     if model not in _EXPECTED:
         from tedhr_fmu.fmus import slaves
-        slave = getattr(slaves, model)(instance_name="check")
+        slave = getattr(slaves, model)(instance_name="check", declared_only=True)
         _EXPECTED[model] = tuple((v.name, int(v.value_reference), v.causality.name, v.variability.name,
                                   type(v).__name__) for v in slave.vars.values())
     return _EXPECTED[model]

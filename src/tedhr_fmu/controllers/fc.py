@@ -44,10 +44,33 @@ def lqr_gain(vehicle: VehicleParams, gains: FCGains) -> np.ndarray:
     what does not compute an LQR gain (the other controllers, every FMU but TedhrFC) runs without
     it. The gain depends on the mass, the inertia and the six weights only: it is cached on them
     (a campaign or an FMU reset rebuilds FC with the same values many times)."""
+    key = gain_key(vehicle, gains)
+    K = _REMEMBERED.get(key)
+    return (K if K is not None else _lqr_gain(key)).copy()
+
+
+def gain_key(vehicle: VehicleParams, gains: FCGains) -> tuple:
+    """What K_f depends on: the mass, the inertia and the six weights, as exact floats."""
     J = np.asarray(vehicle.J, dtype=float)
-    key = (float(vehicle.mass), tuple(J.reshape(-1).tolist()), float(gains.q_p), float(gains.q_v),
-           float(gains.q_att), float(gains.q_omega), float(gains.r_f), float(gains.r_tau))
-    return _lqr_gain(key).copy()
+    return (float(vehicle.mass), tuple(J.reshape(-1).tolist()), float(gains.q_p), float(gains.q_v),
+            float(gains.q_att), float(gains.q_omega), float(gains.r_f), float(gains.r_tau))
+
+
+_REMEMBERED: dict[tuple, np.ndarray] = {}
+
+
+def remember_gain(key: tuple, K: np.ndarray) -> None:
+    """Take K_f for ``key`` (:func:`gain_key`) as :func:`lqr_gain` computed it in another process: a
+    campaign's client hands its workers the gains of their FC configurations, so that a worker never
+    imports python-control (which imports matplotlib: some 77 MB and 0.3 s per worker). The same
+    values bit for bit as computing them here; a K that is not 6 x 12 finite floats is refused."""
+    K = np.array(K, dtype=float)
+    if K.shape != (6, 12) or not np.all(np.isfinite(K)):
+        raise ValueError(f"an FC gain must be 6 x 12 finite floats, not {K.shape}")
+    if len(_REMEMBERED) >= 64:  # as many as lqr_gain's own cache keeps
+        _REMEMBERED.pop(next(iter(_REMEMBERED)))
+    K.setflags(write=False)
+    _REMEMBERED[key] = K
 
 
 @lru_cache(maxsize=64)

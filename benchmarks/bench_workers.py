@@ -6,9 +6,9 @@ Each run is a fresh process that does what ``tedhr campaign`` does before and wh
 embedded cluster (orchestrator/cluster.py: 2 workers on TLS), then one task per worker and
 configuration (hc-A, fc-B), each a chunk of two 60 s flights (campaign.fly_chunk). Printed per run:
 
-- ``cluster``: wall time from the call to a client with its workers connected;
-- ``warm``: what the tree does next before the first task (today: FC's gains on the client and the
-  workers' warm start, orchestrator/worker_plugin.py; nothing in trees without it);
+- ``cluster``: wall time from the start (imports included) to a client with its workers connected;
+- ``warm``: what the tree does next before the first task (today: the workers' warm start,
+  orchestrator/worker_plugin.py; nothing in trees without it);
 - ``first``/``second``: the wall time of a fresh worker's first flight and of the flight after it,
   as fly_chunk measures them (the first pays the imports and numba's cache loads unless the worker
   was warmed at its start);
@@ -51,26 +51,23 @@ def worker_facts():
 t0 = time.perf_counter()
 cluster_mod, camp, cfg, run, scen = (imp("orchestrator." + m) for m in ("cluster", "campaign", "configs", "run",
                                                                           "scenarios"))
+configs = [cfg.parse_config("hc-A"), cfg.parse_config("fc-B")]
+scenarios = [run.apply_overrides(scen.load_scenario(c.scenario)) for c in configs]
+try:  # what a campaign does before its first task, where the tree has it (issue 26)
+    wk, plugins = imp("orchestrator.worker"), imp("orchestrator.worker_plugin")
+except SystemExit:
+    wk = plugins = None
 client, cluster = cluster_mod.client(2, None)
 client.wait_for_workers(2)
 t_cluster = time.perf_counter() - t0
-configs = [cfg.parse_config("hc-A"), cfg.parse_config("fc-B")]
-scenarios = [run.apply_overrides(scen.load_scenario(c.scenario)) for c in configs]
+if plugins is not None:
+    client.register_plugin(plugins.WarmStart(backend, [(c.controller, sc) for c, sc in zip(configs, scenarios)]))
 workers = list(client.scheduler_info()["workers"])
-gains = [None, None]
-try:  # what a campaign does before its first task, where the tree has it (issue 26)
-    wk, plugins = imp("orchestrator.worker"), imp("orchestrator.worker_plugin")
-    gains = [wk.fc_gain(c.controller, sc) for c, sc in zip(configs, scenarios)]
-    client.register_plugin(plugins.WarmStart(backend, [(c.controller, sc, g) for c, sc, g in
-                                                       zip(configs, scenarios, gains)]))
-except SystemExit:
-    pass
 t_warm = time.perf_counter() - t0 - t_cluster
 futures = []
-for w, c, sc, g in zip(workers, configs, scenarios, gains):
-    extra = (None, None, g) if g is not None else ()
+for w, c, sc in zip(workers, configs, scenarios):
     futures.append(client.submit(camp.fly_chunk, c.name, c.controller, sc, [(0, 11), (1, 12)], backend, None,
-                                 *extra, workers=[w], pure=False))
+                                 workers=[w], pure=False))
 first_done = None
 walls = []
 for f in futures:

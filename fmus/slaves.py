@@ -403,7 +403,7 @@ class TedhrFC(_ControllerSlave):
     description = ("TedHR flatness-based controller FC: flatness feed-forward plus LQR feedback, inverted to "
                    "squared spin rates. Inputs: measured state (plant names) and reference (reference names).")
     GAINS = FCGains
-    REQUIRES = ("numpy", "scipy", "control")
+    REQUIRES = ("numpy", "scipy")
     NATIVE, NATIVE_LAYOUT = "fc", "vmvvs"
 
     def _controller_name(self) -> str:

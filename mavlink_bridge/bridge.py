@@ -236,14 +236,14 @@ class Bridge:
 
     def _warm_up_controllers(self) -> None:
         """Build every other controller once before real time starts. The first FC build imports
-        python-control and computes the LQR gain (1.6-3.2 s measured on this 2-core machine): a
-        TEDHR_CTRL change in flight would otherwise spend that inside the 100 Hz loop."""
+        scipy.linalg's Riccati solver and computes the LQR gain: a TEDHR_CTRL change in flight would
+        otherwise spend that inside the 100 Hz loop."""
         for name in CONTROLLERS:
             if name != self.controller.name:
                 try:
                     self._probe_controller(name, self.params.fc_gains(), self.params.hc_gains())
                 except (ParameterError, ImportError):
-                    pass  # no such controller here (these gains, no python-control): refused when selected
+                    pass  # no such controller here (these gains, no scipy): refused when selected
 
     def _probe_controller(self, name: str, fc: FCGains, hc: HCGains) -> None:
         """ParameterError unless the core builds this controller and, in flight, its first step at

@@ -235,22 +235,13 @@ def fly_missing(store: Store, groups: list[Flights], runs: int, seed: int, backe
 def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, label, chunk=None) -> None:
     import queue
     import uuid
-    from concurrent.futures import ThreadPoolExecutor
-
-    from .worker import fc_gain
     from .worker_plugin import FreeFmusAtClose, WarmStart
-    # FC's gains computed here, once per configuration (the workers never import python-control), in a
-    # thread while the cluster starts; then each controller's kernels (and FMU system) loaded by every
-    # worker before its first flight
-    groups = list({g.name: g for g, _ in todo}.values())
-    with ThreadPoolExecutor(1) as pool:
-        pending_gains = pool.submit(lambda: {g.name: fc_gain(g.controller, g.scenario, g.model) for g in groups})
-        client, cluster = dask_client(workers, scheduler)
-        gains = pending_gains.result()
+    client, cluster = dask_client(workers, scheduler)
     client.register_plugin(FreeFmusAtClose())
+    # each controller's kernels (and FMU system) loaded by every worker before its first flight
     first = {}
     for g, _ in todo:
-        first.setdefault(g.controller, (g.controller, g.scenario, gains[g.name]))
+        first.setdefault(g.controller, (g.controller, g.scenario))
     client.register_plugin(WarmStart(backend, list(first.values()), fmu_dir))
     bar = Progress(label, quiet=quiet, delay=0.0, total=len(todo))
     left = {}  # flights still to come per configuration: a line when one is complete
@@ -287,7 +278,7 @@ def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, lab
         for g, idx in chunks(todo, size):
             flights = [(i, flight_seed(seed, g.seed_name, i)) for i in idx]
             f = client.submit(fly_chunk, g.name, g.controller, g.scenario, flights, backend, fmu_dir, g.model,
-                              topic, gains.get(g.name), key=f"flights-{g.name}-{idx[0]}-{len(idx)}-{flights[0][1]}", pure=False)
+                              topic, key=f"flights-{g.name}-{idx[0]}-{len(idx)}-{flights[0][1]}", pure=False)
             f.add_done_callback(lambda f, g=g: arrivals.put(("chunk", (g.name, f))))
             futures.append(f)
         chunks_left = len(futures)

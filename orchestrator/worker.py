@@ -3,11 +3,6 @@
 Kept apart from :mod:`.campaign` so that a worker imports what a flight needs and nothing of the
 campaign's tooling (the store, the tables, the plots); see benchmarks/bench_workers.py for what a
 worker costs.
-
-FC's LQR gain is computed by python-control, which imports matplotlib (some 77 MB and 0.3 s per
-process). A worker gets the gains of its FC configurations from the client instead
-(:func:`tedhr_fmu.controllers.fc.remember_gain`, the client's ``lqr_gain`` values bit for bit), so
-it never imports python-control.
 """
 
 from __future__ import annotations
@@ -16,35 +11,10 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
 from tedhr_fmu.params import VehicleParams
 
 from .options import apply_overrides
 from .run import fly
-
-FcGain = tuple[tuple[tuple, np.ndarray], ...]
-"""((:func:`~tedhr_fmu.controllers.fc.gain_key`, K_f), ...): FC gains as the client computed them."""
-
-
-def fc_gain(controller: str, scenario, model: VehicleParams | None = None) -> FcGain | None:
-    """The gains a worker flying ``controller`` on ``scenario`` needs handed (FC only; computed here):
-    the flights' and the defaults' (the FC FMU builds its controller for its start values when it is
-    instantiated, the defaults unless the FMUs were built with a profile)."""
-    if controller != "fc":
-        return None
-    from tedhr_fmu.controllers.fc import gain_key, lqr_gain
-    from tedhr_fmu.params import FCGains
-    pairs = [(model or scenario.vehicle, scenario.gains("fc")), (VehicleParams(), FCGains())]
-    return tuple((gain_key(v, g), lqr_gain(v, g)) for v, g in pairs)
-
-
-def _remember(gain: FcGain | None) -> None:
-    if gain is not None:
-        from tedhr_fmu.controllers.fc import remember_gain
-        for key, K in gain:
-            remember_gain(key, K)
-
 
 def fly_one(controller: str, scenario, seed: int, backend: str, fmu_dir: str | None,
             model: VehicleParams | None = None) -> tuple[dict, float]:
@@ -63,14 +33,11 @@ def _scalar(x):
 
 
 def fly_chunk(name: str, controller: str, scenario, flights: list[tuple[int, int]], backend: str,
-              fmu_dir: str | None, model: VehicleParams | None = None, topic: str | None = None,
-              gain: FcGain | None = None) -> list[tuple]:
+              fmu_dir: str | None, model: VehicleParams | None = None, topic: str | None = None) -> list[tuple]:
     """Task run on a worker: the seeded flights ``[(index, seed), ...]`` of one configuration, one after
     the other, as ``[(index, seed, kpis, wall), ...]``. With ``topic``, each flight is also sent to the
     client as a Dask event as soon as it is flown (:func:`_execute` commits it then: a kill of the
-    campaign loses only the flights in progress, not the rest of their chunks). ``gain``: FC's, from
-    :func:`fc_gain` on the client."""
-    _remember(gain)
+    campaign loses only the flights in progress, not the rest of their chunks)."""
     worker = None
     if topic is not None:
         from distributed import get_worker
@@ -86,16 +53,15 @@ def fly_chunk(name: str, controller: str, scenario, flights: list[tuple[int, int
 
 
 
-def warm_up(backend: str, flights: list[tuple[str, object, FcGain | None]], fmu_dir: str | None = None) -> float:
-    """Load what the flights of ``flights`` ((controller, scenario, gain) each) run: the compiled kernels
+def warm_up(backend: str, flights: list[tuple[str, object]], fmu_dir: str | None = None) -> float:
+    """Load what the flights of ``flights`` ((controller, scenario) each) run: the compiled kernels
     from numba's cache and, for the FMU backend, the worker's FMU systems, by flying each for two control
     steps; a fresh worker's first real flight then costs what a later one does. Returns the seconds."""
     t0 = time.perf_counter()
-    for controller, scenario, gain in flights:
-        _remember(gain)
+    for controller, scenario in flights:
         short = apply_overrides(scenario, duration=2.0 / scenario.timing.rate)
         fly(controller, short, backend, None, Path(fmu_dir) if fmu_dir else None, record=False)
     return time.perf_counter() - t0
 
 
-__all__ = ["fly_one", "fly_chunk", "fc_gain", "warm_up"]
+__all__ = ["fly_one", "fly_chunk", "warm_up"]

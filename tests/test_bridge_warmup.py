@@ -37,12 +37,12 @@ def test_the_fc_gain_is_computed_before_real_time():
         b.close()
 
 
-def test_the_bridge_starts_without_python_control(monkeypatch):
-    """Without python-control (it is needed for FC's gain only) a bridge flying HC still starts."""
+def test_the_bridge_needs_no_python_control(monkeypatch):
+    """Without python-control a bridge starts and has FC's gain (scipy's LQR, controllers/fc.py)."""
     fc._lqr_gain.cache_clear()
     monkeypatch.setitem(sys.modules, "control", None)  # `import control` raises ImportError
     b = _bridge()
     try:
-        assert b.controller.name == "hc" and fc._lqr_gain.cache_info().currsize == 0
+        assert b.controller.name == "hc" and fc._lqr_gain.cache_info().currsize == 1
     finally:
         b.close()

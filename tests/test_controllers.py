@@ -139,8 +139,20 @@ def test_fc_open_loop_flatness_map_reproduces_reference():
     assert worst_a < 0.01
 
 
+def test_fc_lqr_gain_is_python_controls():
+    """K_f (scipy's Riccati solution) is python-control's ``lqr`` with its scipy method bit for bit, and
+    its default method's (slycot where installed) to 1e-9, for the default and another vehicle."""
+    import control
+    from tedhr_fmu.controllers.fc import gain_key, lqr_problem
+    for v, g in ((VP, FCGains()), (VehicleParams(mass=2.3), FCGains(q_p=10.0, r_tau=2.0))):
+        K = lqr_gain(v, g)
+        A, B, Q, R = lqr_problem(gain_key(v, g))
+        np.testing.assert_array_equal(K, np.asarray(control.lqr(A, B, Q, R, method="scipy")[0]))
+        np.testing.assert_allclose(K, np.asarray(control.lqr(A, B, Q, R)[0]), rtol=1e-9, atol=1e-9)
+
+
 def test_fc_lqr_gain_is_stabilising():
-    """K_f from python-control's LQR makes A - B K Hurwitz on eqn:model:ss:full at hover."""
+    """K_f makes A - B K Hurwitz on eqn:model:ss:full at hover."""
     K = lqr_gain(VP, FCGains())
     Z, I = np.zeros((3, 3)), np.eye(3)
     A = np.block([[Z, I, Z, Z], [Z, Z, Z, Z], [Z, Z, Z, I], [Z, Z, Z, Z]])

@@ -832,18 +832,20 @@ def test_each_fmu_imports_only_what_its_manifest_requires(built, model, tmp_path
     got = _fresh_host(built[model], tmp_path, blocked=("numba",))
     assert got["ok"], got["logs"]
     assert got["modules"] == sorted(manifest["requirements"]), got
-    if model != "TedhrFC":
-        assert "control" not in got["modules"]
+    assert "control" not in got["modules"]  # FC's LQR gain is scipy's (controllers/fc.py says why)
 
 
 def test_a_missing_requirement_is_named_in_the_log(built, tmp_path):
-    """Without python-control, TedhrReference and TedhrHC still run; TedhrFC refuses to instantiate
-    with a log message naming the package (what libcosim prints, tests/test_third_party.py)."""
-    for model in ("TedhrReference", "TedhrHC"):
-        assert _fresh_host(built[model], tmp_path, blocked=("control",))["ok"]
-    got = _fresh_host(built["TedhrFC"], tmp_path, blocked=("control",))
+    """Without python-control every FMU runs (none needs it); without scipy TedhrReference and
+    TedhrSensors still run and TedhrFC refuses to instantiate with a log message naming the package
+    (what libcosim prints, tests/test_third_party.py)."""
+    for model in MODELS:
+        assert _fresh_host(built[model], tmp_path, blocked=("control",))["ok"], model
+    for model in ("TedhrReference", "TedhrSensors"):
+        assert _fresh_host(built[model], tmp_path, blocked=("scipy",))["ok"], model
+    got = _fresh_host(built["TedhrFC"], tmp_path, blocked=("scipy",))
     assert not got["ok"]
-    assert any("needs the Python package(s) 'control'" in m and "pip install control" in m for m in got["logs"]), got
+    assert any("needs the Python package(s) 'scipy'" in m and "pip install scipy" in m for m in got["logs"]), got
 
 
 def test_numba_cache_survives_new_extractions(built, tmp_path):

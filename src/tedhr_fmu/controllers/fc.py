@@ -40,13 +40,15 @@ from .base import IO_HOLD, IO_MEAS, IO_REF, IO_U, io_attitudes, io_put_u
 def lqr_gain(vehicle: VehicleParams, gains: FCGains) -> np.ndarray:
     """K_f (6 x 12) of the LQR on eqn:model:ss:full at hover, weights of ``gains`` (a new array).
 
-    Only this function needs python-control: it is imported here, not with the package, so that
-    what does not compute an LQR gain (the other controllers, every FMU but TedhrFC) runs without
-    it. The gain depends on the mass, the inertia and the six weights only: it is cached on them
-    (a campaign or an FMU reset rebuilds FC with the same values many times)."""
-    key = gain_key(vehicle, gains)
-    K = _REMEMBERED.get(key)
-    return (K if K is not None else _lqr_gain(key)).copy()
+    K_f = R^-1 B^T X with X the stabilising solution of the continuous algebraic Riccati equation
+    A^T X + X A - X B R^-1 B^T X + Q = 0, from scipy (``solve_continuous_are``, then ``solve``): what
+    python-control's ``lqr`` computes with its scipy method, bit for bit (tests/test_controllers.py
+    holds the two together). Not ``control.lqr`` itself: it takes slycot instead where slycot is
+    installed, which would give another gain on another machine (one result everywhere), and importing
+    python-control imports matplotlib (some 77 MB and 0.5 s in every campaign worker). The gain
+    depends on the mass, the inertia and the six weights only: it is cached on them (a campaign or an
+    FMU reset rebuilds FC with the same values many times)."""
+    return _lqr_gain(gain_key(vehicle, gains)).copy()
 
 
 def gain_key(vehicle: VehicleParams, gains: FCGains) -> tuple:
@@ -56,38 +58,23 @@ def gain_key(vehicle: VehicleParams, gains: FCGains) -> tuple:
             float(gains.q_att), float(gains.q_omega), float(gains.r_f), float(gains.r_tau))
 
 
-_REMEMBERED: dict[tuple, np.ndarray] = {}
-
-
-def remember_gain(key: tuple, K: np.ndarray) -> None:
-    """Take K_f for ``key`` (:func:`gain_key`) as :func:`lqr_gain` computed it in another process: a
-    campaign's client hands its workers the gains of their FC configurations, so that a worker never
-    imports python-control (which imports matplotlib: some 77 MB and 0.3 s per worker). The same
-    values bit for bit as computing them here; a K that is not 6 x 12 finite floats is refused."""
-    K = np.array(K, dtype=float)
-    if K.shape != (6, 12) or not np.all(np.isfinite(K)):
-        raise ValueError(f"an FC gain must be 6 x 12 finite floats, not {K.shape}")
-    if len(_REMEMBERED) >= 64:  # as many as lqr_gain's own cache keeps
-        _REMEMBERED.pop(next(iter(_REMEMBERED)))
-    K.setflags(write=False)
-    _REMEMBERED[key] = K
-
-
-@lru_cache(maxsize=64)
-def _lqr_gain(key: tuple) -> np.ndarray:
-    try:
-        import control
-    except ImportError as e:
-        raise ImportError(f"the FC controller's LQR gain needs the Python package 'control' (python-control, "
-                          f"`pip install control`), which cannot be imported here: {e}") from None
+def lqr_problem(key: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, Q, R) of eqn:model:ss:full at hover for :func:`gain_key`'s values."""
     mass, J, q_p, q_v, q_att, q_omega, r_f, r_tau = key
     Z, I = np.zeros((3, 3)), np.eye(3)
     A = np.block([[Z, I, Z, Z], [Z, Z, Z, Z], [Z, Z, Z, I], [Z, Z, Z, Z]])
     B = np.block([[Z, Z], [I / mass, Z], [Z, Z], [Z, np.linalg.inv(np.reshape(J, (3, 3)))]])
     Q = np.diag(np.repeat([q_p, q_v, q_att, q_omega], 3))
     R = np.diag(np.repeat([r_f, r_tau], 3))
-    K, _, _ = control.lqr(A, B, Q, R)
-    K = np.asarray(K, dtype=float)
+    return A, B, Q, R
+
+
+@lru_cache(maxsize=64)
+def _lqr_gain(key: tuple) -> np.ndarray:
+    from scipy.linalg import solve_continuous_are
+    A, B, Q, R = lqr_problem(key)
+    X = solve_continuous_are(A, B, Q, R)
+    K = np.linalg.solve(R, B.T @ X)
     K.setflags(write=False)  # shared by every caller with these values: lqr_gain hands out copies
     return K
 

@@ -150,7 +150,7 @@ class CommandService:
         if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
             if not (finite(p[0]) and int(p[0]) in (0, 1, 2, 3)):
                 raise Refused(f"change speed: speed type {p[0]!r}; 0-1 horizontal, 2-3 vertical")
-            return accepted(f.change_speed(p[1], vertical=int(p[0]) >= 2))
+            return accepted(f.change_speed(p[1], vertical=int(p[0]) >= 2, t=t))
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             self.telemetry.set_interval(int(p[0]), p[1])
             return M.MAV_RESULT_ACCEPTED

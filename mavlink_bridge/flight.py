@@ -122,6 +122,7 @@ class FlightLogic(MissionFlight, FenceFlight, LegFlight):
         self.ref.position.set_limits(self.leg_limits(cur, v_now, a_now, target))  # the leg's speeds (flight_legs)
         self.ref.position.set_target(t, target, np.zeros(3), np.zeros(3))
         self.apply_limits()  # the join is planned; set-points and braking use the MPC_*_VEL_MAX
+        self._leg, self._slowing = np.array(self.ref.position.target()[0]), None  # a DO_CHANGE_SPEED re-plans it
         if math.isfinite(yaw):
             e_now = self.ref.attitude(t)[0]
             self.ref.attitude.set_target(t, (np.nan, np.nan, nearest_angle(yaw, e_now[2])), (np.nan, np.nan, 0.0))
@@ -368,6 +369,7 @@ class FlightLogic(MissionFlight, FenceFlight, LegFlight):
         if self.failsafe is not None and self.mode == HOLD and t >= self._fs_land_at:
             self._fs_land_at = math.inf
             self.land(t)
+        self._leg_step(t)  # a leg slowed by DO_CHANGE_SPEED (flight_legs)
         settled = self.ref.position.settled(t)
         if self._phase == "takeoff" and settled and abs(p[2] - self._takeoff_alt) < 0.1 \
                 and self.ref.attitude.settled(t):  # a take-off's yaw turn ends before the hold

@@ -12,9 +12,13 @@ calls its ``_goto``, ``_set_phase`` and (:class:`~.flight_fence.FenceFlight`'s) 
   ``MPC_*_VEL_MAX`` only.
 - A commanded speed holds for the legs that start after it, until a take-off, a mission start,
   RTL, a hold (PX4: entering Loiter from another mode) or the disarm resets it to the default;
-  a speed <= 0 resets it too (PX4's navigator). PX4 also re-plans the leg under way; here the
-  shaping joins whole legs (a 7th-order polynomial from the current state), and a join re-planned
-  from a moving state to a lower bound is not well-behaved, so the leg under way keeps its plan.
+  a speed <= 0 resets it too (PX4's navigator). As PX4, the leg under way (a mission leg, a
+  reposition, RTL's leg home) is re-planned to the new speed: faster, the leg is joined again from
+  the current state with the new bound; slower, the shaping cannot join a leg from a moving state
+  with a bound below its speed (the join would lengthen without end), so the horizontal velocity
+  is first brought to the new speed along the leg (a velocity join, the height kept), and the leg
+  is joined from there (:meth:`LegFlight._leg_step`). Near the leg's end (within the distance the
+  braking needs) the leg keeps its plan.
 - RTL: first a climb to ``RTL_RETURN_ALT`` above home (at most ``GF_MAX_VER_DIST``) where the
   vehicle is lower, then the leg to the destination (home or a rally point) at that height or the
   current one if higher, then the landing.
@@ -40,6 +44,8 @@ class LegFlight:
     _phase: str
     _cruise: tuple[float | None, float | None] = (None, None)   # commanded (horizontal, vertical) [m/s]
     _rtl_dest: np.ndarray = np.zeros(3)
+    _leg: np.ndarray | None = None      # the target of the leg under way (set by _goto)
+    _slowing: np.ndarray | None = None  # the leg to join once the velocity is down to the new speed
 
     def leg_speeds(self) -> tuple[float, float]:
         """(horizontal, vertical) speed bound of an auto leg [m/s]."""
@@ -48,13 +54,52 @@ class LegFlight:
         return (min(vxy if vxy is not None else p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"]),
                 min(vz if vz is not None else p["MPC_Z_VEL_MAX"], p["MPC_Z_VEL_MAX"]))
 
-    def change_speed(self, speed: float, vertical: bool = False) -> tuple[bool, str]:
-        """DO_CHANGE_SPEED: ``speed`` > 0 [m/s] for the following legs (capped by MPC_*_VEL_MAX), <= 0 the default."""
+    def change_speed(self, speed: float, vertical: bool = False, t: float | None = None) -> tuple[bool, str]:
+        """DO_CHANGE_SPEED: ``speed`` > 0 [m/s] for the following legs (capped by MPC_*_VEL_MAX), <= 0 the
+        default; given the time ``t``, the horizontal leg under way too (the module's docstring)."""
         if not math.isfinite(speed):
             return False, "Change speed denied: speed not finite"
         value = float(speed) if speed > 0 else None
         self._cruise = (self._cruise[0], value) if vertical else (value, self._cruise[1])
+        if t is not None and not vertical:
+            self._replan_leg(t)
         return True, ""
+
+    def _leg_under_way(self, t: float) -> np.ndarray | None:
+        """The target of the leg being flown at t, or None (settled, or the reference is no longer that leg's)."""
+        pos = self.ref.position
+        if self._leg is None or pos.settled(t) or not np.array_equal(pos.target()[0], self._leg):
+            return None
+        return self._leg
+
+    def _replan_leg(self, t: float) -> None:
+        target = self._leg_under_way(t)
+        if target is None:
+            return
+        cur, v_now, a_now, _ = self.ref.position(t)
+        vxy = self.leg_speeds()[0]
+        speed = float(np.hypot(v_now[0], v_now[1]))
+        d = np.asarray(target[:2]) - cur[:2]
+        dist = float(np.hypot(d[0], d[1]))
+        a = self.params["MPC_ACC_HOR"]
+        if speed <= vxy * 1.02 or dist < 1e-6:
+            self._goto(t, target)  # faster (or as fast): the leg joined again with the new bound
+            return
+        if dist <= speed ** 2 / a:  # within (about twice) the braking distance: the leg ends as planned
+            return
+        v_new = vxy * d / dist
+        lim = self.leg_limits(cur, v_now, a_now, target)
+        pos = self.ref.position
+        pos.set_limits(lim)
+        pos.set_target(t, (np.nan, np.nan, target[2]), (v_new[0], v_new[1], 0.0), (0.0, 0.0, 0.0))
+        self.apply_limits()
+        self._slowing, self._leg = np.array(target, dtype=float), None
+
+    def _leg_step(self, t: float) -> None:
+        """Per step: once a slowing leg's velocity join is done, the leg itself from there."""
+        if self._slowing is not None and self.ref.position.settled(t):
+            target, self._slowing = self._slowing, None
+            self._goto(t, target)
 
     def reset_speed(self) -> None:
         self._cruise = (None, None)

@@ -282,3 +282,35 @@ def test_tlog_read_by_pymavlinks_tools(tmp_path):
     dump = _run_tool("mavlogdump.py", "--types", "COMMAND_LONG,COMMAND_ACK,SET_POSITION_TARGET_LOCAL_NED", str(tlog))
     assert dump.count("COMMAND_LONG {") == dump.count("COMMAND_ACK {") == 4  # arm, take-off, offboard, land
     assert dump.count("SET_POSITION_TARGET_LOCAL_NED {") > 20
+
+
+def test_change_speed_replans_the_leg_under_way(bridge_gcs):
+    """DO_CHANGE_SPEED in the middle of a reposition, as PX4 re-plans the leg: faster, the rest of the leg
+    flies at the new speed; slower, the vehicle slows down to it and flies the rest of the leg no faster;
+    it reaches the target either way. Before, a change applied from the next leg only (the first leg
+    would have peaked at 0.5 m/s, the second at 2 m/s)."""
+    bt, g = bridge_gcs()
+    assert g.wait_heartbeat()
+    _takeoff(g, 1.0)
+
+    def speed(m) -> float:
+        return math.hypot(m.vx, m.vy)
+
+    def peak_until(cond, timeout):
+        seen = []
+        last = g.wait_position(lambda m: seen.append(speed(m)) or cond(m), timeout)
+        assert last is not None and seen
+        return max(seen)
+
+    assert g.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.5, -1) == M.MAV_RESULT_ACCEPTED
+    assert _goto(g, 20.0, 0.0, 1.0) == M.MAV_RESULT_ACCEPTED  # a 20 m leg at 0.5 m/s
+    assert g.wait_position(lambda m: m.x > 0.2, 30)
+    assert g.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 1.5, -1) == M.MAV_RESULT_ACCEPTED  # faster, under way
+    v = peak_until(lambda m: abs(m.x - 20.0) < 0.03 and speed(m) < 0.02, 60)
+    assert 1.4 < v <= 1.5 * 1.03, v
+    assert _goto(g, 0.0, 0.0, 1.0) == M.MAV_RESULT_ACCEPTED  # back, at the 1.5 m/s commanded
+    assert g.wait_position(lambda m: speed(m) > 1.0, 30)
+    assert g.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.5, -1) == M.MAV_RESULT_ACCEPTED  # slower, under way
+    assert g.wait_position(lambda m: speed(m) < 0.52, 10)
+    v = peak_until(lambda m: abs(m.x) < 0.03 and abs(m.y) < 0.03 and speed(m) < 0.02, 90)
+    assert v <= 0.5 * 1.03, v  # the rest of the leg no faster than the new speed

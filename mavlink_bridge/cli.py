@@ -114,7 +114,9 @@ def _create_key(path: str) -> None:
         return
     print(f"tedhr bridge: created the signing key file {path} (mode 0600). The same key on the ground station:\n"
           f"  MAVProxy:  signing key {phrase}\n"
-          f"  pymavlink: conn.setup_signing(hashlib.sha256(b\"{phrase}\").digest(), sign_outgoing=True)",
+          f"  pymavlink: conn.setup_signing(hashlib.sha256(b\"{phrase}\").digest(), sign_outgoing=True)\n"
+          f"  MAVSDK:    its Python API has no signing; run it behind MAVProxy (its signing key line) started with\n"
+          f"             --out=udpout:127.0.0.1:14540 --source-system=245 --source-component=190 (docs/security.md)",
           file=sys.stderr, flush=True)
 
 

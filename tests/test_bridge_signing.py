@@ -125,8 +125,9 @@ def test_create_key_gives_a_0600_file_and_a_recipe_that_flies(tmp_path):
                              "--duration", "120", "--params", str(tmp_path / "p.json")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        lines = [proc.stderr.readline() for _ in range(3)]
+        lines = [proc.stderr.readline() for _ in range(5)]
         assert "created the signing key file" in lines[0] and "signing key " in lines[1], lines
+        assert "MAVSDK" in lines[3] and "--source-system=245" in lines[4], lines  # tested: tests/test_mavproxy.py
         phrase = re.search(r'sha256\(b"([^"]+)"\)', lines[2]).group(1)
         assert stat.S_IMODE(key_file.stat().st_mode) == 0o600
         g = Gcs(port)

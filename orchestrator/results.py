@@ -176,11 +176,40 @@ def _finite(x: Any) -> Any:
 
 
 def write_series_csv(path: Path, columns: list[str], table: np.ndarray) -> None:
-    """Time series as CSV, one header row of column names with units."""
+    """Time series as CSV: one header row of column names with units, then one row per sample, each
+    value the shortest decimal that reads back as the same double (the file holds the flight's values
+    exactly; before, ``%.10g`` roundings).
+
+    The values are orjson's serialisation of the flattened table (``OPT_SERIALIZE_NUMPY``: the floats
+    formatted in compiled code by the shortest round-trip algorithm), every m-th comma turned into a
+    line end (m columns; numbers hold no commas): a 60 s flight's 6000 x 58 table in about 10 ms,
+    against 58 ms for numpy's ``savetxt`` (benchmarks/README.md), so writing is no slower than the
+    flight. JSON has no NaN or infinity
+    (orjson writes ``null``): NaN is written ``nan``, as ``savetxt`` did (``numpy.loadtxt``, pandas and
+    MATLAB read it); a row that holds an infinity is written with Python's ``repr`` (``inf``, ``-inf``)."""
+    import orjson
+    table = np.ascontiguousarray(table, dtype=np.float64)
+
     def write(f):
-        f.write(",".join(columns) + "\n")
-        np.savetxt(f, table, delimiter=",", fmt="%.10g")
-    atomic_write(path, write)
+        f.write((",".join(columns) + "\n").encode())
+        if table.size == 0:
+            return
+        m = table.shape[1] if table.ndim == 2 else 1
+        text = bytearray(orjson.dumps(table.ravel(), option=orjson.OPT_SERIALIZE_NUMPY))
+        chars = np.frombuffer(text, dtype=np.uint8)
+        chars[np.flatnonzero(chars == ord(","))[m - 1::m]] = ord("\n")  # the commas between rows
+        text[-1:] = b"\n"  # the closing bracket: the last line's end
+        body = memoryview(text)[1:]  # without the opening bracket, not copied
+        if np.isnan(table).any():
+            body = bytes(body).replace(b"null", b"nan")
+        infinite = np.flatnonzero(np.isinf(table.reshape(len(table), -1)).any(axis=1))
+        if infinite.size:  # rare (a flight stopped on a non-finite value): those rows by repr
+            lines = bytes(body).split(b"\n")
+            for i in infinite:
+                lines[i] = ",".join(map(repr, table[i].tolist())).encode()
+            body = b"\n".join(lines)
+        f.write(body)
+    atomic_write(path, write, mode="wb")
 
 
 def _jsonable(x):

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tedhr_fmu.orchestrator.results import ResultsFolderError, atomic_write, file_name, staged_folder, write_json
@@ -173,3 +174,27 @@ def test_sigkilled_atomic_write_leaves_a_temporary_that_is_swept(tmp_path):
     removed = sweep_temporaries(tmp_path)
     assert [p.name for p in removed] == [n for n in left if n != mine.name]
     assert [p.name for p in tmp_path.iterdir()] == [mine.name]
+
+
+def test_series_csv_holds_every_value_exactly(tmp_path):
+    """write_series_csv: a header of the column names, then one row per sample whose values read back as
+    the same doubles (the shortest round-trip decimals; before, %.10g roundings), NaN as nan and
+    infinities as inf/-inf; one row, one column and no rows keep their shape."""
+    from tedhr_fmu.orchestrator.results import write_series_csv
+    rng = np.random.default_rng(3)
+    table = rng.standard_normal((200, 7)) * np.logspace(-300, 300, 7)  # every exponent range
+    table[5, 2], table[6, 0], table[6, 6], table[9, 1] = np.nan, np.inf, -np.inf, -0.0
+    path = tmp_path / "s.csv"
+    write_series_csv(path, [f"c{i}" for i in range(7)], table)
+    lines = path.read_text().splitlines()
+    assert lines[0] == "c0,c1,c2,c3,c4,c5,c6" and len(lines) == 201
+    assert "inf" in lines[7] and "-inf" in lines[7] and lines[6].split(",")[2] == "nan"
+    back = np.loadtxt(path, delimiter=",", skiprows=1)
+    assert np.array_equal(back, table, equal_nan=True) and np.signbit(back[9, 1])
+    for shape in ((1, 4), (5, 1), (0, 3)):
+        a = rng.standard_normal(shape)
+        write_series_csv(path, [f"c{i}" for i in range(shape[1])], a)
+        rows = path.read_text().splitlines()
+        assert len(rows) == 1 + shape[0] and all(len(r.split(",")) == shape[1] for r in rows)
+        if shape[0]:
+            assert np.array_equal(np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2), a)

@@ -16,7 +16,7 @@ import sys
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_bridge_helpers import HOME_ALT, M, bridge_gcs  # noqa: E402,F401 (bridge_gcs: a fixture)
+from test_bridge_helpers import HOME_ALT, M, bridge_gcs, write_wpl  # noqa: E402,F401 (bridge_gcs: a fixture)
 
 from tedhr_fmu.mavlink_bridge import flight as fl  # noqa: E402
 from tedhr_fmu.orchestrator.host.frames import Home  # noqa: E402
@@ -121,14 +121,8 @@ def test_wpl_file_with_home_row_uploads_and_flies(bridge_gcs, tmp_path):
     from pymavlink import mavwp
     bt, g = bridge_gcs()
     g.wait_heartbeat()
-    h = Home()
-    lat, lon, _ = h.enu_to_geodetic([1.0, 1.0, 0.0])
     path = tmp_path / "m.waypoints"
-    path.write_text("QGC WPL 110\n"
-                    f"0\t1\t0\t16\t0\t0\t0\t0\t{h.lat:.8f}\t{h.lon:.8f}\t{h.alt:.6f}\t1\n"
-                    f"1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t1.000000\t1\n"
-                    f"2\t0\t3\t16\t0\t0\t0\t0\t{lat:.8f}\t{lon:.8f}\t1.000000\t1\n"
-                    f"3\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1\n")
+    write_wpl(path, Home())
     wp = mavwp.MAVWPLoader()
     assert wp.load(str(path)) == 4
     g.mav.mission_count_send(1, 1, wp.count())

@@ -153,6 +153,17 @@ class Gcs:
         self.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask, *vals, yaw, 0.0)
 
 
+def write_wpl(path, home) -> None:
+    """A QGC WPL 110 file as MAVProxy's `wp save` writes it: row 0 home (frame 0, AMSL), then a take-off
+    to 1 m, a waypoint 1 m East and 1 m North of home at 1 m, a landing."""
+    lat, lon, _ = home.enu_to_geodetic([1.0, 1.0, 0.0])
+    path.write_text("QGC WPL 110\n"
+                    f"0\t1\t0\t16\t0\t0\t0\t0\t{home.lat:.8f}\t{home.lon:.8f}\t{home.alt:.6f}\t1\n"
+                    f"1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t1.000000\t1\n"
+                    f"2\t0\t3\t16\t0\t0\t0\t0\t{lat:.8f}\t{lon:.8f}\t1.000000\t1\n"
+                    f"3\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1\n")
+
+
 def mode_of(hb) -> tuple[int, int]:
     return decode_custom_mode(hb.custom_mode)
 
@@ -177,4 +188,4 @@ def bridge_gcs(tmp_path):
         bt.__exit__(None, None, None)
 
 
-__all__ = ["BridgeThread", "Gcs", "free_port", "mode_of", "M", "HOME_ALT", "bridge_gcs"]
+__all__ = ["BridgeThread", "Gcs", "free_port", "mode_of", "write_wpl", "M", "HOME_ALT", "bridge_gcs"]

@@ -36,7 +36,7 @@ from test_bridge_fences import (
     item,
     upload,
 )
-from test_bridge_helpers import BridgeThread, Gcs, M, free_port
+from test_bridge_helpers import BridgeThread, Gcs, M, free_port, write_wpl
 
 MAVPROXY = shutil.which("mavproxy.py", path=os.path.dirname(sys.executable)) or shutil.which("mavproxy.py")
 pytestmark = [pytest.mark.timeout(180),
@@ -148,13 +148,8 @@ def test_fence_rally_and_wp_each_on_its_own(rig, tmp_path):
     """`fence addpoly` / `fence addcircle` / `rally add` at a `click` position, `wp load` of a QGC WPL
     file, then `fence clear` and `rally clear`: each list changes alone, as the second GCS sees it."""
     _bt, mp, g = rig
-    lat, lon, _ = HOME.enu_to_geodetic([1.0, 1.0, 0.0])
     path = tmp_path / "m.waypoints"
-    path.write_text("QGC WPL 110\n"
-                    f"0\t1\t0\t16\t0\t0\t0\t0\t{HOME.lat:.8f}\t{HOME.lon:.8f}\t{HOME.alt:.6f}\t1\n"
-                    f"1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t1.000000\t1\n"
-                    f"2\t0\t3\t16\t0\t0\t0\t0\t{lat:.8f}\t{lon:.8f}\t1.000000\t1\n"
-                    f"3\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1\n")
+    write_wpl(path, HOME)
     mp.type(f"wp load {path}")
     mp.expect(r"Sent all 4 waypoints")
     assert [it[1] for it in wait_count(g, MISSION, 4)] == [16, 22, 16, 21]

@@ -114,7 +114,7 @@ class NativeStepMixin:
         return fn, int(self._table.ctypes.data), int(self._cells.ctypes.data)
 
     def _native_rest(self, code: int, t: float, h: float) -> bool:
-        """The end of a step whose C step ran the kernel and returned ``code`` >= 2 (native_steps):
+        """The end of a step whose C step ran the kernel and returned ``code`` >= NOT_FINITE (native_steps):
         NOT_FINITE, an output is not finite: the error the Python path gives."""
         try:
             self.time = t + h

@@ -17,9 +17,10 @@ that the binary calls directly in fmi2DoStep, without the GIL:
 
 The C function returns :data:`DONE` (the step is made, every output finite: the binary sets
 the time to t + h), :data:`FALLBACK` (nothing changed: the binary calls the slave's Python
-``_advance``, which does the rare work, a noise refill, a hold, an error message) or a code >= 2
-(the kernel ran, and the slave's ``_native_rest(code, t, h)`` finishes the step in Python: the
-error of a non-finite output). The kernels are the ones the Python path calls, so the values are
+``_advance``, which does the rare work, a noise refill, a hold, an error message) or a code >=
+:data:`NOT_FINITE` (the kernel ran, and the slave's ``_native_rest(code, t, h)`` finishes the step in
+Python: the error of a non-finite output); 0, what a ``cfunc`` returns when it raised, goes to the
+Python step too. The kernels are the ones the Python path calls, so the values are
 the same bit for bit (tests/test_fmu_native_steps.py).
 
 Everything here is compiled on first use per slave class and cached by numba like the kernels.
@@ -32,9 +33,11 @@ from typing import Callable
 
 from tedhr_fmu._jit import ENABLED
 
-DONE, FALLBACK, NOT_FINITE, REST = 0, 1, 2, 3
+DONE, FALLBACK, NOT_FINITE, REST = 1, 2, 3, 4
 """Return codes: made; nothing changed (Python path); kernel ran, an output is not finite;
-kernel ran, the slave finishes (a controller whose u is not finite)."""
+kernel ran, the slave finishes (a controller whose u is not finite). Not 0: a numba ``cfunc`` that
+raises (an error numba checks, e.g. a division by zero) prints it and returns 0, which the binary
+must not take for a step made: 0 goes to the Python step, which raises the error as an FMI error."""
 ARMED, TIME, TIME_TOL = 0, 1, 2
 """The three cells every slave has (the third: the relative slack of the time check); its kernel's
 scalars follow (:data:`FIRST_SCALAR`)."""

@@ -185,3 +185,26 @@ def test_a_masters_rounded_times_stay_in_c(built, python_steps, model):
         with_c.fmu.doStep(t, (k + 1) * 0.01 - t)  # h = 0.01 within rounding
     assert behind > 0  # the case is exercised
     assert sum(calls.values()) == before
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the error numba prints
+def test_a_c_step_that_raises_is_never_taken_for_a_step_made(built, python_steps, monkeypatch):
+    """A numba cfunc that raises prints the error and returns 0; the binary takes 0 for "not made" and
+    runs the Python step (before, 0 meant done: the step would have been skipped without a word)."""
+    from numba import cfunc, types
+
+    from tedhr_fmu.fmus import native_steps
+    sig = types.int32(types.float64, types.float64, types.CPointer(types.intp), types.CPointer(types.float64))
+
+    @cfunc(sig)
+    def raises(t, h, p, c):
+        return int(1.0 / (t - t))  # ZeroDivisionError: numba prints it and returns 0
+
+    pair, calls = python_steps
+    monkeypatch.setattr(native_steps, "address", lambda name: raises.address)
+    with_bad_c, without = pair(built["TedhrPlant"])
+    for f in (with_bad_c, without):
+        f.init(**_init("TedhrPlant"))
+    a = [_fly(f, "TedhrPlant", 0, 5) for f in (with_bad_c, without)]
+    np.testing.assert_array_equal(a[0], a[1])
+    assert sorted(calls.values()) == [5, 5]  # every step of both made in Python

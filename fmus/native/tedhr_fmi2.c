@@ -47,6 +47,9 @@
 #include "fmi2Functions.h"
 
 typedef int (*native_step_fn)(double t, double h, const intptr_t *table, double *cells);
+/* the C steps' return codes (fmus/native_steps.py: DONE, FALLBACK, NOT_FINITE and above); 0 is what a
+ * numba cfunc returns when it raised, never "made" */
+enum { NATIVE_DONE = 1, NATIVE_FALLBACK = 2, NATIVE_REST = 3 };
 
 typedef struct {
     PyObject *cls;          /* the slave class */
@@ -73,7 +76,8 @@ typedef struct {
     double *lo;             /* minimum of an input, -inf: none */
     unsigned char *is_in;
     /* the slave's C step (TedhrSlave._native_step, fmus/native_steps.py): fmi2DoStep calls it without
-     * Python; it returns 0 (made), 1 (nothing changed: the Python path) or >= 2 (_native_rest finishes) */
+     * Python; it returns NATIVE_DONE (made), NATIVE_FALLBACK (nothing changed: the Python path), >=
+     * NATIVE_REST (_native_rest finishes) or 0 (it raised: the Python path, which reports the error) */
     native_step_fn native;
     const intptr_t *ntable; /* its arrays: (address, rows, columns) each */
     double *ncells;         /* [0] armed, [1] the slave's time, [2] the time check's slack, then its scalars */
@@ -650,15 +654,15 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
         return fmi2Error;
     /* The C step: armed (step mode, arrays bound), a finite h >= 0 and a finite t not behind the slave's
      * time by more than the slave's slack (relative, as its Python step checks: a master's sum of steps
-     * may differ from the slave's by rounding). Everything else, and what the C step leaves (code 1),
-     * goes to Python as before. */
-    int code = 1;
+     * may differ from the slave's by rounding). Everything else, and what the C step leaves
+     * (NATIVE_FALLBACK, or 0 when it raised), goes to Python as before. */
+    int code = NATIVE_FALLBACK;
     double tc = currentCommunicationPoint, hc = communicationStepSize;
     const double *cells = c0->ncells;
     if (c0->native != NULL && cells[0] == 1.0 && isfinite(tc) && isfinite(hc) && hc >= 0.0 &&
         !(tc < cells[1] && cells[1] - tc > cells[2] * fmax(1.0, fabs(cells[1])))) {
         code = c0->native(tc, hc, c0->ntable, c0->ncells);
-        if (code == 0) {
+        if (code == NATIVE_DONE) {
             c0->ncells[1] = tc + hc;    /* the slave's time, as its Python step sets it */
             c0->last_time = tc + hc;
             return fmi2OK;
@@ -666,7 +670,7 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
     }
     ENTER(c);
     PyObject *r;
-    if (code >= 2 && c->rest != NULL) {
+    if (code >= NATIVE_REST && c->rest != NULL) {
         r = PyObject_CallFunction(c->rest, "idd", code, tc, hc);  /* the kernel ran: the slave finishes */
     } else {
         PyObject *t = PyFloat_FromDouble(tc), *h = PyFloat_FromDouble(hc);

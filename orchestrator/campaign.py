@@ -17,7 +17,6 @@ import json
 import sqlite3
 import sys
 import threading
-import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path

@@ -11,10 +11,13 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 from tedhr_fmu.params import VehicleParams
 
 from .options import apply_overrides
 from .run import fly
+
 
 def fly_one(controller: str, scenario, seed: int, backend: str, fmu_dir: str | None,
             model: VehicleParams | None = None) -> tuple[dict, float]:

@@ -285,3 +285,18 @@ def test_bad_out_and_bad_values_are_messages_before_any_flight(tmp_path, capsys)
         db.execute("CREATE TABLE photos (id INTEGER)")
     assert main(["campaign", "--runs", "1", "--configs", "fc-A", "--out", str(foreign)]) == 2
     assert "not a usable campaign store" in capsys.readouterr().err
+
+
+def test_a_workers_kpis_reach_the_client_as_json_numbers():
+    """What fly_chunk sends as an event: numpy scalars among the KPIs become the same Python numbers;
+    anything else that JSON cannot hold is refused with its type named."""
+    import json
+
+    import numpy as np
+    import pytest
+
+    from tedhr_fmu.orchestrator.worker import _scalar
+    text = json.dumps({"n": np.int64(3), "x": np.float32(0.5), "ok": np.bool_(True)}, default=_scalar)
+    assert json.loads(text) == {"n": 3, "x": 0.5, "ok": True}
+    with pytest.raises(TypeError, match="set"):
+        json.dumps({"bad": {1}}, default=_scalar)

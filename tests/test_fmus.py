@@ -16,7 +16,6 @@ import subprocess
 import sys
 import textwrap
 import zipfile
-from ctypes import byref
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -27,7 +26,7 @@ fmpy = pytest.importorskip("fmpy")
 from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,  # noqa: E402
-                       fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2Error)
+                       fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE)
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from tedhr_fmu.fmus.errors import FmuError  # noqa: E402

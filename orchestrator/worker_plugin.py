@@ -28,4 +28,7 @@ class WarmStart(WorkerPlugin):
 
     def setup(self, worker) -> None:
         from .worker import warm_up
-        warm_up(self.backend, self.flights, self.fmu_dir)
+        try:
+            warm_up(self.backend, self.flights, self.fmu_dir)
+        except Exception:  # noqa: BLE001 - the flights themselves then fail with the campaign's own message
+            pass

@@ -16,10 +16,12 @@ FlightLogic's ``say``, ``hold``, ``rtl``, ``land``, ``disarm`` and ``on_ground``
 - ``GF_ACTION`` (PX4's values): 0 none, 1 warning, 2 hold (PX4's default, kept: the vehicle stops
   before the boundary and waits for the GCS; a return or a landing could cross the fence or land
   where nobody expects it), 3 return (RTL), 4 terminate (motors off at once), 5 land.
-- Return destination (``RTL_TYPE``): 0 (PX4's default) the nearest of home and the rally points
-  inside the fence; 1 the nearest rally point inside the fence, home when there is none (PX4's
-  "mission landing or rally point": the bridge has no mission landing pattern). RTL flies there at
-  the current altitude (at least 1 m) and lands.
+- Return destination (``RTL_TYPE``, PX4's values): 0 (PX4's default) the nearest of home and the
+  rally points; 1 the nearest destination other than home, a rally point or the mission's landing
+  (its last NAV_LAND with a position: a multicopter's "start of mission landing"), home when there
+  is neither; 3 the nearest of home, the rally points and the mission's landing. Only destinations
+  inside the fence count. RTL flies there at the current altitude (at least 1 m) and lands. Type 2
+  (PX4: fly the mission's path to its landing, or back along it) is refused when set.
 """
 
 from __future__ import annotations
@@ -79,13 +81,27 @@ class FenceFlight:
                     return f"item {seq} outside geofence: {v[0]}"
         return None
 
+    def mission_landing(self) -> np.ndarray | None:
+        """The mission's landing point (its last NAV_LAND item with a position), or None."""
+        for it in reversed(self.mission):
+            if it.kind == "land" and np.all(np.isfinite(it.p[:2])):
+                return np.array([it.p[0], it.p[1], 0.0])
+        return None
+
     def rtl_target(self, cur: np.ndarray) -> np.ndarray:
-        """Where RTL flies (RTL_TYPE): home or the nearest rally point inside the fence, at the
-        current altitude (at least 1 m)."""
-        rally = [r for r in self.rally if self.fence.inside(np.array([r[0], r[1], math.nan]))]
+        """Where RTL flies (RTL_TYPE, the module's docstring): home, a rally point or the mission's
+        landing inside the fence, at the current altitude (at least 1 m)."""
+        def inside(p: np.ndarray) -> bool:
+            return self.fence.inside(np.array([p[0], p[1], math.nan]))
+        rally = [r for r in self.rally if inside(r)]
+        landing = self.mission_landing()
+        landings = [landing] if landing is not None and inside(landing) else []
         home = np.zeros(3)
-        if int(self.params["RTL_TYPE"]) == 1:
-            dest = nearest(rally, cur) if rally else home
+        kind = int(self.params["RTL_TYPE"])
+        if kind == 1:
+            dest = nearest(rally + landings, cur) if rally or landings else home
+        elif kind == 3:
+            dest = nearest(rally + landings + [home], cur)
         else:
             dest = nearest(rally + [home], cur)
         return np.array([dest[0], dest[1], max(cur[2], 1.0)])

@@ -65,6 +65,7 @@ class ParamDef:
     hi: float = math.inf
     integer: bool = False
     doc: str = ""
+    refused: tuple[tuple[float, str], ...] = ()  # values within the range that are refused: (value, why)
 
     @property
     def mav_type(self) -> int:
@@ -129,8 +130,11 @@ BRIDGE_DEFS = [
              "geofence breach: 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land (PX4)"),
     ParamDef("GF_PREDICT", "bridge", "fence_predict", 1.0, 0, 1, True,
              "geofence breach on the predicted stopping point (1) or the position only (0)"),
-    ParamDef("RTL_TYPE", "bridge", "rtl_type", 0.0, 0, 1, True,
-             "return to: 0 nearest of home and rally points, 1 nearest rally point (home if none)"),
+    ParamDef("RTL_TYPE", "bridge", "rtl_type", 0.0, 0, 3, True,
+             "return to: 0 nearest of home and rally points, 1 nearest rally point or mission landing "
+             "(home if none), 3 nearest of home, rally points and mission landing; 2 (mission path) refused",
+             refused=((2.0, "the mission-path return (PX4's RTL_TYPE 2) is not flown by this vehicle; "
+                            "use 0, 1 or 3"),)),
     ParamDef("COM_DL_LOSS_T", "bridge", "link_timeout", 10.0, 0.1, 300.0,
              doc="GCS link loss timeout [s, wall clock]"),
     ParamDef("COM_OF_LOSS_T", "bridge", "offboard_timeout", 1.0, 0.1, 60.0,
@@ -232,6 +236,9 @@ class ParamStore:
             raise ParameterError(f"{name} = {v!r}; allowed a whole number in [{d.lo:g}, {d.hi:g}]")
         if not (d.lo <= v <= d.hi):
             raise ParameterError(f"{name} = {v!r} is out of range; allowed [{d.lo:g}, {d.hi:g}]")
+        why = dict(d.refused).get(v)
+        if why is not None:
+            raise ParameterError(f"{name} = {v:g}: {why}")
         trial = dict(self.values)
         trial[name] = v
         try:  # the core decides for its own fields

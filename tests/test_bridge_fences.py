@@ -334,3 +334,28 @@ def test_rtl_type_chooses_home_or_the_nearest_rally_point_inside_the_fence():
     assert np.allclose(f.rtl_target(f._x[:3]), [9.0, 0.0, 2.0])  # RTL_TYPE 1: a rally point first
     f.fence.areas = [Area(False, np.array([[9.0, 0.0]]), 2.0)]   # ... inside the fence only
     assert np.allclose(f.rtl_target(f._x[:3]), [-50.0, 0.0, 2.0])
+
+
+def test_rtl_types_1_and_3_count_the_missions_landing_and_2_is_refused():
+    """PX4's RTL_TYPE 1: the nearest of the rally points and the mission's landing (not home); 3: the
+    nearest of home, the rally points and the mission's landing; 2 (the mission path) refused with why."""
+    f = _flying(p=(4.0, 0.0, 2.0))
+    f.mission = [fl.MissionItem("takeoff", np.array([np.nan, np.nan, 2.0])),
+                 fl.MissionItem("land", np.array([6.0, 2.0, 0.0]))]
+    f.rally = [np.array([-20.0, 0.0, 3.0])]
+    f.params.set("RTL_TYPE", 1, persist=False)
+    assert np.allclose(f.rtl_target(f._x[:3]), [6.0, 2.0, 2.0])    # the landing, nearer than the rally point
+    f.params.set("RTL_TYPE", 3, persist=False)
+    assert np.allclose(f.rtl_target(f._x[:3]), [6.0, 2.0, 2.0])
+    f._x[:3] = (1.0, 0.0, 2.0)
+    assert np.allclose(f.rtl_target(f._x[:3]), [0.0, 0.0, 2.0])    # 3: home is nearest now
+    f.params.set("RTL_TYPE", 1, persist=False)
+    assert np.allclose(f.rtl_target(f._x[:3]), [6.0, 2.0, 2.0])    # 1: never home while there is another
+    f.params.set("RTL_TYPE", 0, persist=False)
+    assert np.allclose(f.rtl_target(f._x[:3]), [0.0, 0.0, 2.0])    # 0: home and rally points only
+    f.mission = [fl.MissionItem("land")]                            # a landing where it is: no landing point
+    f.params.set("RTL_TYPE", 1, persist=False)
+    assert np.allclose(f.rtl_target(f._x[:3]), [-20.0, 0.0, 2.0])
+    with pytest.raises(Exception, match="RTL_TYPE = 2: the mission-path return"):
+        f.params.set("RTL_TYPE", 2, persist=False)
+    assert f.params["RTL_TYPE"] == 1

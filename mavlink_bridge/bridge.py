@@ -307,9 +307,9 @@ class Bridge:
     def close(self) -> None:
         for link in getattr(self, "links", ()):
             link.close()
-        if getattr(self, "tlog", None) is not None:
-            self.tlog.close()
-        self.params.close()  # pending parameter file writes reach the disk
+        for keeper in (getattr(self, "tlog", None), self.params, getattr(self, "missions", None)):
+            if keeper is not None:  # pending writes (the tlog, the parameter file, the kept lists) reach the disk
+                keeper.close()
         for backend in (getattr(self, "world", None), getattr(self, "controller", None)):
             close = getattr(backend, "close", None)
             if close is not None:  # FMU backends: terminate and free the instances now, not at exit

@@ -31,11 +31,13 @@ points become its return destinations.
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 import numpy as np
 
 from . import flight as fl
+from . import mission_store
 from tedhr_fmu.orchestrator.host.frames import yaw_ned_to_enu
 from .fence import FENCE_CMDS, fence_areas, fence_item, rally_point
 from .link import mavlink as M
@@ -51,6 +53,15 @@ UPLOAD_TIMEOUT = 1.0   # [s wall] without the requested item before it is asked 
 UPLOAD_RETRIES = 5     # re-requests before the upload is cancelled
 
 
+class _Row:
+    """A stored row with the fields of the MISSION_ITEM_INT it came from (for the upload's checks)."""
+
+    def __init__(self, mission_type: int, seq: int, row: tuple) -> None:
+        (self.frame, self.command, self.param1, self.param2, self.param3, self.param4, self.x, self.y,
+         self.z) = row
+        self.seq, self.mission_type = seq, mission_type
+
+
 class MissionService:
     """Mission, fence and rally upload/download/clear, mission set-current for the ``flight`` logic,
     answered on ``out``: items about ``setup.home`` checked against the flight logic's fence (built-in
@@ -62,6 +73,16 @@ class MissionService:
         self.params, self.telemetry = params, telemetry
         self.upload: dict[str, Any] | None = None              # the upload in progress
         self.stored: dict[int, list] = {MISSION: [], FENCE: [], RALLY: []}  # accepted items as uploaded
+        # kept across restarts beside the parameter file (mission_store.py), as PX4's dataman
+        path = mission_store.store_path(params.path)
+        self.writer = mission_store.MissionWriter(path) if path is not None else None
+        for problem in self._restore(path):  # a kept list that no longer passes: said at start, dropped
+            print(f"tedhr bridge: {problem}", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        """Wait until the kept lists are on disk."""
+        if self.writer is not None:
+            self.writer.flush()
 
     @property
     def raw(self) -> list:
@@ -72,10 +93,35 @@ class MissionService:
         self.out.send(M.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(), result, mission_type),
                       link)
 
-    def _store(self, mission_type: int, raw: list, parsed) -> None:
-        """Replace the list of ``mission_type`` (raw for download, parsed for the flight logic)."""
+    def _restore(self, path) -> list[str]:
+        """The lists a previous bridge kept at ``path``, replayed through the upload's checks (fence and
+        rally first: the mission is checked against them); what is refused, in words."""
+        try:
+            saved = mission_store.load(path)
+        except mission_store.MissionFileError as e:
+            return [str(e)]
+        problems = []
+        for mt in (FENCE, RALLY, MISSION):
+            rows = saved.get(mt, [])
+            if not rows:
+                continue
+            try:
+                items = [self.parse_item(mt, _Row(mt, seq, row), row[6] * 1e-7, row[7] * 1e-7)
+                         for seq, row in enumerate(rows)]
+                parsed = fence_areas(self.home, rows) if mt == FENCE else items
+            except Refused as e:
+                problems.append(f"the stored {TYPE_NAMES[mt]} is refused ({e}); starting without it")
+                continue
+            self._store(mt, rows, parsed, keep=False)
+        return problems
+
+    def _store(self, mission_type: int, raw: list, parsed, keep: bool = True) -> None:
+        """Replace the list of ``mission_type`` (raw for download, parsed for the flight logic); ``keep``:
+        and write the lists for the next start."""
         f = self.flight
         self.stored[mission_type] = raw
+        if keep and self.writer is not None:
+            self.writer.save(self.stored)
         if mission_type == MISSION:
             f.set_mission(parsed)
         elif mission_type == FENCE:

@@ -359,3 +359,52 @@ def test_rtl_types_1_and_3_count_the_missions_landing_and_2_is_refused():
     with pytest.raises(Exception, match="RTL_TYPE = 2: the mission-path return"):
         f.params.set("RTL_TYPE", 2, persist=False)
     assert f.params["RTL_TYPE"] == 1
+
+
+def test_the_lists_are_kept_across_a_restart(tmp_path):
+    """As PX4 keeps missions, fences and rally points (dataman): a bridge started again on the same
+    parameter file has the lists the last one accepted, downloaded identical; a clear is kept too; a
+    damaged store is named at start and the bridge starts without it (before: every list was lost)."""
+    import subprocess
+
+    from test_bridge_helpers import BridgeThread, Gcs
+    params = str(tmp_path / "params.json")
+    fence = square(20.0)
+    rally = [item(M.MAV_CMD_NAV_RALLY_POINT, 5.0, 5.0, 3.0)]
+    mission = [item(M.MAV_CMD_NAV_TAKEOFF, z=1.0), item(M.MAV_CMD_NAV_WAYPOINT, 3.0, 2.0, 1.0)]
+
+    def bridge():
+        bt = BridgeThread(params_file=params).__enter__()
+        return bt, Gcs(bt.gcs_port)
+
+    bt, g = bridge()
+    try:
+        g.wait_heartbeat()
+        for items, mt in ((fence, FENCE), (rally, RALLY), (mission, MISSION)):
+            assert upload(g, items, mt)[0].type == M.MAV_MISSION_ACCEPTED
+        before = {mt: download(g, mt) for mt in (FENCE, RALLY, MISSION)}
+    finally:
+        g.close()
+        bt.__exit__(None, None, None)
+    bt, g = bridge()
+    try:
+        g.wait_heartbeat()
+        assert {mt: download(g, mt) for mt in (FENCE, RALLY, MISSION)} == before
+        assert len(bt.bridge.flight.fence.areas) == 1 and len(bt.bridge.flight.mission) == 2
+        g.mav.mission_clear_all_send(1, 1, RALLY)
+        assert g.recv("MISSION_ACK", 3).mission_type == RALLY
+    finally:
+        g.close()
+        bt.__exit__(None, None, None)
+    bt, g = bridge()
+    try:
+        g.wait_heartbeat()
+        assert download(g, RALLY) == [] and download(g, FENCE) == before[FENCE]
+    finally:
+        g.close()
+        bt.__exit__(None, None, None)
+    (tmp_path / "params.missions.json").write_text("{not json")
+    r = subprocess.run([sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--backend", "inprocess", "--params", params,
+                        "--endpoint", "udpout:127.0.0.1:9", "--duration", "0.1"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0 and "not a valid mission store" in r.stderr and "Traceback" not in r.stderr, r.stderr

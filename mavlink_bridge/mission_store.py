@@ -12,11 +12,10 @@ fence: a list that no longer passes is dropped with the reason printed, the othe
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import threading
 from pathlib import Path
 
+from tedhr_fmu.atomic_files import atomic_write
 from tedhr_fmu.tomlfiles import read_text
 
 NAMES = ("mission", "fence", "rally")
@@ -88,20 +87,7 @@ class MissionWriter:
                 pass  # a full or read-only disk: the lists stay in memory, as PX4 without its SD card
 
     def _write(self, text: str) -> None:
-        target = Path(os.path.realpath(self.path))
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, target)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        atomic_write(self.path, lambda f: f.write(text))
 
     def flush(self, timeout: float = 10.0) -> None:
         """Wait until what was saved is on disk (the bridge's close; tests)."""

@@ -13,55 +13,13 @@ import math
 import os
 import re
 import shutil
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 
-
-def _umask() -> int:
-    """The process umask, read without changing it (Linux reports it in /proc; elsewhere set and restore)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("Umask:"):
-                return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write(path: Path, write: Callable[[Any], None], mode: str = "w") -> None:
-    """Write through a temporary file in the same folder, then rename over ``path``.
-
-    The file gets the mode a plain ``open`` would give it (0666 less the umask; an existing
-    file keeps its own), not the temporary file's 0600; a symbolic link is written through:
-    its target is replaced and the link stays.
-    """
-    path = Path(os.path.realpath(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        perm = path.stat().st_mode & 0o7777
-    except FileNotFoundError:
-        perm = 0o666 & ~_umask()
-    # the writer's pid in the name: a killed writer's leftover is recognisable (sweep_temporaries)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-            f.flush()
-            os.fchmod(f.fileno(), perm)
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+from tedhr_fmu.atomic_files import atomic_write  # noqa: F401 - the results' writer, re-exported
 
 
 _TEMPORARY = re.compile(r"^\..+\.(\d+)-[^.]+\.tmp$")

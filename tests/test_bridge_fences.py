@@ -365,6 +365,7 @@ def test_the_lists_are_kept_across_a_restart(tmp_path):
     """As PX4 keeps missions, fences and rally points (dataman): a bridge started again on the same
     parameter file has the lists the last one accepted, downloaded identical; a clear is kept too; a
     damaged store is named at start and the bridge starts without it (before: every list was lost)."""
+    import contextlib
     import subprocess
 
     from test_bridge_helpers import BridgeThread, Gcs
@@ -373,36 +374,29 @@ def test_the_lists_are_kept_across_a_restart(tmp_path):
     rally = [item(M.MAV_CMD_NAV_RALLY_POINT, 5.0, 5.0, 3.0)]
     mission = [item(M.MAV_CMD_NAV_TAKEOFF, z=1.0), item(M.MAV_CMD_NAV_WAYPOINT, 3.0, 2.0, 1.0)]
 
+    @contextlib.contextmanager
     def bridge():
+        """A bridge on the parameter file and its GCS, closed (its writes on disk) at the end."""
         bt = BridgeThread(params_file=params).__enter__()
-        return bt, Gcs(bt.gcs_port)
+        g = Gcs(bt.gcs_port)
+        try:
+            g.wait_heartbeat()
+            yield bt, g
+        finally:
+            g.close()
+            bt.__exit__(None, None, None)
 
-    bt, g = bridge()
-    try:
-        g.wait_heartbeat()
+    with bridge() as (bt, g):
         for items, mt in ((fence, FENCE), (rally, RALLY), (mission, MISSION)):
             assert upload(g, items, mt)[0].type == M.MAV_MISSION_ACCEPTED
         before = {mt: download(g, mt) for mt in (FENCE, RALLY, MISSION)}
-    finally:
-        g.close()
-        bt.__exit__(None, None, None)
-    bt, g = bridge()
-    try:
-        g.wait_heartbeat()
+    with bridge() as (bt, g):
         assert {mt: download(g, mt) for mt in (FENCE, RALLY, MISSION)} == before
         assert len(bt.bridge.flight.fence.areas) == 1 and len(bt.bridge.flight.mission) == 2
         g.mav.mission_clear_all_send(1, 1, RALLY)
         assert g.recv("MISSION_ACK", 3).mission_type == RALLY
-    finally:
-        g.close()
-        bt.__exit__(None, None, None)
-    bt, g = bridge()
-    try:
-        g.wait_heartbeat()
+    with bridge() as (bt, g):
         assert download(g, RALLY) == [] and download(g, FENCE) == before[FENCE]
-    finally:
-        g.close()
-        bt.__exit__(None, None, None)
     (tmp_path / "params.missions.json").write_text("{not json")
     r = subprocess.run([sys.executable, "-m", "tedhr_fmu.mavlink_bridge", "--backend", "inprocess", "--params", params,
                         "--endpoint", "udpout:127.0.0.1:9", "--duration", "0.1"], capture_output=True, text=True,

@@ -88,10 +88,12 @@ def client(workers: int | None, scheduler: Scheduler):
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
     try:
-        # silence_logs: the workers' WARNINGs are the campaign's business (a task cancelled at Ctrl-C, a
-        # worker restarted: it retries); errors still show
+        # silence_logs: what the embedded cluster's workers log is the campaign's business: a task's error
+        # reaches the client with its future and is reported there, a worker restarted retries its task,
+        # and at a shutdown (Ctrl-C, or the end) a worker whose scheduler has just gone logs its failed
+        # heartbeat as an ERROR with a traceback (seen in CI once in some ten interrupted sweeps)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               protocol="tls", security=security, silence_logs=logging.ERROR)
+                               protocol="tls", security=security, silence_logs=logging.CRITICAL)
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, previous)

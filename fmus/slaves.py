@@ -350,8 +350,7 @@ class _ControllerSlave(TedhrSlave):
             if not self._holding:  # u is set and the message logged once per episode of bad inputs
                 self._hold(t)
         else:  # IO_NOT_FINITE: the controller stepped, u left as it was
-            self._holding = False
-            raise FmuError(f"output u = {self._u_new.tolist()} is not finite at t = {t}")
+            raise self._u_not_finite(t)
         self.time = t + h
         return True  # u is finite: only a finite u is written
 
@@ -380,11 +379,15 @@ class _ControllerSlave(TedhrSlave):
         return (1.0 if self._u_valid and not self._holding else 0.0, float(self._ctrl.rate), RATE_TOL,
                 1.0 if "rate" in self._warned else 0.0)
 
+    def _u_not_finite(self, t: float) -> FmuError:
+        """The error of a step whose u is not finite (the controller stepped, u left as it was)."""
+        self._holding = False
+        return FmuError(f"output u = {self._u_new.tolist()} is not finite at t = {t}")
+
     def _native_rest(self, code: int, t: float, h: float) -> bool:
-        """REST: the controller stepped and its u is not finite (u left as it was): the Python path's error."""
+        """REST: the controller's C step gave a u that is not finite: the Python step's error."""
         try:
-            self._holding = False
-            raise self._fail(FmuError(f"output u = {self._u_new.tolist()} is not finite at t = {t}"))
+            raise self._fail(self._u_not_finite(t))
         finally:
             self._native_bind()
 

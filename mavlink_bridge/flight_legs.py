@@ -45,7 +45,7 @@ class LegFlight:
     _cruise: tuple[float | None, float | None] = (None, None)   # commanded (horizontal, vertical) [m/s]
     _rtl_dest: np.ndarray = np.zeros(3)
     _leg: np.ndarray | None = None      # the target of the leg under way (set by _goto)
-    _slowing: np.ndarray | None = None  # the leg to join once the velocity is down to the new speed
+    _slowing: tuple | None = None       # (the leg's target, the slowing join's target motion)
 
     def leg_speeds(self) -> tuple[float, float]:
         """(horizontal, vertical) speed bound of an auto leg [m/s]."""
@@ -93,12 +93,19 @@ class LegFlight:
         pos.set_limits(lim)
         pos.set_target(t, (np.nan, np.nan, target[2]), (v_new[0], v_new[1], 0.0), (0.0, 0.0, 0.0))
         self.apply_limits()
-        self._slowing, self._leg = np.array(target, dtype=float), None
+        self._slowing, self._leg = (np.array(target, dtype=float), pos.target()), None
 
     def _leg_step(self, t: float) -> None:
-        """Per step: once a slowing leg's velocity join is done, the leg itself from there."""
-        if self._slowing is not None and self.ref.position.settled(t):
-            target, self._slowing = self._slowing, None
+        """Per step: once a slowing leg's velocity join is done, the leg itself from there; nothing when
+        the reference is no longer that join (a hold, a landing, a set-point came in between)."""
+        if self._slowing is None:
+            return
+        target, join = self._slowing
+        pos = self.ref.position
+        if not np.array_equal(pos.target(), join, equal_nan=True):
+            self._slowing = None
+        elif pos.settled(t):
+            self._slowing = None
             self._goto(t, target)
 
     def reset_speed(self) -> None:

@@ -402,3 +402,28 @@ def test_the_lists_are_kept_across_a_restart(tmp_path):
                         "--endpoint", "udpout:127.0.0.1:9", "--duration", "0.1"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 0 and "not a valid mission store" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_hold_during_a_slowed_leg_is_not_undone():
+    """DO_CHANGE_SPEED slows a leg under way with a velocity join first; a hold before that join ends
+    stays a hold (the vehicle does not resume the old leg when the hold's braking settles)."""
+    f = _flying(p=(0.0, 0.0, 2.0))
+    t, x = 0.0, f._x
+
+    def fly(seconds):
+        nonlocal t
+        for _ in range(int(seconds * 100)):
+            t += 0.01
+            x[0:3], x[3:6] = f.ref.position(t)[0], f.ref.position(t)[1]
+            f.update(t, 0.0, x)
+
+    assert f.goto(t, np.array([20.0, 0.0, 2.0]))[0]
+    fly(7.0)
+    assert np.hypot(*x[3:5]) > 1.0
+    assert f.change_speed(0.3, t=t)[0] and f._slowing is not None  # the velocity join, then the leg
+    fly(0.2)
+    f.hold(t)
+    fly(20.0)
+    stop = x[:3].copy()
+    fly(10.0)
+    assert np.allclose(x[:3], stop) and stop[0] < 15.0  # held where it stopped, not back on the leg

@@ -406,12 +406,8 @@ out:
 }
 
 /* The slave's C step, when it has one: (function, table, cells) addresses from _native_step. */
-static void load_native(Component *c)
+static void load_native(Component *c)  /* after adopt has cleared them */
 {
-    c->native = NULL;
-    c->ntable = NULL;
-    c->ncells = NULL;
-    Py_CLEAR(c->rest);
     PyObject *t = PyObject_CallMethod(c->slave, "_native_step", NULL);
     if (t != NULL && PyTuple_Check(t) && PyTuple_Size(t) == 3) {
         void *fn = PyLong_AsVoidPtr(PyTuple_GetItem(t, 0));

@@ -96,6 +96,7 @@ def c_steps(rounds: int, n: int) -> None:
             fn(1.0, 0.01, table, cells)
         return (time.perf_counter() - t0) / n
 
+    from tedhr_fmu.fmus.native_steps import DONE
     fe = proto(empty.address)
     for cls in slaves.SLAVES:
         s = cls(instance_name="bench")
@@ -112,7 +113,7 @@ def c_steps(rounds: int, n: int) -> None:
             s._u_valid = True  # as after its first step
         fn, table, cells = s._native_step()
         f = proto(fn)
-        assert f(1.0, 0.01, table, cells) == 0, cls.__name__
+        assert f(1.0, 0.01, table, cells) == DONE, cls.__name__  # made in C, not handed back to Python
         got = []
         for _ in range(rounds):
             got.append((per_call(f, table, cells) - per_call(fe, 0, 0)) * 1e6)

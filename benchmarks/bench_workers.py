@@ -14,7 +14,9 @@ configuration (hc-A, fc-B), each a chunk of two 60 s flights (campaign.fly_chunk
   was warmed at its start);
 - ``ready``: wall time from the call to the first flight's result (what the user waits before the
   campaign flies at its steady rate: ``cluster`` plus the first flight);
-- ``rss``: each worker's resident memory after its flights [MB], and the heavy packages it imported.
+- ``rss``: each worker's resident memory after its flights [MB] (also its proportional and private
+  memory, from /proc/self/smaps_rollup: the pages of shared libraries, which every worker maps from
+  the same files, count once across the processes there), and the heavy packages it imported.
 
 With ``--baseline REV`` the same runs alternate with the revision REV's tree (exported and run as
 benchmarks/compare.py does), the side that goes first alternating, and both are printed with ranges.
@@ -46,7 +48,18 @@ def worker_facts():
     rss = 0
     with open("/proc/self/statm") as f:
         rss = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-    return {"rss": rss / 2**20, "heavy": sorted(m for m in HEAVY if m in sys.modules)}
+    kb = {}
+    try:  # proportional and private memory: the shared libraries' pages count once across the processes
+        with open("/proc/self/smaps_rollup") as f:
+            for line in f:
+                parts = line.split()
+                if len(parts) == 3 and parts[2] == "kB":
+                    kb[parts[0].rstrip(":")] = int(parts[1])
+    except OSError:
+        pass
+    uss = kb.get("Private_Clean", 0) + kb.get("Private_Dirty", 0)
+    return {"rss": rss / 2**20, "pss": kb.get("Pss", 0) / 1024, "uss": uss / 1024,
+            "heavy": sorted(m for m in HEAVY if m in sys.modules)}
 
 t0 = time.perf_counter()
 cluster_mod, camp, cfg, run, scen = (imp("orchestrator." + m) for m in ("cluster", "campaign", "configs", "run",
@@ -79,6 +92,7 @@ client.close()
 cluster.close()
 print(json.dumps({"cluster": t_cluster, "warm": t_warm, "ready": first_done, "first": max(w[0] for w in walls),
                   "second": max(w[1] for w in walls), "rss": [f["rss"] for f in facts],
+                  "pss": [f.get("pss", 0) for f in facts], "uss": [f.get("uss", 0) for f in facts],
                   "heavy": facts[0]["heavy"]}))
 ''' % (HEAVY,)
 
@@ -95,10 +109,12 @@ def summary(name: str, rows: list[dict]) -> None:
     def rng(key, scale=1.0, unit="s"):
         v = [r[key] * scale for r in rows]
         return f"{statistics.median(v):.2f} {unit} ({min(v):.2f}-{max(v):.2f})"
-    rss = [x for r in rows for x in r["rss"]]
+    def mem(key):
+        v = [x for r in rows for x in r.get(key, [])]
+        return f"{statistics.median(v):.0f} MB ({min(v):.0f}-{max(v):.0f})" if v else "-"
     print(f"  {name}: cluster {rng('cluster')}, ready {rng('ready')}, first flight {rng('first')}, "
-          f"second {rng('second')}; worker memory {statistics.median(rss):.0f} MB ({min(rss):.0f}-{max(rss):.0f}); "
-          f"imports {', '.join(rows[-1]['heavy'])}")
+          f"second {rng('second')}; worker memory: resident {mem('rss')}, proportional {mem('pss')}, "
+          f"private {mem('uss')}; imports {', '.join(rows[-1]['heavy'])}")
 
 
 def main() -> None:

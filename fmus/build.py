@@ -75,13 +75,9 @@ if not globals().get("_tedhr_checked"):
     _stamp = _util.module_from_spec(_spec)
     _spec.loader.exec_module(_stamp)
     _manifest = _stamp.read_manifest(_here)
-    # a missing requirement is named here, before an import fails somewhere inside the model; with numba
-    # present the kernels' linear algebra (np.dot) needs scipy too, whatever the FMU needs without numba
-    # (numba is used unless TEDHR_JIT turns it off: the rule of tedhr_fmu._jit.ENABLED, not importable yet)
+    # a missing requirement is named here, before an import fails somewhere inside the model (the
+    # kernels call no BLAS, so numba, when present, needs nothing more: tedhr_fmu/small_linalg.py)
     _need = list(_manifest.get("requirements", []))
-    _jit = __import__("os").environ.get("TEDHR_JIT", "1") not in ("0", "false", "no")
-    if _jit and _util.find_spec("numba") is not None and "scipy" not in _need:
-        _need.append("scipy")
     _missing = [_r for _r in _need if _util.find_spec(_r) is None]
     if _missing:
         raise ImportError("{model} needs the Python package(s) " + ", ".join(repr(_m) for _m in _missing)

@@ -96,7 +96,7 @@ class TedhrPlant(TedhrSlave):
                    "wind [m/s] and air density; outputs the state, Euler angles, aerodynamic force and "
                    "the saturated input. World ENU, body FLU, q = [eta, eps1, eps2, eps3].")
 
-    REQUIRES = ("numpy", "scipy")
+    REQUIRES = ("numpy",)
     NATIVE, NATIVE_LAYOUT = "plant", "vvsvvv"
 
     def _native_args(self) -> tuple:
@@ -406,7 +406,7 @@ class TedhrFC(_ControllerSlave):
     description = ("TedHR flatness-based controller FC: flatness feed-forward plus LQR feedback, inverted to "
                    "squared spin rates. Inputs: measured state (plant names) and reference (reference names).")
     GAINS = FCGains
-    REQUIRES = ("numpy", "scipy")
+    REQUIRES = ("numpy",)
     NATIVE, NATIVE_LAYOUT = "fc", "vmvvs"
 
     def _controller_name(self) -> str:
@@ -425,7 +425,7 @@ class TedhrHC(_ControllerSlave):
     description = ("TedHR hierarchical controller HC (rate_feedforward = false) or HC+ (true: reference body "
                    "rate feed-forward). Inputs: measured state (plant names) and reference (reference names).")
     GAINS = HCGains
-    REQUIRES = ("numpy", "scipy")
+    REQUIRES = ("numpy",)
     NATIVE, NATIVE_LAYOUT = "hc", "vvvvvvs"
 
     def _controller_name(self) -> str:

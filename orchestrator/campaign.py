@@ -105,8 +105,10 @@ def summarise(rows: list[dict]) -> dict:
     out: dict = {"runs": len(rows), "diverged": len(rows) - len(ok)}
     for k in KPI_NAMES:
         vals = np.array([r[k] for r in ok], dtype=float)
+        # the spread of the values shifted by the first (the same spread, computed without the mean's
+        # rounding): n equal values have a spread of exactly 0, not the mean's rounding error
         out[k] = {"mean": float(vals.mean()) if len(vals) else None,
-                  "std": float(vals.std(ddof=1)) if len(vals) > 1 else (0.0 if len(vals) else None)}
+                  "std": float((vals - vals[0]).std(ddof=1)) if len(vals) > 1 else (0.0 if len(vals) else None)}
     times = [r["diverged_at"] for r in rows if r["diverged"]]
     if times:
         out["diverged_at"] = {"mean": float(np.mean(times)), "min": float(np.min(times)), "max": float(np.max(times))}

@@ -139,16 +139,29 @@ def test_fc_open_loop_flatness_map_reproduces_reference():
     assert worst_a < 0.01
 
 
-def test_fc_lqr_gain_is_python_controls():
-    """K_f (scipy's Riccati solution) is python-control's ``lqr`` with its scipy method bit for bit, and
-    its default method's (slycot where installed) to 1e-9, for the default and another vehicle."""
+def test_fc_lqr_gain_is_the_riccati_solution():
+    """K_f (the closed form) is scipy's Riccati solution and python-control's ``lqr`` (scipy method and its
+    default, slycot where installed) to 1e-12, for the default vehicle, another mass and weights, and a full
+    (non-diagonal) inertia; the Riccati equation's residual with X from scipy and the gain's stabilising."""
     import control
+    from scipy.linalg import solve_continuous_are
     from tedhr_fmu.controllers.fc import gain_key, lqr_problem
-    for v, g in ((VP, FCGains()), (VehicleParams(mass=2.3), FCGains(q_p=10.0, r_tau=2.0))):
+    full_J = (0.05, 0.004, -0.002, 0.004, 0.06, 0.001, -0.002, 0.001, 0.1)
+    for v, g in ((VP, FCGains()), (VehicleParams(mass=2.3), FCGains(q_p=10.0, r_tau=2.0)),
+                 (VehicleParams(mass=1.7, inertia=full_J), FCGains(q_att=300.0, q_omega=4.0, r_f=0.5))):
         K = lqr_gain(v, g)
         A, B, Q, R = lqr_problem(gain_key(v, g))
-        np.testing.assert_array_equal(K, np.asarray(control.lqr(A, B, Q, R, method="scipy")[0]))
-        np.testing.assert_allclose(K, np.asarray(control.lqr(A, B, Q, R)[0]), rtol=1e-9, atol=1e-9)
+        X = solve_continuous_are(A, B, Q, R)
+        scale = np.abs(K).max()
+        np.testing.assert_allclose(K, np.linalg.solve(R, B.T @ X), rtol=0, atol=1e-12 * scale)
+        for method in ("scipy", None):
+            Kc = np.asarray((control.lqr(A, B, Q, R, method=method) if method else control.lqr(A, B, Q, R))[0])
+            np.testing.assert_allclose(K, Kc, rtol=0, atol=1e-9 * scale)
+        # K = R^-1 B^T X: X B R^-1 B^T X = K^T R K, so the Riccati residual in K is A^T X + X A - K^T R K + Q
+        res = A.T @ X + X @ A - K.T @ R @ K + Q
+        assert np.abs(res).max() < 1e-9 * np.abs(Q).max()
+        assert np.linalg.eigvals(A - B @ K).real.max() < 0
+    assert not np.any(lqr_gain(VP, FCGains())[3:6, 9:12] - np.diag(np.diag(lqr_gain(VP, FCGains())[3:6, 9:12])))
 
 
 def test_fc_lqr_gain_is_stabilising():

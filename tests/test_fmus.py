@@ -793,6 +793,8 @@ path = {path!r}
 md = read_model_description(path)
 f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path, {unzip!r}), modelIdentifier=md.coSimulation.modelIdentifier,
               instanceName="x")
+for name in {hidden!r}:
+    sys.modules[name] = None  # hidden from what is imported from now on (the FMU's slave)
 try:
     f.instantiate(callbacks=cb, loggingOn=True)
     f.setupExperiment(startTime=0.0)
@@ -809,8 +811,10 @@ os._exit(0)
 """
 
 
-def _fresh_host(path: Path, tmp: Path, blocked: tuple[str, ...] = (), env: dict | None = None) -> dict:
-    script = _HOST_SCRIPT.format(blocked=list(blocked), path=str(path), unzip=str(tmp / f"unzip-{len(list(tmp.iterdir()))}"))
+def _fresh_host(path: Path, tmp: Path, blocked: tuple[str, ...] = (), env: dict | None = None,
+                hidden: tuple[str, ...] = ()) -> dict:
+    script = _HOST_SCRIPT.format(blocked=list(blocked), hidden=list(hidden), path=str(path),
+                                 unzip=str(tmp / f"unzip-{len(list(tmp.iterdir()))}"))
     e = dict(os.environ, TEDHR_JIT="0", TEDHR_FMU_CACHE=str(tmp / "cache"), **(env or {}))
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
                           env=e, cwd=str(tmp))
@@ -835,16 +839,15 @@ def test_each_fmu_imports_only_what_its_manifest_requires(built, model, tmp_path
 
 
 def test_a_missing_requirement_is_named_in_the_log(built, tmp_path):
-    """Without python-control every FMU runs (none needs it); without scipy TedhrReference and
-    TedhrSensors still run and TedhrFC refuses to instantiate with a log message naming the package
-    (what libcosim prints, tests/test_third_party.py)."""
+    """Without scipy and python-control every FMU runs (none needs them: FC's LQR is a closed form, the
+    kernels call no BLAS); an FMU that cannot find numpy refuses to instantiate with a log message naming
+    the package (fmpy itself needs numpy, so it is hidden after fmpy's import: what the FMU's check sees
+    is a Python without it; libcosim, which needs no numpy, in tests/test_third_party.py)."""
     for model in MODELS:
-        assert _fresh_host(built[model], tmp_path, blocked=("control",))["ok"], model
-    for model in ("TedhrReference", "TedhrSensors"):
-        assert _fresh_host(built[model], tmp_path, blocked=("scipy",))["ok"], model
-    got = _fresh_host(built["TedhrFC"], tmp_path, blocked=("scipy",))
+        assert _fresh_host(built[model], tmp_path, blocked=("control", "scipy"))["ok"], model
+    got = _fresh_host(built["TedhrFC"], tmp_path, hidden=("numpy",))
     assert not got["ok"]
-    assert any("needs the Python package(s) 'scipy'" in m and "pip install scipy" in m for m in got["logs"]), got
+    assert any("needs the Python package(s) 'numpy'" in m and "pip install numpy" in m for m in got["logs"]), got
 
 
 def test_numba_cache_survives_new_extractions(built, tmp_path):
@@ -854,7 +857,7 @@ def test_numba_cache_survives_new_extractions(built, tmp_path):
     debug = {"TEDHR_JIT": "1", "NUMBA_DEBUG_CACHE": "1"}
 
     def run() -> str:
-        script = _HOST_SCRIPT.format(blocked=[], path=str(built["TedhrReference"]),
+        script = _HOST_SCRIPT.format(blocked=[], hidden=[], path=str(built["TedhrReference"]),
                                      unzip=str(tmp_path / f"unzip-{len(list(tmp_path.iterdir()))}"))
         e = dict(os.environ, TEDHR_FMU_CACHE=str(tmp_path / "cache"), **debug)
         proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,

@@ -90,6 +90,21 @@ def test_the_tolerances_see_a_change():
     assert problems and any("KPI" in p or "row" in p for p in problems), problems
 
 
+def test_an_euler_angle_is_compared_as_an_angle():
+    """A yaw of exactly pi in the fixture (fc-ideal holds the reference's 180 deg) may come out as -pi on
+    another machine, the same attitude: that passes; a yaw 1e-3 rad away fails, on either side of pi."""
+    want = FIXTURE["flights"]["paper"]["fc-ideal"]
+    col = want["columns"].index("euler[3] [rad]")
+    row = next(r for r, s in enumerate(want["samples"]) if abs(abs(s[col]) - np.pi) < 1e-12)
+
+    def with_yaw(y):
+        got = json.loads(json.dumps(want))
+        got["samples"][row][col] = y
+        return golden.differences(got, want)
+    assert with_yaw(-want["samples"][row][col]) == []
+    assert with_yaw(want["samples"][row][col] - 1e-3) and with_yaw(-want["samples"][row][col] + 1e-3)
+
+
 def test_the_fixture_is_the_default_vehicle():
     """The fixture's 'paper' flights are of the default profile: the paper profile sets nothing."""
     assert golden.load_profile("paper").sections() == {"vehicle": {}, "fc": {}, "hc": {}}

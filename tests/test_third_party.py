@@ -108,7 +108,7 @@ def test_reinstantiation_after_the_importer_deleted_its_unzip_folder(packages, t
 
 _MISSING = r"""
 import os, sys
-sys.modules["scipy"] = None  # as if scipy were not installed
+sys.modules["numpy"] = None  # as if numpy were not installed (libcosimpy does not need it)
 from libcosimpy.CosimExecution import CosimExecution
 from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 log_output_level(CosimLogLevel.WARNING)
@@ -123,8 +123,9 @@ os._exit(0)
 
 
 def test_libcosim_names_a_missing_requirement(packages, tmp_path):
-    """Without scipy, libcosim's own error is still "Unable to create execution from path", but the
-    FMU's log message, which libcosim prints, names the package and how to install it."""
+    """Without numpy (the one package the FMUs need), libcosim's own error is still "Unable to create
+    execution from path", but the FMU's log message, which libcosim prints, names the package and how to
+    install it."""
     import os
     import subprocess
     import sys
@@ -132,4 +133,4 @@ def test_libcosim_names_a_missing_requirement(packages, tmp_path):
                           timeout=300, cwd=str(tmp_path), env=dict(os.environ, TEDHR_FMU_CACHE=str(tmp_path / "c")))
     text = proc.stdout + proc.stderr
     assert "FAILED" in proc.stdout, text[-2000:]
-    assert "needs the Python package(s) 'scipy'" in text and "pip install scipy" in text, text[-2000:]
+    assert "needs the Python package(s) 'numpy'" in text and "pip install numpy" in text, text[-2000:]

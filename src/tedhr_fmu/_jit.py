@@ -7,7 +7,9 @@ numba (the 60 s flight integrates 19x faster than in plain Python, benchmarks/be
 
 from __future__ import annotations
 
+import hashlib
 import os
+from pathlib import Path
 from typing import Callable, TypeVar
 
 F = TypeVar("F", bound=Callable)
@@ -18,6 +20,60 @@ try:  # numba is a declared dependency; the fallback keeps a broken install usab
 except ImportError:  # pragma: no cover - exercised only without numba
     _numba = None
     ENABLED = False
+
+
+def kernel_sources(here: Path | None = None) -> list[Path]:
+    """The source files of every cached kernel: this package's modules and, in a checkout, the FMUs'
+    (``fmus/``, where the C steps of the slaves are compiled)."""
+    here = here or Path(__file__).resolve().parent
+    files = sorted(here.rglob("*.py"))
+    checkout_fmus = here.parents[1] / "fmus"
+    if (here.parents[1] / "src" / here.name).is_dir() and checkout_fmus.is_dir():
+        files += sorted(checkout_fmus.glob("*.py"))
+    return files
+
+
+def drop_stale_caches(here: Path | None = None) -> bool:
+    """Delete numba's cached kernels next to the sources when any source changed since they were written.
+
+    numba checks a cached function against its own file only, but a compiled function carries the
+    functions it calls: a flight compiled in sides.py holds the controller of controllers/hc.py, and
+    an edited hc.py would go on flying the old controller from sides.py's cache (a stale kernel with
+    nothing to say so). The stamp is a hash of the contents of :func:`kernel_sources`, kept in
+    ``__pycache__/tedhr_kernels.stamp``; where it differs every ``.nbi``/``.nbc`` beside those sources
+    is removed and numba compiles again. Folders that cannot be written (a read-only install, which
+    nobody edits) are left alone. Returns whether caches were dropped."""
+    here = here or Path(__file__).resolve().parent
+    files = kernel_sources(here)
+    h = hashlib.blake2b(digest_size=16)
+    for f in files:
+        try:
+            h.update(str(f.relative_to(here.parent if f.is_relative_to(here) else f.parents[1])).encode())
+            h.update(f.read_bytes())
+        except OSError:
+            return False
+    stamp_file = here / "__pycache__" / "tedhr_kernels.stamp"
+    digest = h.hexdigest()
+    try:
+        if stamp_file.read_text() == digest:
+            return False
+    except OSError:
+        pass
+    try:
+        for folder in sorted({f.parent / "__pycache__" for f in files}):
+            for cached in list(folder.glob("*.nbi")) + list(folder.glob("*.nbc")):
+                cached.unlink(missing_ok=True)
+        stamp_file.parent.mkdir(exist_ok=True)
+        tmp = stamp_file.with_name(f"{stamp_file.name}.{os.getpid()}.tmp")
+        tmp.write_text(digest)
+        os.replace(tmp, stamp_file)  # whole or not at all: another process may be reading it
+    except OSError:
+        return False
+    return True
+
+
+if ENABLED:
+    drop_stale_caches()
 
 
 def jit(fn: F) -> F:

@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import null_space
 
 from .params import VehicleParams
 from .rotations import Rx, Ry, Rz
@@ -114,12 +113,14 @@ def is_fully_actuated(vp: VehicleParams, tol: float = 1e-9) -> bool:
 
 def hc_condition_rank(vp: VehicleParams) -> int:
     """rk(M Fbar) with Im(Fbar) = ker(F): the HC needs it to be 3 (section HIERARCHICAL CONTROLLER)."""
+    from scipy.linalg import null_space  # here, not at the top: a process that flies never imports scipy
     Fbar = null_space(force_matrix(vp))
     return int(np.linalg.matrix_rank(moment_matrix(vp) @ Fbar))
 
 
 def hc_pseudo_inverse(vp: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
     """``H = Fbar Fbar^T`` and ``M_H^dagger = H M^T (M H M^T)^-1``; F M_H^dagger = 0."""
+    from scipy.linalg import null_space
     F, M = force_matrix(vp), moment_matrix(vp)
     Fbar = null_space(F)
     H = Fbar @ Fbar.T

@@ -19,6 +19,7 @@ import numpy as np
 from ._jit import jit
 from .signals import REFERENCE
 from .rotations import euler_rate_matrix_dot_into, euler_rate_matrix_into, euler_to_quat_into
+from .small_linalg import matvec_into
 
 
 class RefSample(NamedTuple):
@@ -148,18 +149,18 @@ REF_WORK = 24
 def compose_into(out: np.ndarray, work: np.ndarray) -> None:
     """Complete the sample vector ``out`` (31,) whose rows p..j (out[0:12]) and delta..delta'' (out[12:21])
     are set: q_r = q(delta), omega_r = W(delta) delta', omega_r' = W'(delta) delta' + W(delta) delta''
-    (the flatness relations of eq:diff_state). ``work``: REF_WORK floats. The products are BLAS
-    matrix-vector products, as numpy's ``@``: the same roundings as :func:`reference_sample`."""
+    (the flatness relations of eq:diff_state). ``work``: REF_WORK floats. The products are
+    :mod:`tedhr_fmu.small_linalg`'s loops (the same roundings on every machine)."""
     e, ed, edd = out[12:15], out[15:18], out[18:21]
     W = work[0:9].reshape((3, 3))
     Wd = work[9:18].reshape((3, 3))
     euler_rate_matrix_into(e, W)
     euler_rate_matrix_dot_into(e, ed, Wd)
     euler_to_quat_into(e, out[21:25])
-    np.dot(W, ed, out[25:28])
+    matvec_into(W, ed, out[25:28])
     a, b = work[18:21], work[21:24]
-    np.dot(Wd, ed, a)
-    np.dot(W, edd, b)
+    matvec_into(Wd, ed, a)
+    matvec_into(W, edd, b)
     for i in range(3):
         out[28 + i] = a[i] + b[i]
 

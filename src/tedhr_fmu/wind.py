@@ -29,6 +29,7 @@ import numpy as np
 from ._jit import jit
 from .atmosphere import density, density_kernel
 from .params import FT, WindParams
+from .small_linalg import dot
 
 SQRT3 = math.sqrt(3.0)
 
@@ -196,10 +197,10 @@ def wind_sample_into(state: np.ndarray, turb: np.ndarray, noise: np.ndarray, par
         if step and int(turb[TS_K]) >= noise.shape[0]:
             return WIND_NEED_NOISE
     V = 0.0
-    if step:  # airspeed relative to the mean wind; out[0:3] as scratch, np.dot as np.linalg.norm's BLAS dot
+    if step:  # airspeed relative to the mean wind; out[0:3] as scratch
         for i in range(3):
             out[i] = s * params[WP_DIR + i] - v[i]
-        V = math.sqrt(np.dot(out[0:3], out[0:3]))
+        V = math.sqrt(dot(out[0:3], out[0:3]))
     _gust_into(t, params[WP_GUST:WP_GUST + 3], params[WP_GUST_START], params[WP_GUST_LENGTH], out)
     for i in range(3):  # mean + gust(t), as the arrays of shear_speed and gust add
         out[i] = s * params[WP_DIR + i] + out[i]

@@ -33,6 +33,7 @@ from ..references import RefSample
 from .._jit import jit
 from ..rotations import cross_into, euler_to_rotm_into
 from ..sensors import Measurement
+from ..small_linalg import matvec_into, rmatvec_into
 from .base import IO_HOLD, IO_MEAS, IO_REF, IO_U, io_attitudes, io_put_u
 
 
@@ -41,13 +42,15 @@ def lqr_gain(vehicle: VehicleParams, gains: FCGains) -> np.ndarray:
     """K_f (6 x 12) of the LQR on eqn:model:ss:full at hover, weights of ``gains`` (a new array).
 
     K_f = R^-1 B^T X with X the stabilising solution of the continuous algebraic Riccati equation
-    A^T X + X A - X B R^-1 B^T X + Q = 0, from scipy (``solve_continuous_are``, then ``solve``): what
-    python-control's ``lqr`` computes with its scipy method, bit for bit (tests/test_controllers.py
-    holds the two together). Not ``control.lqr`` itself: it takes slycot instead where slycot is
-    installed, which would give another gain on another machine (one result everywhere), and importing
-    python-control imports matplotlib (some 77 MB and 0.5 s in every campaign worker). The gain
-    depends on the mass, the inertia and the six weights only: it is cached on them (a campaign or an
-    FMU reset rebuilds FC with the same values many times)."""
+    A^T X + X A - X B R^-1 B^T X + Q = 0. At hover the model is two double integrators,
+    p'' = f / m and delta'' = J^-1 tau, and Q, R are multiples of the identity on each block, so the
+    Riccati equation has a closed form (:func:`lqr_closed_form`): no iterative solver, and the same
+    gain on every machine. tests/test_controllers.py holds it to scipy's ``solve_continuous_are`` and
+    python-control's ``lqr`` (to 1e-12) and checks the Riccati residual. Neither is used here: importing
+    scipy's linear algebra costs every campaign worker 18 MB, python-control also imports matplotlib,
+    and ``control.lqr`` takes slycot where slycot is installed (another gain on another machine). The
+    gain depends on the mass, the inertia and the six weights only: it is cached on them (a campaign
+    or an FMU reset rebuilds FC with the same values many times)."""
     return _lqr_gain(gain_key(vehicle, gains)).copy()
 
 
@@ -69,19 +72,46 @@ def lqr_problem(key: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     return A, B, Q, R
 
 
+def _sqrtm_spd(S: np.ndarray) -> np.ndarray:
+    """The symmetric positive definite square root of S (3 x 3): elementwise on a diagonal S (exact
+    to the rounding of one square root), else V diag(sqrt(lambda)) V^T from ``eigh``."""
+    if not np.any(S - np.diag(np.diag(S))):
+        return np.diag(np.sqrt(np.diag(S)))
+    lam, V = np.linalg.eigh(S)
+    return (V * np.sqrt(lam)) @ V.T
+
+
+def lqr_closed_form(key: tuple) -> np.ndarray:
+    """K_f of :func:`lqr_problem` in closed form (a new 6 x 12 array).
+
+    For one double integrator x1' = x2, x2' = b w with Q = diag(q1, q2), R = r, the Riccati equation
+    gives X12 = sqrt(q1 r) / b and X22 = sqrt(r (2 X12 + q2)) / b, so w = -k1 x1 - k2 x2 with
+    k1 = sqrt(q1 / r), k2 = sqrt((2 X12 + q2) / r). Translation: b = 1/m on each axis, so
+    K_p = sqrt(q_p / r_f) I and K_v = sqrt((2 m sqrt(q_p r_f) + q_v) / r_f) I. Rotation: B = J^-1;
+    with J = V Lambda V^T (V orthogonal, which leaves Q and R unchanged) the three axes of V decouple
+    with b_i = 1/lambda_i, so K_delta = sqrt(q_att / r_tau) I and
+    K_omega = V diag(k2_i) V^T = sqrtm((2 sqrt(q_att r_tau) J + q_omega I) / r_tau)."""
+    mass, J, q_p, q_v, q_att, q_omega, r_f, r_tau = key
+    J = np.reshape(np.asarray(J, dtype=float), (3, 3))
+    I = np.eye(3)
+    K = np.zeros((6, 12))
+    K[0:3, 0:3] = np.sqrt(q_p / r_f) * I
+    K[0:3, 3:6] = np.sqrt((2.0 * mass * np.sqrt(q_p * r_f) + q_v) / r_f) * I
+    K[3:6, 6:9] = np.sqrt(q_att / r_tau) * I
+    K[3:6, 9:12] = _sqrtm_spd((2.0 * np.sqrt(q_att * r_tau) * J + q_omega * I) / r_tau)
+    return K
+
+
 @lru_cache(maxsize=64)
 def _lqr_gain(key: tuple) -> np.ndarray:
-    from scipy.linalg import solve_continuous_are
-    A, B, Q, R = lqr_problem(key)
-    X = solve_continuous_are(A, B, Q, R)
-    K = np.linalg.solve(R, B.T @ X)
+    K = lqr_closed_form(key)
     K.setflags(write=False)  # shared by every caller with these values: lqr_gain hands out copies
     return K
 
 
 @jit
 def _mu_r_into(a_r: np.ndarray, omega_dot_r: np.ndarray, m: float, g: float, J: np.ndarray, mu: np.ndarray) -> None:
-    np.dot(J, omega_dot_r, mu[3:6])
+    matvec_into(J, omega_dot_r, mu[3:6])
     for i in range(3):
         mu[i] = m * a_r[i]
     mu[2] += m * g
@@ -102,12 +132,12 @@ def _invert_into(G_inv: np.ndarray, J: np.ndarray, mu: np.ndarray, euler: np.nda
     R = w[0:9].reshape((3, 3))
     euler_to_rotm_into(euler, R)
     wr = w[9:15]
-    np.dot(R.T, mu[0:3], wr[0:3])
-    np.dot(J, omega, w[15:18])
+    rmatvec_into(R, mu[0:3], wr[0:3])
+    matvec_into(J, omega, w[15:18])
     cross_into(omega, w[15:18], w[18:21])
     for i in range(3):
         wr[3 + i] = mu[3 + i] + w[18 + i]
-    np.dot(G_inv, wr, u)
+    matvec_into(G_inv, wr, u)
 
 
 @jit
@@ -135,7 +165,7 @@ def _fc_into(p, v, euler, omega, p_r, v_r, a_r, euler_r, omega_r, omega_dot_r, K
         err[6 + i] = _wrap(euler[i] - euler_r[i])
         err[9 + i] = omega[i] - omega_r[i]
     _mu_r_into(a_r, omega_dot_r, m, g, J, mu)
-    np.dot(K, err, ke)
+    matvec_into(K, err, ke)
     for i in range(6):
         mu[i] = mu[i] - ke[i]
     _invert_into(G_inv, J, mu, euler, omega, w[24:48], u)
@@ -144,7 +174,7 @@ def _fc_into(p, v, euler, omega, p_r, v_r, a_r, euler_r, omega_r, omega_dot_r, K
 @jit
 def fc_kernel(p, v, euler, omega, p_r, v_r, a_r, euler_r, omega_r, omega_dot_r, K, m, g, J, G_inv):
     """One FC step: mu = mu_r - K_f (x - x_r), angle errors wrapped, then the inversion (matrix-vector
-    products as BLAS calls into one scratch array: the roundings of the array code it replaces)."""
+    products as :mod:`tedhr_fmu.small_linalg`'s loops into one scratch array)."""
     u = np.empty(6)
     _fc_into(p, v, euler, omega, p_r, v_r, a_r, euler_r, omega_r, omega_dot_r, K, m, g, J, G_inv, u)
     return u

@@ -47,6 +47,7 @@ from .._jit import jit
 from ..rotations import (cross, cross_into, quat_exp_into, quat_mul, quat_mul_into, quat_normalize, quat_to_rotm,
                          quat_to_rotm_into)
 from ..sensors import Measurement
+from ..small_linalg import dot, matvec_into, rmatvec_into
 from .base import IO_HOLD, IO_MEAS, IO_REF, IO_U, io_attitudes, io_put_u
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -56,13 +57,13 @@ _EY = np.array([0.0, 1.0, 0.0])
 
 @jit
 def _norm(a: np.ndarray) -> float:
-    """|a| as np.linalg.norm computes it (the square root of the BLAS dot): the same roundings."""
-    return math.sqrt(np.dot(a, a))
+    """|a|, the square root of the dot product (small_linalg: the same sum on every machine)."""
+    return math.sqrt(dot(a, a))
 
 
 @jit
 def _quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    c = np.dot(a, b)
+    c = dot(a, b)
     if c < -1.0 + 1e-12:  # opposite: any perpendicular axis
         axis = cross(a, _EX)
         if _norm(axis) < 1e-6:
@@ -90,7 +91,7 @@ def _preferred_direction_into(q_r, a_r, m, g, d_prev, R, acc, out) -> None:
         acc[i] = m * a_r[i]
     acc[2] += m * g
     quat_to_rotm_into(q_r, R)
-    np.dot(R.T, acc, out)  # the BLAS product of R(q_r).T @ acc
+    rmatvec_into(R, acc, out)  # R(q_r)^T acc
     nd = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
     if nd > 1e-6 * m * g:
         for i in range(3):
@@ -131,8 +132,8 @@ def hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, sta
     """One HC step (equations of the module docstring); ``state`` = [f_c, q_d (4), d* (3)] advanced in place.
 
     gains = [k_pp, k_pd, k_delta, k_q, k_att, k_rate, rate_feedforward]; consts = [m, g, f_min, dt, J (9), G^-1 (36)].
-    One scratch array per call, no other allocation; the matrix-vector products are BLAS calls
-    (np.dot into scratch), as the array code this replaces did, so the roundings are the same.
+    One scratch array per call, no other allocation; the matrix-vector products are the loops of
+    :mod:`tedhr_fmu.small_linalg` into that scratch (no BLAS: the same roundings on every machine).
     """
     k_pp, k_pd, k_delta, k_q, k_att, k_rate, ff = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6]
     m, g, f_min, dt = consts[0], consts[1], consts[2], consts[3]
@@ -152,12 +153,12 @@ def hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, sta
     for i in range(4):
         q_d[i] = state[1 + i]
     quat_to_rotm_into(q_d, R)
-    np.dot(R, d_star, f_world)
+    matvec_into(R, d_star, f_world)
     c1, c2, c3 = k_pd * k_pp / m, k_pd * k_pd / m - k_pp, k_pd / m + k_delta
     for i in range(3):
         f_delta[i] = f_world[i] * f_c - f_r[i]
         nu[i] = c1 * (p[i] - p_r[i]) + c2 * (v[i] - v_r[i]) - c3 * f_delta[i] + m * j_r[i]   # eq:HC:nu
-    np.dot(R.T, nu, a)
+    rmatvec_into(R, nu, a)
     cross_into(d_star, a, w_d)
     fm = max(f_c, f_min)
     for i in range(3):
@@ -171,8 +172,8 @@ def hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, sta
         w_d_dot[i] = 0.0
     if ff != 0.0:  # HC+: reference rate in the desired frame, projected on d*
         quat_to_rotm_into(q_dr, R)
-        np.dot(R.T, omega_r, a)
-        np.dot(R.T, omega_r_dot, b)
+        rmatvec_into(R, omega_r, a)
+        rmatvec_into(R, omega_r_dot, b)
         sw = d_star[0] * a[0] + d_star[1] * a[1] + d_star[2] * a[2]
         swd = d_star[0] * b[0] + d_star[1] * b[1] + d_star[2] * b[2]
         for i in range(3):
@@ -184,20 +185,20 @@ def hc_kernel(p, v, q, omega, p_r, v_r, a_r, j_r, q_r, omega_r, omega_r_dot, sta
     quat_mul_into(q4, q, q_e)
     s = 1.0 if q_e[0] >= 0.0 else -1.0
     quat_to_rotm_into(q_e, R)
-    np.dot(R.T, w_d, a)
+    rmatvec_into(R, w_d, a)
     for i in range(3):
         w_e[i] = omega[i] - a[i]
-    np.dot(R.T, w_d_dot, b)
+    rmatvec_into(R, w_d_dot, b)
     ks = -k_att * s
     for i in range(3):
         c[i] = ks * q_e[1 + i] - k_rate * w_e[i] + b[i]
-    np.dot(J, omega, a)
+    matvec_into(J, omega, a)
     cross_into(omega, a, b)
-    np.dot(J, c, a)
+    matvec_into(J, c, a)
     for i in range(3):
         wrench[i] = d_star[i] * f_c
         wrench[3 + i] = b[i] + a[i]                                        # tau_r
-    np.dot(G_inv, wrench, u)                                               # eq:HC:input
+    matvec_into(G_inv, wrench, u)                                               # eq:HC:input
     for i in range(6):
         u_out[i] = u[i]
     for i in range(3):

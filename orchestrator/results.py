@@ -133,40 +133,54 @@ def _finite(x: Any) -> Any:
     return x
 
 
+_CSV_BLOCK_ROWS = 512
+"""Rows formatted at a time by :func:`write_series_csv`: a block's text (about 0.5 MB) stays in the CPU's
+cache while its commas are turned into line ends and it is written (a 600 s flight: 87 ms in blocks of
+512 rows against 140 ms for the whole table at once; benchmarks/bench_series.py)."""
+
+
+def _csv_rows(block: np.ndarray) -> bytes | memoryview:
+    """The CSV lines of the rows of ``block`` (2-D, float64, C order), each ending in a line end."""
+    import orjson
+    m = block.shape[1]
+    text = bytearray(orjson.dumps(block.ravel(), option=orjson.OPT_SERIALIZE_NUMPY))
+    chars = np.frombuffer(text, dtype=np.uint8)
+    chars[np.flatnonzero(chars == ord(","))[m - 1::m]] = ord("\n")  # the commas between rows
+    text[-1:] = b"\n"  # the closing bracket: the last line's end
+    body: bytes | memoryview = memoryview(text)[1:]  # without the opening bracket, not copied
+    if np.isnan(block).any():
+        body = bytes(body).replace(b"null", b"nan")
+    infinite = np.flatnonzero(np.isinf(block).any(axis=1))
+    if infinite.size:  # rare (a flight stopped on a non-finite value): those rows by repr
+        lines = bytes(body).split(b"\n")
+        for i in infinite:
+            lines[i] = ",".join(map(repr, block[i].tolist())).encode()
+        body = b"\n".join(lines)
+    return body
+
+
 def write_series_csv(path: Path, columns: list[str], table: np.ndarray) -> None:
     """Time series as CSV: one header row of column names with units, then one row per sample, each
     value the shortest decimal that reads back as the same double (the file holds the flight's values
     exactly; before, ``%.10g`` roundings).
 
-    The values are orjson's serialisation of the flattened table (``OPT_SERIALIZE_NUMPY``: the floats
-    formatted in compiled code by the shortest round-trip algorithm), every m-th comma turned into a
-    line end (m columns; numbers hold no commas): a 60 s flight's 6000 x 58 table in about 10 ms,
-    against 58 ms for numpy's ``savetxt`` (benchmarks/README.md), so writing is no slower than the
-    flight. JSON has no NaN or infinity
-    (orjson writes ``null``): NaN is written ``nan``, as ``savetxt`` did (``numpy.loadtxt``, pandas and
-    MATLAB read it); a row that holds an infinity is written with Python's ``repr`` (``inf``, ``-inf``)."""
-    import orjson
+    The values are orjson's serialisation of each block of rows flattened (``OPT_SERIALIZE_NUMPY``: the
+    floats formatted in compiled code by the shortest round-trip algorithm), every m-th comma turned
+    into a line end (m columns; numbers hold no commas): a 60 s flight's 6000 x 58 table in about
+    10 ms, against 58 ms for numpy's ``savetxt`` (benchmarks/README.md), so writing is no slower than
+    the flight. JSON has no NaN or infinity (orjson writes ``null``): NaN is written ``nan``, as
+    ``savetxt`` did (``numpy.loadtxt``, pandas and MATLAB read it); a row that holds an infinity is
+    written with Python's ``repr`` (``inf``, ``-inf``)."""
     table = np.ascontiguousarray(table, dtype=np.float64)
+    if table.ndim == 1:
+        table = table.reshape(-1, 1)
 
     def write(f):
         f.write((",".join(columns) + "\n").encode())
         if table.size == 0:
             return
-        m = table.shape[1] if table.ndim == 2 else 1
-        text = bytearray(orjson.dumps(table.ravel(), option=orjson.OPT_SERIALIZE_NUMPY))
-        chars = np.frombuffer(text, dtype=np.uint8)
-        chars[np.flatnonzero(chars == ord(","))[m - 1::m]] = ord("\n")  # the commas between rows
-        text[-1:] = b"\n"  # the closing bracket: the last line's end
-        body = memoryview(text)[1:]  # without the opening bracket, not copied
-        if np.isnan(table).any():
-            body = bytes(body).replace(b"null", b"nan")
-        infinite = np.flatnonzero(np.isinf(table.reshape(len(table), -1)).any(axis=1))
-        if infinite.size:  # rare (a flight stopped on a non-finite value): those rows by repr
-            lines = bytes(body).split(b"\n")
-            for i in infinite:
-                lines[i] = ",".join(map(repr, table[i].tolist())).encode()
-            body = b"\n".join(lines)
-        f.write(body)
+        for i in range(0, len(table), _CSV_BLOCK_ROWS):
+            f.write(_csv_rows(table[i:i + _CSV_BLOCK_ROWS]))
     atomic_write(path, write, mode="wb")
 
 

@@ -182,13 +182,15 @@ def test_series_csv_holds_every_value_exactly(tmp_path):
     infinities as inf/-inf; one row, one column and no rows keep their shape."""
     from tedhr_fmu.orchestrator.results import write_series_csv
     rng = np.random.default_rng(3)
-    table = rng.standard_normal((200, 7)) * np.logspace(-300, 300, 7)  # every exponent range
+    table = rng.standard_normal((1300, 7)) * np.logspace(-300, 300, 7)  # every exponent range, 3 blocks
     table[5, 2], table[6, 0], table[6, 6], table[9, 1] = np.nan, np.inf, -np.inf, -0.0
+    table[1030, 3], table[1031, 5] = np.inf, np.nan  # in the third block of rows, a row each
     path = tmp_path / "s.csv"
     write_series_csv(path, [f"c{i}" for i in range(7)], table)
     lines = path.read_text().splitlines()
-    assert lines[0] == "c0,c1,c2,c3,c4,c5,c6" and len(lines) == 201
+    assert lines[0] == "c0,c1,c2,c3,c4,c5,c6" and len(lines) == 1301
     assert "inf" in lines[7] and "-inf" in lines[7] and lines[6].split(",")[2] == "nan"
+    assert lines[1031].split(",")[3] == "inf" and lines[1032].split(",")[5] == "nan"
     back = np.loadtxt(path, delimiter=",", skiprows=1)
     assert np.array_equal(back, table, equal_nan=True) and np.signbit(back[9, 1])
     for shape in ((1, 4), (5, 1), (0, 3)):

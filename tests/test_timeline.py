@@ -196,3 +196,18 @@ def test_each_sample_is_announced_in_order_as_soon_as_it_is_known(delay):
         lead = int(np.floor(delay * RATE + 1e-9))
         assert all(when <= (k - lead) / RATE + 1e-12 for k, _, _, when in control.announced
                    if k / RATE - delay >= -1e-12)
+
+
+def test_a_recorded_table_is_handed_out_not_copied():
+    """FlightResult.table() of a recorded flight is that table (read-only, no copy), the same values as the
+    series stacked; once a series is replaced it is stacked anew from the series."""
+    from tedhr_fmu.signals import SERIES
+    from tedhr_fmu.timeline import FlightResult
+    rec = np.arange(4.0 * SERIES.size).reshape(4, SERIES.size)
+    r = FlightResult.of_table(None, rec)
+    t = r.table()
+    stacked = np.hstack([r.series[s.name].reshape(4, -1) for s in SERIES])
+    assert np.shares_memory(t, rec) and not t.flags.writeable and np.array_equal(t, stacked)
+    r.series["t"] = r.series["t"] + 100.0
+    t2 = r.table()
+    assert not np.shares_memory(t2, rec) and t2[0, 0] == 100.0 and np.array_equal(t2[:, 1:], stacked[:, 1:])

@@ -204,6 +204,8 @@ class StepsAhead:
 class FlightResult:
     kpis: RunKpis
     series: dict[str, np.ndarray] = field(default_factory=dict)
+    # (the recorded table, the series as built from it) of of_table: table() need not copy it again
+    _recorded: tuple | None = field(default=None, repr=False, compare=False)
 
     def column_names(self) -> list[str]:
         """Flat column names with units, e.g. ``p[1] [m]``."""
@@ -211,7 +213,13 @@ class FlightResult:
                 for s in SERIES for i in range(s.size)]
 
     def table(self) -> np.ndarray:
-        """The series as one 2-D array, columns as :meth:`column_names`."""
+        """The series as one 2-D array, columns as :meth:`column_names`: the recorded table itself, read-only,
+        while the series are its views (a 600 s flight's is 61 MB: 12 ms of copying saved), else a new one."""
+        if self._recorded is not None and all(
+                self.series.get(name) is view for name, view in self._recorded[1].items()):
+            view = self._recorded[0].view()
+            view.flags.writeable = False
+            return view
         n = len(self.series["t"])
         return np.hstack([self.series[s.name].reshape(n, -1) for s in SERIES])
 
@@ -222,8 +230,8 @@ class FlightResult:
         if table is None:
             return cls(kpis)
         cols = SERIES.slices
-        return cls(kpis, {s.name: table[:, cols[s.name]] if s.size > 1 else table[:, cols[s.name].start]
-                          for s in SERIES})
+        series = {s.name: table[:, cols[s.name]] if s.size > 1 else table[:, cols[s.name].start] for s in SERIES}
+        return cls(kpis, series, (table, dict(series)))
 
 
 def _indices(slices: dict[str, slice], names: tuple[str, ...]) -> np.ndarray:

@@ -74,7 +74,10 @@ client, cluster = cluster_mod.client(2, None)
 client.wait_for_workers(2)
 t_cluster = time.perf_counter() - t0
 if plugins is not None:
-    client.register_plugin(plugins.WarmStart(backend, [(c.controller, sc) for c, sc in zip(configs, scenarios)]))
+    import inspect
+    own = {"own_workers": True} if "own_workers" in inspect.signature(plugins.WarmStart).parameters else {}
+    client.register_plugin(plugins.WarmStart(backend, [(c.controller, sc) for c, sc in zip(configs, scenarios)],
+                                             **own))  # as tedhr campaign registers it on its embedded cluster
 workers = list(client.scheduler_info()["workers"])
 t_warm = time.perf_counter() - t0 - t_cluster
 futures = []

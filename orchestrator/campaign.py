@@ -243,7 +243,7 @@ def _execute(store, todo, seed, backend, fmu_dir, workers, scheduler, quiet, lab
     first = {}
     for g, _ in todo:
         first.setdefault(g.controller, (g.controller, g.scenario))
-    client.register_plugin(WarmStart(backend, list(first.values()), fmu_dir))
+    client.register_plugin(WarmStart(backend, list(first.values()), fmu_dir, own_workers=cluster is not None))
     bar = Progress(label, quiet=quiet, delay=0.0, total=len(todo))
     left = {}  # flights still to come per configuration: a line when one is complete
     for g, _ in todo:

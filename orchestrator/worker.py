@@ -56,6 +56,34 @@ def fly_chunk(name: str, controller: str, scenario, flights: list[tuple[int, int
 
 
 
+def numba_without_blas() -> bool:
+    """Load numba's array functions without its BLAS, so that this process never imports scipy's linear
+    algebra (18 MB of a campaign worker's memory; benchmarks/bench_workers.py). Returns whether it did.
+
+    numba looks for BLAS once, when its array functions are first loaded (the first compiled call, or a
+    kernel loaded from the cache), by importing ``scipy.linalg.cython_blas``, and that imports the whole of
+    ``scipy.linalg``; no kernel of this project calls BLAS (tedhr_fmu.small_linalg). With the name held
+    by None in ``sys.modules`` for that one import, the check finds no BLAS; the name is released at once,
+    so scipy stays importable. What it costs: numba-compiled code in this process cannot call
+    ``np.dot`` or ``np.linalg`` (a compile error names BLAS). Hence only in the workers of the embedded
+    cluster, which run nothing but the campaign's flights, never in a worker of the user's own cluster;
+    it does nothing where numba's array functions are already loaded or numba is off."""
+    import sys
+    from tedhr_fmu import _jit
+    if not _jit.ENABLED or "numba.np.arraymath" in sys.modules:
+        return False
+    name = "scipy.linalg.cython_blas"
+    if name in sys.modules:
+        return False
+    sys.modules[name] = None  # type: ignore[assignment]  # "import halted": an ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401 - the import that makes numba's BLAS check
+    finally:
+        if sys.modules.get(name, 0) is None:
+            del sys.modules[name]
+    return True
+
+
 def warm_up(backend: str, flights: list[tuple[str, object]], fmu_dir: str | None = None) -> float:
     """Load what the flights of ``flights`` ((controller, scenario) each) run: the compiled kernels
     from numba's cache and, for the FMU backend, the worker's FMU systems, by flying each for two control
@@ -67,4 +95,4 @@ def warm_up(backend: str, flights: list[tuple[str, object]], fmu_dir: str | None
     return time.perf_counter() - t0
 
 
-__all__ = ["fly_one", "fly_chunk", "warm_up"]
+__all__ = ["fly_one", "fly_chunk", "numba_without_blas", "warm_up"]

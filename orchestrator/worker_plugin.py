@@ -23,11 +23,14 @@ class WarmStart(WorkerPlugin):
 
     name = "tedhr-warm-start"
 
-    def __init__(self, backend: str, flights: list, fmu_dir: str | None = None) -> None:
+    def __init__(self, backend: str, flights: list, fmu_dir: str | None = None, own_workers: bool = False) -> None:
         self.backend, self.flights, self.fmu_dir = backend, flights, fmu_dir
+        self.own_workers = own_workers  # the embedded cluster's: they run nothing but the campaign's flights
 
     def setup(self, worker) -> None:
-        from .worker import warm_up
+        from .worker import numba_without_blas, warm_up
+        if self.own_workers:
+            numba_without_blas()
         try:
             warm_up(self.backend, self.flights, self.fmu_dir)
         except Exception:  # noqa: BLE001 - the flights themselves then fail with the campaign's own message

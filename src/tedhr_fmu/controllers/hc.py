@@ -226,7 +226,8 @@ def hc_initialise(p, v, p_r, v_r, a_r, q_r, state, gains, consts) -> None:
     d_star = preferred_direction(q_r, a_r, m, g, E3)
     f_r = force_reference(p, v, p_r, v_r, a_r, m, g, gains[0], gains[1])
     n = _norm(f_r)
-    a = quat_to_rotm(q_r) @ d_star
+    a = np.empty(3)
+    matvec_into(quat_to_rotm(q_r), d_star, a)  # R(q_r) d*
     if n > 0:
         q_d = quat_normalize(quat_mul(_quat_between(a, f_r / n), q_r))
     else:

@@ -72,6 +72,16 @@ def main() -> int:
                              connect_timeout=120.0)
         ref = make_reference("steps")
         simulate(ctrl, ref, vehicle=vehicle, timing=TimingParams(duration=1.0))  # both sides' paths once
+        waited = [0.0]
+        await_controls = ctrl._await_controls
+
+        def timed_await(*a):  # the simulator's wall time blocked on the bridge's answers
+            w = time.perf_counter()
+            try:
+                return await_controls(*a)
+            finally:
+                waited[0] += time.perf_counter() - w
+        ctrl._await_controls = timed_await
         pr = None if args.no_profile else cProfile.Profile()
         b0, c0, w0 = _cpu_seconds(bridge.pid), time.thread_time(), time.perf_counter()
         if pr:
@@ -88,7 +98,7 @@ def main() -> int:
     print(f"hil lockstep, HC, {args.seconds:g} s: {n} steps in {wall:.2f} s wall ({args.seconds / wall:.1f}x real "
           f"time{', under cProfile' if pr else ''}), load average {os.getloadavg()[0]:.1f}")
     print(f"  per step: wall {wall / n * 1e6:.0f} us; simulator side (this process) CPU {cpu / n * 1e6:.0f} us; "
-          f"bridge CPU {bcpu / n * 1e6:.0f} us")
+          f"bridge CPU {bcpu / n * 1e6:.0f} us; the simulator waited for the bridge's answer {waited[0] / n * 1e6:.0f} us")
     if pr:
         print("\nsimulator side, by own time:")
         print(_top(pr, args.top))

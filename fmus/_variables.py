@@ -235,3 +235,24 @@ class Variables:
     def params_for(self, cls: type) -> dict[str, Any]:
         """Keyword arguments for a core params dataclass from the parameters of the same names."""
         return {f.name: self.param(f.name) for f in dataclasses.fields(cls) if f.name in self._params}
+
+    def params_of(self, cls: type):
+        """The core params dataclass ``cls`` of the parameters of the same names (:meth:`params_for`),
+        validated once per set of values: a slave builds its objects at every fmi2Reset and
+        initialisation, mostly with the same values (the classes are frozen, their fields numbers,
+        strings and tuples, so one instance serves every slave)."""
+        values = self.params_for(cls)
+        # the key tells apart what == does not: 0.0 and -0.0, 1 and 1.0 and True
+        key = (cls, tuple((k, type(v).__name__, repr(v)) for k, v in sorted(values.items())))
+        made = _VALIDATED.get(key)
+        if made is None:
+            made = cls(**values)  # a bad value raises ParameterError, and nothing is kept
+            if len(_VALIDATED) >= 256:
+                _VALIDATED.clear()
+            _VALIDATED[key] = made
+        return made
+
+
+
+_VALIDATED: dict[tuple, Any] = {}
+"""The params objects of :meth:`params_of`, by class and values (at most 256)."""

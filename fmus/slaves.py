@@ -75,8 +75,19 @@ def _entry(kernel, *args):
     compile_ = getattr(kernel, "compile", None)
     if compile_ is None:
         return kernel
-    from numba import typeof
-    return compile_(tuple(typeof(a) for a in args))
+    # what numba's types of the arguments depend on, read cheaply: a slave rebuilds its kernels at every
+    # fmi2Reset with arguments of the same kinds, and resolving numba's types costs 0.1-0.2 ms a kernel
+    key = (kernel, tuple((a.dtype.str, a.ndim, a.flags.c_contiguous, a.flags.f_contiguous, a.flags.writeable)
+                         if isinstance(a, np.ndarray) else type(a) for a in args))
+    entry = _ENTRIES.get(key)
+    if entry is None:
+        from numba import typeof
+        entry = _ENTRIES[key] = compile_(tuple(typeof(a) for a in args))
+    return entry
+
+
+_ENTRIES: dict[tuple, object] = {}
+"""The compiled entry points of :func:`_entry`, by kernel and the kinds of its arguments."""
 
 
 def _declare(add, layout: Layout, **starts: tuple[float, ...]) -> None:
@@ -129,10 +140,10 @@ class TedhrPlant(TedhrSlave):
             raise FmuError(f"parameters p_start, v_start, q_start, omega_start: {e}") from None
         from tedhr_fmu.params import ParameterError
         try:  # the core's bound on max_step (1e-9 would hang, 1e-300 silently become one step)
-            max_step = TimingParams(max_step=self.param("max_step")).max_step
+            max_step = self.params_of(TimingParams).max_step  # the plant holds max_step of TimingParams
         except ParameterError as e:
             raise FmuError(f"parameter {e}") from None
-        self._core["plant"] = self._plant = Plant(VehicleParams(**self.params_for(VehicleParams)), max_step, x0)
+        self._core["plant"] = self._plant = Plant(self.params_of(VehicleParams), max_step, x0)
         self._work, self._no_force = np.empty(RK4_WORK), np.zeros(3)
         p = self._plant
         self._io_step = _entry(plant_io_step, p.x, self._rbuf, 0.01, p.max_step, p.consts, self._no_force, self._work)
@@ -187,7 +198,7 @@ class TedhrWind(TedhrSlave):
 
     def _build(self) -> None:
         from tedhr_fmu.wind import WindField
-        self._core["wind"] = self._wind = WindField(WindParams(**self.params_for(WindParams)))
+        self._core["wind"] = self._wind = WindField(self.params_of(WindParams))
         self._scratch = np.empty(WIND.size)
         w = self._wind
         self._io_step = _entry(wind_io_step, w.state, w.turbulence.turb, w.turbulence.noise, w.packed, 0.0,
@@ -275,7 +286,7 @@ class TedhrSensors(TedhrSlave):
 
     def _build(self) -> None:
         from tedhr_fmu.sensors import Sensors
-        self._core["sensors"] = self._sensors = Sensors(SensorParams(**self.params_for(SensorParams)))
+        self._core["sensors"] = self._sensors = Sensors(self.params_of(SensorParams))
         self._noisy = bool(self._sensors.params.enabled)
         self._io_step = _entry(sensors_io_step, self._rbuf, self._sensors.noise, self._sensors.k, self._noisy)
         i = self._in
@@ -312,8 +323,8 @@ class _ControllerSlave(TedhrSlave):
 
     def _build(self) -> None:
         from tedhr_fmu.controllers import make_controller
-        vehicle = VehicleParams(**self.params_for(VehicleParams))
-        gains = self.GAINS(**self.params_for(self.GAINS))
+        vehicle = self.params_of(VehicleParams)
+        gains = self.params_of(self.GAINS)
         self._core["ctrl"] = self._ctrl = make_controller(self._controller_name(), vehicle, gains, self.param("rate"))
         self._out["u"][:] = 0.0
         self._u_valid = self._holding = False

@@ -107,3 +107,33 @@ def test_a_restored_state_gives_back_vector_parameters():
         assert f.fmu.getReal([f.vars["p[3]"].valueReference]) == [0.0]
     finally:
         f.close()
+
+
+def test_reset_validates_each_set_of_parameters_once(fc_system, monkeypatch):
+    """The slaves' params objects (VehicleParams, FCGains, WindParams, SensorParams) are validated once per
+    set of values: resets with the same values construct none; another value is validated (a bad one is
+    refused each time, and a -0.0 is not taken for the 0.0 of a kept object)."""
+    from tedhr_fmu import params
+    from tedhr_fmu.fmus import _variables
+    sc = apply_overrides(load_scenario("B"), seed=3, duration=0.05)
+    fc_system.fly(sc, record=False)
+    made = []
+    real = params._check_fields
+    monkeypatch.setattr(params, "_check_fields", lambda obj: (made.append(type(obj).__name__), real(obj))[1])
+    fc_system.fly(sc, record=False)
+    fc_system.fly(sc, record=False)
+    assert made == []
+
+    class Held(_variables.Variables):  # the parameter values a slave holds, nothing else
+        def __init__(self, values):
+            self._params = values
+
+    def wind(**values):
+        return Held(values).params_of(params.WindParams)
+    first = wind(direction_deg=0.0, seed=7)
+    assert wind(direction_deg=0.0, seed=7) is first
+    negative = wind(direction_deg=-0.0, seed=7)
+    assert negative is not first and str(negative.direction_deg) == "-0.0"
+    for _ in range(2):
+        with pytest.raises(params.ParameterError):
+            wind(direction_deg=0.0, seed=7, h_min_ft=0.01)  # below z0_ft: refused every time

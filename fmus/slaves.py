@@ -46,6 +46,7 @@ from tedhr_fmu.signals import CONTROLLER_INPUTS, INPUT, MEASUREMENT, PLANT_OUTPU
 from pythonfmu.enums import Fmi2Status
 
 from ._base import TedhrSlave
+from .entry_points import entry_point
 from .errors import FmuError
 from .start_values import field_defaults
 
@@ -65,30 +66,6 @@ RATE_TOL = 1e-6
 MAX_SUBSTEPS = 200_000
 """Most RK4 steps one TedhrPlant doStep may take (1000 s at the default max_step of 5 ms): a
 longer communication step is refused rather than left to run for minutes."""
-
-def _entry(kernel, *args):
-    """``kernel`` without numba's per-call dispatch: its compiled entry point for the types of ``args``
-    (loaded from numba's cache like any call). A dispatcher call resolves the type of every argument
-    first, some 40 % of the call for these kernels; a slave's arguments keep their types (float64
-    C-contiguous arrays, floats, a bool) for its lifetime, so the slave resolves them once. Without
-    numba (TEDHR_JIT=0) the kernel is a plain function and returned as it is."""
-    compile_ = getattr(kernel, "compile", None)
-    if compile_ is None:
-        return kernel
-    # what numba's types of the arguments depend on, read cheaply: a slave rebuilds its kernels at every
-    # fmi2Reset with arguments of the same kinds, and resolving numba's types costs 0.1-0.2 ms a kernel
-    key = (kernel, tuple((a.dtype.str, a.ndim, a.flags.c_contiguous, a.flags.f_contiguous, a.flags.writeable)
-                         if isinstance(a, np.ndarray) else type(a) for a in args))
-    entry = _ENTRIES.get(key)
-    if entry is None:
-        from numba import typeof
-        entry = _ENTRIES[key] = compile_(tuple(typeof(a) for a in args))
-    return entry
-
-
-_ENTRIES: dict[tuple, object] = {}
-"""The compiled entry points of :func:`_entry`, by kernel and the kinds of its arguments."""
-
 
 def _declare(add, layout: Layout, **starts: tuple[float, ...]) -> None:
     """Declare the signals of ``layout`` in its order (:mod:`tedhr_fmu.signals`) with ``add``, a
@@ -146,7 +123,7 @@ class TedhrPlant(TedhrSlave):
         self._core["plant"] = self._plant = Plant(self.params_of(VehicleParams), max_step, x0)
         self._work, self._no_force = np.empty(RK4_WORK), np.zeros(3)
         p = self._plant
-        self._io_step = _entry(plant_io_step, p.x, self._rbuf, 0.01, p.max_step, p.consts, self._no_force, self._work)
+        self._io_step = entry_point(plant_io_step, p.x, self._rbuf, 0.01, p.max_step, p.consts, self._no_force, self._work)
 
     def _indexed(self) -> None:
         self._check_packed(INPUT + WIND, PLANT_OUTPUTS)  # the layout dynamics.plant_io_step reads
@@ -201,7 +178,7 @@ class TedhrWind(TedhrSlave):
         self._core["wind"] = self._wind = WindField(self.params_of(WindParams))
         self._scratch = np.empty(WIND.size)
         w = self._wind
-        self._io_step = _entry(wind_io_step, w.state, w.turbulence.turb, w.turbulence.noise, w.packed, 0.0,
+        self._io_step = entry_point(wind_io_step, w.state, w.turbulence.turb, w.turbulence.noise, w.packed, 0.0,
                                self._rbuf, self._scratch)
         self._sample(self.time)
 
@@ -251,7 +228,7 @@ class TedhrReference(TedhrSlave):
             raise FmuError(f"parameter scenario = {k}; allowed 0 (steps), 1 (ramps) or 2 (level)")
         self._core["ref"] = make_reference(SCENARIOS[k], **self.params_for(CircleWithTakeoff))
         self._kernel_args, self._work = self._core["ref"].kernel_args(), np.empty(REF_WORK)
-        self._io_step = _entry(reference_io_step, 0.0, *self._kernel_args, self._out_block, self._work)
+        self._io_step = entry_point(reference_io_step, 0.0, *self._kernel_args, self._out_block, self._work)
 
     def _indexed(self) -> None:
         self._check_packed(Layout(), REFERENCE)
@@ -288,7 +265,7 @@ class TedhrSensors(TedhrSlave):
         from tedhr_fmu.sensors import Sensors
         self._core["sensors"] = self._sensors = Sensors(self.params_of(SensorParams))
         self._noisy = bool(self._sensors.params.enabled)
-        self._io_step = _entry(sensors_io_step, self._rbuf, self._sensors.noise, self._sensors.k, self._noisy)
+        self._io_step = entry_point(sensors_io_step, self._rbuf, self._sensors.noise, self._sensors.k, self._noisy)
         i = self._in
         self._sensors.measure_into(i["p"], i["v"], i["q"], i["omega"], self._out_block, draw=False)
 
@@ -427,7 +404,7 @@ class TedhrFC(_ControllerSlave):
         from tedhr_fmu.controllers.fc import fc_io_step
         K, consts = self._ctrl.kernel_args()
         self._args = (K, consts, self._u_new, self.QUAT_TOL)
-        self._io_step = _entry(fc_io_step, self._rbuf, *self._args)
+        self._io_step = entry_point(fc_io_step, self._rbuf, *self._args)
 
 
 class TedhrHC(_ControllerSlave):
@@ -446,7 +423,7 @@ class TedhrHC(_ControllerSlave):
         from tedhr_fmu.controllers.hc import hc_io_step
         state, gains, consts = self._ctrl.kernel_args()
         self._args = (state, gains, consts, self._ctrl.last_f_delta, self._u_new, self.QUAT_TOL)
-        self._io_step = _entry(hc_io_step, self._rbuf, *self._args)
+        self._io_step = entry_point(hc_io_step, self._rbuf, *self._args)
 
 
 SLAVES = (TedhrPlant, TedhrWind, TedhrReference, TedhrSensors, TedhrFC, TedhrHC)

@@ -58,7 +58,7 @@ def fly_chunk(name: str, controller: str, scenario, flights: list[tuple[int, int
 
 def numba_without_blas() -> bool:
     """Load numba's array functions without its BLAS, so that this process never imports scipy's linear
-    algebra (18 MB of a campaign worker's memory; benchmarks/bench_workers.py). Returns whether it did.
+    algebra (13-15 MB of a campaign worker's memory; benchmarks/bench_workers.py). Returns whether it did.
 
     numba looks for BLAS once, when its array functions are first loaded (the first compiled call, or a
     kernel loaded from the cache), by importing ``scipy.linalg.cython_blas``, and that imports the whole of

@@ -42,7 +42,8 @@ def drop_stale_caches(here: Path | None = None) -> bool:
     nothing to say so). The stamp is a hash of the contents of :func:`kernel_sources`, kept in
     ``__pycache__/tedhr_kernels.stamp``; where it differs every ``.nbi``/``.nbc`` beside those sources
     is removed and numba compiles again. Folders that cannot be written (a read-only install, which
-    nobody edits) are left alone. Returns whether caches were dropped."""
+    nobody edits) are left alone, and so are caches that ``NUMBA_CACHE_DIR`` puts elsewhere. Returns
+    whether caches were dropped."""
     here = here or Path(__file__).resolve().parent
     files = kernel_sources(here)
     h = hashlib.blake2b(digest_size=16)

@@ -1,12 +1,13 @@
 """Dot and matrix-vector products of the kernels' small arrays (3, 6 and 12 long), as plain loops.
 
 Why not ``np.dot``: inside numba, ``np.dot`` calls the BLAS that scipy ships (numba looks its
-functions up in ``scipy.linalg.cython_blas``), so every process that flies imported scipy's linear
-algebra for it (18 MB of a campaign worker's memory, benchmarks/bench_workers.py), and OpenBLAS picks
-its kernel for the CPU it runs on: another CPU, or another OpenBLAS, may fuse the multiply-adds or
-sum in another order, and round differently. A plain loop is the same operations in the same
-order on every machine (numba contracts nothing into fused multiply-adds without ``fastmath``), and
-for 3 to 12 terms it is faster than a call into BLAS.
+functions up in ``scipy.linalg.cython_blas``, importing all of scipy's linear algebra), so a process
+whose numba is loaded without BLAS (a campaign worker: orchestrator/worker.py ``numba_without_blas``,
+13-15 MB less per worker, benchmarks/bench_workers.py) could not run it; and OpenBLAS picks its
+kernel for the CPU it runs on: another CPU, or another OpenBLAS, may fuse the multiply-adds or sum in
+another order, and round differently. A plain loop is the same operations in the same order on every
+machine (numba contracts nothing into fused multiply-adds without ``fastmath``), and for 3 to 12
+terms it is faster than a call into BLAS.
 
 The order is fixed: ``s = 0.0``, then ``s += a[i] * b[i]`` for i = 0, 1, ...; the same in plain
 Python (``TEDHR_JIT=0``), so the compiled and the interpreted kernels agree bit for bit.

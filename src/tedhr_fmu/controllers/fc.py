@@ -47,7 +47,7 @@ def lqr_gain(vehicle: VehicleParams, gains: FCGains) -> np.ndarray:
     Riccati equation has a closed form (:func:`lqr_closed_form`): no iterative solver, and the same
     gain on every machine. tests/test_controllers.py holds it to scipy's ``solve_continuous_are`` and
     python-control's ``lqr`` (to 1e-12) and checks the Riccati residual. Neither is used here: importing
-    scipy's linear algebra costs every campaign worker 18 MB, python-control also imports matplotlib,
+    scipy's linear algebra costs a campaign worker 13-15 MB, python-control also imports matplotlib,
     and ``control.lqr`` takes slycot where slycot is installed (another gain on another machine). The
     gain depends on the mass, the inertia and the six weights only: it is cached on them (a campaign
     or an FMU reset rebuilds FC with the same values many times)."""

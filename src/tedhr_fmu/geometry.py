@@ -113,7 +113,7 @@ def is_fully_actuated(vp: VehicleParams, tol: float = 1e-9) -> bool:
 
 def hc_condition_rank(vp: VehicleParams) -> int:
     """rk(M Fbar) with Im(Fbar) = ker(F): the HC needs it to be 3 (section HIERARCHICAL CONTROLLER)."""
-    from scipy.linalg import null_space  # here, not at the top: a process that flies never imports scipy
+    from scipy.linalg import null_space  # here, not at the top: flying needs no scipy
     Fbar = null_space(force_matrix(vp))
     return int(np.linalg.matrix_rank(moment_matrix(vp) @ Fbar))
 

@@ -41,9 +41,16 @@ def matvec_into(A: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
 
 @jit
 def rmatvec_into(A: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
-    """out = A^T x (A (m, n), x (m,), out (n,) not aliasing x): :func:`matvec_into` of the transposed
-    view, each column summed in index order."""
-    matvec_into(A.T, x, out)
+    """out = A^T x (A (m, n), x (m,), out (n,) not aliasing x), each column summed in index order.
+
+    Its own loop, not :func:`matvec_into` of ``A.T``: in compiled code a transposed view is a new array
+    with a reference count, and HC's step takes six of these products (its C step 0.85-0.96 us with
+    the view, 0.64-0.74 us with this loop; benchmarks/bench_kernels.py, alternated)."""
+    for i in range(A.shape[1]):
+        s = 0.0
+        for j in range(A.shape[0]):
+            s += A[j, i] * x[j]
+        out[i] = s
 
 
 __all__ = ["dot", "matvec_into", "rmatvec_into"]

@@ -39,6 +39,7 @@ from tedhr_fmu.orchestrator.configs import parse_config  # noqa: E402
 from tedhr_fmu.orchestrator.run import apply_overrides, fly  # noqa: E402
 from tedhr_fmu.orchestrator.scenarios import load_scenario  # noqa: E402
 from tedhr_fmu.profiles import load_profile  # noqa: E402
+from tedhr_fmu.rotations import wrap_angle  # noqa: E402
 
 CONFIGS = ("hc-A", "fc-A", "fc-ideal", "hc-B", "fc-B", "hcplus-C")
 PROFILES = ("paper", "legacy-design")
@@ -80,11 +81,6 @@ def _close(got: float, want: float, tol: float) -> bool:
     return abs(got - want) <= tol
 
 
-def _wrapped(a: float) -> float:
-    """An angle difference in [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def differences(got: dict, want: dict) -> list[str]:
     """Where a flight's :func:`summary` differs from the fixture's beyond the tolerances (empty: none).
     Integers, booleans, the column names and the row count must be equal."""
@@ -102,7 +98,7 @@ def differences(got: dict, want: dict) -> list[str]:
         return out
     for r, (grow, wrow) in enumerate(zip(got["samples"], want["samples"])):
         for name, g, w, s in zip(want["columns"], grow, wrow, want["scale"]):
-            if name.startswith("euler") and _close(_wrapped(g - w), 0.0, SERIES_RTOL * s):
+            if name.startswith("euler") and _close(float(wrap_angle(g - w)), 0.0, SERIES_RTOL * s):
                 continue  # an Euler angle near +-pi flips sign with its last bits: the same attitude
             if not _close(g, w, SERIES_RTOL * s):
                 out.append(f"row {want['sample_rows'][r]} {name}: {g!r} != {w!r} (tolerance {SERIES_RTOL:g} x {s:.6g})")

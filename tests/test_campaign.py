@@ -307,12 +307,11 @@ def test_a_workers_kpis_reach_the_client_as_json_numbers():
 def test_the_spread_of_equal_flights_is_zero():
     """The table's std is numpy's (ddof 1) of the values shifted by the first: the same spread to rounding,
     and exactly 0 for equal values (500 equal flights of a noiseless configuration), where the unshifted
-    formula leaves the mean's rounding error (0.01114... gives 3.5e-18)."""
+    formula leaves the mean's rounding error (numpy 2.x here: 3.5e-18 for 0.01114...)."""
     from tedhr_fmu.orchestrator.campaign import summarise
     row = {"e_a": 0.3691, "u_n": 4359.1, "u_e": 0.0845, "diverged": 0, "diverged_at": None,
            "diverged_cause": None, "samples": 6000}
     equal = [dict(row, e_p=0.011139999999999999)] * 500
-    assert np.array([r["e_p"] for r in equal]).std(ddof=1) > 0  # numpy's own formula, for the contrast
     s = summarise(equal)
     assert all(s[k]["std"] == 0.0 for k in ("e_p", "e_a", "u_n", "u_e"))
     vals = np.random.default_rng(3).normal(0.05, 0.002, 500)

@@ -1,8 +1,8 @@
 """numba's cache of compiled kernels never outlives the sources it was compiled from (``_jit.drop_stale_caches``).
 
 numba checks a cached function against its own file only, but a compiled function carries the functions
-it calls. The test shows the hazard with numba itself (two modules: ``outer`` calls ``inner``; ``inner``
-edited; ``outer``'s cache gives the old answer) and that the project's stamp removes it.
+it calls: two modules, ``outer`` calling ``inner``, ``inner`` edited; with the project's stamp ``outer``
+gives the new answer.
 """
 
 from __future__ import annotations
@@ -58,14 +58,15 @@ def _f(root: Path, guard: bool) -> float:
     return float(out.stdout)
 
 
-@pytest.mark.parametrize("guard", [False, True])
-def test_an_edited_callee_is_compiled_again(tmp_path, guard):
+def test_an_edited_callee_is_compiled_again(tmp_path):
+    """With the stamp, an edit of the callee ``inner`` reaches the cached caller ``outer``. Without it,
+    numba 0.68.1 (measured here) returned the old 21.0 from outer's cache: it checks a cached function
+    against its own file only. That half is not asserted: a later numba may track callees itself."""
     _package(tmp_path, 10.0)
-    assert _f(tmp_path, guard) == 21.0
+    assert _f(tmp_path, True) == 21.0
     assert list((tmp_path / "kpkg" / "__pycache__").glob("outer.f-*.nbi"))  # cached
     _package(tmp_path, 100.5)
-    # numba alone: outer.py did not change, its cached f still holds the old g (2 * 10 + 1)
-    assert _f(tmp_path, guard) == (201.0 + 1.0 if guard else 21.0)
+    assert _f(tmp_path, True) == 202.0  # 2 * 100.5 + 1: outer compiled again with the new inner
 
 
 def test_the_stamp_drops_only_on_a_change(tmp_path):

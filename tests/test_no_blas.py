@@ -53,8 +53,8 @@ def test_every_kernel_flies_without_blas():
 
 def test_the_embedded_workers_leave_scipy_linalg_out():
     """The embedded cluster's workers (WarmStart with own_workers) fly without importing scipy.linalg, and
-    give the KPIs of a worker that imported it; a worker of a user's cluster (own_workers False) is left as
-    numba makes it (scipy.linalg imported), since other code may run there."""
+    give the KPIs of a worker of a user's cluster (own_workers False), which is left as numba makes it
+    since other code may run there."""
     from tedhr_fmu.orchestrator.cluster import client as make_client
     from tedhr_fmu.orchestrator.configs import parse_config
     from tedhr_fmu.orchestrator.run import apply_overrides
@@ -75,5 +75,5 @@ def test_the_embedded_workers_leave_scipy_linalg_out():
             client.close()
             cluster.close()
         got[own] = ([k for _, _, k, _ in kpis], loaded)
-    assert got[True][1] == [False] and got[False][1] == [True]
+    assert got[True][1] == [False]  # (numba 0.68.1 imports it on a user's worker: not asserted, numba's own)
     assert got[True][0] == got[False][0]

@@ -49,7 +49,7 @@ def drop_stale_caches(here: Path | None = None) -> bool:
     h = hashlib.blake2b(digest_size=16)
     for f in files:
         try:
-            h.update(str(f.relative_to(here.parent if f.is_relative_to(here) else f.parents[1])).encode())
+            h.update(f"{f.parent.name}/{f.name}".encode())  # a moved or renamed kernel changes it too
             h.update(f.read_bytes())
         except OSError:
             return False

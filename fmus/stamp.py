@@ -58,9 +58,8 @@ def _module_file(roots: dict[str, Path], name: str) -> tuple[str, Path] | None:
         if name == pkg or name.startswith(pkg + "."):
             base = Path(roots[pkg], *name[len(pkg) + 1:].split(".")) if name != pkg else Path(roots[pkg])
             for f in (base.with_suffix(".py"), base / "__init__.py"):
-                if name != pkg or f.name == "__init__.py":
-                    if f.is_file():
-                        return pkg, f
+                if (name != pkg or f.name == "__init__.py") and f.is_file():
+                    return pkg, f
             return None
     return None
 
@@ -93,7 +92,10 @@ def _shared_table(name: str) -> dict:
 _PARSED: dict[tuple, frozenset] = _shared_table("_tedhr_fmu_stamp_imports")
 
 
-def _parse_imports(name: str, path: Path) -> set[str]:
+def named_imports(name: str, path: Path) -> set[str]:
+    """Every module name the file ``path`` (module ``name``) names in an ``import`` statement, read with
+    ``ast`` (nothing is imported), function-level imports included: for ``from M import a`` both ``M``
+    and ``M.a`` (``a`` may be a submodule); relative imports resolved against ``name``'s package."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
@@ -108,7 +110,13 @@ def _parse_imports(name: str, path: Path) -> set[str]:
                 mod = node.module or ""
             out.add(mod)
             out.update(f"{mod}.{a.name}" for a in node.names)
-    # importing a.b.c runs a/__init__.py and a/b/__init__.py first
+    return out
+
+
+def _parse_imports(name: str, path: Path) -> set[str]:
+    """:func:`named_imports` and their parent packages: importing a.b.c runs a/__init__.py and
+    a/b/__init__.py first, so an FMU needs those files too."""
+    out = named_imports(name, path)
     return out | {".".join(m.split(".")[:i]) for m in out for i in range(1, m.count(".") + 1)}
 
 

@@ -16,10 +16,10 @@ And no module imports itself back through others (no cycle).
 
 from __future__ import annotations
 
-import ast
 from pathlib import Path
 
 import pytest
+from tedhr_fmu.fmus.stamp import named_imports
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"tedhr_fmu": ROOT / "src" / "tedhr_fmu", "tedhr_fmu.orchestrator": ROOT / "orchestrator",
@@ -46,23 +46,7 @@ def _modules() -> dict[str, Path]:
 MODULES = _modules()
 
 
-def _imports(name: str, path: Path) -> set[str]:
-    """Every module name the file names in an import (``from M import a``: M and M.a)."""
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    out = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.Import):
-            out.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                parts = package.split(".")
-                base = ".".join(parts[:len(parts) - node.level + 1])
-                mod = f"{base}.{node.module}" if node.module else base
-            else:
-                mod = node.module or ""
-            out.add(mod)
-            out.update(f"{mod}.{a.name}" for a in node.names)
-    return out
+_imports = named_imports  # the reading the FMUs' resource lists use (fmus/stamp.py)
 
 
 def _own(name: str) -> str | None:

@@ -32,7 +32,7 @@ from tedhr_fmu._checks import all_finite
 from tedhr_fmu.references import make_reference
 
 from .control_sides import HilControl
-from tedhr_fmu.orchestrator.host.frames import frd_to_flu, ned_to_enu, quat_ned_to_enu
+from tedhr_fmu.orchestrator.host.frames import state_from_wire_into
 from .link import mavlink as M
 from .parameters import ParamStore
 from .ports import LoopStats, Sender, Setup, TelemetryPort, VehicleState
@@ -60,6 +60,7 @@ class HilLockstep:
         # the answer, one message object re-packed every step (pymavlink packs from its attributes)
         self._answer = M.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 1)
         self._zeros = [0.0] * 4
+        self._work = np.empty(8)
 
     def follow_scenario(self) -> None:
         """A changed TEDHR_SCENARIO: the reference of the new one (0.4 ms: only when it changed)."""
@@ -88,14 +89,14 @@ class HilLockstep:
             return
         lp = self.lpos
         if lp is not None and lp.time_boot_ms == (t_us // 1000) & 0xFFFFFFFF:
-            p = ned_to_enu((lp.x, lp.y, lp.z))
-            v = ned_to_enu((lp.vx, lp.vy, lp.vz))
+            n, e, d, vn, ve, vd = lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz
         else:
-            p = self.setup.home.geodetic_to_enu(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
-            v = ned_to_enu((m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
-        q = quat_ned_to_enu(np.array((q0 / nq, q1 / nq, q2 / nq, q3 / nq)))
-        w = frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed))
-        x = np.concatenate((p, v, q, w))
+            e, n, up = self.setup.home.geodetic_to_enu(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3).tolist()
+            d = -up  # state_from_wire_into negates it back, exactly
+            vn, ve, vd = m.vx * 0.01, m.vy * 0.01, m.vz * 0.01
+        x = np.empty(13)  # a new vector each step: the vehicle state keeps it
+        state_from_wire_into(n, e, d, vn, ve, vd, q0, q1, q2, q3, nq, m.rollspeed, m.pitchspeed, m.yawspeed, x,
+                             self._work)
         if not all_finite(x):
             self.out.statustext(M.MAV_SEVERITY_WARNING, "HIL state refused: not finite", link)
             return

@@ -18,11 +18,13 @@ sys.path.insert(0, os.path.dirname(__file__))
 from test_bridge_helpers import HOME_ALT, Gcs, M, bridge_gcs, free_port, mode_of  # noqa: E402,F401
 
 from tedhr_fmu.mavlink_bridge import flight as fl  # noqa: E402
-from tedhr_fmu.orchestrator.host.frames import (Home, enu_to_ned, euler_ned, flu_to_frd, ned_to_enu, quat_enu_to_ned,  # noqa: E402
-                                   quat_ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu)
+from tedhr_fmu.orchestrator.host.frames import (Q_ENU_TO_NED, Q_FLU_TO_FRD, WIRE_STATE, Home,  # noqa: E402
+                                                enu_to_ned, euler_ned, flu_to_frd, frd_to_flu, local_radii, ned_to_enu,
+                                                quat_enu_to_ned, quat_ned_to_enu, state_from_wire_into, wire_state_into,
+                                                yaw_enu_to_ned, yaw_ned_to_enu)
 from tedhr_fmu.mavlink_bridge.parameters import ParamStore  # noqa: E402
 from tedhr_fmu.params import ParameterError  # noqa: E402
-from tedhr_fmu.rotations import euler_to_quat, quat_to_rotm  # noqa: E402
+from tedhr_fmu.rotations import euler_to_quat, quat_conj, quat_mul, quat_to_rotm  # noqa: E402
 from tedhr_fmu.shaping import SmoothTarget  # noqa: E402
 
 pytestmark = pytest.mark.timeout(90)
@@ -49,6 +51,45 @@ def test_attitude_both_ways(seed):
     np.testing.assert_allclose(quat_to_rotm(q_ned), T_ENU_NED @ quat_to_rotm(q) @ B_FLU_FRD, atol=1e-12)
     back = quat_ned_to_enu(q_ned)
     assert min(np.abs(back - q).max(), np.abs(back + q).max()) < 1e-12
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_hil_one_call_conversions_are_the_functions_bit_for_bit(seed):
+    """wire_state_into (the HIL client's one compiled call per step) and state_from_wire_into (the HIL
+    bridge's) give exactly what the per-vector functions give, for attitudes whose converted scalar part
+    comes out negative (flipped) or zero; the cached home radii give the geodetic conversion of local_radii."""
+    rng = np.random.default_rng(seed)
+    out = np.empty(WIRE_STATE)
+    cases = [rng.normal(size=4) for _ in range(50)] + [np.array([0.0, 1.0, -1.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0])]
+    flipped = 0
+    for q in cases:
+        q = q / np.linalg.norm(q)
+        flipped += quat_mul(quat_mul(Q_ENU_TO_NED, q), Q_FLU_TO_FRD)[0] < 0.0
+        p, v, w = rng.normal(size=3) * 50, rng.normal(size=3), rng.normal(size=3)
+        wire_state_into(p, v, q, w, out)
+        want = [*enu_to_ned(p).tolist(), *enu_to_ned(v).tolist(), *quat_enu_to_ned(q).tolist(), *flu_to_frd(w).tolist()]
+        got = out[:13].tolist()
+        assert [math.copysign(1.0, x) for x in got] == [math.copysign(1.0, x) for x in want]  # zeros' signs too
+        assert got == want
+    assert 0 < flipped < len(cases)  # both branches of the sign rule ran
+    # the bridge's way back: the received state (a quaternion not quite of norm 1, as float32 leaves it)
+    x, work, back_flipped = np.empty(13), np.empty(8), 0
+    for q in cases:
+        q = q / np.linalg.norm(q) * (1.0 + 1e-7 * rng.normal())
+        nq = math.sqrt(sum(c * c for c in q.tolist()))
+        p_n, v_n, w_b = (rng.normal(size=3).tolist() for _ in range(3))
+        state_from_wire_into(*p_n, *v_n, *q.tolist(), nq, *w_b, x, work)
+        want = [*ned_to_enu(p_n).tolist(), *ned_to_enu(v_n).tolist(), *quat_ned_to_enu(q / nq).tolist(),
+                *frd_to_flu(w_b).tolist()]
+        assert [math.copysign(1.0, c) for c in x.tolist()] == [math.copysign(1.0, c) for c in want]
+        assert x.tolist() == want
+        back_flipped += quat_mul(quat_mul(quat_conj(Q_ENU_TO_NED), q / nq), quat_conj(Q_FLU_TO_FRD))[0] < 0.0
+    assert 0 < back_flipped < len(cases)
+    h = Home(-33.9, 151.2, 40.0)
+    e, n, u = 120.5, -75.25, 3.0
+    rm, rn = local_radii(h.lat, h.alt)
+    assert h.enu_to_geodetic([e, n, u]) == (h.lat + math.degrees(n / rm),
+                                            h.lon + math.degrees(e / (rn * math.cos(math.radians(h.lat)))), h.alt + u)
 
 
 def test_known_attitudes():

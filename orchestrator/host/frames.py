@@ -30,10 +30,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
-from tedhr_fmu.rotations import quat_conj, quat_mul, quat_to_euler
+from tedhr_fmu._jit import jit
+from tedhr_fmu.rotations import quat_conj, quat_mul, quat_mul_into, quat_to_euler
 
 _S = math.sqrt(0.5)
 Q_ENU_TO_NED = np.array([0.0, _S, _S, 0.0])
@@ -77,10 +79,52 @@ def quat_enu_to_ned(q) -> np.ndarray:
     return q if q[0] >= 0.0 else -q
 
 
+WIRE_STATE = 17
+"""Floats of :func:`wire_state_into`'s ``out``: p, v NED (3 each), q FRD -> NED (4), omega FRD (3), and 4 of
+its own work."""
+
+
+@jit
+def wire_state_into(p: np.ndarray, v: np.ndarray, q: np.ndarray, omega: np.ndarray, out: np.ndarray) -> None:
+    """The state as the wire carries it, in one compiled call (the HIL lockstep converts it every step):
+    out[0:3] = enu_to_ned(p), out[3:6] = enu_to_ned(v), out[6:10] = quat_enu_to_ned(q),
+    out[10:13] = flu_to_frd(omega), out[13:17] work. The same operations in the same order as those
+    functions (quat_mul_into is what quat_mul runs), so the same values bit for bit."""
+    out[0], out[1], out[2] = p[1], p[0], -p[2]
+    out[3], out[4], out[5] = v[1], v[0], -v[2]
+    work = out[13:17]
+    quat_mul_into(Q_ENU_TO_NED, q, work)
+    quat_mul_into(work, Q_FLU_TO_FRD, out[6:10])
+    if not out[6] >= 0.0:  # as quat_enu_to_ned: the scalar part made >= 0
+        for i in range(6, 10):
+            out[i] = -out[i]
+    out[10], out[11], out[12] = omega[0], -omega[1], -omega[2]
+
+
 def quat_ned_to_enu(q) -> np.ndarray:
     """Attitude q (FRD -> NED) to q (FLU -> ENU), scalar first, eta >= 0."""
     q = quat_mul(quat_mul(_Q_NED_TO_ENU, np.asarray(q, dtype=float)), _Q_FRD_TO_FLU)
     return q if q[0] >= 0.0 else -q
+
+
+@jit
+def state_from_wire_into(n: float, e: float, d: float, vn: float, ve: float, vd: float, q0: float, q1: float,
+                         q2: float, q3: float, nq: float, wx: float, wy: float, wz: float, x: np.ndarray,
+                         work: np.ndarray) -> None:
+    """The state x (13,) = [p, v ENU, q FLU -> ENU, omega FLU] of a state received on the wire: NED position
+    and velocity, the FRD -> NED quaternion divided by its norm ``nq``, FRD body rates; in one compiled call
+    (the HIL bridge converts one every step). The operations of ned_to_enu, quat_ned_to_enu of (q / nq) and
+    frd_to_flu in their order, so the same values bit for bit; ``work`` (8,)."""
+    x[0], x[1], x[2] = e, n, -d
+    x[3], x[4], x[5] = ve, vn, -vd
+    qn, tmp = work[0:4], work[4:8]
+    qn[0], qn[1], qn[2], qn[3] = q0 / nq, q1 / nq, q2 / nq, q3 / nq
+    quat_mul_into(_Q_NED_TO_ENU, qn, tmp)
+    quat_mul_into(tmp, _Q_FRD_TO_FLU, x[6:10])
+    if not x[6] >= 0.0:  # as quat_ned_to_enu: the scalar part made >= 0
+        for i in range(6, 10):
+            x[i] = -x[i]
+    x[10], x[11], x[12] = wx, -wy, -wz
 
 
 def euler_ned(q_enu) -> np.ndarray:
@@ -125,12 +169,18 @@ class Home:
             raise ValueError(f"--home {text!r}: expected LAT,LON,ALT")
         return cls(*(float(p) for p in parts))
 
+    @cached_property
+    def _radii(self) -> tuple[float, float, float]:
+        """(M + h0, N + h0, cos phi0) of home, once (the HIL client converts a position every step)."""
+        rm, rn = local_radii(self.lat, self.alt)
+        return rm, rn, math.cos(math.radians(self.lat))
+
     def enu_to_geodetic(self, p_enu) -> tuple[float, float, float]:
         """(lat [deg], lon [deg], alt AMSL [m]) of a local ENU position."""
         e, n, u = (float(x) for x in p_enu)
-        rm, rn = local_radii(self.lat, self.alt)
+        rm, rn, cos0 = self._radii
         lat = self.lat + math.degrees(n / rm)
-        lon = self.lon + math.degrees(e / (rn * math.cos(math.radians(self.lat))))
+        lon = self.lon + math.degrees(e / (rn * cos0))
         return lat, lon, self.alt + u
 
     def geodetic_to_enu(self, lat: float, lon: float, alt_amsl: float) -> np.ndarray:

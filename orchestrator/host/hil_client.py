@@ -32,18 +32,38 @@ import numpy as np
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+from tedhr_fmu._jit import jit  # noqa: E402
 from tedhr_fmu.params import VehicleParams  # noqa: E402
 from tedhr_fmu.references import REF_WORK, RefSample, make_reference, reference_sample_into  # noqa: E402
 from tedhr_fmu.sensors import Measurement  # noqa: E402
 from tedhr_fmu.signals import REFERENCE  # noqa: E402
 
-from .frames import Home, enu_to_ned, flu_to_frd, quat_enu_to_ned  # noqa: E402
+from .frames import WIRE_STATE, Home, wire_state_into  # noqa: E402
 from .wire import (CONTROLLERS, PARAM_TYPE_INT32, SCENARIOS, LockstepWait, decode_datagram, decode_value,  # noqa: E402
                    encode_value, parse_endpoint)
 from .table_decoder import TableDecoder  # noqa: E402
 
 M = mavutil.mavlink
-_P_R, _EULER_R = REFERENCE["p_r"], REFERENCE["euler_r"]  # what check_reference compares
+_P_R0, _EULER_R0 = REFERENCE["p_r"].start, REFERENCE["euler_r"].start  # what check_reference compares
+
+
+@jit
+def _reference_gap(t: float, shape: np.ndarray, coef: np.ndarray, times: np.ndarray, angles: np.ndarray,
+                   rates: np.ndarray, p_r: np.ndarray, euler_r: np.ndarray, mine: np.ndarray,
+                   work: np.ndarray) -> bool:
+    """Whether the reference handed to a step (p_r, euler_r) differs from this client's scenario's at t
+    (``reference_sample_into`` of its arrays into ``mine``) by more than 1e-9 in any component, or is not
+    a number: one compiled call per step."""
+    reference_sample_into(t, shape, coef, times, angles, rates, mine, work)
+    for i in range(3):
+        if not (abs(mine[_P_R0 + i] - p_r[i]) <= 1e-9 and abs(mine[_EULER_R0 + i] - euler_r[i]) <= 1e-9):
+            return True
+    return False
+
+
+def _vector(a) -> np.ndarray:
+    """``a`` as float64 (the loop's views already are: no copy)."""
+    return a if isinstance(a, np.ndarray) and a.dtype == np.float64 else np.asarray(a, dtype=float)
 
 
 class _Collector:
@@ -90,7 +110,8 @@ class HilController:
         self._ref = make_reference(scenario) if check_reference else None
         if self._ref is not None:  # the check's own buffers: one compiled call per step, no allocation
             self._ref_args = self._ref.kernel_args()
-            self._mine, self._work, self._diff = np.empty(REFERENCE.size), np.empty(REF_WORK), np.empty(6)
+            self._mine, self._work = np.empty(REFERENCE.size), np.empty(REF_WORK)
+        self._wire = np.empty(WIRE_STATE)  # the state in NED/FRD, one compiled conversion per step
         self.round_trips = 0
         self._pending: list = []
         self._collector = _Collector()
@@ -182,21 +203,18 @@ class HilController:
         """Send the step at t (the bridge steps its controller when the state arrives); its u is
         :meth:`collect`'s. Steps may be submitted ahead (in time order) and collected in the same order:
         the bridge answers each state in the order it gets them."""
-        if self._ref is not None:
-            mine, d = self._mine, self._diff
-            reference_sample_into(float(t), *self._ref_args, mine, self._work)
-            np.subtract(mine[_P_R], ref.p, out=d[:3])
-            np.subtract(mine[_EULER_R], ref.euler, out=d[3:])
-            if max(map(abs, d.tolist())) > 1e-9:
-                raise ValueError(f"reference mismatch at t = {t}: the hil bridge flies scenario {self.scenario!r}")
+        if self._ref is not None and _reference_gap(float(t), *self._ref_args, _vector(ref.p), _vector(ref.euler),
+                                                    self._mine, self._work):
+            raise ValueError(f"reference mismatch at t = {t}: the hil bridge flies scenario {self.scenario!r}")
         t_us = int(round(t * 1e6))
         if self._last_us is not None and t_us <= self._last_us:
             raise ValueError("HilController.step: time must increase within a run (call reset())")
         self._last_us = t_us
-        p, v = enu_to_ned(meas.p).tolist(), enu_to_ned(meas.v).tolist()
-        q = quat_enu_to_ned(meas.q).tolist()
-        w = flu_to_frd(meas.omega).tolist()
-        lat, lon, alt = self.home.enu_to_geodetic(meas.p)
+        wire = self._wire
+        wire_state_into(_vector(meas.p), _vector(meas.v), _vector(meas.q), _vector(meas.omega), wire)
+        x = wire.tolist()
+        p, v, q, w = x[0:3], x[3:6], x[6:10], x[10:13]
+        lat, lon, alt = self.home.enu_to_geodetic((x[1], x[0], -x[2]))  # ENU again, exactly
         # the two messages of a step, re-packed from their attributes (no new message objects)
         lpos, state = self._lpos, self._state
         lpos.time_boot_ms = (t_us // 1000) & 0xFFFFFFFF

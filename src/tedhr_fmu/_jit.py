@@ -23,13 +23,16 @@ except ImportError:  # pragma: no cover - exercised only without numba
 
 
 def kernel_sources(here: Path | None = None) -> list[Path]:
-    """The source files of every cached kernel: this package's modules and, in a checkout, the FMUs'
-    (``fmus/``, where the C steps of the slaves are compiled)."""
+    """The source files of every cached kernel: this package's modules and, in a checkout, the folders
+    mapped into it that hold kernels: the FMUs' (``fmus/``, where the C steps of the slaves are compiled)
+    and the FMI host layer's (``orchestrator/host/``, the HIL client's per-step conversions)."""
     here = here or Path(__file__).resolve().parent
     files = sorted(here.rglob("*.py"))
-    checkout_fmus = here.parents[1] / "fmus"
-    if (here.parents[1] / "src" / here.name).is_dir() and checkout_fmus.is_dir():
-        files += sorted(checkout_fmus.glob("*.py"))
+    checkout = here.parents[1]
+    if (checkout / "src" / here.name).is_dir():
+        for folder in (checkout / "fmus", checkout / "orchestrator" / "host"):
+            if folder.is_dir():
+                files += sorted(folder.glob("*.py"))
     return files
 
 

@@ -15,9 +15,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tedhr_fmu.references import REF_WORK, ref_sample_of, reference_sample_into
-from tedhr_fmu.sensors import measurement_of, measurement_vector
-from tedhr_fmu.signals import MEASUREMENT, REFERENCE, X_OMEGA, X_P, X_Q, X_V
+from tedhr_fmu.references import REF_WORK, ref_sample_of
+from tedhr_fmu.sensors import measurement_of
+from tedhr_fmu.sides import measure_and_reference_into
+from tedhr_fmu.signals import MEASUREMENT, REFERENCE
 
 from .link import mavlink as M
 from .ports import StatusText
@@ -27,7 +28,7 @@ if TYPE_CHECKING:  # annotations only
     from .flight import FlightLogic
     from .parameters import ParamStore
 
-_NO_NOISE = np.zeros(12)  # the noise vector of an exact measurement (hil: the simulator's state as it is)
+_NO_NOISE_BLOCK, _NO_K = np.zeros((1, 12)), np.zeros(1, dtype=np.int64)  # hil: the exact state, no noise drawn
 
 CTRL_FAILURES_MAX = 3
 """Consecutive failed controller steps (after recovery attempts) before the motors are stopped."""
@@ -120,7 +121,9 @@ class HilControl:
         if self.t_last is None or t <= self.t_last:  # a time that does not move on starts a new run
             self.start()
         self.t_last = t
-        measurement_vector(sample[X_P], sample[X_V], sample[X_Q], sample[X_OMEGA], _NO_NOISE, False, self.m)
-        reference_sample_into(t, *self.reference.kernel_args(), self.r, self._work)
-        u = np.asarray(self.controller.step(t, self._meas, self._ref), dtype=float)
-        return u, self.m, self.r
+        # the exact measurement and the reference in one compiled call (the loop's, without its noise)
+        measure_and_reference_into(t, sample, _NO_NOISE_BLOCK, _NO_K, False, *self.reference.kernel_args(), self.m,
+                                   self.r, self._work)
+        vectors = getattr(self.controller, "step_vectors", None)  # a backend that takes the two vectors as they are
+        u = vectors(t, self.m, self.r) if vectors is not None else self.controller.step(t, self._meas, self._ref)
+        return np.asarray(u, dtype=float), self.m, self.r

@@ -127,8 +127,13 @@ class FmuController:
         self._start(0.0)
 
     def step(self, t: float, meas: Measurement, ref: RefSample) -> np.ndarray:
+        return self.step_vectors(t, np.concatenate(meas), np.concatenate(ref))
+
+    def step_vectors(self, t: float, m: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """:meth:`step` of the measurement and reference as their vectors (signals.MEASUREMENT and
+        REFERENCE: the controller FMU's inputs in their order), set without joining them."""
         t_c, h_c = controller_exchange(t, 1.0 / self.rate)
-        u = self._io[self._kind](t_c, h_c, np.concatenate([*meas, *ref]))
+        u = self._io[self._kind](t_c, h_c, m, r)
         self._t = t_c + h_c
         return u
 

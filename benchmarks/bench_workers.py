@@ -16,7 +16,9 @@ configuration (hc-A, fc-B), each a chunk of two 60 s flights (campaign.fly_chunk
   campaign flies at its steady rate: ``cluster`` plus the first flight);
 - ``rss``: each worker's resident memory after its flights [MB] (also its proportional and private
   memory, from /proc/self/smaps_rollup: the pages of shared libraries, which every worker maps from
-  the same files, count once across the processes there), and the heavy packages it imported.
+  the same files, count once across the processes there), the part of it that is pages of files read
+  and never written (shared libraries' code and constants, LLVM's among them), and the heavy packages
+  it imported.
 
 With ``--baseline REV`` the same runs alternate with the revision REV's tree (exported and run as
 benchmarks/compare.py does), the side that goes first alternating, and both are printed with ranges.
@@ -58,8 +60,23 @@ def worker_facts():
     except OSError:
         pass
     uss = kb.get("Private_Clean", 0) + kb.get("Private_Dirty", 0)
-    return {"rss": rss / 2**20, "pss": kb.get("Pss", 0) / 1024, "uss": uss / 1024,
-            "heavy": sorted(m for m in HEAVY if m in sys.modules)}
+    # of the resident pages, those of files read and never written (the shared libraries' code and
+    # constants: the page cache's, shared by every process that maps the file), and LLVM's among them
+    clean = llvm = 0
+    try:
+        path = None
+        with open("/proc/self/smaps") as f:
+            for line in f:
+                parts = line.split()
+                if parts and "-" in parts[0] and not parts[0].endswith(":"):
+                    path = parts[5] if len(parts) > 5 and parts[5].startswith("/") else None
+                elif path and parts[0] in ("Shared_Clean:", "Private_Clean:"):
+                    clean += int(parts[1])
+                    llvm += int(parts[1]) if path.endswith("libllvmlite.so") else 0
+    except OSError:
+        pass
+    return {"rss": rss / 2**20, "pss": kb.get("Pss", 0) / 1024, "uss": uss / 1024, "clean": clean / 1024,
+            "llvm": llvm / 1024, "heavy": sorted(m for m in HEAVY if m in sys.modules)}
 
 t0 = time.perf_counter()
 cluster_mod, camp, cfg, run, scen = (imp("orchestrator." + m) for m in ("cluster", "campaign", "configs", "run",
@@ -96,6 +113,7 @@ cluster.close()
 print(json.dumps({"cluster": t_cluster, "warm": t_warm, "ready": first_done, "first": max(w[0] for w in walls),
                   "second": max(w[1] for w in walls), "rss": [f["rss"] for f in facts],
                   "pss": [f.get("pss", 0) for f in facts], "uss": [f.get("uss", 0) for f in facts],
+                  "clean": [f.get("clean", 0) for f in facts], "llvm": [f.get("llvm", 0) for f in facts],
                   "heavy": facts[0]["heavy"]}))
 ''' % (HEAVY,)
 
@@ -117,7 +135,8 @@ def summary(name: str, rows: list[dict]) -> None:
         return f"{statistics.median(v):.0f} MB ({min(v):.0f}-{max(v):.0f})" if v else "-"
     print(f"  {name}: cluster {rng('cluster')}, ready {rng('ready')}, first flight {rng('first')}, "
           f"second {rng('second')}; worker memory: resident {mem('rss')}, proportional {mem('pss')}, "
-          f"private {mem('uss')}; imports {', '.join(rows[-1]['heavy'])}")
+          f"private {mem('uss')}; of the resident, files' pages never written {mem('clean')}, LLVM's among them "
+          f"{mem('llvm')}; imports {', '.join(rows[-1]['heavy'])}")
 
 
 def main() -> None:

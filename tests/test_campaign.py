@@ -3,6 +3,7 @@ resume after SIGKILL, determinism across worker counts, bad input."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -85,20 +86,17 @@ def test_determinism_one_worker(reference_table, tmp_path):
     assert run_campaign(CONFIGS, 4, 7, tmp_path, workers=1, overrides=SHORT, quiet=True) == table
 
 
-def test_scheduler_and_worker_processes(reference_table, tmp_path):
-    """A `dask scheduler` and a `dask worker` process on loopback give the identical table."""
-    table, _ = reference_table
+@contextlib.contextmanager
+def dask_processes(*worker_args: str):
+    """A `dask scheduler` and a `dask worker` process (with ``worker_args``) on loopback: the address."""
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
     sched = subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    worker = subprocess.Popen([str(BIN / "dask"), "worker", addr, "--nworkers", "2", "--nthreads", "1",
-                               "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = subprocess.Popen([str(BIN / "dask"), "worker", addr, *worker_args, "--no-dashboard"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        r = tedhr("campaign", "--runs", "4", "--configs", "fc-A,hc-B", "--seed", "7", "--duration", "2",
-                  "--scheduler", addr, "--out", str(tmp_path), "--json")
-        assert r.returncode == 0, r.stderr
-        assert json.loads(r.stdout) == json.loads(json.dumps(table))
+        yield addr
     finally:
         for p in (worker, sched):
             p.terminate()
@@ -107,6 +105,29 @@ def test_scheduler_and_worker_processes(reference_table, tmp_path):
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_scheduler_and_worker_processes(reference_table, tmp_path):
+    """A `dask scheduler` and a `dask worker` process on loopback give the identical table."""
+    table, _ = reference_table
+    with dask_processes("--nworkers", "2", "--nthreads", "1") as addr:
+        r = tedhr("campaign", "--runs", "4", "--configs", "fc-A,hc-B", "--seed", "7", "--duration", "2",
+                  "--scheduler", addr, "--out", str(tmp_path), "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == json.loads(json.dumps(table))
+
+
+def test_fmu_flights_on_a_multithreaded_worker_give_the_core_table(reference_table, tmp_path):
+    """A user's `dask worker` runs several tasks at once in threads (its default: one per core): through the
+    FMUs each thread's flight gets a system of its own (orchestrator/host/cache.py), and the table is the
+    in-process one. With one system per kind shared by the threads this campaign failed ("fmi2DoStep
+    before fmi2ExitInitializationMode")."""
+    table, _ = reference_table
+    with dask_processes("--nworkers", "1", "--nthreads", "3") as addr:
+        r = tedhr("campaign", "--runs", "4", "--configs", "fc-A,hc-B", "--seed", "7", "--duration", "2",
+                  "--backend", "fmu", "--scheduler", addr, "--out", str(tmp_path), "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == json.loads(json.dumps(table))
 
 
 def test_resume_after_sigkill(tmp_path):

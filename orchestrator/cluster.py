@@ -69,6 +69,7 @@ def client(workers: int | None, scheduler: Scheduler):
     The embedded cluster speaks TLS with temporary credentials made for it (distributed's
     ``Security.temporary``: a CA and certificate in memory, never on disk): a process that does not hold
     them cannot connect to its scheduler or workers, so no other local user can run code in them."""
+    import dask
     from dask.distributed import Client, LocalCluster
     from distributed.security import Security
     scheduler, security_file = scheduler if isinstance(scheduler, tuple) else (scheduler, None)
@@ -92,8 +93,12 @@ def client(workers: int | None, scheduler: Scheduler):
         # reaches the client with its future and is reported there, a worker restarted retries its task,
         # and at a shutdown (Ctrl-C, or the end) a worker whose scheduler has just gone logs its failed
         # heartbeat as an ERROR with a traceback (seen in CI once in some ten interrupted sweeps)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               protocol="tls", security=security, silence_logs=logging.CRITICAL)
+        # no HTTP routes: distributed starts a plain-HTTP server beside every scheduler and worker whatever
+        # dashboard_address says, and its default pages (the workers, their logs and call stacks, counts)
+        # would be open to every local user of a cluster that takes only its own TLS clients
+        with dask.config.set({"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   protocol="tls", security=security, silence_logs=logging.CRITICAL)
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, previous)

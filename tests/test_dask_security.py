@@ -82,3 +82,22 @@ def test_scheduler_security_file_is_checked(tmp_path):
         scheduler_option(argparse.Namespace(scheduler=None, scheduler_security=str(tmp_path / "s.toml")))
     assert scheduler_option(argparse.Namespace(scheduler=None, scheduler_security=None)) is None
     assert scheduler_option(argparse.Namespace(scheduler="tls://h:1", scheduler_security="s.toml")) == ("tls://h:1", "s.toml")
+
+
+def test_no_page_of_the_embedded_cluster_is_served_over_plain_http(embedded):
+    """distributed starts a plain-HTTP server beside the scheduler and each worker whatever the dashboard
+    setting; with its default routes any local user read the workers, their logs and call stacks there
+    (GET /health answered "ok", /info/main/workers.html listed the workers). The embedded cluster serves
+    no route on them."""
+    import urllib.error
+    import urllib.request
+
+    client, _ = embedded
+    info = client.scheduler_info()
+    ports = [info["services"]["dashboard"]] + [w["services"]["dashboard"] for w in info["workers"].values()]
+    assert len(ports) == 2
+    for port in ports:
+        for path in ("/health", "/info/main/workers.html", "/json/counts.json", "/metrics", "/statics/"):
+            with pytest.raises(urllib.error.HTTPError) as e:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=10)
+            assert e.value.code == 404, (port, path)

@@ -50,7 +50,7 @@ def fly_fmus(controller: str, sc: Scenario, fmu_dir: Path | None = None,
         return system.fly(sc, progress, record)
     finally:  # after a failed flight too: the next one resets its instances
         with _LOCK:
-            _IDLE[key].append(system)
+            _IDLE.setdefault(key, []).append(system)
 
 
 def close_all() -> None:

@@ -9,10 +9,13 @@
    agreement with the in-process controller. ``--baseline REV`` measures a git revision the same way
    (exported as benchmarks/compare.py does), interleaved with the current tree, the side that goes
    first alternating: each side is one long-lived process with its own bridge, idle (blocked in
-   ``select``) while the other side flies.
+   ``select``) while the other side flies. ``--hil-through fmu``: the simulator is the plant's FMUs
+   instead, hc-A flown as ``tedhr run --hil-bridge`` flies it (orchestrator.run.fly), and the
+   agreement is with the in-process hc-A flight.
 
     python benchmarks/bench_bridge.py [--sitl-seconds 60] [--hil-seconds 30] [--runs 3]
     python benchmarks/bench_bridge.py --sitl-seconds 0 --hil-seconds 20 --baseline 3f1b62d --runs 5
+    python benchmarks/bench_bridge.py --sitl-seconds 0 --hil-seconds 20 --hil-through fmu --runs 5
 
 No target is asserted: the figures are for reading (the machine is shared; see the load average).
 """
@@ -133,15 +136,32 @@ try:
     import inspect
     takes = inspect.signature(hil_client.HilController).parameters
     wait = {"connect_timeout": 120.0} if "connect_timeout" in takes else {}  # the bridge's first start builds FMUs
-    ctrl = hil_client.HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", vehicle=vehicle, timeout=10.0, **wait)
-    ref = make_reference("steps")
-    timing = TimingParams(duration=SECONDS)
-    fly = lambda c, t: simulate(c, ref, vehicle=vehicle, timing=t)
-    fly(ctrl, TimingParams(duration=1.0))  # warm-up: both processes' code paths once
-    inproc = make_controller("hc", vehicle, gains)
-    fly(inproc, TimingParams(duration=1.0))  # the in-process loop's compilation, not timed
-    w0 = time.perf_counter()
-    r_in = fly(inproc, timing)
+    if os.environ.get("TEDHR_BENCH_HIL_THROUGH") == "fmu":  # `tedhr run --hil-bridge`: the plant's FMUs, hc-A
+        run_mod, cfg_mod, scen_mod = imp("orchestrator.run"), imp("orchestrator.configs"), imp("orchestrator.scenarios")
+        conf = cfg_mod.parse_config("hc-A")
+        base = run_mod.apply_overrides(scen_mod.load_scenario(conf.scenario), duration=SECONDS)
+        url = f"udpout:127.0.0.1:{port}"
+        ctrl = hil_client.HilController(url, "hc", base.reference.attitude, vehicle=base.vehicle, timeout=10.0,
+                                        **wait)  # connects once (the bridge's first start builds its FMUs)
+        ctrl.close()
+        timing = TimingParams(duration=SECONDS)
+        fly = lambda how, t: run_mod.fly("hc", run_mod.apply_overrides(base, duration=t.duration), how, None, None,
+                                         url if how == "fmu" else None)
+        fly("fmu", TimingParams(duration=1.0))
+        fly("core", TimingParams(duration=1.0))
+        ctrl, w0 = "fmu", time.perf_counter()
+        r_in = fly("core", timing)
+    else:
+        ctrl = hil_client.HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", vehicle=vehicle, timeout=10.0,
+                                        **wait)
+        ref = make_reference("steps")
+        timing = TimingParams(duration=SECONDS)
+        fly = lambda c, t: simulate(c, ref, vehicle=vehicle, timing=t)
+        fly(ctrl, TimingParams(duration=1.0))  # warm-up: both processes' code paths once
+        inproc = make_controller("hc", vehicle, gains)
+        fly(inproc, TimingParams(duration=1.0))  # the in-process loop's compilation, not timed
+        w0 = time.perf_counter()
+        r_in = fly(inproc, timing)
     wall_in = time.perf_counter() - w0
     r_hil = fly(ctrl, timing)
     agree = {key: float(abs(r_hil.series[key] - r_in.series[key]).max()) for key in ("p", "euler", "u")}
@@ -153,7 +173,8 @@ try:
         wall, cpu = time.perf_counter() - w0, time.thread_time() - c0
         print(json.dumps({"wall": wall, "cpu": cpu, "steps": len(r.series["t"]),
                           "load": os.getloadavg()[0]}), flush=True)
-    ctrl.close()
+    if not isinstance(ctrl, str):
+        ctrl.close()
 finally:
     bridge.terminate()
     bridge.wait(10)
@@ -224,6 +245,9 @@ def main() -> None:
     ap.add_argument("--hil-seconds", type=float, default=30.0, help="0: skip the hil figures")
     ap.add_argument("--runs", type=int, default=3, help="hil flights per side")
     ap.add_argument("--baseline", metavar="REV", help="also measure this git revision's hil lockstep, interleaved")
+    ap.add_argument("--hil-through", choices=("core", "fmu"), default="core",
+                    help="the simulator of the hil figures: the core loop (default) or the FMUs, as `tedhr run "
+                         "--hil-bridge` flies hc-A")
     args = ap.parse_args()
     if args.runs < 1:
         ap.error(f"--runs {args.runs}: need at least one run")
@@ -238,7 +262,9 @@ def main() -> None:
         print(f"  messages handled {s['handled']}, bad frames {s['bad_frames']}, final altitude {s['z_end']:.3f} m, "
               f"mode {s['mode']}")
     if args.hil_seconds > 0:
-        print(f"hil lockstep: HC, scenario A (delay + noise), {args.hil_seconds:g} s, bridge in another process")
+        print(f"hil lockstep: HC, scenario A (delay + noise), {args.hil_seconds:g} s, bridge in another process, "
+              f"the simulator {'the FMUs (tedhr run --hil-bridge)' if args.hil_through == 'fmu' else 'the core loop'}")
+        os.environ["TEDHR_BENCH_HIL_THROUGH"] = args.hil_through
         bench_hil(args.hil_seconds, args.runs, args.baseline)
 
 

@@ -310,6 +310,9 @@ _CLOSING: list = []
 def _close(client, cluster, topic: str) -> None:
     try:
         client.unsubscribe_topic(topic)
+        if cluster is None:  # the user's cluster: a worker that joins later has no warm start for a campaign that is over
+            from .worker_plugin import WarmStart
+            client.unregister_worker_plugin(WarmStart.name)
     finally:
         client.close()
         if cluster is not None:

@@ -113,7 +113,12 @@ def test_scheduler_and_worker_processes(reference_table, tmp_path):
     with dask_processes("--nworkers", "2", "--nthreads", "1") as addr:
         r = tedhr("campaign", "--runs", "4", "--configs", "fc-A,hc-B", "--seed", "7", "--duration", "2",
                   "--scheduler", addr, "--out", str(tmp_path), "--json")
-    assert r.returncode == 0, r.stderr
+        assert r.returncode == 0, r.stderr
+        # the campaign's warm start is not left on the user's cluster (a later worker would run it)
+        from distributed import Client
+        with Client(addr, timeout="10s") as c:
+            plugins = c.run(lambda dask_worker: sorted(dask_worker.plugins))
+        assert plugins and all("tedhr-warm-start" not in names for names in plugins.values()), plugins
     assert json.loads(r.stdout) == json.loads(json.dumps(table))
 
 

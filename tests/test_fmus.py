@@ -119,6 +119,20 @@ class Loaded:
 
 # ------------------------------------------------------------------ model descriptions
 @pytest.mark.parametrize("model", MODELS)
+def test_the_hosts_reading_of_the_description_is_fmpys(built, model):
+    """The FMI host reads its FMUs' modelDescription.xml with the standard library's parser
+    (orchestrator/host/builds.read_description): against fmpy's reader, the same GUID, model identifier
+    and variables (names, value references, causality, variability, type), in the same order."""
+    from tedhr_fmu.orchestrator.host.builds import read_description
+    with zipfile.ZipFile(built[model]) as z:
+        mine = read_description(z.read("modelDescription.xml"))
+    md = read_model_description(str(built[model]))
+    assert (mine.guid, mine.model) == (md.guid, md.coSimulation.modelIdentifier)
+    theirs = [(v.name, v.valueReference, v.causality, v.variability, v.type) for v in md.modelVariables]
+    assert [tuple(v) for v in mine.variables] == theirs and len(theirs) > 10
+
+
+@pytest.mark.parametrize("model", MODELS)
 def test_validates_and_declares_units(built, model):
     path = built[model]
     assert validate_fmu(str(path)) == []

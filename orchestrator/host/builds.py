@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 import zipfile
 from pathlib import Path
+from typing import NamedTuple
+from xml.etree import ElementTree as ET
 
 MODELS = ("TedhrPlant", "TedhrWind", "TedhrReference", "TedhrSensors", "TedhrFC", "TedhrHC")
 
@@ -32,6 +34,38 @@ def default_fmu_dir() -> Path:
         return Path(env).expanduser().resolve()
     from tedhr_fmu import fmus
     return Path(fmus.__file__).resolve().parent / "build"
+
+
+class Variable(NamedTuple):
+    """A variable as its FMU's modelDescription.xml declares it."""
+    name: str
+    valueReference: int | str  # the text when it is not a number (fmu_problem reports it)
+    causality: str
+    variability: str
+    type: str  # Real, Integer, Boolean or String
+
+
+class Description(NamedTuple):
+    """What the host reads of an FMI 2.0 modelDescription.xml: the GUID, the co-simulation model
+    identifier and the variables in their order."""
+    guid: str | None
+    model: str | None
+    variables: tuple[Variable, ...]
+
+
+def read_description(xml: bytes) -> Description:
+    """:class:`Description` of the text of a modelDescription.xml (the standard library's XML parser:
+    the host reads three things of its own FMUs, and fmpy's reader would load lxml into every worker
+    for them, some 4 MB of its memory, besides reading the file a second time after the check)."""
+    md = ET.fromstring(xml)
+    cs = md.find("CoSimulation")
+    out = []
+    for sv in md.iter("ScalarVariable"):
+        kind = next((c.tag for c in sv if c.tag in ("Real", "Integer", "Boolean", "String")), None)
+        vr = sv.get("valueReference", "")
+        out.append(Variable(sv.get("name"), int(vr) if vr.isdigit() else vr, sv.get("causality", "local"),
+                            sv.get("variability", "continuous"), kind))
+    return Description(md.get("guid"), cs.get("modelIdentifier") if cs is not None else None, tuple(out))
 
 
 def _expected_variables(model: str) -> tuple:
@@ -59,7 +93,6 @@ def fmu_problem(fmu: Path) -> str | None:
     this platform."""
     from tedhr_fmu.fmus import native
     from tedhr_fmu.fmus.stamp import MANIFEST, installed_roots, package_hashes
-    from xml.etree import ElementTree as ET
     model = fmu.stem
     try:
         with zipfile.ZipFile(fmu) as z:
@@ -68,35 +101,28 @@ def fmu_problem(fmu: Path) -> str | None:
             if bad:
                 return f"{fmu.name} holds a file outside the FMU's folder ({bad[0]!r}): refused, not extracted"
             manifest = json.loads(z.read(f"resources/{MANIFEST}"))
-            md = ET.fromstring(z.read("modelDescription.xml"))
+            md = read_description(z.read("modelDescription.xml"))
             lib = f"binaries/{native.platform_folder()}/{model}.so"
             if lib not in names or z.getinfo(lib).file_size == 0:
                 return f"{fmu.name} has no binary {lib} for this platform"
     except KeyError as e:
         return f"{fmu.name} lacks {e.args[0]}" if e.args else f"{fmu.name} is incomplete"
-    except (OSError, zipfile.BadZipFile, ValueError) as e:
+    except (OSError, zipfile.BadZipFile, ValueError, ET.ParseError) as e:
         return f"{fmu.name} is not a readable FMU ({e})"
     here = package_hashes(installed_roots())
     for name, h in here.items():
         if manifest.get("packages", {}).get(name, {}).get("hash") != h:
             return f"{fmu.name} carries other {name} code than this installation (out of date)"
-    cs = md.find("CoSimulation")
-    ident = cs.get("modelIdentifier") if cs is not None else None
-    if ident != model:
-        return f"{fmu.name}: modelIdentifier {ident!r} in modelDescription.xml, expected {model!r}"
-    if manifest.get("guid") != md.get("guid"):
-        return (f"{fmu.name}: modelDescription.xml guid {md.get('guid')!r} is not the build's "
+    if md.model != model:
+        return f"{fmu.name}: modelIdentifier {md.model!r} in modelDescription.xml, expected {model!r}"
+    if manifest.get("guid") != md.guid:
+        return (f"{fmu.name}: modelDescription.xml guid {md.guid!r} is not the build's "
                 f"{manifest.get('guid')!r} (the description was replaced or edited)")
     if model not in MODELS:
         return f"{fmu.name}: unknown model {model!r}; known: {', '.join(MODELS)}"
-    got = []
-    for sv in md.iter("ScalarVariable"):
-        kind = next((c.tag for c in sv if c.tag in ("Real", "Integer", "Boolean", "String")), None)
-        vr = sv.get("valueReference", "")
-        got.append((sv.get("name"), int(vr) if vr.isdigit() else vr, sv.get("causality", "local"),
-                    sv.get("variability", "continuous"), kind))
+    got = tuple(tuple(v) for v in md.variables)
     want = _expected_variables(model)
-    if tuple(got) != want:
+    if got != want:
         diff = next((f"{g} instead of {w}" for g, w in zip(got, want) if g != w),
                     f"{len(got)} variables instead of {len(want)}")
         return f"{fmu.name}: its model description does not match its code ({diff})"

@@ -9,7 +9,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .builds import FmuMissing
+from .builds import FmuMissing, read_description
 from .program import Link, Stage, exchange, get, kernel
 from .unzip import unzip_dir
 
@@ -22,12 +22,18 @@ class Fmu:
     """One FMU instance through fmpy, with preallocated ctypes buffers for fast get/set."""
 
     def __init__(self, path: Path, instance: str) -> None:
-        from fmpy import extract, read_model_description
+        from fmpy import extract
         from fmpy.fmi2 import FMU2Slave
         self.path = path
-        self.md = read_model_description(str(path))
         self.unzip = extract(str(path), unzipdir=unzip_dir())
-        self.vars = {v.name: v for v in self.md.modelVariables}
+        try:
+            self.md = read_description((Path(self.unzip) / "modelDescription.xml").read_bytes())
+        except (OSError, SyntaxError) as exc:  # ElementTree's ParseError is a SyntaxError
+            import shutil
+            shutil.rmtree(self.unzip, ignore_errors=True)
+            raise FmuMissing(f"{path.name}: no readable modelDescription.xml ({exc}); rebuild the FMUs with "
+                             "`tedhr build-fmus`") from None
+        self.vars = {v.name: v for v in self.md.variables}
         self.messages: list[str] = []
 
         def logger(component, instance_name, status, category, message):
@@ -44,8 +50,8 @@ class Fmu:
         import os
         cwd = os.getcwd()
         try:
-            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
-                                 modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip, modelIdentifier=self.md.model,
+                                 instanceName=instance)
         except Exception as exc:  # noqa: BLE001 - e.g. OSError: a binary that is not a loadable library
             import shutil
             os.chdir(cwd)  # fmpy changed into the binaries folder and does not change back when loading fails

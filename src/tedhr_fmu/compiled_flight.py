@@ -8,8 +8,9 @@ built once and cached), runs inside numba. :func:`fly_compiled` takes the in-pro
 HC+) and returns the same :class:`~tedhr_fmu.timeline.FlightResult` as the driver, bit for bit
 (``tests/test_compiled_flight.py``): the sides' own arrays go to the same kernels in the same order,
 and the pseudo-random normals are drawn in advance from the same PCG64 streams by the objects'
-own ``refill`` (the stream is consumed in blocks in the same order; a flight that stops early
-simply leaves rows unused). Callbacks (``disturbance``, ``progress``) would need Python inside
+own ``refill``, the whole flight's rows in one draw per stream (a stream is one sequence however it
+is cut into blocks, so these are the rows the driver's blocks hold; a flight that stops early simply
+leaves rows unused). Callbacks (``disturbance``, ``progress``) would need Python inside
 the flight: such flights go through the driver.
 """
 
@@ -24,16 +25,7 @@ from .signals import MEASUREMENT, PLANT_SIDE, REFERENCE, SERIES, STATE
 from .sides import CORE_FC, CORE_HC, EXTERNAL, SIDE_FAILED, fly_into, fly_scratch
 from .schedule import flight_schedule
 from .timeline import FlightResult
-from .wind import TS_K, WIND_ALTITUDE, WP_TURB
-
-
-def _blocks(refill, get, rows: int) -> np.ndarray:
-    """Blocks drawn by ``refill`` (read by ``get``) until they hold ``rows`` rows, concatenated."""
-    parts = []
-    while sum(len(p) for p in parts) < rows:
-        refill()
-        parts.append(get())
-    return np.concatenate(parts) if parts else get()
+from .wind import WIND_ALTITUDE, WP_TURB
 
 
 def fly_compiled(plant, control, rate: float, delay: float, duration: float, spin_max: float,
@@ -54,12 +46,10 @@ def fly_compiled(plant, control, rate: float, delay: float, duration: float, spi
     tb, sens = wf.turbulence, control.sensors
     if wf.packed[WP_TURB]:  # one normal row per wind sample: at most one per interval (one per row but
         # the END's) plus the first and last
-        tb.noise = _blocks(tb.refill, lambda: tb.noise, len(sch) + 1)
-        tb.turb[TS_K] = 0.0
+        tb.refill(len(sch) + 1)
     noisy = bool(sens.params.enabled)
     if noisy:  # one row per control step
-        sens.noise = _blocks(sens.refill, lambda: sens.noise, n)
-        sens.k[0] = 0
+        sens.refill(n)
     hc = control.kind == "hc"
     kpis = KpiAccumulator(spin_max, divergence)
     rec = np.full((n, SERIES.size), np.nan) if record else np.empty((0, SERIES.size))

@@ -130,9 +130,13 @@ class Sensors:
         self.noise = np.empty((0, 12))
         self.k = np.zeros(1, dtype=np.int64)  # next row of ``noise`` (an array: the kernel advances it)
 
-    def refill(self) -> None:
-        """The next block of noise samples (one PCG64 stream, rows [p, delta, v, omega])."""
-        self.noise = self._rng.standard_normal((self._BLOCK, 12)) * self._std
+    def refill(self, rows: int | None = None) -> None:
+        """The next block of noise samples (one PCG64 stream, rows [p, delta, v, omega]): ``rows`` of them
+        (default a block of 512). The stream is one sequence however it is cut into blocks, so a whole
+        flight's rows drawn at once are the rows its blocks would hold; drawn and scaled in place, one
+        array (a flight's blocks drawn one by one and joined cost 1.2 ms against 0.7)."""
+        self.noise = self._rng.standard_normal((self._BLOCK if rows is None else rows, 12))
+        self.noise *= self._std  # the product of each normal and its standard deviation, as ``* std``
         self.k[0] = 0
 
     def draw(self) -> np.ndarray:

@@ -275,9 +275,10 @@ class DrydenTurbulence:
         self.turb[:] = 0.0  # filters start at rest, as MATLAB's blocks do
         self.noise = np.empty((0, 5))
 
-    def refill(self) -> None:
-        """The next block of unit normals (the one PCG64 stream, in order)."""
-        self.noise = self._rng.standard_normal((self._BLOCK, 5))
+    def refill(self, rows: int | None = None) -> None:
+        """The next block of unit normals (the one PCG64 stream, in order): ``rows`` of them (default a
+        block of 1024; a whole flight's at once are the rows its blocks would hold)."""
+        self.noise = self._rng.standard_normal((self._BLOCK if rows is None else rows, 5))
         self.turb[TS_K] = 0.0
 
     def _xi(self) -> np.ndarray:

@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._jit import jit
+from .normals import standard_normals
 from .signals import MEASUREMENT, STATE
 from .params import SensorParams
 from .rotations import euler_to_quat_into, quat_to_euler_into
@@ -132,11 +133,10 @@ class Sensors:
 
     def refill(self, rows: int | None = None) -> None:
         """The next block of noise samples (one PCG64 stream, rows [p, delta, v, omega]): ``rows`` of them
-        (default a block of 512). The stream is one sequence however it is cut into blocks, so a whole
-        flight's rows drawn at once are the rows its blocks would hold; drawn and scaled in place, one
-        array (a flight's blocks drawn one by one and joined cost 1.2 ms against 0.7)."""
-        self.noise = self._rng.standard_normal((self._BLOCK if rows is None else rows, 12))
-        self.noise *= self._std  # the product of each normal and its standard deviation, as ``* std``
+        (default a block of 512), each normal times its standard deviation, drawn in compiled code
+        (:mod:`tedhr_fmu.normals`). The stream is one sequence however it is cut into blocks, so a whole
+        flight's rows drawn at once are the rows its blocks would hold."""
+        self.noise = standard_normals(self._rng, self._BLOCK if rows is None else rows, self._std)
         self.k[0] = 0
 
     def draw(self) -> np.ndarray:

@@ -28,6 +28,7 @@ import numpy as np
 
 from ._jit import jit
 from .atmosphere import density, density_kernel
+from .normals import standard_normals
 from .params import FT, WindParams
 from .small_linalg import dot
 
@@ -244,6 +245,9 @@ def wind_io_step(state: np.ndarray, turb: np.ndarray, noise: np.ndarray, params:
     return WIND_OK if finite else WIND_NOT_FINITE
 
 
+_UNIT5 = np.ones(5)  # the turbulence's white noise is unit normals: x * 1.0 is x, exactly
+
+
 class DrydenTurbulence:
     """Seeded Dryden turbulence, advanced by arbitrary intervals; reproducible from the seed.
 
@@ -276,9 +280,10 @@ class DrydenTurbulence:
         self.noise = np.empty((0, 5))
 
     def refill(self, rows: int | None = None) -> None:
-        """The next block of unit normals (the one PCG64 stream, in order): ``rows`` of them (default a
-        block of 1024; a whole flight's at once are the rows its blocks would hold)."""
-        self.noise = self._rng.standard_normal((self._BLOCK if rows is None else rows, 5))
+        """The next block of unit normals (the one PCG64 stream, in order, drawn in compiled code:
+        :mod:`tedhr_fmu.normals`): ``rows`` of them (default a block of 1024; a whole flight's at once are
+        the rows its blocks would hold)."""
+        self.noise = standard_normals(self._rng, self._BLOCK if rows is None else rows, _UNIT5)
         self.turb[TS_K] = 0.0
 
     def _xi(self) -> np.ndarray:

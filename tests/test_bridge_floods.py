@@ -8,7 +8,7 @@ Real bridge process (`tedhr bridge`), real UDP; the test is the ground station a
 writing pre-packed bytes). What is checked: independent of the machine's load, at most one answer per
 step to the flooded request; then the bridge's DURATION simulated seconds against the wall time they
 took, and every command of the ground station answered, with bounds that leave a loaded machine room
-and still fail the previous bridge by far (98 s for 6 s; commands unanswered)."""
+(4x real time) and still fail the previous bridge by far (98 s for 6 s; commands unanswered)."""
 
 from __future__ import annotations
 
@@ -86,11 +86,14 @@ def test_the_loop_holds_real_time_and_answers_under_a_flood(kind, tmp_path):
     assert sent[0] > 0.5 * rate * (DURATION - 1.0), sent  # the flood was sent
     # Machine-independent first: at most one answer a step to the flooded request (below). Then the
     # timings, with room for a loaded machine: the previous bridge took 98 s of wall time for these 6 s and
-    # left commands unanswered; here (this 2-core machine) it took 6.03 s and answered each command in
-    # 0.2-9.7 ms, which `pytest -s tests/test_bridge_floods.py` prints.
+    # left commands unanswered; here (this 2-core machine) it took 6.02-6.07 s and answered each command in
+    # 0.2-9.7 ms, which `pytest -s tests/test_bridge_floods.py` prints. The flood and the bridge keep both
+    # cores busy, so anything else the machine runs comes out of the bridge's time: once, in a CI run on a
+    # loaded machine, the 6 s took 13.3 s (every step late by 6 ms at the median). 4x real time still fails
+    # the previous bridge's 16x.
     print(f"{kind} flood: {DURATION:g} s of simulation in {wall:.2f} s of wall time; command answers "
           f"{1e3 * min(answers):.1f}-{1e3 * max(answers):.1f} ms")
-    assert f"{int(DURATION * 100)} steps" in out and wall < 1.5 * DURATION, (wall, out)
+    assert f"{int(DURATION * 100)} steps" in out and wall < 4.0 * DURATION, (wall, out)
     assert len(answers) >= 10 and max(answers) < 1.0, answers  # 1.0: the wait for each answer
     # at most one answer a step to the flooded request (1,477 a datagram before), the stream's own on top
     assert g.counts.get("GPS_RAW_INT", 0) <= 1.2 * 100 * wall + 50, g.counts

@@ -136,45 +136,40 @@ try:
     import inspect
     takes = inspect.signature(hil_client.HilController).parameters
     wait = {"connect_timeout": 120.0} if "connect_timeout" in takes else {}  # the bridge's first start builds FMUs
+    timing = TimingParams(duration=SECONDS)
     if os.environ.get("TEDHR_BENCH_HIL_THROUGH") == "fmu":  # `tedhr run --hil-bridge`: the plant's FMUs, hc-A
         run_mod, cfg_mod, scen_mod = imp("orchestrator.run"), imp("orchestrator.configs"), imp("orchestrator.scenarios")
-        conf = cfg_mod.parse_config("hc-A")
-        base = run_mod.apply_overrides(scen_mod.load_scenario(conf.scenario), duration=SECONDS)
+        base = run_mod.apply_overrides(scen_mod.load_scenario(cfg_mod.parse_config("hc-A").scenario))
         url = f"udpout:127.0.0.1:{port}"
-        ctrl = hil_client.HilController(url, "hc", base.reference.attitude, vehicle=base.vehicle, timeout=10.0,
-                                        **wait)  # connects once (the bridge's first start builds its FMUs)
-        ctrl.close()
-        timing = TimingParams(duration=SECONDS)
-        fly = lambda how, t: run_mod.fly("hc", run_mod.apply_overrides(base, duration=t.duration), how, None, None,
-                                         url if how == "fmu" else None)
-        fly("fmu", TimingParams(duration=1.0))
-        fly("core", TimingParams(duration=1.0))
-        ctrl, w0 = "fmu", time.perf_counter()
-        r_in = fly("core", timing)
+        # one connection first, with the long wait (the bridge's first start builds its FMUs)
+        hil_client.HilController(url, "hc", base.reference.attitude, vehicle=base.vehicle, timeout=10.0, **wait).close()
+        fly_in = lambda t: run_mod.fly("hc", run_mod.apply_overrides(base, duration=t.duration), "core")
+        fly_hil = lambda t: run_mod.fly("hc", run_mod.apply_overrides(base, duration=t.duration), "fmu", None, None, url)
+        close = lambda: None  # the orchestrator's FMU system holds its own client
     else:
         ctrl = hil_client.HilController(f"udpout:127.0.0.1:{port}", "hc", "steps", vehicle=vehicle, timeout=10.0,
                                         **wait)
         ref = make_reference("steps")
-        timing = TimingParams(duration=SECONDS)
-        fly = lambda c, t: simulate(c, ref, vehicle=vehicle, timing=t)
-        fly(ctrl, TimingParams(duration=1.0))  # warm-up: both processes' code paths once
         inproc = make_controller("hc", vehicle, gains)
-        fly(inproc, TimingParams(duration=1.0))  # the in-process loop's compilation, not timed
-        w0 = time.perf_counter()
-        r_in = fly(inproc, timing)
+        fly_in = lambda t: simulate(inproc, ref, vehicle=vehicle, timing=t)
+        fly_hil = lambda t: simulate(ctrl, ref, vehicle=vehicle, timing=t)
+        close = ctrl.close
+    fly_hil(TimingParams(duration=1.0))  # warm-up: both processes' code paths once
+    fly_in(TimingParams(duration=1.0))  # the in-process loop's compilation, not timed
+    w0 = time.perf_counter()
+    r_in = fly_in(timing)
     wall_in = time.perf_counter() - w0
-    r_hil = fly(ctrl, timing)
+    r_hil = fly_hil(timing)
     agree = {key: float(abs(r_hil.series[key] - r_in.series[key]).max()) for key in ("p", "euler", "u")}
     print(json.dumps({"ready": True, "agree": agree, "inprocess_steps_per_s": len(r_in.series["t"]) / wall_in}),
           flush=True)
     for line in sys.stdin:
         w0, c0 = time.perf_counter(), time.thread_time()
-        r = fly(ctrl, timing)
+        r = fly_hil(timing)
         wall, cpu = time.perf_counter() - w0, time.thread_time() - c0
         print(json.dumps({"wall": wall, "cpu": cpu, "steps": len(r.series["t"]),
                           "load": os.getloadavg()[0]}), flush=True)
-    if not isinstance(ctrl, str):
-        ctrl.close()
+    close()
 finally:
     bridge.terminate()
     bridge.wait(10)

@@ -107,6 +107,8 @@ class HilControl:
 
     def __init__(self, controller, reference) -> None:
         self.controller = controller
+        # a backend that takes the two vectors as they are (the FMU's: no joining), looked up once, not per step
+        self._step_vectors = getattr(controller, "step_vectors", None)
         self.reference = reference
         self.t_last: float | None = None
         self.m = np.empty(MEASUREMENT.size)
@@ -124,6 +126,6 @@ class HilControl:
         # the exact measurement and the reference in one compiled call (the loop's, without its noise)
         measure_and_reference_into(t, sample, _NO_NOISE_BLOCK, _NO_K, False, *self.reference.kernel_args(), self.m,
                                    self.r, self._work)
-        vectors = getattr(self.controller, "step_vectors", None)  # a backend that takes the two vectors as they are
+        vectors = self._step_vectors
         u = vectors(t, self.m, self.r) if vectors is not None else self.controller.step(t, self._meas, self._ref)
         return np.asarray(u, dtype=float), self.m, self.r

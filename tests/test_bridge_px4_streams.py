@@ -311,6 +311,8 @@ def test_change_speed_replans_the_leg_under_way(bridge_gcs):
     assert _goto(g, 0.0, 0.0, 1.0) == M.MAV_RESULT_ACCEPTED  # back, at the 1.5 m/s commanded
     assert g.wait_position(lambda m: speed(m) > 1.0, 30)
     assert g.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.5, -1) == M.MAV_RESULT_ACCEPTED  # slower, under way
-    assert g.wait_position(lambda m: speed(m) < 0.52, 10)
+    # slowed down into the band first: waiting only for 0.52 let the deceleration's next samples, between
+    # 0.52 and 0.515, count as "the rest of the leg" (0.516 once, in a CI run on a loaded machine)
+    assert g.wait_position(lambda m: speed(m) <= 0.5 * 1.03, 10)
     v = peak_until(lambda m: abs(m.x) < 0.03 and abs(m.y) < 0.03 and speed(m) < 0.02, 90)
     assert v <= 0.5 * 1.03, v  # the rest of the leg no faster than the new speed
